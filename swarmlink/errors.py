@@ -1,0 +1,45 @@
+"""The exception tree of swarmlink.
+
+Every error a user can cause or meet is a subclass of ``SwarmlinkError``, and also of the builtin
+exception that means the same thing, so callers may catch either::
+
+    SwarmlinkError(Exception)
+      MissionError(SwarmlinkError, ValueError)      bad mission or config file (user-fixable)
+      PeerMessageError(SwarmlinkError, ValueError)  malformed data FROM another agent (remote)
+      VehicleLinkError(SwarmlinkError)              the vehicle link failed at run time
+        VehicleTimeoutError(VehicleLinkError, TimeoutError)
+                                                    no HEARTBEAT / telemetry within timeout_s
+
+Local misuse raises; a bad message from a peer is counted and dropped by whoever receives it, and
+never propagates out of an agent's loop.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "SwarmlinkError",
+    "MissionError",
+    "PeerMessageError",
+    "VehicleLinkError",
+    "VehicleTimeoutError",
+]
+
+
+class SwarmlinkError(Exception):
+    """Base class of every error swarmlink raises on purpose."""
+
+
+class MissionError(SwarmlinkError, ValueError):
+    """A mission file is invalid. The message names the file, line, field path, rule and value."""
+
+
+class PeerMessageError(SwarmlinkError, ValueError):
+    """A message from another agent could not be accepted (decode, version, values, sender)."""
+
+
+class VehicleLinkError(SwarmlinkError):
+    """The link to a vehicle failed: refused command, lost telemetry, socket error."""
+
+
+class VehicleTimeoutError(VehicleLinkError, TimeoutError):
+    """A vehicle did not answer (HEARTBEAT, telemetry, command ACK) within the allowed time."""
