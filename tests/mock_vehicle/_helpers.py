@@ -1,0 +1,252 @@
+"""Shared helpers for the black-box tests of the mock vehicle.
+
+These tests treat ``python -m mock_vehicle`` as a peer: they start it as a subprocess on
+free loopback UDP ports and talk to it only over MAVLink, through its documented command
+line and its ``--truth`` JSON-lines output. Nothing here imports ``mock_vehicle``.
+
+What this module must not do: sleep to "let things settle". Every wait is a
+``wait_until`` with a deadline and a message saying what was still false.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = [
+    "PX4_SITL_DEFAULT_PORTS",
+    "MockProcess",
+    "free_udp_port_block",
+    "read_truth",
+    "start_mock",
+    "wait_until",
+]
+
+#: Ports a developer's PX4 SITL, QGC or MAVProxy may be using; tests never touch them.
+PX4_SITL_DEFAULT_PORTS = frozenset({14540, 14550, 14580, 18570})
+
+
+def wait_until(
+    predicate: Callable[[], object],
+    timeout_s: float,
+    what: str,
+    poll_s: float = 0.02,
+    on_poll: Callable[[], None] | None = None,
+) -> object:
+    """Poll ``predicate`` until it returns a truthy value or ``timeout_s`` passes.
+
+    Args:
+        predicate: called repeatedly; its first truthy return value is returned.
+        timeout_s: deadline, seconds from now.
+        what: names the condition in the failure message ("vehicle 1 armed").
+        poll_s: pause between polls (also the granularity of ``on_poll``).
+        on_poll: called before each poll (pump a socket, stream setpoints, ...).
+
+    Raises:
+        AssertionError: if the deadline passes; the message says what was still false.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if on_poll is not None:
+            on_poll()
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s:.1f} s waiting for: {what}")
+        time.sleep(poll_s)
+
+
+def _udp_port_is_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_udp_port_block(count: int, avoid: Sequence[int] = ()) -> int:
+    """Return a base port such that base .. base+count-1 are free loopback UDP ports.
+
+    The mock's CLI takes a first port and adds the vehicle index, so a block of
+    consecutive ports is needed; the OS only hands out single ports. The candidate base
+    comes from the OS (bind port 0) and the rest of the block is probed. Never returns a
+    block overlapping the PX4/QGC default ports or ``avoid``.
+
+    Raises:
+        RuntimeError: if no free block was found after many attempts.
+    """
+    rng = random.Random()
+    for _ in range(200):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", 0))
+            base = sock.getsockname()[1]
+        if rng.random() < 0.5:
+            # Ephemeral ports are handed out near each other; also try a random
+            # region so that two blocks asked for in a row do not collide.
+            base = rng.randrange(20000, 60000 - count)
+        block = range(base, base + count)
+        if base + count > 65535:
+            continue
+        if any(p in PX4_SITL_DEFAULT_PORTS or p in avoid for p in block):
+            continue
+        if all(_udp_port_is_free(p) for p in block):
+            return base
+    raise RuntimeError(f"no block of {count} free UDP ports found on 127.0.0.1")
+
+
+@dataclass
+class MockProcess:
+    """A running ``python -m mock_vehicle`` and what it was started with."""
+
+    proc: subprocess.Popen[bytes]
+    argv: list[str]
+    count: int
+    first_sysid: int
+    onboard_port: int
+    bind_port: int
+    truth_path: Path | None
+    stdout_path: Path
+    stderr_path: Path
+    stopped: bool = field(default=False)
+
+    def sysid(self, k: int) -> int:
+        return self.first_sysid + k
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stderr_text(self) -> str:
+        try:
+            return self.stderr_path.read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
+
+    def describe(self) -> str:
+        """The command line and the tail of stderr, for failure messages."""
+        tail = self.stderr_text()[-3000:]
+        return f"command: {' '.join(self.argv)}\nreturncode: {self.proc.poll()}\nstderr tail:\n{tail}"
+
+    def stop(self, timeout_s: float = 5.0) -> int | None:
+        """SIGINT the process group, then SIGKILL it if it has not exited in ``timeout_s``.
+
+        Returns the exit code after SIGINT, or None if it had to be killed.
+        """
+        if self.stopped:
+            return self.proc.returncode
+        self.stopped = True
+        if self.proc.poll() is not None:
+            return self.proc.returncode
+        try:
+            os.killpg(self.proc.pid, signal.SIGINT)
+        except ProcessLookupError:
+            return self.proc.wait()
+        try:
+            return self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self.proc.wait(timeout=timeout_s)
+            return None
+
+
+def start_mock(
+    tmp_dir: Path,
+    count: int,
+    first_sysid: int,
+    params: dict[str, float] | None = None,
+    truth: bool = True,
+    extra_args: Sequence[str] = (),
+) -> MockProcess:
+    """Start ``python -m mock_vehicle`` on free loopback ports with ``--no-gcs``.
+
+    The vehicle's onboard/API ports (where it sends, where the test client listens)
+    and its bind ports (where it listens) are two free blocks of ``count`` ports.
+    """
+    onboard_port = free_udp_port_block(count)
+    bind_port = free_udp_port_block(count, avoid=range(onboard_port, onboard_port + count))
+    truth_path = tmp_dir / "truth.jsonl" if truth else None
+    argv = [
+        sys.executable,
+        "-m",
+        "mock_vehicle",
+        "--count",
+        str(count),
+        "--sysid",
+        str(first_sysid),
+        "--onboard-port",
+        str(onboard_port),
+        "--bind-port",
+        str(bind_port),
+        "--no-gcs",
+        "--log-level",
+        "INFO",
+    ]
+    for name, value in (params or {}).items():
+        argv += ["--param", f"{name}={value}"]
+    if truth_path is not None:
+        argv += ["--truth", str(truth_path)]
+    argv += list(extra_args)
+    stdout_path = tmp_dir / "mock_stdout.txt"
+    stderr_path = tmp_dir / "mock_stderr.txt"
+    with open(stdout_path, "wb") as out, open(stderr_path, "wb") as err:
+        proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=err,
+            # Own process group, so teardown can signal the mock and anything it spawns.
+            start_new_session=True,
+            cwd=Path(__file__).resolve().parents[2],
+        )
+    return MockProcess(
+        proc=proc,
+        argv=argv,
+        count=count,
+        first_sysid=first_sysid,
+        onboard_port=onboard_port,
+        bind_port=bind_port,
+        truth_path=truth_path,
+        stdout_path=stdout_path,
+        stderr_path=stderr_path,
+    )
+
+
+def read_truth(path: Path) -> list[dict[str, object]]:
+    """Parse the mock's ``--truth`` JSON lines; a partly written last line is skipped."""
+    records: list[dict[str, object]] = []
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return records
+    for line in text.splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue  # the writer may be mid-line
+    return records
+
+
+def truth_for(records: list[dict[str, object]], sysid: int) -> list[dict[str, object]]:
+    """The records of one vehicle, in file order."""
+    return [r for r in records if r.get("sysid") == sysid]
+
+
+def horizontal_distance_m(a: tuple[float, float], b: tuple[float, float]) -> float:
+    return math.hypot(a[0] - b[0], a[1] - b[1])
