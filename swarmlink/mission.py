@@ -1,0 +1,951 @@
+"""Mission files: the YAML format (schema version 1), its frozen dataclasses, and preflight checks.
+
+This module owns one concept: turning the text of a mission file into a ``Mission`` that every
+later layer (control core, simulator, agents) may trust without checking again. It reads text and
+returns values; it must not fly, open sockets, look at clocks, log, or print. Every problem is a
+``MissionError`` whose message is ``FILE:LINE: field.path: rule; got VALUE`` (``LINE`` wherever
+YAML gives one), and the first problem found is the one raised.
+
+Validation runs in three layers, each reporting the path it is checking:
+
+1. YAML: syntax, and duplicate keys (YAML would silently keep the last one; we refuse).
+2. Schema: unknown keys (with the closest known key suggested), required keys, types (a YAML
+   boolean such as ``yes`` is not a number), vector lengths, finite numbers, signs, names, ids and
+   graph references.
+3. Whole mission: connected graph, distinct neighbouring targets for distance and bearing tasks,
+   infinitesimal (distance or bearing) rigidity of the target formation, starts and targets
+   outside the obstacles inflated by ``avoidance.margin``, and the sampled-loop number
+   ``gain * lambda_max / rate_hz`` (the discrete loop ``p+ = p + (gain / rate_hz) f`` diverges
+   at 2 and overshoots from 1). The math lives in ``swarmlink.control.rigidity``.
+
+Softer problems (close starts, a unicycle mission that is not planar, ignored consensus targets,
+an overshooting sampled loop) become ``Mission.warnings``, each shaped like an error message.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+import re
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any, NoReturn
+
+import numpy as np
+import numpy.typing as npt
+import yaml
+
+from swarmlink.control.rigidity import (
+    bearing_rigidity_rank,
+    distance_rigidity_rank,
+    hessian_max_eigenvalue,
+    is_bearing_rigid,
+    is_connected,
+    is_distance_rigid,
+    required_bearing_rank,
+    required_distance_rank,
+)
+from swarmlink.errors import MissionError
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "TASKS",
+    "KINEMATICS",
+    "GRAPH_KINDS",
+    "Vec3",
+    "Origin",
+    "ControlConfig",
+    "VehicleSpec",
+    "Obstacle",
+    "AvoidanceConfig",
+    "ConvergenceConfig",
+    "Mission",
+    "load_mission",
+    "parse_mission",
+    "summarize_mission",
+]
+
+SCHEMA_VERSION = 1
+"""The only value of the top-level ``swarmlink:`` key this module reads."""
+
+TASKS = ("consensus", "relative_position", "distance", "bearing")
+"""Coordination tasks, each with its Lyapunov function V (paper Examples 1-4)."""
+
+KINEMATICS = ("single_integrator", "unicycle")
+"""Vehicle models the control law can drive (paper sections IV and V)."""
+
+GRAPH_KINDS = ("complete", "ring", "path", "star")
+"""Named interaction graphs; an explicit ``[[id, id], ...]`` list is the other choice."""
+
+Vec3 = tuple[float, float, float]
+_FloatArray = npt.NDArray[np.float64]
+_IntArray = npt.NDArray[np.int64]
+
+_NAME_RE = re.compile(r"[a-z0-9-]+")
+_ID_RE = re.compile(r"[A-Za-z0-9_-]+")
+_AXES = "(north, east, down)"
+_PLANAR_TOL_M = 1e-9  # "share one down value", allowing for decimal round-off only
+_COINCIDENT_TOL_M = 1e-6
+_MIN_START_SPACING_M = 0.5
+_MAX_LISTED = 5  # close-start pairs listed one by one before they are counted
+
+
+# --------------------------------------------------------------------------------------------
+# The dataclasses. The control core and the simulator consume exactly these names.
+
+
+@dataclass(frozen=True)
+class Origin:
+    """Geodetic origin of the mission frame (WGS-84)."""
+
+    lat_deg: float
+    """Latitude of the origin [deg], in [-90, 90]."""
+    lon_deg: float
+    """Longitude of the origin [deg], in [-180, 180]."""
+    alt_m: float
+    """Altitude of the origin above mean sea level [m]."""
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """The control law: which task, which vehicle model, and its limits."""
+
+    task: str
+    """One of ``TASKS``: consensus, relative_position, distance, bearing."""
+    kinematics: str
+    """One of ``KINEMATICS``: single_integrator or unicycle."""
+    gain: float
+    """Positive factor multiplying the gradient f_i = -dV/dp_i."""
+    max_speed_m_s: float
+    """Speed limit nu_max of the saturated law [m/s], > 0."""
+    max_yaw_rate_rad_s: float
+    """Turn-rate limit of unicycles [rad/s], > 0; unused by single integrators."""
+    rate_hz: float
+    """Control loop rate [Hz], > 0."""
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """One vehicle: its id and where it starts and should end up."""
+
+    id: str
+    """Unique id matching ``[A-Za-z0-9_-]+``; a Zenoh key segment."""
+    start_ned_m: Vec3
+    """Start position [m; mission-frame NED]."""
+    target_ned_m: Vec3 | None
+    """Place in the desired formation [m; mission-frame NED]; None for consensus."""
+    heading_rad: float
+    """Start heading [rad from north, clockwise seen from above]; used by unicycles."""
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A spherical obstacle."""
+
+    center_ned_m: Vec3
+    """Centre [m; mission-frame NED]."""
+    radius_m: float
+    """Radius [m], > 0."""
+
+
+@dataclass(frozen=True)
+class AvoidanceConfig:
+    """Obstacle avoidance by bearing blending (paper eq. 6)."""
+
+    trigger_distance_m: float = 3.0
+    """Avoidance engages when a vehicle is this close to an obstacle's surface [m], > 0."""
+    blend_rate_per_s: float = 3.0
+    """Rate k of the blend c(t) = exp(-k (t - t_o)) towards the rim bearing [1/s], > 0."""
+    margin_m: float = 0.5
+    """Extra clearance added to every obstacle radius [m], >= 0."""
+    agent_radius_m: float = 0.0
+    """Physical radius of one vehicle [m], >= 0; 0 treats vehicles as points."""
+
+
+@dataclass(frozen=True)
+class ConvergenceConfig:
+    """When a mission counts as done."""
+
+    tolerance: float = 0.01
+    """Converged when the Lyapunov function V < tolerance (units of V), > 0."""
+    timeout_s: float = 120.0
+    """Give up when not converged after this long [s], > 0."""
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A fully validated mission. Build it with ``load_mission`` or ``parse_mission``."""
+
+    schema_version: int
+    """The file's ``swarmlink:`` value; always ``SCHEMA_VERSION``."""
+    name: str
+    """Swarm name matching ``[a-z0-9-]+``; names the swarm on the network."""
+    origin: Origin | None
+    """Geodetic origin of the mission frame, or None when the file gives none."""
+    control: ControlConfig
+    """The control law and its limits."""
+    edges: tuple[tuple[int, int], ...]
+    """Undirected edges as index pairs (i, j), i < j, into ``vehicles``; sorted, no duplicates."""
+    vehicles: tuple[VehicleSpec, ...]
+    """The vehicles, in file order (the order ring, path and star graphs follow)."""
+    obstacles: tuple[Obstacle, ...]
+    """Spherical obstacles; may be empty."""
+    avoidance: AvoidanceConfig
+    """Obstacle-avoidance parameters."""
+    convergence: ConvergenceConfig
+    """Convergence criterion."""
+    planar: bool
+    """True when all targets (for consensus: all starts) share one down value."""
+    source: str
+    """The file path as given (or the ``source`` passed to ``parse_mission``)."""
+    warnings: tuple[str, ...]
+    """Problems that do not stop a flight, each as ``FILE:LINE: field.path: text``."""
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        """Vehicle ids in file order."""
+        return tuple(v.id for v in self.vehicles)
+
+    def starts_ned_m(self) -> _FloatArray:
+        """Start positions: (n, 3) float64 [m; mission-frame NED], a fresh array."""
+        return np.array([v.start_ned_m for v in self.vehicles], dtype=np.float64).reshape(-1, 3)
+
+    def targets_ned_m(self) -> _FloatArray:
+        """Targets: (n, 3) float64 [m; mission-frame NED], a fresh array.
+
+        A vehicle without a target (every vehicle of a consensus mission) contributes its start,
+        which is where the consensus Hessian is evaluated (it is constant there anyway).
+        """
+        rows = [v.start_ned_m if v.target_ned_m is None else v.target_ned_m for v in self.vehicles]
+        return np.array(rows, dtype=np.float64).reshape(-1, 3)
+
+    def edge_array(self) -> _IntArray:
+        """Edges as an (m, 2) int64 array of vehicle indices, i < j, sorted."""
+        return np.array(self.edges, dtype=np.int64).reshape(-1, 2)
+
+    def index_of(self, vehicle_id: str) -> int:
+        """Index into ``vehicles`` of the vehicle with this id.
+
+        Raises:
+            KeyError: no vehicle has this id.
+        """
+        for index, vehicle in enumerate(self.vehicles):
+            if vehicle.id == vehicle_id:
+                return index
+        raise KeyError(f"mission {self.name!r} has no vehicle with id {vehicle_id!r}")
+
+
+# --------------------------------------------------------------------------------------------
+# Layer 1: YAML that remembers lines.
+
+
+class _LineDict(dict[Any, Any]):
+    """A YAML mapping that remembers where it, each key and each value started (1-based)."""
+
+    def __init__(self, line: int) -> None:
+        super().__init__()
+        self.line = line
+        self.key_lines: dict[Any, int] = {}
+        self.value_lines: dict[Any, int] = {}
+        self.duplicates: list[tuple[Any, int, int]] = []  # (key, line, line of first use)
+
+
+class _LineList(list[Any]):
+    """A YAML sequence that remembers where it and each item started (1-based)."""
+
+    def __init__(self, line: int) -> None:
+        super().__init__()
+        self.line = line
+        self.item_lines: list[int] = []
+
+
+class _LineLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` whose mappings and sequences carry their node start lines."""
+
+
+def _construct_mapping(loader: _LineLoader, node: yaml.MappingNode) -> Iterator[_LineDict]:
+    data = _LineDict(node.start_mark.line + 1)
+    yield data  # the two-step form lets anchors and aliases refer to a mapping being built
+    first_lines: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue  # '<<: *anchor' keys may be overridden by explicit ones, as YAML says
+        key = loader.construct_object(key_node, deep=True)
+        try:
+            hash(key)
+        except TypeError as exc:
+            raise yaml.constructor.ConstructorError(
+                "while constructing a mapping", node.start_mark,
+                "found unhashable key", key_node.start_mark,
+            ) from exc
+        line = key_node.start_mark.line + 1
+        if key in first_lines:
+            # Not raised here: the validator knows the field path and reports it in order.
+            data.duplicates.append((key, line, first_lines[key]))
+        else:
+            first_lines[key] = line
+    loader.flatten_mapping(node)
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        data[key] = loader.construct_object(value_node, deep=False)
+        data.key_lines[key] = key_node.start_mark.line + 1
+        data.value_lines[key] = value_node.start_mark.line + 1
+
+
+def _construct_sequence(loader: _LineLoader, node: yaml.SequenceNode) -> Iterator[_LineList]:
+    data = _LineList(node.start_mark.line + 1)
+    yield data
+    for item_node in node.value:
+        data.append(loader.construct_object(item_node, deep=False))
+        data.item_lines.append(item_node.start_mark.line + 1)
+
+
+_LineLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)  # type: ignore[arg-type]
+_LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)  # type: ignore[arg-type]
+
+
+def _load_yaml(text: str, source: str) -> Any:
+    loader = _LineLoader(text)
+    try:
+        return loader.get_single_data()
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark is not None else 1
+        problem = exc.problem or exc.context or "invalid YAML"
+        if exc.context and exc.problem and exc.context_mark is not None:
+            problem += f" ({exc.context} started on line {exc.context_mark.line + 1})"
+        raise MissionError(f"{source}:{line}: yaml: {problem}") from exc
+    except yaml.reader.ReaderError as exc:
+        line = text[: exc.position].count("\n") + 1
+        raise MissionError(f"{source}:{line}: yaml: {exc.reason} (character {exc.character!r})")
+    except yaml.YAMLError as exc:
+        raise MissionError(f"{source}:1: yaml: {exc}") from exc
+    finally:
+        loader.dispose()
+
+
+# --------------------------------------------------------------------------------------------
+# Layer 2: schema checks. Each helper gets the field path it checks and the line to blame.
+
+
+def _show(value: Any) -> str:
+    """A value the way the user wrote it (roughly), shortened for messages."""
+    if value is None:
+        text = "null"
+    elif isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, _LineList):
+        text = "[" + ", ".join(_show(v) for v in value) + "]"
+    elif isinstance(value, _LineDict):
+        text = "{" + ", ".join(f"{k}: {_show(v)}" for k, v in value.items()) + "}"
+    else:
+        text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _show_vec(vec: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{x:.10g}" for x in vec) + "]"
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
+def _suggest(word: str, choices: Sequence[str]) -> str:
+    close = difflib.get_close_matches(word, choices, n=1)
+    if close:
+        return f"did you mean {close[0]!r}?"
+    return "known keys: " + ", ".join(choices)
+
+
+class _Checker:
+    """Collects warnings and raises the first error, both shaped ``FILE:LINE: path: text``."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self.warnings: list[str] = []
+
+    def fail(self, line: int, path: str, rule: str, got: str | None = None) -> NoReturn:
+        tail = "" if got is None else f"; got {got}"
+        raise MissionError(f"{self.source}:{line}: {path}: {rule}{tail}")
+
+    def warn(self, line: int, path: str, text: str) -> None:
+        self.warnings.append(f"{self.source}:{line}: {path}: {text}")
+
+    def mapping(
+        self, value: Any, path: str, line: int, allowed: Sequence[str], required: Sequence[str]
+    ) -> _LineDict:
+        """Check a mapping: its type, then duplicate keys, unknown keys, missing keys."""
+        if not isinstance(value, _LineDict):
+            keys = ", ".join(allowed)
+            self.fail(line, path, f"must be a mapping with keys {keys}", _show(value))
+        for key, dup_line, first_line in value.duplicates:
+            self.fail(
+                dup_line, _join(path, str(key)),
+                f"duplicate key (first given on line {first_line}); a key may appear only once",
+                _show(value[key]),
+            )
+        for key in value:
+            if key not in allowed:
+                where = path or "mission"
+                shown = repr(key) if isinstance(key, str) else _show(key)
+                hint = _suggest(str(key), allowed)
+                self.fail(value.key_lines[key], where, f"unknown key {shown}; {hint}")
+        for key in required:
+            if key not in value:
+                self.fail(value.line, _join(path, key), "required key is missing")
+        return value
+
+    def number(
+        self, m: _LineDict, key: str, path: str, default: float | None = None,
+        *, positive: bool = False, nonneg: bool = False,
+    ) -> float:
+        """A finite number from ``m[key]`` (``default`` when absent), optionally > 0 or >= 0."""
+        if key not in m:
+            assert default is not None, key
+            return default
+        return self.number_value(m[key], _join(path, key), m.key_lines[key],
+                                 positive=positive, nonneg=nonneg)
+
+    def number_value(
+        self, value: Any, path: str, line: int, *, positive: bool = False, nonneg: bool = False
+    ) -> float:
+        if isinstance(value, bool):
+            self.fail(line, path, "must be a number",
+                      f"{_show(value)} (YAML reads yes/no/on/off/true/false as booleans)")
+        if not isinstance(value, (int, float)):
+            got = _show(value)
+            if isinstance(value, str) and _looks_numeric(value):
+                got += " (YAML 1.1 reads a number like 1e3 as text; write 1.0e+3)"
+            self.fail(line, path, "must be a number", got)
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            self.fail(line, path, "must be a finite number", _show(number))
+        if positive and not number > 0:
+            self.fail(line, path, "must be > 0", _show(value))
+        if nonneg and number < 0:
+            self.fail(line, path, "must be >= 0", _show(value))
+        return number
+
+    def vector3(self, value: Any, path: str, line: int) -> Vec3:
+        """A list of 3 finite numbers (north, east, down)."""
+        if not isinstance(value, _LineList):
+            self.fail(line, path, f"must be a list of 3 numbers {_AXES}", _show(value))
+        if len(value) != 3:
+            self.fail(line, path, f"must have 3 numbers {_AXES}", str(len(value)))
+        x, y, z = (self.number_value(item, f"{path}[{k}]", value.item_lines[k])
+                   for k, item in enumerate(value))
+        return (x, y, z)
+
+    def string(self, m: _LineDict, key: str, path: str) -> str:
+        value = m[key]
+        if not isinstance(value, str):
+            self.fail(m.key_lines[key], _join(path, key), "must be a string", _show(value))
+        return value
+
+    def choice(self, m: _LineDict, key: str, path: str, choices: Sequence[str],
+               default: str | None = None) -> str:
+        if key not in m:
+            assert default is not None, key
+            return default
+        value = self.string(m, key, path)
+        if value not in choices:
+            close = difflib.get_close_matches(value, choices, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            self.fail(m.key_lines[key], _join(path, key),
+                      "must be one of " + ", ".join(choices), _show(value) + hint)
+        return value
+
+    def optional_mapping(self, root: _LineDict, key: str, allowed: Sequence[str],
+                         required: Sequence[str] = ()) -> _LineDict | None:
+        """An optional section; ``key:`` with no value counts as absent."""
+        if root.get(key) is None:
+            return None
+        return self.mapping(root[key], key, root.key_lines[key], allowed, required)
+
+    def item_lines(self, value: Any, path: str, line: int, what: str) -> _LineList:
+        if not isinstance(value, _LineList):
+            self.fail(line, path, f"must be a list of {what}", _show(value))
+        return value
+
+
+def _looks_numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class _VehicleLines:
+    item: int
+    start: int
+    target: int
+
+
+_TOP_KEYS = ("swarmlink", "name", "origin", "control", "graph", "vehicles", "obstacles",
+             "avoidance", "convergence")
+_CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rate_hz")
+_VEHICLE_KEYS = ("id", "start", "target", "heading")
+_AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius")
+_CONVERGENCE_KEYS = ("tolerance", "timeout_s")
+
+
+def _check_version(ck: _Checker, root: _LineDict) -> int:
+    if "swarmlink" not in root:
+        ck.fail(root.line, "swarmlink",
+                f"required key is missing; a mission file starts with 'swarmlink: {SCHEMA_VERSION}'"
+                " (the schema version)")
+    value, line = root["swarmlink"], root.key_lines["swarmlink"]
+    if isinstance(value, bool) or not isinstance(value, int):
+        ck.fail(line, "swarmlink", f"must be the integer schema version {SCHEMA_VERSION}",
+                _show(value))
+    if value != SCHEMA_VERSION:
+        ck.fail(line, "swarmlink",
+                f"unsupported schema version; this swarmlink reads version {SCHEMA_VERSION}",
+                _show(value))
+    return value
+
+
+def _check_origin(ck: _Checker, root: _LineDict) -> Origin | None:
+    m = ck.optional_mapping(root, "origin", ("lat", "lon", "alt"), ("lat", "lon", "alt"))
+    if m is None:
+        return None
+    lat = ck.number(m, "lat", "origin")
+    lon = ck.number(m, "lon", "origin")
+    if not -90.0 <= lat <= 90.0:
+        ck.fail(m.key_lines["lat"], "origin.lat", "must be between -90 and 90 degrees", _show(lat))
+    if not -180.0 <= lon <= 180.0:
+        ck.fail(m.key_lines["lon"], "origin.lon", "must be between -180 and 180 degrees",
+                _show(lon))
+    return Origin(lat_deg=lat, lon_deg=lon, alt_m=ck.number(m, "alt", "origin"))
+
+
+def _check_control(ck: _Checker, root: _LineDict) -> ControlConfig:
+    m = ck.mapping(root["control"], "control", root.key_lines["control"], _CONTROL_KEYS,
+                   ("task", "max_speed"))
+    return ControlConfig(
+        task=ck.choice(m, "task", "control", TASKS),
+        kinematics=ck.choice(m, "kinematics", "control", KINEMATICS, "single_integrator"),
+        gain=ck.number(m, "gain", "control", 1.0, positive=True),
+        max_speed_m_s=ck.number(m, "max_speed", "control", positive=True),
+        max_yaw_rate_rad_s=ck.number(m, "max_yaw_rate", "control", 1.0, positive=True),
+        rate_hz=ck.number(m, "rate_hz", "control", 20.0, positive=True),
+    )
+
+
+def _check_vehicles(
+    ck: _Checker, root: _LineDict, task: str
+) -> tuple[list[VehicleSpec], list[_VehicleLines]]:
+    items = ck.item_lines(root["vehicles"], "vehicles", root.key_lines["vehicles"],
+                          "vehicles (- id: ..., start: [...], target: [...])")
+    if len(items) < 2:
+        ck.fail(root.key_lines["vehicles"], "vehicles",
+                "a formation needs at least 2 vehicles", str(len(items)))
+    required = ("id", "start") if task == "consensus" else ("id", "start", "target")
+    specs: list[VehicleSpec] = []
+    lines: list[_VehicleLines] = []
+    first_use: dict[str, int] = {}
+    ignored_targets: list[int] = []
+    for k, item in enumerate(items):
+        path = f"vehicles[{k}]"
+        m = ck.mapping(item, path, items.item_lines[k], _VEHICLE_KEYS, required)
+        vid = ck.string(m, "id", path)
+        if not _ID_RE.fullmatch(vid):
+            ck.fail(m.key_lines["id"], f"{path}.id",
+                    "must match [A-Za-z0-9_-]+ (it becomes a Zenoh key segment)", _show(vid))
+        if vid in first_use:
+            j = first_use[vid]
+            ck.fail(m.key_lines["id"], f"{path}.id",
+                    f"duplicate id (first used by vehicles[{j}] on line {lines[j].item})",
+                    _show(vid))
+        first_use[vid] = k
+        start = ck.vector3(m["start"], f"{path}.start", m.key_lines["start"])
+        target: Vec3 | None = None
+        if "target" in m:
+            target = ck.vector3(m["target"], f"{path}.target", m.key_lines["target"])
+            if task == "consensus":
+                ignored_targets.append(k)
+                target = None
+        heading = ck.number(m, "heading", path, 0.0)
+        if abs(heading) > 2 * math.pi:
+            ck.warn(m.key_lines["heading"], f"{path}.heading",
+                    f"{heading:g} rad is more than a full turn; headings are in radians, "
+                    "not degrees")
+        specs.append(VehicleSpec(id=vid, start_ned_m=start, target_ned_m=target,
+                                 heading_rad=heading))
+        lines.append(_VehicleLines(item=items.item_lines[k], start=m.key_lines["start"],
+                                   target=m.key_lines.get("target", m.line)))
+    if ignored_targets:
+        k = ignored_targets[0]
+        ck.warn(lines[k].target, f"vehicles[{k}].target",
+                f"ignored: task consensus steers the vehicles to agree, not to targets "
+                f"({len(ignored_targets)} of {len(items)} vehicles give one)")
+    return specs, lines
+
+
+def _named_edges(kind: str, n: int) -> set[tuple[int, int]]:
+    if kind == "complete":
+        return {(i, j) for i in range(n) for j in range(i + 1, n)}
+    if kind == "path":
+        return {(i, i + 1) for i in range(n - 1)}
+    if kind == "ring":
+        return {(i, i + 1) for i in range(n - 1)} | ({(0, n - 1)} if n > 2 else set())
+    return {(0, j) for j in range(1, n)}  # star
+
+
+def _check_graph(ck: _Checker, root: _LineDict, ids: Sequence[str]) -> tuple[tuple[int, int], ...]:
+    value, line = root["graph"], root.key_lines["graph"]
+    if isinstance(value, str):
+        if value not in GRAPH_KINDS:
+            close = difflib.get_close_matches(value, GRAPH_KINDS, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            ck.fail(line, "graph", "must be one of " + ", ".join(GRAPH_KINDS)
+                    + ", or a list of [id, id] pairs", _show(value) + hint)
+        return tuple(sorted(_named_edges(value, len(ids))))
+    if not isinstance(value, _LineList):
+        ck.fail(line, "graph", "must be one of " + ", ".join(GRAPH_KINDS)
+                + ", or a list of [id, id] pairs", _show(value))
+    if not value:
+        ck.fail(line, "graph", "must list at least one [id, id] edge", "[]")
+    index = {vid: i for i, vid in enumerate(ids)}
+    seen: dict[tuple[int, int], int] = {}
+    for k, pair in enumerate(value):
+        path, pair_line = f"graph[{k}]", value.item_lines[k]
+        if not isinstance(pair, _LineList) or len(pair) != 2:
+            ck.fail(pair_line, path, "must be a pair of vehicle ids [id, id]", _show(pair))
+        ends: list[int] = []
+        for j, vid in enumerate(pair):
+            if not isinstance(vid, str):
+                ck.fail(pair.item_lines[j], f"{path}[{j}]",
+                        "must be a vehicle id (a string; quote ids that look like numbers)",
+                        _show(vid))
+            if vid not in index:
+                close = difflib.get_close_matches(vid, ids, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                ck.fail(pair.item_lines[j], f"{path}[{j}]",
+                        f"unknown vehicle id{hint} (vehicles are {_abbreviate(ids)})",
+                        _show(vid))
+            ends.append(index[vid])
+        if ends[0] == ends[1]:
+            ck.fail(pair_line, path, "self-loop; an edge must join two different vehicles",
+                    _show(pair))
+        edge = (min(ends), max(ends))
+        if edge in seen:
+            ck.fail(pair_line, path,
+                    f"duplicate edge (same vehicles as graph[{seen[edge]}] on line "
+                    f"{value.item_lines[seen[edge]]}); list each edge once", _show(pair))
+        seen[edge] = k
+    return tuple(sorted(seen))
+
+
+def _check_obstacles(ck: _Checker, root: _LineDict) -> tuple[list[Obstacle], list[int]]:
+    if root.get("obstacles") is None:
+        return [], []
+    items = ck.item_lines(root["obstacles"], "obstacles", root.key_lines["obstacles"],
+                          "obstacles ({center: [...], radius: ...})")
+    obstacles = []
+    for k, item in enumerate(items):
+        path = f"obstacles[{k}]"
+        m = ck.mapping(item, path, items.item_lines[k], ("center", "radius"),
+                       ("center", "radius"))
+        center = ck.vector3(m["center"], f"{path}.center", m.key_lines["center"])
+        obstacles.append(Obstacle(center_ned_m=center,
+                                  radius_m=ck.number(m, "radius", path, positive=True)))
+    return obstacles, list(items.item_lines)
+
+
+def _check_avoidance(ck: _Checker, root: _LineDict) -> AvoidanceConfig:
+    m = ck.optional_mapping(root, "avoidance", _AVOIDANCE_KEYS)
+    if m is None:
+        return AvoidanceConfig()
+    d = AvoidanceConfig()
+    return AvoidanceConfig(
+        trigger_distance_m=ck.number(m, "trigger_distance", "avoidance", d.trigger_distance_m,
+                                     positive=True),
+        blend_rate_per_s=ck.number(m, "blend_rate", "avoidance", d.blend_rate_per_s,
+                                   positive=True),
+        margin_m=ck.number(m, "margin", "avoidance", d.margin_m, nonneg=True),
+        agent_radius_m=ck.number(m, "agent_radius", "avoidance", d.agent_radius_m, nonneg=True),
+    )
+
+
+def _check_convergence(ck: _Checker, root: _LineDict) -> ConvergenceConfig:
+    m = ck.optional_mapping(root, "convergence", _CONVERGENCE_KEYS)
+    if m is None:
+        return ConvergenceConfig()
+    d = ConvergenceConfig()
+    return ConvergenceConfig(
+        tolerance=ck.number(m, "tolerance", "convergence", d.tolerance, positive=True),
+        timeout_s=ck.number(m, "timeout_s", "convergence", d.timeout_s, positive=True),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Layer 3: whole-mission checks.
+
+
+def _abbreviate(ids: Sequence[str], limit: int = 8) -> str:
+    if len(ids) <= limit:
+        return ", ".join(ids)
+    return ", ".join([*ids[:3], "...", *ids[-2:]])
+
+
+def _components(n: int, edges: Sequence[tuple[int, int]]) -> list[list[int]]:
+    """Connected components, only to say in the message which vehicles are cut off."""
+    parent = list(range(n))
+
+    def root_of(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in edges:
+        parent[root_of(i)] = root_of(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(root_of(i), []).append(i)
+    return sorted(groups.values())
+
+
+def _check_formation(
+    ck: _Checker, root: _LineDict, control: ControlConfig, specs: Sequence[VehicleSpec],
+    lines: Sequence[_VehicleLines], edges: tuple[tuple[int, int], ...],
+    obstacles: Sequence[Obstacle], obstacle_lines: Sequence[int], avoidance: AvoidanceConfig,
+) -> bool:
+    """Run the whole-mission checks in order; return ``planar``."""
+    n, task = len(specs), control.task
+    ids = [v.id for v in specs]
+    graph_line = root.key_lines["graph"]
+    edge_array = np.array(edges, dtype=np.int64).reshape(-1, 2)
+    starts = np.array([v.start_ned_m for v in specs], dtype=np.float64)
+    if task == "consensus":
+        pos = starts
+    else:
+        pos = np.array([v.target_ned_m for v in specs], dtype=np.float64)
+    planar = bool(np.ptp(pos[:, 2]) <= _PLANAR_TOL_M)
+    got_edges = f"{len(edges)} edges over {n} vehicles"
+
+    if not is_connected(n, edge_array):
+        parts = _components(n, edges)
+        shown = " | ".join("{" + _abbreviate([ids[i] for i in part], 4) + "}"
+                           for part in parts[:4])
+        more = f" | ... ({len(parts)} parts)" if len(parts) > 4 else ""
+        ck.fail(graph_line, "graph",
+                f"the graph is disconnected: {shown}{more}; every vehicle must be linked, "
+                "directly or through others, to every other", got_edges)
+
+    if task in ("distance", "bearing"):
+        for i, j in edges:
+            if np.linalg.norm(pos[i] - pos[j]) < _COINCIDENT_TOL_M:
+                ck.fail(lines[j].target, f"vehicles[{j}].target",
+                        f"coincides with the target of vehicles[{i}] ({ids[i]}), and the graph "
+                        f"joins them; a {task} formation needs distinct targets for neighbours",
+                        _show_vec(pos[j]))
+        d = 2 if planar else 3
+        flat = pos[:, :d]
+        if task == "distance" and not is_distance_rigid(flat, edge_array):
+            ck.fail(graph_line, "graph",
+                    f"distance formation is not infinitesimally rigid in {d}-D "
+                    f"(rank {distance_rigidity_rank(flat, edge_array)} of "
+                    f"{required_distance_rank(n, d)} needed); add edges or change targets",
+                    got_edges)
+        if task == "bearing" and not is_bearing_rigid(flat, edge_array):
+            ck.fail(graph_line, "graph",
+                    f"bearing formation is not infinitesimally bearing rigid in {d}-D "
+                    f"(rank {bearing_rigidity_rank(flat, edge_array)} of "
+                    f"{required_bearing_rank(n, d)} needed); add edges or change targets",
+                    got_edges)
+
+    for k, spec in enumerate(specs):
+        places = [("start", spec.start_ned_m, lines[k].start)]
+        if spec.target_ned_m is not None:
+            places.append(("target", spec.target_ned_m, lines[k].target))
+        for what, place, line in places:
+            for o, obstacle in enumerate(obstacles):
+                gap = float(np.linalg.norm(np.subtract(place, obstacle.center_ned_m)))
+                keep_out = obstacle.radius_m + avoidance.margin_m
+                if gap < keep_out:
+                    ck.fail(line, f"vehicles[{k}].{what}",
+                            f"is inside obstacles[{o}] (line {obstacle_lines[o]}: centre "
+                            f"{_show_vec(obstacle.center_ned_m)}, radius "
+                            f"{obstacle.radius_m:g} m + avoidance.margin {avoidance.margin_m:g} m"
+                            f" = {keep_out:g} m); move it out",
+                            f"{gap:.3g} m from the centre")
+
+    lam = hessian_max_eigenvalue(task, pos, edge_array, planar)
+    loop = control.gain * lam / control.rate_hz
+    cm: _LineDict = root["control"]
+    gain_line = cm.key_lines.get("gain", root.key_lines["control"])
+    said = (f"gain*lambda_max/rate_hz = {control.gain:g}*{lam:.4g}/{control.rate_hz:g} "
+            f"= {loop:.3g}")
+    if loop >= 2.0:
+        ck.fail(gain_line, "control.gain",
+                f"the sampled control loop diverges: {said} >= 2; lower gain or raise rate_hz "
+                "until it is below 1", f"gain {control.gain:g}")
+    if loop >= 1.0:
+        ck.warn(gain_line, "control.gain",
+                f"the sampled control loop overshoots: {said} >= 1, so vehicles oscillate "
+                "about the target before settling; lower gain or raise rate_hz")
+
+    spacing = max(_MIN_START_SPACING_M, 2.0 * avoidance.agent_radius_m)
+    close = [(i, j, float(np.linalg.norm(starts[i] - starts[j])))
+             for i in range(n) for j in range(i + 1, n)]
+    close = [c for c in close if c[2] < spacing]
+    for i, j, gap in close[:_MAX_LISTED]:
+        why = (f"closer than 2*avoidance.agent_radius = {2 * avoidance.agent_radius_m:g} m, "
+               "so the vehicles overlap" if gap < 2 * avoidance.agent_radius_m
+               else f"closer than {_MIN_START_SPACING_M:g} m")
+        ck.warn(lines[j].start, f"vehicles[{j}].start",
+                f"{gap:.3g} m from the start of vehicles[{i}] ({ids[i]}); {why}")
+    if len(close) > _MAX_LISTED:
+        ck.warn(lines[close[_MAX_LISTED][1]].start, "vehicles",
+                f"{len(close) - _MAX_LISTED} more pairs of starts closer than {spacing:g} m")
+
+    if control.kinematics == "unicycle" and not planar:
+        which = "starts" if task == "consensus" else "targets"
+        ck.warn(root.key_lines["vehicles"], "vehicles",
+                f"unicycle mission is not planar (the {which} have different down values); "
+                "unicycles steer in the horizontal plane only, and down is flown as a plain "
+                "integrator")
+    return planar
+
+
+# --------------------------------------------------------------------------------------------
+# The public API.
+
+
+def parse_mission(text: str, source: str) -> Mission:
+    """Parse and validate a mission from YAML text.
+
+    Args:
+        text: the YAML text of a mission file (schema version 1).
+        source: where the text came from; it starts every message and becomes ``Mission.source``.
+
+    Returns:
+        The validated mission, with defaults applied and warnings attached.
+
+    Raises:
+        MissionError: the first problem, as ``SOURCE:LINE: field.path: rule; got VALUE``.
+    """
+    data = _load_yaml(text, source)
+    ck = _Checker(source)
+    if not isinstance(data, _LineDict):
+        got = "an empty file" if data is None else _show(data)
+        ck.fail(getattr(data, "line", 1), "mission",
+                f"must be a mapping that starts with 'swarmlink: {SCHEMA_VERSION}'", got)
+    version = _check_version(ck, data)
+    root = ck.mapping(data, "", data.line, _TOP_KEYS, ("name", "control", "graph", "vehicles"))
+    name = ck.string(root, "name", "")
+    if not _NAME_RE.fullmatch(name):
+        ck.fail(root.key_lines["name"], "name", "must match [a-z0-9-]+ (lowercase letters, "
+                "digits and '-'; it names the swarm on the network)", _show(name))
+    origin = _check_origin(ck, root)
+    control = _check_control(ck, root)
+    specs, lines = _check_vehicles(ck, root, control.task)
+    edges = _check_graph(ck, root, [v.id for v in specs])
+    obstacles, obstacle_lines = _check_obstacles(ck, root)
+    avoidance = _check_avoidance(ck, root)
+    convergence = _check_convergence(ck, root)
+    planar = _check_formation(ck, root, control, specs, lines, edges, obstacles, obstacle_lines,
+                              avoidance)
+    return Mission(
+        schema_version=version, name=name, origin=origin, control=control, edges=edges,
+        vehicles=tuple(specs), obstacles=tuple(obstacles), avoidance=avoidance,
+        convergence=convergence, planar=planar, source=source, warnings=tuple(ck.warnings),
+    )
+
+
+def load_mission(path: str | os.PathLike[str]) -> Mission:
+    """Read, parse and validate a mission file.
+
+    Args:
+        path: the mission file (YAML, UTF-8). Messages and ``Mission.source`` use it as given.
+
+    Returns:
+        The validated mission.
+
+    Raises:
+        MissionError: the file cannot be read, or the first problem found in it.
+    """
+    source = os.fspath(path)
+    try:
+        with open(source, "rb") as stream:
+            raw = stream.read()
+    except FileNotFoundError as exc:
+        raise MissionError(f"{source}: cannot read mission file: no such file") from exc
+    except IsADirectoryError as exc:
+        raise MissionError(f"{source}: cannot read mission file: it is a directory") from exc
+    except OSError as exc:
+        reason = (exc.strerror or str(exc)).lower()
+        raise MissionError(f"{source}: cannot read mission file: {reason}") from exc
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise MissionError(f"{source}:{line}: yaml: not UTF-8 text (byte {raw[exc.start]:#04x} "
+                           f"at offset {exc.start})") from exc
+    return parse_mission(text, source)
+
+
+def summarize_mission(m: Mission) -> list[str]:
+    """The lines of a short preflight summary, as ``swarmlink validate`` prints them.
+
+    Args:
+        m: a validated mission.
+
+    Returns:
+        Lines without newlines: name, vehicles, task and kinematics, graph, frame, origin,
+        limits, obstacles, avoidance, convergence, the sampled-loop number, then every warning
+        prefixed ``warning:``.
+    """
+    c, a, v = m.control, m.avoidance, m.convergence
+    n = len(m.vehicles)
+    kind = next((k for k in GRAPH_KINDS if set(m.edges) == _named_edges(k, n)), "explicit list")
+    pos = m.targets_ned_m()
+    where = "starts" if c.task == "consensus" else "targets"
+    if m.planar:
+        frame = f"frame: planar (all {where} at down {pos[0, 2]:.10g} m)"
+    else:
+        frame = f"frame: 3-D ({where} span down {pos[:, 2].min():.10g} .. {pos[:, 2].max():.10g} m)"
+    if m.origin is None:
+        origin = "origin: none (positions are in the mission frame only)"
+    else:
+        o = m.origin
+        origin = f"origin: lat {o.lat_deg:.10g} deg, lon {o.lon_deg:.10g} deg, alt {o.alt_m:.10g} m"
+    limits = (f"limits: max speed {c.max_speed_m_s:g} m/s, gain {c.gain:g}, "
+              f"control rate {c.rate_hz:g} Hz")
+    if c.kinematics == "unicycle":
+        limits += f", max yaw rate {c.max_yaw_rate_rad_s:g} rad/s"
+    if not m.obstacles:
+        obstacles = "obstacles: none"
+    else:
+        shown = "; ".join(f"radius {o.radius_m:g} m at {_show_vec(o.center_ned_m)}"
+                          for o in m.obstacles[:3])
+        more = f"; ... ({len(m.obstacles) - 3} more)" if len(m.obstacles) > 3 else ""
+        obstacles = f"obstacles: {len(m.obstacles)} ({shown}{more})"
+    lam = hessian_max_eigenvalue(c.task, pos, m.edge_array(), m.planar)
+    loop = c.gain * lam / c.rate_hz
+    verdict = "diverges" if loop >= 2 else "overshoots" if loop >= 1 else "stable"
+    return [
+        f"mission: {m.name} (schema {m.schema_version}, {m.source})",
+        f"vehicles: {n} ({_abbreviate(m.ids)})",
+        f"task: {c.task}; kinematics: {c.kinematics}",
+        f"graph: {kind}, {len(m.edges)} edges",
+        frame,
+        origin,
+        limits,
+        obstacles,
+        f"avoidance: trigger distance {a.trigger_distance_m:g} m, blend rate "
+        f"{a.blend_rate_per_s:g} /s, margin {a.margin_m:g} m, agent radius {a.agent_radius_m:g} m",
+        f"convergence: V < {v.tolerance:g} within {v.timeout_s:g} s",
+        f"sampled loop: gain*lambda_max/rate_hz = {loop:.3g} ({verdict}; lambda_max "
+        f"{lam:.4g}; oscillates from 1, diverges from 2)",
+        *(f"warning: {w}" for w in m.warnings),
+    ]
