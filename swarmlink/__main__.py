@@ -1,0 +1,7 @@
+"""``python -m swarmlink`` runs the ``swarmlink`` command line."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,228 @@
+"""The ``swarmlink`` command line: argument parsing, logging set-up, printing and exit codes.
+
+Owns everything a user sees on the terminal. The only module that prints, reads ``sys.argv`` or
+decides exit codes: 0 success (mission valid, converged), 1 runtime failure (did not converge),
+2 usage or mission error. Errors are one line on stderr, ``error: ...``, without a traceback
+unless ``--debug``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from typing import IO, Any
+
+from .errors import MissionError, SwarmlinkError
+from .mission import Mission, load_mission, summarize_mission
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_USAGE = 2
+
+log = logging.getLogger("swarmlink")
+
+
+class _ArgumentParser(argparse.ArgumentParser):
+    """argparse that says what to do next on a usage error, and exits 2 like argparse."""
+
+    def error(self, message: str) -> Any:  # noqa: D401 - argparse API
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"error: {message}\nRun '{self.prog} --help' for the options.\n")
+
+
+def _add_common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    parser.add_argument("--log-format", choices=("plain", "json"), default="plain",
+                        help="log line format on stderr (default: plain)")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``swarmlink`` with every subcommand."""
+    parser = _ArgumentParser(
+        prog="swarmlink",
+        description="Fly a swarm in provably convergent formation (Zhao & Sun's saturated, "
+        "obstacle-aware gradient law).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=_ArgumentParser)
+
+    p_validate = sub.add_parser("validate", help="check a mission file and print a preflight summary")
+    p_validate.add_argument("mission", metavar="MISSION", help="mission YAML file")
+    _add_common(p_validate)
+
+    p_sim = sub.add_parser("sim", help="fly a mission in the offline simulator (no network)")
+    p_sim.add_argument("mission", metavar="MISSION", help="mission YAML file")
+    p_sim.add_argument("--json", action="store_true",
+                       help="print exactly one JSON summary object on stdout, nothing else")
+    p_sim.add_argument("--trace", metavar="FILE.csv",
+                       help="write t,id,north,east,down,v_north,v_east,v_down,V per vehicle per tick")
+    p_sim.add_argument("--plot", metavar="FILE.png",
+                       help="write a PNG: top-view trajectories, V(t), speed(t)")
+    _add_common(p_sim)
+    return parser
+
+
+class _JsonFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        entry = {"t": round(record.created, 3), "level": record.levelname,
+                 "logger": record.name, "msg": record.getMessage()}
+        agent = getattr(record, "agent", None)
+        if agent is not None:
+            entry["agent"] = agent
+        return json.dumps(entry)
+
+
+def _setup_logging(args: argparse.Namespace) -> None:
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    handler = logging.StreamHandler(sys.stderr)
+    if args.log_format == "json":
+        handler.setFormatter(_JsonFormatter())
+    else:
+        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    # Our own loggers speak at the chosen level; libraries (matplotlib, zenoh) only warn.
+    root.setLevel(logging.WARNING if not args.verbose else logging.INFO)
+    for name in ("swarmlink", "mock_vehicle"):
+        logging.getLogger(name).setLevel(level)
+
+
+def _open_output(path: str, what: str, binary: bool = False) -> IO[Any]:
+    """Open an output file before any work is done, so a bad path costs nothing."""
+    try:
+        return open(path, "wb" if binary else "w", newline=None if binary else "")
+    except OSError as exc:
+        raise MissionError(f"{path}: cannot write the {what}: {exc.strerror}; "
+                           "check that the folder exists and is writable") from exc
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    mission = load_mission(args.mission)
+    for line in summarize_mission(mission):
+        print(line)
+    print(f"ok: {args.mission} is a valid mission")
+    return EXIT_OK
+
+
+class _Progress:
+    """A one-line live view on a terminal; sparse plain lines otherwise (logs, CI)."""
+
+    def __init__(self, stream: IO[str], enabled: bool) -> None:
+        self.stream = stream
+        self.enabled = enabled
+        self.tty = enabled and stream.isatty()
+        self.last_wall = 0.0
+
+    def __call__(self, snapshot: Any) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not self.tty and now - self.last_wall < 2.0:
+            return
+        self.last_wall = now
+        text = (f"sim t={snapshot.time_s:7.1f}/{snapshot.timeout_s:.0f} s  "
+                f"V={snapshot.lyapunov:10.4g}  max speed={snapshot.max_speed_m_s:5.2f} m/s")
+        if self.tty:
+            self.stream.write("\r" + text + "\x1b[K")
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _format_float(value: float | None, unit: str) -> str:
+    if value is None:
+        return "n/a (no obstacles)"
+    if math.isinf(value):
+        return "inf"
+    return f"{value:.3f} {unit}"
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from .report import write_plot, write_trace
+    from .sim import simulate
+
+    mission: Mission = load_mission(args.mission)
+    trace_file = _open_output(args.trace, "trace") if args.trace else None
+    if args.plot:
+        _open_output(args.plot, "plot", binary=True).close()
+    try:
+        progress = _Progress(sys.stderr, enabled=not args.json and not args.quiet)
+        started = time.monotonic()
+        result = simulate(mission, record=bool(args.trace or args.plot), progress=progress)
+        wall_s = time.monotonic() - started
+        progress.done()
+        if trace_file is not None and result.trajectory is not None:
+            write_trace(trace_file, result.trajectory)
+    finally:
+        if trace_file is not None:
+            trace_file.close()
+    if args.plot and result.trajectory is not None:
+        state = "converged" if result.converged else "did not converge"
+        write_plot(args.plot, mission, result.trajectory,
+                   f"{mission.name}: {mission.control.task}, {len(mission.vehicles)} vehicles, "
+                   f"{state} in {result.time_s:.1f} s (simulated)")
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        verdict = "converged" if result.converged else "did NOT converge"
+        print(f"{mission.name}: {verdict} at t = {result.time_s:.2f} s "
+              f"(V = {result.final_lyapunov:.4g}, tolerance {mission.convergence.tolerance:g}; "
+              f"{result.time_s / max(wall_s, 1e-9):.0f}x real time)")
+        print(f"  max speed            {_format_float(result.max_speed_m_s, 'm/s')} "
+              f"(limit {mission.control.max_speed_m_s:g})")
+        print(f"  obstacle clearance   {_format_float(result.min_obstacle_clearance_m, 'm')}")
+        print(f"  closest two vehicles {_format_float(result.min_inter_agent_distance_m, 'm')}")
+        if args.trace:
+            print(f"  trace                {args.trace}")
+        if args.plot:
+            print(f"  plot                 {args.plot}")
+        if not result.converged:
+            print(f"  next: raise convergence.timeout_s ({mission.convergence.timeout_s:g} s), "
+                  "control.gain or control.max_speed, or check the obstacles and the graph "
+                  "(swarmlink validate)")
+    return EXIT_OK if result.converged else EXIT_FAILURE
+
+
+_COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``swarmlink``; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    _setup_logging(args)
+    try:
+        return _COMMANDS[args.command](args)
+    except MissionError as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except SwarmlinkError as exc:
+        if args.debug:
+            raise
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m swarmlink.cli
+    sys.exit(main())

@@ -1,0 +1,254 @@
+r"""The control law: saturated projected gradient with obstacle bearing blending, and unicycles.
+
+Owns the map from an agent's gradient flow f_i (``tasks.py``) to the velocity it flies:
+
+Single integrator (paper eqs. 2, 4, 5, 6)::
+
+    p_i' = h_i sat(h_i^T f_i),      sat(x) = min(x, nu_max)   (x >= 0 by construction)
+    h_i  = f_i / |f_i|                                   nothing ahead
+    h_i  = normalize(c_i f_i/|f_i| + (1 - c_i) h^d_i)    a sphere ahead; h^d_i its rim bearing
+    c_i' = -k c_i while a sphere is ahead,  c_i' = k (1 - c_i) otherwise    (k = blend_rate)
+
+so c_i = exp(-k (t - t_o)) after the trigger time t_o, and p_i' = f_i whenever |f_i| <= nu_max
+with nothing ahead, p_i' = 0 when f_i = 0. Theorem 1 holds: kappa_i = sat(h^T f)/(h^T f) is in
+(nu_max/gamma, 1] (Theorem 2) and angle(h_i, f_i) < angle(h^d_i, f_i) < 90 deg (obstacles.py),
+hence V' = -sum_i kappa_i |f_i|^2 cos^2(phi_i) <= 0 (eq. 3).
+
+Hard guard (beyond the paper): an agent already inside an inflated sphere (within the margin)
+sets c_i = 0 at once, so it moves along the tangent of the centre direction and never gets closer
+to the centre; with margin > nu_max / rate_hz no sampled step can then reach the true sphere.
+
+Unicycle (paper eqs. 8-11, plus the saturation the paper leaves open)::
+
+    h_i = (cos th_i, sin th_i),  h_i^perp = (-sin th_i, cos th_i)      north/east
+    v_i = sat_v(h_i^T f_i)       in [-nu_max, nu_max]
+    w_i = sat_w(h_i^perp^T f_i)  in [-w_max, w_max]
+
+Why this converges (Theorem 3 with saturation). The closed loop p_i' = h_i v_i,
+h_i' = h_i^perp w_i is autonomous (v, w depend on the state only), and
+V' = -sum_i (h_i^T f_i) sat_v(h_i^T f_i) <= 0 because sat_v is odd, monotone and
+x sat_v(x) >= 0 with equality iff x = 0. Level sets of V are compact and invariant, so by
+LaSalle's invariance principle trajectories approach the largest invariant set in
+E = {V' = 0} = {h_i^T f_i = 0 for all i}. Suppose a trajectory stays in E with f_i != 0 for some
+i. Then h_i is perpendicular to f_i, so |h_i^perp^T f_i| = |f_i| > 0 and
+w_i = sat_w(h_i^perp^T f_i) != 0: the heading turns, and h_i^T f_i becomes nonzero an instant
+later (its derivative is w_i h_i^perp^T f_i = sat_w(x) x > 0 with x = h_i^perp^T f_i, while
+p_i' = 0 keeps f_i fixed to first order). So the trajectory leaves E, a contradiction: the
+invariant set has f_i = 0 for all i, which is e = 0 by Assumption 1(c). Saturating w does not
+break the argument because only the sign of w matters there; saturating v does not because
+only x sat_v(x) >= 0 (with equality iff x = 0) matters for V'.
+
+Vertical motion of a unicycle is a saturated single integrator of the vertical flow; the total
+speed of every kind of vehicle is capped at nu_max by scaling the horizontal part (a factor in
+(0, 1], i.e. another admissible kappa_i).
+
+Planar missions: the flow is horizontal (the task is evaluated on north/east) and the vertical
+channel holds the formation's altitude: v_down = clip(k_alt (d_plane - d_i), +-nu_max).
+
+Obstacles for unicycles (beyond the paper): the heading is steered toward the blended h_i
+(w_i = sat_w(h_i^perp^T |f_i| h_i)) and forward motion is withheld (v_i = 0) while the way the
+vehicle would move points into a sphere ahead. Each term of V' is then still
+-(h_i^T f_i) v_i <= 0, and no sampled step heads into a sphere.
+
+Rules: pure numpy, no I/O, no clock, no logging.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from .obstacles import RimHits, SphereSet, rim_hits
+
+__all__ = [
+    "ALTITUDE_HOLD_GAIN_PER_S",
+    "LawParams",
+    "Command",
+    "compute_command",
+    "initial_blend",
+]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+ALTITUDE_HOLD_GAIN_PER_S = 1.0
+"""Proportional gain [1/s] of the planar altitude hold (vertical error in m -> m/s)."""
+
+_UNICYCLE_AIM_WIDE = 1.15
+
+
+@dataclass(frozen=True)
+class LawParams:
+    """The constants of the law, from the mission."""
+
+    max_speed_m_s: float
+    """nu_max > 0: cap on |p_i'| (and on |v_i| for unicycles)."""
+    trigger_distance_m: float
+    """A sphere closer than this (to its inflated surface) can be ahead."""
+    blend_rate_per_s: float
+    """k > 0 in c_i = exp(-k (t - t_o))."""
+    unicycle: bool = False
+    """Fly eqs. 9-10 with heading as state instead of eq. 5."""
+    max_yaw_rate_rad_s: float = 1.0
+    """Cap on |w_i| for unicycles."""
+    plane_down_m: float | None = None
+    """Planar missions: the down coordinate every vehicle holds; None for 3-D missions."""
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the law asks of each agent for the next control period."""
+
+    vel_ned_m_s: FloatArray
+    """(n, 3) float64 [m/s; NED] velocity to fly."""
+    yaw_rate_rad_s: FloatArray
+    """(n,) float64 [rad/s] heading rate w_i (unicycles; zeros otherwise)."""
+    forward_speed_m_s: FloatArray
+    """(n,) float64 [m/s] v_i along the heading (unicycles; horizontal speed otherwise)."""
+    blend: FloatArray
+    """(n,) float64 c_i after this period, to pass back next time."""
+    avoiding: BoolArray
+    """(n,) a sphere is ahead of the agent (its h_i is bent toward a rim)."""
+
+
+def initial_blend(n_agents: int) -> FloatArray:
+    """c_i = 1 for every agent: nothing has been avoided yet."""
+    return np.ones(n_agents)
+
+
+def _unit(v: FloatArray) -> tuple[FloatArray, FloatArray]:
+    norm = np.sqrt(np.einsum("ij,ij->i", v, v))
+    safe = np.where(norm > 0.0, norm, 1.0)
+    return v / safe[:, None], norm
+
+
+def _nearest_ahead(n: int, spheres: SphereSet, hits: RimHits) -> IntArray:
+    """Per agent, the row of the nearest sphere ahead (by surface distance), or -1."""
+    chosen = np.full(n, -1, dtype=np.int64)
+    rows = np.flatnonzero(hits.ahead)
+    if rows.size == 0:
+        return chosen
+    agents = spheres.agent[rows]
+    order = np.lexsort((hits.surface_distance_m[rows], agents))
+    first = np.unique(agents[order], return_index=True)[1]
+    chosen[agents[order][first]] = rows[order][first]
+    return chosen
+
+
+def _blended_direction(
+    f_hat: FloatArray,
+    pos: FloatArray,
+    blend: FloatArray,
+    spheres: SphereSet,
+    params: LawParams,
+    dt_s: float,
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """h_i of eq. 6 for every agent, the new c_i, and which agents have a sphere ahead."""
+    n = len(f_hat)
+    decay = float(np.exp(-params.blend_rate_per_s * dt_s))
+    if not len(spheres):
+        return f_hat, 1.0 - (1.0 - blend) * decay, np.zeros(n, dtype=bool)
+    hits = rim_hits(pos, f_hat, spheres, params.trigger_distance_m)
+    chosen = _nearest_ahead(n, spheres, hits)
+    ahead = chosen >= 0
+    new_blend = np.where(ahead, blend * decay, 1.0 - (1.0 - blend) * decay)
+    h = f_hat.copy()
+    if np.any(ahead):
+        rows = chosen[ahead]
+        c = np.where(hits.inside[rows], 0.0, new_blend[ahead])
+        new_blend[ahead] = c
+        mixed = c[:, None] * f_hat[ahead] + (1.0 - c)[:, None] * hits.rim_bearing[rows]
+        h[ahead] = _unit(mixed)[0]
+    return h, new_blend, ahead
+
+
+def _vertical_and_budget(
+    horizontal: FloatArray, vertical: FloatArray, max_speed: float
+) -> tuple[FloatArray, FloatArray]:
+    """Cap the total speed at max_speed: the vertical part first, the horizontal scaled to fit."""
+    vz = np.clip(vertical, -max_speed, max_speed)
+    budget = np.sqrt(np.maximum(max_speed * max_speed - vz * vz, 0.0))
+    h_speed = np.sqrt(np.einsum("ij,ij->i", horizontal, horizontal))
+    scale = np.where(h_speed > budget, budget / np.where(h_speed > 0, h_speed, 1.0), 1.0)
+    return horizontal * scale[:, None], vz
+
+
+def compute_command(
+    flow_ned: FloatArray,
+    pos_ned_m: FloatArray,
+    yaw_rad: FloatArray,
+    blend: FloatArray,
+    spheres: SphereSet,
+    params: LawParams,
+    dt_s: float,
+) -> Command:
+    """Turn every agent's gradient flow into the velocity (and yaw rate) it should fly.
+
+    Args:
+        flow_ned: (n, 3) float64 [m/s; NED] k f_i from ``tasks.formation_gradient`` (the
+            vertical component zero in planar missions).
+        pos_ned_m: (n, 3) float64 [m; NED] agent positions.
+        yaw_rad: (n,) float64 [rad from north] headings (used by unicycles only).
+        blend: (n,) float64 c_i from the previous call (``initial_blend`` at start).
+        spheres: spheres to avoid, each row tied to one agent (``obstacles.py``).
+        params: the law's constants.
+        dt_s: > 0 the control period the command will be held for (drives c_i).
+
+    Returns:
+        the ``Command`` for every agent.
+    """
+    f = np.asarray(flow_ned, dtype=np.float64)
+    pos = np.asarray(pos_ned_m, dtype=np.float64)
+    n = len(f)
+    vmax = params.max_speed_m_s
+    planar = params.plane_down_m is not None
+    if planar:
+        vertical = np.clip(
+            ALTITUDE_HOLD_GAIN_PER_S * (float(params.plane_down_m) - pos[:, 2]), -vmax, vmax  # type: ignore[arg-type]
+        )
+        f = f.copy()
+        f[:, 2] = 0.0
+    zeros = np.zeros(n)
+
+    if not params.unicycle:
+        f_hat, f_norm = _unit(f)
+        h, new_blend, ahead = _blended_direction(f_hat, pos, blend, spheres, params, dt_s)
+        along = np.maximum(np.einsum("ij,ij->i", h, f), 0.0)
+        vel = h * np.minimum(along, vmax)[:, None]
+        if planar:
+            horizontal, vz = _vertical_and_budget(vel[:, :2], vertical, vmax)
+            vel = np.column_stack([horizontal, vz])
+        speed = np.sqrt(np.einsum("ij,ij->i", vel[:, :2], vel[:, :2]))
+        return Command(vel, zeros, speed, new_blend, ahead)
+
+    # Unicycle: heading is state; the law sees the horizontal flow.
+    yaw = np.asarray(yaw_rad, dtype=np.float64)
+    cos_y, sin_y = np.cos(yaw), np.sin(yaw)
+    heading = np.column_stack([cos_y, sin_y, zeros])
+    heading_perp = np.column_stack([-sin_y, cos_y, zeros])
+    f_h = f.copy()
+    f_h[:, 2] = 0.0
+    f_hat, f_norm = _unit(f_h)
+    # Aim at the rim of a slightly larger sphere than the one that blocks forward motion, so
+    # the heading settles outside the blocking cone instead of creeping toward its edge.
+    aim = SphereSet(spheres.agent, spheres.center_ned_m, spheres.radius_m * _UNICYCLE_AIM_WIDE)
+    h, new_blend, ahead = _blended_direction(f_hat, pos, blend, aim, params, dt_s)
+    v = np.clip(np.einsum("ij,ij->i", heading, f_h), -vmax, vmax)
+    steer = h * f_norm[:, None]  # equals f_h when nothing is ahead
+    w = np.clip(
+        np.einsum("ij,ij->i", heading_perp, steer),
+        -params.max_yaw_rate_rad_s,
+        params.max_yaw_rate_rad_s,
+    )
+    if len(spheres):
+        travel = heading * np.sign(v)[:, None]
+        blocked = _nearest_ahead(n, spheres, rim_hits(pos, travel, spheres, params.trigger_distance_m))
+        v = np.where(blocked >= 0, 0.0, v)
+    vertical_flow = vertical if planar else f[:, 2]
+    horizontal, vz = _vertical_and_budget(heading[:, :2] * v[:, None], vertical_flow, vmax)
+    v_scaled = np.einsum("ij,ij->i", horizontal, heading[:, :2])
+    vel = np.column_stack([horizontal, vz])
+    return Command(vel, w, v_scaled, new_blend, ahead)

@@ -1,0 +1,251 @@
+"""Spheres to avoid: which one is ahead of an agent, and the bearing of its rim.
+
+Owns the geometry of the paper's obstacle avoidance (Section IV-B, Fig. 2a) in 3-D: obstacles
+and, when ``avoidance.agent_radius`` > 0, other vehicles are spheres (already inflated by the
+margin); a sphere is *ahead* of agent i when p_i is within the trigger distance of its surface
+and the direction of travel points into the cone of rays that hit it. The rim bearing h^d is the
+unit vector from p_i to the sphere's rim in the plane of the direction of travel and the centre,
+on the side of the direction of travel (the tangent nearest to it).
+
+Also owns the neighbour search that turns "every other vehicle" into a short list of nearby
+pairs (a uniform grid, O(n) for bounded density) so 1000-vehicle swarms never test all pairs.
+
+Rules: pure numpy, no I/O, no clock, no logging. Arrays are NED metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "SphereSet",
+    "RimHits",
+    "empty_spheres",
+    "obstacle_spheres",
+    "agent_spheres",
+    "concat_spheres",
+    "slice_at_altitude",
+    "pairs_within",
+    "rim_hits",
+]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+_EPS = 1e-12
+_EAST = np.array([0.0, 1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class SphereSet:
+    """Candidate spheres, each paired with the agent that must avoid it.
+
+    One agent may appear many times (one row per obstacle or nearby vehicle).
+    """
+
+    agent: IntArray
+    """(k,) int64 index of the agent this row concerns."""
+    center_ned_m: FloatArray
+    """(k, 3) float64 [m; NED] sphere centre."""
+    radius_m: FloatArray
+    """(k,) float64 [m] inflated radius (true radius + margin)."""
+
+    def __len__(self) -> int:
+        return int(self.agent.shape[0])
+
+
+def empty_spheres() -> SphereSet:
+    """A set with no spheres."""
+    return SphereSet(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
+
+
+def obstacle_spheres(
+    n_agents: int, centers_ned_m: npt.ArrayLike, radii_m: npt.ArrayLike, margin_m: float
+) -> SphereSet:
+    """Every obstacle for every agent: (n_agents * K) rows, radii inflated by ``margin_m``."""
+    c = np.asarray(centers_ned_m, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(radii_m, dtype=np.float64).reshape(-1) + margin_m
+    k = len(r)
+    if k == 0 or n_agents == 0:
+        return empty_spheres()
+    agent = np.repeat(np.arange(n_agents, dtype=np.int64), k)
+    return SphereSet(agent, np.tile(c, (n_agents, 1)), np.tile(r, n_agents))
+
+
+def agent_spheres(
+    query_index: IntArray, other_pos_ned_m: FloatArray, other_index: IntArray, radius_m: float
+) -> SphereSet:
+    """Spheres of radius ``radius_m`` around other vehicles, one row per (query, other) pair."""
+    return SphereSet(
+        np.asarray(query_index, dtype=np.int64),
+        np.asarray(other_pos_ned_m, dtype=np.float64)[other_index],
+        np.full(len(query_index), float(radius_m)),
+    )
+
+
+def concat_spheres(*sets: SphereSet) -> SphereSet:
+    """Rows of all ``sets`` in order."""
+    sets = tuple(s for s in sets if len(s))
+    if not sets:
+        return empty_spheres()
+    if len(sets) == 1:
+        return sets[0]
+    return SphereSet(
+        np.concatenate([s.agent for s in sets]),
+        np.concatenate([s.center_ned_m for s in sets]),
+        np.concatenate([s.radius_m for s in sets]),
+    )
+
+
+def slice_at_altitude(spheres: SphereSet, pos_ned_m: FloatArray) -> SphereSet:
+    """For planar flight: each sphere becomes its circle at the agent's own altitude.
+
+    A vehicle that only moves north/east meets a sphere as the disc where the sphere cuts its
+    horizontal plane; spheres that miss the plane are dropped. The result has no vertical
+    offsets, so every rim bearing is horizontal.
+    """
+    if not len(spheres):
+        return spheres
+    own_down = pos_ned_m[spheres.agent, 2]
+    dz = spheres.center_ned_m[:, 2] - own_down
+    keep = np.abs(dz) < spheres.radius_m
+    center = spheres.center_ned_m[keep].copy()
+    center[:, 2] = own_down[keep]
+    radius = np.sqrt(spheres.radius_m[keep] ** 2 - dz[keep] ** 2)
+    return SphereSet(spheres.agent[keep], center, radius)
+
+
+def pairs_within(
+    pos_a_ned_m: FloatArray,
+    pos_b_ned_m: FloatArray,
+    cutoff_m: float,
+    *,
+    same_set: bool,
+) -> tuple[IntArray, IntArray, FloatArray]:
+    """All pairs (a, b) with |pos_a[a] - pos_b[b]| < cutoff_m, found with a uniform grid.
+
+    Args:
+        pos_a_ned_m: (na, 3) query positions.
+        pos_b_ned_m: (nb, 3) candidate positions.
+        cutoff_m: > 0 search radius.
+        same_set: the two arrays are the same agents; pairs (i, i) are dropped and both
+            (i, j) and (j, i) are returned.
+
+    Returns:
+        (ia, ib, distance) arrays of equal length.
+    """
+    a = np.asarray(pos_a_ned_m, dtype=np.float64)
+    b = np.asarray(pos_b_ned_m, dtype=np.float64)
+    if len(a) == 0 or len(b) == 0 or cutoff_m <= 0:
+        z = np.zeros(0, np.int64)
+        return z, z, np.zeros(0)
+    cell = float(cutoff_m)
+    lo = np.minimum(a.min(axis=0), b.min(axis=0))
+    cb = np.floor((b - lo) / cell).astype(np.int64)
+    ca = np.floor((a - lo) / cell).astype(np.int64)
+    span = np.maximum(cb.max(axis=0), ca.max(axis=0)) + 3
+    # Linear cell ids with a one-cell border so that neighbour offsets never wrap around.
+    mult = np.array([span[1] * span[2], span[2], 1], dtype=np.int64)
+    key_b = (cb + 1) @ mult
+    order = np.argsort(key_b, kind="stable")
+    sorted_keys = key_b[order]
+    key_a = (ca + 1) @ mult
+    offsets = np.array(
+        [[dx, dy, dz] for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)],
+        dtype=np.int64,
+    ) @ mult
+    probe = key_a[:, None] + offsets[None, :]
+    start = np.searchsorted(sorted_keys, probe, side="left").ravel()
+    stop = np.searchsorted(sorted_keys, probe, side="right").ravel()
+    counts = stop - start
+    total = int(counts.sum())
+    if total == 0:
+        z = np.zeros(0, np.int64)
+        return z, z, np.zeros(0)
+    ia = np.repeat(np.repeat(np.arange(len(a), dtype=np.int64), offsets.size), counts)
+    # Position within each run: a global arange minus the run's starting offset.
+    run_start = np.repeat(np.cumsum(counts) - counts, counts)
+    ib = order[np.repeat(start, counts) + np.arange(total) - run_start]
+    diff = a[ia] - b[ib]
+    dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    keep = dist < cutoff_m
+    if same_set:
+        keep &= ia != ib
+    return ia[keep], ib[keep], dist[keep]
+
+
+@dataclass(frozen=True)
+class RimHits:
+    """What each candidate sphere means for its agent, for one direction of travel."""
+
+    ahead: BoolArray
+    """(k,) the sphere is within the trigger distance and the direction points into its cone."""
+    inside: BoolArray
+    """(k,) the agent is already inside the inflated sphere (within the margin)."""
+    surface_distance_m: FloatArray
+    """(k,) distance from the agent to the inflated surface (negative inside)."""
+    rim_bearing: FloatArray
+    """(k, 3) unit h^d toward the rim, in the plane of the direction and the centre."""
+
+
+def rim_hits(
+    pos_ned_m: FloatArray,
+    direction: FloatArray,
+    spheres: SphereSet,
+    trigger_distance_m: float,
+) -> RimHits:
+    """Test every candidate sphere against its agent's direction of travel.
+
+    A sphere of inflated radius R at distance D from p_i subtends the cone of half-angle
+    alpha = asin(R / D) about u = centre - p_i. The direction d is in the cone when
+    angle(d, u) < alpha. The rim bearing is h^d = cos(alpha) u/|u| + sin(alpha) w/|w| with
+    w = d - (d.u) u/|u|^2: the tangent ray in the plane of d and u on d's side, so
+    angle(h^d, d) = alpha - angle(d, u) < alpha < 90 deg (the condition of Theorem 1(b)).
+    When d points exactly at the centre the rim is taken to the right in the horizontal plane
+    (east when heading north). Inside the inflated sphere (D <= R) alpha is 90 deg: the rim
+    bearing is the tangent of the centre direction, so moving along it never gets closer.
+
+    Args:
+        pos_ned_m: (n, 3) agent positions.
+        direction: (n, 3) direction of travel per agent (need not be unit; zero = not moving).
+        spheres: candidate spheres (k rows).
+        trigger_distance_m: > 0.
+
+    Returns:
+        per-row ``RimHits``.
+    """
+    k = len(spheres)
+    p = pos_ned_m[spheres.agent]
+    u = spheres.center_ned_m - p
+    dist = np.sqrt(np.einsum("ij,ij->i", u, u))
+    surface = dist - spheres.radius_m
+    ahead = np.zeros(k, dtype=bool)
+    rim = np.zeros((k, 3))
+    inside = surface <= 0.0
+    near = surface < trigger_distance_m
+    idx = np.flatnonzero(near)
+    if idx.size:
+        d = direction[spheres.agent[idx]]
+        d_norm = np.sqrt(np.einsum("ij,ij->i", d, d))
+        moving = d_norm > _EPS
+        d_hat = d / np.where(moving, d_norm, 1.0)[:, None]
+        u_hat = u[idx] / np.maximum(dist[idx], _EPS)[:, None]
+        cos_angle = np.einsum("ij,ij->i", d_hat, u_hat)
+        sin_alpha = np.clip(spheres.radius_m[idx] / np.maximum(dist[idx], _EPS), 0.0, 1.0)
+        cos_alpha = np.sqrt(1.0 - sin_alpha * sin_alpha)
+        ahead[idx] = moving & (cos_angle > cos_alpha)
+        w = d_hat - cos_angle[:, None] * u_hat
+        w_norm = np.sqrt(np.einsum("ij,ij->i", w, w))
+        # Straight at the centre: turn right in the horizontal plane, i.e. down x u.
+        right = np.stack([-u_hat[:, 1], u_hat[:, 0], np.zeros(idx.size)], axis=1)
+        right_norm = np.sqrt(np.einsum("ij,ij->i", right, right))
+        right = np.where(
+            (right_norm > 1e-9)[:, None], right / np.maximum(right_norm, 1e-300)[:, None], _EAST
+        )
+        w_hat = np.where((w_norm > 1e-9)[:, None], w / np.maximum(w_norm, 1e-300)[:, None], right)
+        rim[idx] = cos_alpha[:, None] * u_hat + sin_alpha[:, None] * w_hat
+    return RimHits(ahead, inside, surface, rim)

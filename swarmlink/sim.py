@@ -1,0 +1,320 @@
+"""The offline closed loop: fly a mission with the real control law and ideal vehicles.
+
+Owns the sampled loop that ``swarmlink sim`` runs: at ``rate_hz`` every agent's command is
+computed from the current positions by the same ``control`` calls the agents make; each command
+is held for one period (zero-order hold) and the kinematics between ticks are integrated
+exactly (straight lines for single integrators, circular arcs for unicycles). It stops when
+V < tolerance (converged) or at ``timeout_s``.
+
+Rules: no network, no printing; progress goes to an optional callback. Wall-clock time is not
+read here except by the caller's progress callback.
+
+Neighbour search for agent avoidance uses a Verlet list: pairs within ``reach + skin`` are found
+with the grid of ``obstacles.pairs_within`` every few ticks, chosen so that no pair can close
+the skin between rebuilds (two agents approach at most at 2 nu_max); each tick then only filters
+that short list.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from .control.law import Command, LawParams, compute_command, initial_blend
+from .control.obstacles import (
+    SphereSet,
+    agent_spheres,
+    concat_spheres,
+    empty_spheres,
+    obstacle_spheres,
+    pairs_within,
+    slice_at_altitude,
+)
+from .control.tasks import EdgeTerms, formation_gradient, prepare_edges
+from .mission import Mission
+
+__all__ = ["SimProgress", "SimResult", "Trajectory", "SwarmModel", "simulate", "law_params"]
+
+FloatArray = npt.NDArray[np.float64]
+
+# Pairs farther apart than this are not tracked for the least inter-agent distance; if no pair
+# ever comes this close, the figure reported is taken from the start and end (both >= it).
+_MIN_DISTANCE_CUTOFF_M = 5.0
+
+
+@dataclass(frozen=True)
+class SimProgress:
+    """A snapshot handed to the progress callback."""
+
+    time_s: float
+    lyapunov: float
+    max_speed_m_s: float
+    timeout_s: float
+
+
+@dataclass
+class Trajectory:
+    """Every tick's state, kept only when asked for (trace or plot)."""
+
+    ids: tuple[str, ...]
+    times_s: list[float] = field(default_factory=list)
+    pos_ned_m: list[FloatArray] = field(default_factory=list)
+    """per tick (n, 3) positions at the start of the tick."""
+    vel_ned_m_s: list[FloatArray] = field(default_factory=list)
+    """per tick (n, 3) velocity held during the tick."""
+    lyapunov: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """The outcome of a simulated mission; ``summary()`` is the JSON contract of ``sim --json``."""
+
+    converged: bool
+    time_s: float
+    final_lyapunov: float
+    max_speed_m_s: float
+    min_obstacle_clearance_m: float | None
+    min_inter_agent_distance_m: float
+    final_positions_ned_m: dict[str, list[float]]
+    ticks: int
+    trajectory: Trajectory | None
+
+    def summary(self) -> dict[str, object]:
+        """The dictionary printed by ``swarmlink sim --json`` (field names are a contract)."""
+        return {
+            "converged": self.converged,
+            "time_s": round(self.time_s, 6),
+            "final_V": self.final_lyapunov,
+            "max_speed": self.max_speed_m_s,
+            "min_obstacle_clearance": self.min_obstacle_clearance_m,
+            "min_inter_agent_distance": self.min_inter_agent_distance_m,
+            "final_positions": self.final_positions_ned_m,
+        }
+
+
+def law_params(mission: Mission) -> LawParams:
+    """The law's constants for a mission."""
+    c = mission.control
+    a = mission.avoidance
+    # The plane of a consensus mission is that of its starts (its targets are ignored).
+    reference = mission.starts_ned_m() if c.task == "consensus" else mission.targets_ned_m()
+    plane = float(reference[0, 2]) if mission.planar else None
+    return LawParams(
+        max_speed_m_s=c.max_speed_m_s,
+        trigger_distance_m=a.trigger_distance_m,
+        blend_rate_per_s=a.blend_rate_per_s,
+        unicycle=c.kinematics == "unicycle",
+        max_yaw_rate_rad_s=c.max_yaw_rate_rad_s,
+        plane_down_m=plane,
+    )
+
+
+class SwarmModel:
+    """The whole swarm's law, evaluated for all agents at once (the simulator's view).
+
+    Holds what is constant over a mission (edge terms, obstacle spheres, law constants) and the
+    Verlet list of nearby vehicles; ``command`` is one control tick.
+    """
+
+    def __init__(self, mission: Mission) -> None:
+        self.mission = mission
+        self.n = len(mission.vehicles)
+        self.planar = mission.planar
+        self.dim = 2 if mission.planar else 3
+        self.gain = mission.control.gain
+        self.params = law_params(mission)
+        self.dt_s = 1.0 / mission.control.rate_hz
+        self.terms: EdgeTerms = prepare_edges(
+            mission.control.task, mission.targets_ned_m()[:, : self.dim], mission.edge_array()
+        )
+        av = mission.avoidance
+        self.obstacles = obstacle_spheres(
+            self.n,
+            [o.center_ned_m for o in mission.obstacles],
+            [o.radius_m for o in mission.obstacles],
+            av.margin_m,
+        )
+        self.agent_sphere_radius_m = av.agent_radius_m + av.margin_m if av.agent_radius_m > 0 else 0.0
+        self.agent_reach_m = (
+            av.trigger_distance_m + self.agent_sphere_radius_m if av.agent_radius_m > 0 else 0.0
+        )
+        self.pair_cutoff_m = max(self.agent_reach_m, _MIN_DISTANCE_CUTOFF_M)
+        vmax = mission.control.max_speed_m_s
+        rebuild_period_s = max(self.dt_s, 1.0 / (2.0 * vmax))
+        self.rebuild_every = max(1, int(rebuild_period_s / self.dt_s))
+        # Between rebuilds a pair closes at most 2 vmax per second (plus one tick of slack).
+        self.skin_m = 2.0 * vmax * (self.rebuild_every + 1) * self.dt_s
+        self._pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None = None
+        self._tick = 0
+
+    def near_pairs(self, pos: FloatArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray]:
+        """Ordered pairs (i, j), i != j, closer than ``pair_cutoff_m``, with their distances."""
+        if self._pairs is None or self._tick % self.rebuild_every == 0:
+            ia, ib, _ = pairs_within(pos, pos, self.pair_cutoff_m + self.skin_m, same_set=True)
+            self._pairs = (ia, ib)
+        ia, ib = self._pairs
+        diff = pos[ia] - pos[ib]
+        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        keep = dist < self.pair_cutoff_m
+        return ia[keep], ib[keep], dist[keep]
+
+    def spheres(self, pos: FloatArray, ia: npt.NDArray[np.int64], ib: npt.NDArray[np.int64], dist: FloatArray) -> SphereSet:
+        """Obstacles plus, with agent avoidance, every vehicle within reach of each agent."""
+        others = empty_spheres()
+        if self.agent_sphere_radius_m > 0:
+            close = dist < self.agent_reach_m
+            others = agent_spheres(ia[close], pos, ib[close], self.agent_sphere_radius_m)
+        spheres = concat_spheres(self.obstacles, others)
+        return slice_at_altitude(spheres, pos) if self.planar else spheres
+
+    def command(
+        self, pos: FloatArray, yaw: FloatArray, blend: FloatArray
+    ) -> tuple[Command, float, FloatArray]:
+        """One control tick for all agents: (command, V, near-pair distances)."""
+        flow, v_share = formation_gradient(self.terms, pos[:, : self.dim], self.gain)
+        if self.planar:
+            flow = np.column_stack([flow, np.zeros(self.n)])
+        ia, ib, dist = self.near_pairs(pos)
+        spheres = self.spheres(pos, ia, ib, dist)
+        cmd = compute_command(flow, pos, yaw, blend, spheres, self.params, self.dt_s)
+        self._tick += 1
+        return cmd, float(v_share.sum()), dist
+
+
+def _integrate(
+    pos: FloatArray, yaw: FloatArray, cmd: Command, dt: float, unicycle: bool
+) -> tuple[FloatArray, FloatArray]:
+    """Exact motion over one held period."""
+    if not unicycle:
+        return pos + cmd.vel_ned_m_s * dt, yaw
+    v = cmd.forward_speed_m_s
+    w = cmd.yaw_rate_rad_s
+    new_yaw = yaw + w * dt
+    turning = np.abs(w) > 1e-9
+    safe_w = np.where(turning, w, 1.0)
+    dn = np.where(turning, v / safe_w * (np.sin(new_yaw) - np.sin(yaw)), v * np.cos(yaw) * dt)
+    de = np.where(turning, -v / safe_w * (np.cos(new_yaw) - np.cos(yaw)), v * np.sin(yaw) * dt)
+    new_pos = pos.copy()
+    new_pos[:, 0] += dn
+    new_pos[:, 1] += de
+    new_pos[:, 2] += cmd.vel_ned_m_s[:, 2] * dt
+    return new_pos, np.mod(new_yaw + np.pi, 2.0 * np.pi) - np.pi
+
+
+def _segment_clearance(
+    p0: FloatArray, p1: FloatArray, centers: FloatArray, radii: FloatArray
+) -> float:
+    """Least distance from the segments p0->p1 to the obstacle surfaces (negative = inside)."""
+    seg = p1 - p0
+    seg_len2 = np.einsum("ij,ij->i", seg, seg)
+    rel = centers[None, :, :] - p0[:, None, :]
+    t = np.einsum("ikj,ij->ik", rel, seg) / np.where(seg_len2 > 0, seg_len2, 1.0)[:, None]
+    t = np.clip(t, 0.0, 1.0)
+    closest = p0[:, None, :] + t[:, :, None] * seg[:, None, :]
+    d = np.linalg.norm(centers[None, :, :] - closest, axis=2) - radii[None, :]
+    return float(d.min())
+
+
+def _all_pairs_min(pos: FloatArray) -> float:
+    """Least distance over all pairs, in chunks so 1000+ agents stay within memory."""
+    n = len(pos)
+    best = math.inf
+    for start in range(0, n, 256):
+        block = pos[start : start + 256]
+        d = np.linalg.norm(block[:, None, :] - pos[None, :, :], axis=2)
+        rows = np.arange(len(block))
+        d[rows, start + rows] = np.inf
+        best = min(best, float(d.min()))
+    return best
+
+
+def simulate(
+    mission: Mission,
+    *,
+    record: bool = False,
+    progress: Callable[[SimProgress], None] | None = None,
+    progress_every_s: float = 1.0,
+) -> SimResult:
+    """Fly ``mission`` from its starts until V < tolerance or the timeout.
+
+    Args:
+        mission: a validated mission.
+        record: keep every tick's positions, velocities and V (for ``--trace`` / ``--plot``).
+        progress: called about every ``progress_every_s`` of simulated time.
+
+    Returns:
+        the ``SimResult``; ``time_s`` is the simulated time at which V first fell below the
+        tolerance (or the timeout).
+    """
+    model = SwarmModel(mission)
+    dt = model.dt_s
+    n = model.n
+    pos = mission.starts_ned_m().copy()
+    yaw = np.array([v.heading_rad for v in mission.vehicles], dtype=np.float64)
+    blend = initial_blend(n)
+    tolerance = mission.convergence.tolerance
+    timeout_s = mission.convergence.timeout_s
+    max_ticks = int(math.ceil(timeout_s / dt - 1e-9))
+    unicycle = model.params.unicycle
+    trajectory = Trajectory(mission.ids) if record else None
+
+    centers = np.array([o.center_ned_m for o in mission.obstacles], dtype=np.float64).reshape(-1, 3)
+    radii = np.array([o.radius_m for o in mission.obstacles], dtype=np.float64)
+    clearance = math.inf if len(radii) else None
+    min_pair = _all_pairs_min(pos) if n > 1 else math.inf
+    max_speed = 0.0
+    next_progress = 0.0
+    converged = False
+    tick = 0
+    lyap = math.inf
+    while True:
+        t = tick * dt
+        cmd, lyap, dist = model.command(pos, yaw, blend)
+        if dist.size:
+            min_pair = min(min_pair, float(dist.min()))
+        if progress is not None and t >= next_progress:
+            progress(SimProgress(t, lyap, max_speed, timeout_s))
+            next_progress += progress_every_s
+        if lyap < tolerance:
+            converged = True
+            break
+        if tick >= max_ticks:
+            break
+        speed = float(np.sqrt(np.einsum("ij,ij->i", cmd.vel_ned_m_s, cmd.vel_ned_m_s)).max())
+        max_speed = max(max_speed, speed)
+        if trajectory is not None:
+            trajectory.times_s.append(t)
+            trajectory.pos_ned_m.append(pos)
+            trajectory.vel_ned_m_s.append(cmd.vel_ned_m_s)
+            trajectory.lyapunov.append(lyap)
+        new_pos, yaw = _integrate(pos, yaw, cmd, dt, unicycle)
+        if clearance is not None:
+            clearance = min(clearance, _segment_clearance(pos, new_pos, centers, radii))
+        pos = new_pos
+        blend = cmd.blend
+        tick += 1
+    if trajectory is not None:
+        trajectory.times_s.append(tick * dt)
+        trajectory.pos_ned_m.append(pos)
+        trajectory.vel_ned_m_s.append(np.zeros_like(pos))
+        trajectory.lyapunov.append(lyap)
+    if n > 1 and not math.isfinite(min_pair):
+        min_pair = _all_pairs_min(pos)
+    if n > 1 and min_pair >= model.pair_cutoff_m:
+        min_pair = min(min_pair, _all_pairs_min(pos))
+    final = {vid: [float(x) for x in pos[i]] for i, vid in enumerate(mission.ids)}
+    return SimResult(
+        converged=converged,
+        time_s=tick * dt,
+        final_lyapunov=lyap,
+        max_speed_m_s=max_speed,
+        min_obstacle_clearance_m=clearance,
+        min_inter_agent_distance_m=min_pair,
+        final_positions_ned_m=final,
+        ticks=tick,
+        trajectory=trajectory,
+    )
