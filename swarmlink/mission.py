@@ -314,7 +314,11 @@ def _load_yaml(text: str, source: str) -> Any:
         line = mark.line + 1 if mark is not None else 1
         problem = exc.problem or exc.context or "invalid YAML"
         if exc.context and exc.problem and exc.context_mark is not None:
-            problem += f" ({exc.context} started on line {exc.context_mark.line + 1})"
+            at = exc.context_mark.line + 1
+            if exc.problem.startswith("but "):  # "expected a single document..., but found..."
+                problem = f"{exc.context} (line {at}), {exc.problem}"
+            else:
+                problem += f" ({exc.context} on line {at})"
         raise MissionError(f"{source}:{line}: yaml: {problem}") from exc
     except yaml.reader.ReaderError as exc:
         line = text[: exc.position].count("\n") + 1

@@ -1,0 +1,636 @@
+"""Mission files: loading into the dataclasses, every preflight error (with its line and field
+path, because the message is part of the contract), warnings and the summary."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarmlink.errors import MissionError
+from swarmlink.mission import (
+    AvoidanceConfig,
+    ControlConfig,
+    ConvergenceConfig,
+    Mission,
+    Obstacle,
+    Origin,
+    VehicleSpec,
+    load_mission,
+    parse_mission,
+    summarize_mission,
+)
+
+SRC = "m.yaml"
+
+# The smallest valid mission: three vehicles on a line, as in the paper's Fig. 3.
+BASE = textwrap.dedent("""\
+    swarmlink: 1
+    name: tri
+    control:
+      task: relative_position
+      max_speed: 1.0
+    graph: complete
+    vehicles:
+      - id: r1
+        start: [-9.0, 0.0, -5.0]
+        target: [0.0, -4.0, -5.0]
+      - id: r2
+        start: [-9.0, 2.0, -5.0]
+        target: [0.0, 0.0, -5.0]
+      - id: r3
+        start: [-9.0, 4.0, -5.0]
+        target: [0.0, 4.0, -5.0]
+    """)
+
+# Every field given, as in the README example.
+FULL = textwrap.dedent("""\
+    swarmlink: 1                      # schema version
+    name: paper-fig3
+    origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
+    control:
+      task: relative_position
+      kinematics: single_integrator
+      gain: 1.5
+      max_speed: 2.0
+      max_yaw_rate: 0.5
+      rate_hz: 50
+    graph: complete
+    vehicles:
+      - id: r1
+        start: [-9.0, 0.0, -5.0]
+        target: [0.0, -4.0, -5.0]
+        heading: 1.5
+      - id: r2
+        start: [-9, 2, -5]
+        target: [0.0, 0.0, -5.0]
+      - id: r3
+        start: [-9.0, 4.0, -5.0]
+        target: [0.0, 4.0, -5.0]
+    obstacles:
+      - {center: [-4.5, 0.5, -5.0], radius: 1.2}
+    avoidance: {trigger_distance: 2.5, blend_rate: 4.0, margin: 0.25, agent_radius: 0.1}
+    convergence: {tolerance: 0.001, timeout_s: 60}
+    """)
+
+
+def edit(text: str, old: str, new: str) -> str:
+    """``text`` with the one occurrence of ``old`` replaced by ``new``."""
+    assert text.count(old) == 1, f"{old!r} occurs {text.count(old)} times"
+    return text.replace(old, new)
+
+
+def line_of(text: str, needle: str) -> int:
+    """1-based line of the one line containing ``needle``."""
+    hits = [k for k, line in enumerate(text.splitlines(), 1) if needle in line]
+    assert len(hits) == 1, f"{needle!r} is on lines {hits}"
+    return hits[0]
+
+
+def raises_at(line: int, path: str, rest: str) -> pytest.RaisesExc[MissionError]:
+    """Expect exactly ``m.yaml:LINE: PATH: REST`` (REST is a regex for the remainder)."""
+    return pytest.raises(MissionError, match=rf"^{re.escape(SRC)}:{line}: {re.escape(path)}: {rest}$")
+
+
+def parse(text: str) -> Mission:
+    return parse_mission(text, SRC)
+
+
+def vehicles_block(rows: list[tuple[str, str]]) -> str:
+    """YAML for ``vehicles:`` from (start, target) flow lists; ids r1, r2, ..."""
+    out = ["vehicles:"]
+    for k, (start, target) in enumerate(rows, 1):
+        out += [f"  - id: r{k}", f"    start: {start}"]
+        if target:
+            out.append(f"    target: {target}")
+    return "\n".join(out) + "\n"
+
+
+def formation(task: str, targets: list[str], graph: str = "complete", extra: str = "") -> str:
+    """A mission of ``task`` whose starts are spread out and whose targets are given."""
+    starts = [f"[{-20.0 - 3 * k}, {3.0 * k}, -5.0]" for k in range(len(targets))]
+    return (f"swarmlink: 1\nname: f\ncontrol:\n  task: {task}\n  max_speed: 1.0\n  gain: 0.01\n"
+            f"{extra}graph: {graph}\n" + vehicles_block(list(zip(starts, targets))))
+
+
+# --- loading -----------------------------------------------------------------------------------
+
+
+def test_full_mission_round_trips_into_the_dataclasses() -> None:
+    m = parse(FULL)
+    assert m == Mission(
+        schema_version=1,
+        name="paper-fig3",
+        origin=Origin(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0),
+        control=ControlConfig(task="relative_position", kinematics="single_integrator", gain=1.5,
+                              max_speed_m_s=2.0, max_yaw_rate_rad_s=0.5, rate_hz=50.0),
+        edges=((0, 1), (0, 2), (1, 2)),
+        vehicles=(
+            VehicleSpec("r1", (-9.0, 0.0, -5.0), (0.0, -4.0, -5.0), 1.5),
+            VehicleSpec("r2", (-9.0, 2.0, -5.0), (0.0, 0.0, -5.0), 0.0),
+            VehicleSpec("r3", (-9.0, 4.0, -5.0), (0.0, 4.0, -5.0), 0.0),
+        ),
+        obstacles=(Obstacle((-4.5, 0.5, -5.0), 1.2),),
+        avoidance=AvoidanceConfig(2.5, 4.0, 0.25, 0.1),
+        convergence=ConvergenceConfig(0.001, 60.0),
+        planar=True,
+        source=SRC,
+        warnings=(),
+    )
+    assert all(isinstance(x, float) for x in m.vehicles[1].start_ned_m)  # ints became floats
+    assert isinstance(m.control.rate_hz, float)
+
+
+def test_minimal_mission_gets_the_documented_defaults() -> None:
+    m = parse(BASE)
+    assert m.origin is None
+    assert m.control == ControlConfig("relative_position", "single_integrator", 1.0, 1.0, 1.0, 20.0)
+    assert m.obstacles == ()
+    assert m.avoidance == AvoidanceConfig(3.0, 3.0, 0.5, 0.0)
+    assert m.convergence == ConvergenceConfig(0.01, 120.0)
+    assert [v.heading_rad for v in m.vehicles] == [0.0, 0.0, 0.0]
+    assert m.warnings == ()
+
+
+def test_sections_can_be_given_partly_or_empty() -> None:
+    m = parse(BASE + "obstacles:\navoidance: {margin: 0.0}\nconvergence: {timeout_s: 30}\n")
+    assert m.obstacles == ()
+    assert m.avoidance == AvoidanceConfig(margin_m=0.0)
+    assert m.convergence == ConvergenceConfig(tolerance=0.01, timeout_s=30.0)
+
+
+def test_mission_and_its_parts_are_frozen() -> None:
+    m = parse(BASE)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.name = "other"  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.control.gain = 2.0  # type: ignore[misc]
+    hash(m)
+
+
+def test_helpers_give_arrays_in_vehicle_order() -> None:
+    m = parse(BASE)
+    assert m.ids == ("r1", "r2", "r3")
+    starts, targets, edges = m.starts_ned_m(), m.targets_ned_m(), m.edge_array()
+    assert starts.shape == (3, 3) and starts.dtype == np.float64
+    np.testing.assert_allclose(starts[2], [-9.0, 4.0, -5.0])
+    np.testing.assert_allclose(targets[0], [0.0, -4.0, -5.0])
+    assert edges.dtype == np.int64
+    np.testing.assert_array_equal(edges, [[0, 1], [0, 2], [1, 2]])
+    starts[0, 0] = 99.0  # a fresh array each call
+    assert m.starts_ned_m()[0, 0] == -9.0
+    assert m.index_of("r3") == 2
+    with pytest.raises(KeyError, match="r9"):
+        m.index_of("r9")
+
+
+def test_load_mission_reads_a_file_and_keeps_the_path_as_given(tmp_path: Path) -> None:
+    path = tmp_path / "tri.yaml"
+    path.write_text(BASE, encoding="utf-8")
+    assert load_mission(path).source == str(path)
+    assert load_mission(str(path)) == load_mission(path)
+
+
+def test_load_mission_errors_name_the_file(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.yaml"
+    with pytest.raises(MissionError, match=rf"^{re.escape(str(missing))}: cannot read mission file: no such file$"):
+        load_mission(missing)
+    with pytest.raises(MissionError, match="cannot read mission file: it is a directory"):
+        load_mission(tmp_path)
+    bad = tmp_path / "bad.yaml"
+    bad.write_bytes(BASE.encode() + b"# caf\xe9\n")
+    with pytest.raises(MissionError, match=rf"^{re.escape(str(bad))}:17: yaml: not UTF-8 text"):
+        load_mission(bad)
+    broken = tmp_path / "broken.yaml"
+    broken.write_text(edit(BASE, "  max_speed: 1.0", "  max_speed: [1.0"), encoding="utf-8")
+    with pytest.raises(MissionError, match=rf"^{re.escape(str(broken))}:6: yaml: "):
+        load_mission(broken)
+
+
+def test_anchors_and_merge_keys_work() -> None:
+    text = BASE + "avoidance: &av {margin: 0.1}\nconvergence:\n  <<: {tolerance: 0.5, timeout_s: 9}\n  timeout_s: 10\n"
+    m = parse(text)
+    assert m.avoidance.margin_m == 0.1
+    assert m.convergence == ConvergenceConfig(0.5, 10.0)
+
+
+# --- graphs ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("graph", "n", "edges"), [
+    ("complete", 4, [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]),
+    ("ring", 4, [(0, 1), (0, 3), (1, 2), (2, 3)]),
+    ("ring", 2, [(0, 1)]),
+    ("path", 4, [(0, 1), (1, 2), (2, 3)]),
+    ("star", 4, [(0, 1), (0, 2), (0, 3)]),
+])
+def test_named_graphs_follow_vehicle_order(graph: str, n: int, edges: list[tuple[int, int]]) -> None:
+    rows = [(f"[{-9.0 - 2 * k}, {2.0 * k}, -5.0]", f"[0.0, {2.0 * k}, -5.0]") for k in range(n)]
+    text = f"swarmlink: 1\nname: g\ncontrol: {{task: relative_position, max_speed: 1}}\ngraph: {graph}\n"
+    m = parse(text + vehicles_block(rows))
+    assert list(m.edges) == edges
+
+
+def test_explicit_graph_is_normalised_to_sorted_index_pairs() -> None:
+    m = parse(edit(BASE, "graph: complete", "graph: [[r3, r2], [r1, r2]]"))
+    assert m.edges == ((0, 1), (1, 2))
+
+
+def test_graph_errors_point_at_the_offending_entry() -> None:
+    text = edit(BASE, "graph: complete", "graph:\n  - [r1, r2]\n  - [r2, r9]")
+    with raises_at(line_of(text, "[r2, r9]"), "graph[1][1]",
+                   r"unknown vehicle id \(vehicles are r1, r2, r3\); got 'r9'"):
+        parse(text)
+    text = edit(BASE, "graph: complete", "graph:\n  - [r1, r2]\n  - [r22, r3]")
+    with raises_at(line_of(text, "[r22, r3]"), "graph[1][0]",
+                   r"unknown vehicle id; did you mean 'r2'\? \(vehicles are r1, r2, r3\); got 'r22'"):
+        parse(text)
+    text = edit(BASE, "graph: complete", "graph:\n  - [r1, r2]\n  - [r3, r3]")
+    with raises_at(line_of(text, "[r3, r3]"), "graph[1]",
+                   r"self-loop; an edge must join two different vehicles; got \['r3', 'r3'\]"):
+        parse(text)
+    text = edit(BASE, "graph: complete", "graph:\n  - [r1, r2]\n  - [r2, r3]\n  - [r2, r1]")
+    with raises_at(line_of(text, "[r2, r1]"), "graph[2]",
+                   r"duplicate edge \(same vehicles as graph\[0\] on line 7\); list each edge once; "
+                   r"got \['r2', 'r1'\]"):
+        parse(text)
+    text = edit(BASE, "graph: complete", "graph: [[r1, r2, r3]]")
+    with raises_at(6, "graph[0]", r"must be a pair of vehicle ids \[id, id\]; got \['r1', 'r2', 'r3'\]"):
+        parse(text)
+    with raises_at(6, "graph", r"must list at least one \[id, id\] edge; got \[\]"):
+        parse(edit(BASE, "graph: complete", "graph: []"))
+    with raises_at(6, "graph", r"must be one of complete, ring, path, star, or a list of \[id, id\] "
+                               r"pairs; got 'compete' \(did you mean 'complete'\?\)"):
+        parse(edit(BASE, "graph: complete", "graph: compete"))
+    with raises_at(6, "graph[0][0]", r"must be a vehicle id \(a string; quote ids that look like "
+                                     r"numbers\); got 1"):
+        parse(edit(BASE, "graph: complete", "graph: [[1, r2]]"))
+
+
+def test_disconnected_graph_is_reported_at_the_graph_key() -> None:
+    text = edit(BASE, "graph: complete", "graph: [[r1, r2]]")
+    with raises_at(6, "graph", r"the graph is disconnected: \{r1, r2\} \| \{r3\}; every vehicle "
+                               r"must be linked, directly or through others, to every other; "
+                               r"got 1 edges over 3 vehicles"):
+        parse(text)
+
+
+# --- YAML-level errors -------------------------------------------------------------------------
+
+
+def test_yaml_syntax_error_gives_the_line() -> None:
+    text = edit(BASE, "    start: [-9.0, 2.0, -5.0]", "    start: [-9.0, 2.0, -5.0")
+    with pytest.raises(MissionError, match=r"^m\.yaml:13: yaml: expected ',' or '\]', but got"):
+        parse(text)
+    with pytest.raises(MissionError, match=r"^m\.yaml:3: yaml: found character '\\t'"):
+        parse("swarmlink: 1\nname: x\n\tcontrol: 1\n")
+    with pytest.raises(MissionError, match=r"^m\.yaml:2: yaml: expected a single document in the stream \(line 1\), but found another document$"):
+        parse("swarmlink: 1\n---\nswarmlink: 1\n")
+
+
+def test_duplicate_keys_are_refused() -> None:
+    text = edit(BASE, "  max_speed: 1.0", "  max_speed: 1.0\n  max_speed: 2.0")
+    with raises_at(6, "control.max_speed",
+                   r"duplicate key \(first given on line 5\); a key may appear only once; got 2\.0"):
+        parse(text)
+    text = BASE + "name: again\n"
+    with raises_at(17, "name", r"duplicate key \(first given on line 2\); a key may appear only once; "
+                               r"got 'again'"):
+        parse(text)
+
+
+def test_empty_file_and_non_mapping_are_refused() -> None:
+    with raises_at(1, "mission", r"must be a mapping that starts with 'swarmlink: 1'; got an empty file"):
+        parse("# nothing here\n")
+    with raises_at(1, "mission", r"must be a mapping that starts with 'swarmlink: 1'; got \[1, 2\]"):
+        parse("[1, 2]\n")
+
+
+# --- schema errors -----------------------------------------------------------------------------
+
+
+def test_schema_version_is_required_and_must_be_1() -> None:
+    with raises_at(1, "swarmlink", r"required key is missing; a mission file starts with "
+                                   r"'swarmlink: 1' \(the schema version\)"):
+        parse(BASE.replace("swarmlink: 1\n", ""))
+    with raises_at(1, "swarmlink", r"unsupported schema version; this swarmlink reads version 1; got 2"):
+        parse(edit(BASE, "swarmlink: 1", "swarmlink: 2"))
+    with raises_at(1, "swarmlink", r"must be the integer schema version 1; got '1'"):
+        parse(edit(BASE, "swarmlink: 1", "swarmlink: '1'"))
+
+
+def test_unknown_keys_suggest_the_closest_known_key() -> None:
+    with raises_at(5, "control", r"unknown key 'max_sped'; did you mean 'max_speed'\?"):
+        parse(edit(BASE, "max_speed:", "max_sped:"))
+    with raises_at(17, "mission", r"unknown key 'obstacle'; did you mean 'obstacles'\?"):
+        parse(BASE + "obstacle: []\n")
+    with raises_at(18, "avoidance",
+                   r"unknown key 'zzz'; known keys: trigger_distance, blend_rate, margin, agent_radius"):
+        parse(BASE + "avoidance:\n  zzz: 1\n")
+    text = edit(BASE, "    target: [0.0, 0.0, -5.0]", "    targte: [0.0, 0.0, -5.0]")
+    with raises_at(13, "vehicles[1]", r"unknown key 'targte'; did you mean 'target'\?"):
+        parse(text)
+
+
+@pytest.mark.parametrize(("drop", "line", "path"), [
+    ("name: tri\n", 1, "name"),
+    ("graph: complete\n", 1, "graph"),
+    ("  task: relative_position\n", 4, "control.task"),
+    ("  max_speed: 1.0\n", 4, "control.max_speed"),
+    ("    target: [0.0, 0.0, -5.0]\n", 11, "vehicles[1].target"),
+    ("    start: [-9.0, 4.0, -5.0]\n", 14, "vehicles[2].start"),
+])
+def test_missing_required_keys(drop: str, line: int, path: str) -> None:
+    with raises_at(line, path, "required key is missing"):
+        parse(edit(BASE, drop, ""))
+
+
+def test_missing_vehicles_section() -> None:
+    text = BASE[: BASE.index("vehicles:")]
+    with raises_at(1, "vehicles", "required key is missing"):
+        parse(text)
+
+
+def test_a_boolean_is_not_a_number() -> None:
+    with raises_at(5, "control.max_speed",
+                   r"must be a number; got true \(YAML reads yes/no/on/off/true/false as booleans\)"):
+        parse(edit(BASE, "max_speed: 1.0", "max_speed: yes"))
+
+
+def test_wrong_types_are_named() -> None:
+    with raises_at(5, "control.max_speed",
+                   r"must be a number; got '1e3' \(YAML 1\.1 reads a number like 1e3 as text; write 1\.0e\+3\)"):
+        parse(edit(BASE, "max_speed: 1.0", "max_speed: 1e3"))
+    with raises_at(5, "control.max_speed", r"must be a number; got 'fast'"):
+        parse(edit(BASE, "max_speed: 1.0", "max_speed: fast"))
+    with raises_at(5, "control.max_speed", r"must be a number; got null"):
+        parse(edit(BASE, "max_speed: 1.0", "max_speed:"))
+    with raises_at(3, "control", r"must be a mapping with keys task, kinematics, gain, max_speed, "
+                                 r"max_yaw_rate, rate_hz; got 'fast'"):
+        parse(edit(BASE, "control:\n  task: relative_position\n  max_speed: 1.0\n", "control: fast\n"))
+    with raises_at(7, "vehicles", r"must be a list of vehicles \(- id: \.\.\., start: \[\.\.\.\], "
+                                  r"target: \[\.\.\.\]\); got \{r1: 1\}"):
+        parse(BASE[: BASE.index("vehicles:")] + "vehicles: {r1: 1}\n")
+    with raises_at(2, "name", r"must be a string; got 7"):
+        parse(edit(BASE, "name: tri", "name: 7"))
+
+
+def test_vectors_need_three_finite_numbers() -> None:
+    with raises_at(12, "vehicles[1].start", r"must have 3 numbers \(north, east, down\); got 2"):
+        parse(edit(BASE, "[-9.0, 2.0, -5.0]", "[-9.0, 2.0]"))
+    with raises_at(12, "vehicles[1].start", r"must be a list of 3 numbers \(north, east, down\); got 3\.0"):
+        parse(edit(BASE, "[-9.0, 2.0, -5.0]", "3.0"))
+    with raises_at(12, "vehicles[1].start[2]", r"must be a number; got 'down'"):
+        parse(edit(BASE, "[-9.0, 2.0, -5.0]", "[-9.0, 2.0, down]"))
+    with raises_at(12, "vehicles[1].start[1]", r"must be a finite number; got nan"):
+        parse(edit(BASE, "[-9.0, 2.0, -5.0]", "[-9.0, .nan, -5.0]"))
+    with raises_at(13, "vehicles[1].target[0]", r"must be a finite number; got -inf"):
+        parse(edit(BASE, "[0.0, 0.0, -5.0]", "[-.inf, 0.0, -5.0]"))
+    # Block-style vectors report the line of each element.
+    text = edit(BASE, "    start: [-9.0, 2.0, -5.0]", "    start:\n      - -9.0\n      - 2.0\n      - x")
+    with raises_at(line_of(text, "- x"), "vehicles[1].start[2]", r"must be a number; got 'x'"):
+        parse(text)
+
+
+@pytest.mark.parametrize(("section", "key"), [
+    ("control", "gain"), ("control", "max_speed"), ("control", "max_yaw_rate"),
+    ("control", "rate_hz"), ("avoidance", "trigger_distance"), ("avoidance", "blend_rate"),
+    ("convergence", "tolerance"), ("convergence", "timeout_s"),
+])
+@pytest.mark.parametrize("value", ["0", "-0.5"])
+def test_non_positive_parameters_are_refused(section: str, key: str, value: str) -> None:
+    if section == "control":
+        text = edit(BASE, "  max_speed: 1.0\n", "" if key == "max_speed" else "  max_speed: 1.0\n")
+        text = edit(text, "  task: relative_position\n", f"  task: relative_position\n  {key}: {value}\n")
+        line = 5
+    else:
+        text = BASE + f"{section}:\n  {key}: {value}\n"
+        line = 18
+    with raises_at(line, f"{section}.{key}", rf"must be > 0; got {re.escape(value)}"):
+        parse(text)
+
+
+@pytest.mark.parametrize("key", ["margin", "agent_radius"])
+def test_negative_clearances_are_refused(key: str) -> None:
+    with raises_at(17, f"avoidance.{key}", r"must be >= 0; got -0\.1"):
+        parse(BASE + f"avoidance: {{{key}: -0.1}}\n")
+
+
+def test_obstacle_radius_must_be_positive_and_centre_a_vector() -> None:
+    with raises_at(19, "obstacles[0].radius", r"must be > 0; got 0"):
+        parse(BASE + "obstacles:\n  - center: [50, 0, -5]\n    radius: 0\n")
+    with raises_at(18, "obstacles[0].center", r"must have 3 numbers \(north, east, down\); got 2"):
+        parse(BASE + "obstacles:\n  - {center: [50, 0], radius: 1}\n")
+    with raises_at(18, "obstacles[0].radius", "required key is missing"):
+        parse(BASE + "obstacles:\n  - {center: [50, 0, -5]}\n")
+
+
+def test_origin_is_checked() -> None:
+    with raises_at(17, "origin.lat", r"must be between -90 and 90 degrees; got 91\.0"):
+        parse(BASE + "origin: {lat: 91, lon: 8, alt: 400}\n")
+    with raises_at(17, "origin.alt", "required key is missing"):
+        parse(BASE + "origin: {lat: 47, lon: 8}\n")
+
+
+def test_name_must_be_a_network_safe_slug() -> None:
+    with raises_at(2, "name", r"must match \[a-z0-9-\]\+ \(lowercase letters, digits and '-'; it names "
+                              r"the swarm on the network\); got 'Paper_Fig3'"):
+        parse(edit(BASE, "name: tri", "name: Paper_Fig3"))
+
+
+def test_task_and_kinematics_must_be_known() -> None:
+    with raises_at(4, "control.task", r"must be one of consensus, relative_position, distance, bearing; "
+                                      r"got 'relative_positon' \(did you mean 'relative_position'\?\)"):
+        parse(edit(BASE, "task: relative_position", "task: relative_positon"))
+    with raises_at(5, "control.kinematics", r"must be one of single_integrator, unicycle; got 'car'"):
+        parse(edit(BASE, "  max_speed", "  kinematics: car\n  max_speed"))
+
+
+@pytest.mark.parametrize("bad", ["r/1", "'r*'", "'$x'", "a#b", "'r?'", "r 1", "''"])
+def test_vehicle_ids_must_be_key_segments(bad: str) -> None:
+    with raises_at(8, "vehicles[0].id", r"must match \[A-Za-z0-9_-\]\+ \(it becomes a Zenoh key "
+                                        r"segment\); got .*"):
+        parse(edit(BASE, "id: r1", f"id: {bad}"))
+
+
+def test_vehicle_ids_must_be_strings_and_unique() -> None:
+    with raises_at(8, "vehicles[0].id", r"must be a string; got 1"):
+        parse(edit(BASE, "id: r1", "id: 1"))
+    with raises_at(14, "vehicles[2].id", r"duplicate id \(first used by vehicles\[0\] on line 8\); got 'r1'"):
+        parse(edit(BASE, "id: r3", "id: r1"))
+
+
+def test_a_formation_needs_two_vehicles() -> None:
+    one = BASE[: BASE.index("  - id: r2")]
+    with raises_at(7, "vehicles", r"a formation needs at least 2 vehicles; got 1"):
+        parse(one)
+    with raises_at(7, "vehicles", r"a formation needs at least 2 vehicles; got 0"):
+        parse(BASE[: BASE.index("vehicles:")] + "vehicles: []\n")
+
+
+# --- whole-mission checks ----------------------------------------------------------------------
+
+
+def test_neighbouring_targets_must_be_distinct_for_distance_and_bearing() -> None:
+    for task in ("distance", "bearing"):
+        text = formation(task, ["[0, 0, -5]", "[0, 3, -5]", "[0, 3, -5]"])
+        with raises_at(17, "vehicles[2].target",
+                       rf"coincides with the target of vehicles\[1\] \(r2\), and the graph joins "
+                       rf"them; a {task} formation needs distinct targets for neighbours; "
+                       r"got \[0, 3, -5\]"):
+            parse(text)
+
+
+def test_distance_formation_must_be_rigid_in_2d() -> None:
+    square = ["[0, 0, -5]", "[0, 4, -5]", "[4, 4, -5]", "[4, 0, -5]"]
+    text = formation("distance", square, graph="ring")
+    with raises_at(7, "graph", r"distance formation is not infinitesimally rigid in 2-D \(rank 4 of 5 "
+                               r"needed\); add edges or change targets; got 4 edges over 4 vehicles"):
+        parse(text)
+    braced = formation("distance", square, graph="[[r1, r2], [r2, r3], [r3, r4], [r4, r1], [r1, r3]]")
+    assert parse(braced).planar
+
+
+def test_distance_formation_must_be_rigid_in_3d_when_not_planar() -> None:
+    # Four points off a common plane: a triangle plus one above it, joined as a star from r1.
+    tetra = ["[0, 0, -5]", "[4, 0, -5]", "[0, 4, -5]", "[1, 1, -8]"]
+    with raises_at(7, "graph", r"distance formation is not infinitesimally rigid in 3-D \(rank 3 of 6 "
+                               r"needed\); add edges or change targets; got 3 edges over 4 vehicles"):
+        parse(formation("distance", tetra, graph="star"))
+    m = parse(formation("distance", tetra))
+    assert not m.planar
+
+
+def test_bearing_formation_must_be_bearing_rigid() -> None:
+    line = ["[0, 0, -5]", "[0, 4, -5]", "[3, 8, -5]"]
+    with raises_at(7, "graph", r"bearing formation is not infinitesimally bearing rigid in 2-D "
+                               r"\(rank 2 of 3 needed\); add edges or change targets; "
+                               r"got 2 edges over 3 vehicles"):
+        parse(formation("bearing", line, graph="path"))
+    assert parse(formation("bearing", line)).planar
+
+
+def test_starts_and_targets_must_clear_the_inflated_obstacles() -> None:
+    text = BASE + "obstacles:\n  - {center: [-9.0, 2.5, -5.0], radius: 0.4}\n"
+    with raises_at(12, "vehicles[1].start",
+                   r"is inside obstacles\[0\] \(line 18: centre \[-9, 2\.5, -5\], radius 0\.4 m \+ "
+                   r"avoidance\.margin 0\.5 m = 0\.9 m\); move it out; got 0\.5 m from the centre"):
+        parse(text)
+    # Outside the radius but inside the margin still counts.
+    text = BASE + "obstacles:\n  - {center: [0.0, 5.0, -5.0], radius: 0.5}\navoidance: {margin: 0.6}\n"
+    with raises_at(16, "vehicles[2].target", r"is inside obstacles\[0\] .* = 1\.1 m\); move it out; "
+                                             r"got 1 m from the centre"):
+        parse(text)
+    parse(edit(text, "margin: 0.6", "margin: 0.4"))
+
+
+def test_sampled_loop_that_diverges_is_an_error_and_one_that_overshoots_a_warning() -> None:
+    # Complete graph on 3 vehicles: lambda_max of L (x) I is 3.
+    text = edit(BASE, "  max_speed: 1.0", "  max_speed: 1.0\n  gain: 14\n  rate_hz: 20")
+    with raises_at(6, "control.gain", r"the sampled control loop diverges: "
+                                      r"gain\*lambda_max/rate_hz = 14\*3/20 = 2\.1 >= 2; lower gain or "
+                                      r"raise rate_hz until it is below 1; got gain 14"):
+        parse(text)
+    m = parse(edit(text, "gain: 14", "gain: 8"))
+    assert m.warnings == (
+        "m.yaml:6: control.gain: the sampled control loop overshoots: "
+        "gain*lambda_max/rate_hz = 8*3/20 = 1.2 >= 1, so vehicles oscillate about the target "
+        "before settling; lower gain or raise rate_hz",
+    )
+
+
+# --- warnings ----------------------------------------------------------------------------------
+
+
+def test_consensus_needs_no_targets_and_ignores_given_ones() -> None:
+    text = edit(BASE, "task: relative_position", "task: consensus")
+    m = parse(text)
+    assert all(v.target_ned_m is None for v in m.vehicles)
+    np.testing.assert_array_equal(m.targets_ned_m(), m.starts_ned_m())
+    assert m.warnings == ("m.yaml:10: vehicles[0].target: ignored: task consensus steers the "
+                          "vehicles to agree, not to targets (3 of 3 vehicles give one)",)
+    no_targets = "\n".join(line for line in text.splitlines() if "target" not in line) + "\n"
+    m = parse(no_targets)
+    assert m.warnings == () and m.planar
+
+
+def test_close_starts_are_warned_about() -> None:
+    m = parse(edit(BASE, "[-9.0, 2.0, -5.0]", "[-9.0, 0.3, -5.0]"))
+    assert m.warnings == ("m.yaml:12: vehicles[1].start: 0.3 m from the start of vehicles[0] (r1); "
+                          "closer than 0.5 m",)
+    m = parse(BASE + "avoidance: {agent_radius: 1.1}\n")
+    assert m.warnings == (
+        "m.yaml:12: vehicles[1].start: 2 m from the start of vehicles[0] (r1); closer than "
+        "2*avoidance.agent_radius = 2.2 m, so the vehicles overlap",
+        "m.yaml:15: vehicles[2].start: 2 m from the start of vehicles[1] (r2); closer than "
+        "2*avoidance.agent_radius = 2.2 m, so the vehicles overlap",
+    )
+
+
+def test_many_close_starts_are_counted_not_listed() -> None:
+    rows = [(f"[0.0, {0.1 * k:.1f}, -5.0]", f"[5.0, {2.0 * k}, -5.0]") for k in range(5)]
+    text = "swarmlink: 1\nname: c\ncontrol: {task: relative_position, max_speed: 1}\ngraph: path\n"
+    m = parse(text + vehicles_block(rows))
+    assert len(m.warnings) == 6
+    assert m.warnings[-1].endswith("vehicles: 5 more pairs of starts closer than 0.5 m")
+
+
+def test_unicycle_mission_that_is_not_planar_is_warned_about() -> None:
+    text = edit(BASE, "  max_speed", "  kinematics: unicycle\n  max_speed")
+    assert parse(text).warnings == ()
+    m = parse(edit(text, "[0.0, 4.0, -5.0]", "[0.0, 4.0, -7.0]"))
+    assert not m.planar
+    assert m.warnings == ("m.yaml:8: vehicles: unicycle mission is not planar (the targets have "
+                          "different down values); unicycles steer in the horizontal plane only, "
+                          "and down is flown as a plain integrator",)
+
+
+def test_heading_in_degrees_is_suspected() -> None:
+    m = parse(edit(BASE, "    target: [0.0, -4.0, -5.0]", "    target: [0.0, -4.0, -5.0]\n    heading: 90"))
+    assert m.warnings == ("m.yaml:11: vehicles[0].heading: 90 rad is more than a full turn; "
+                          "headings are in radians, not degrees",)
+
+
+# --- summary -----------------------------------------------------------------------------------
+
+
+def test_summary_states_the_key_facts() -> None:
+    lines = summarize_mission(parse(FULL))
+    assert lines == [
+        "mission: paper-fig3 (schema 1, m.yaml)",
+        "vehicles: 3 (r1, r2, r3)",
+        "task: relative_position; kinematics: single_integrator",
+        "graph: complete, 3 edges",
+        "frame: planar (all targets at down -5 m)",
+        "origin: lat 47.397742 deg, lon 8.545594 deg, alt 488 m",
+        "limits: max speed 2 m/s, gain 1.5, control rate 50 Hz",
+        "obstacles: 1 (radius 1.2 m at [-4.5, 0.5, -5])",
+        "avoidance: trigger distance 2.5 m, blend rate 4 /s, margin 0.25 m, agent radius 0.1 m",
+        "convergence: V < 0.001 within 60 s",
+        "sampled loop: gain*lambda_max/rate_hz = 0.09 (stable; lambda_max 3; oscillates from 1, "
+        "diverges from 2)",
+    ]
+
+
+def test_summary_of_a_large_unicycle_swarm_abbreviates_and_lists_warnings() -> None:
+    n = 12
+    rows = [(f"[{3.0 * k}, 0.0, -5.0]", f"[0.0, {3.0 * k}, {-5.0 - (k == 0)}]") for k in range(n)]
+    text = ("swarmlink: 1\nname: big\ncontrol: {task: relative_position, kinematics: unicycle, "
+            "max_speed: 1}\ngraph: ring\n")
+    lines = summarize_mission(parse(text + vehicles_block(rows)))
+    assert "vehicles: 12 (r1, r2, r3, ..., r11, r12)" in lines
+    assert "graph: ring, 12 edges" in lines
+    assert "frame: 3-D (targets span down -6 .. -5 m)" in lines
+    assert "origin: none (positions are in the mission frame only)" in lines
+    assert "limits: max speed 1 m/s, gain 1, control rate 20 Hz, max yaw rate 1 rad/s" in lines
+    assert "obstacles: none" in lines
+    assert lines[-1].startswith("warning: m.yaml:5: vehicles: unicycle mission is not planar")
+
+
+def test_summary_names_an_explicit_graph() -> None:
+    lines = summarize_mission(parse(edit(BASE, "graph: complete", "graph: [[r1, r3], [r2, r3]]")))
+    assert "graph: explicit list, 2 edges" in lines
