@@ -301,8 +301,8 @@ def _construct_sequence(loader: _LineLoader, node: yaml.SequenceNode) -> Iterato
         data.item_lines.append(item_node.start_mark.line + 1)
 
 
-_LineLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)  # type: ignore[arg-type]
-_LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)  # type: ignore[arg-type]
+_LineLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
+_LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)
 
 
 def _load_yaml(text: str, source: str) -> Any:

@@ -634,3 +634,13 @@ def test_summary_of_a_large_unicycle_swarm_abbreviates_and_lists_warnings() -> N
 def test_summary_names_an_explicit_graph() -> None:
     lines = summarize_mission(parse(edit(BASE, "graph: complete", "graph: [[r1, r3], [r2, r3]]")))
     assert "graph: explicit list, 2 edges" in lines
+
+
+def test_readme_example_is_a_valid_mission() -> None:
+    readme = (Path(__file__).parents[2] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("<!-- mission-schema:begin -->")[1].split("<!-- mission-schema:end -->")[0]
+    example = section.split("```yaml\n")[1].split("```")[0]
+    m = parse_mission(example, "README.md")
+    assert m.warnings == ()
+    assert m.name == "paper-fig3" and len(m.vehicles) == 3 and m.planar
+
