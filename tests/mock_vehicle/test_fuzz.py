@@ -1,0 +1,740 @@
+"""The mock vehicle survives 100 000 hostile frames and then flies normally.
+
+Black box, over loopback UDP, against ``python -m mock_vehicle --count 2``. A fuzzer throws
+random and mutated traffic at vehicle 0's port: random bytes, valid MAVLink 2 frames (from
+pymavlink's codec) with bytes flipped, truncated, or with a bad CRC, unknown message ids,
+MAVLink 1 and signed frames, valid messages whose fields are NaN/inf, commands and setpoints
+addressed to other systems or components, and setpoints in frames PX4 does not support.
+
+Then it checks what real PX4 would show (``/work/shared/px4-mavlink-notes.md`` §5, §6, §14):
+the process is alive, HEARTBEAT still comes at 1 Hz and LOCAL_POSITION_NED at 30 Hz on both
+vehicles, neither vehicle ever armed (nothing sent could legitimately arm them), and vehicle 0
+flies a normal pymavlink mission (Hold, arm, takeoff, offboard velocity leg with junk
+setpoints interleaved, land, auto-disarm). Finally SIGTERM must end the process cleanly.
+
+The fuzzer is flow-controlled on the kernel's receive queue of the mock's socket
+(``/proc/net/udp``) so that the frames are actually read by the mock instead of being dropped
+by the kernel; the kernel's drop counter for that socket is reported.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import signal
+import socket
+import struct
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v10 import common as mavlink1
+from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.generator.mavcrc import x25crc
+
+from _helpers import MockProcess, start_mock, wait_until
+
+FUZZ_FRAMES = 100_000
+FUZZ_DEADLINE_S = 45.0
+SEED = 20261213
+FIRST_SYSID = 21
+GCS_SYSID, GCS_COMPID = 245, 190
+TAKEOFF_ALT_M = 1.0
+
+M = mavlink2
+NAN, INF = math.nan, math.inf
+#: Values that must never crash a float handler.
+NASTY_FLOATS = (NAN, INF, -INF, -0.0, 1e38, -1e38, 3.4e38, 1e-45)
+INT32_MAX, INT32_MIN = 2**31 - 1, -(2**31)
+
+# PX4 custom modes (notes §2.1): (main << 16) | (sub << 24).
+HOLD_CUSTOM_MODE = (4 << 16) | (3 << 24)
+OFFBOARD_CUSTOM_MODE = 6 << 16
+ARMED_FLAG = M.MAV_MODE_FLAG_SAFETY_ARMED
+
+# type_mask bits are "ignore" bits (notes §6).
+VELOCITY_ONLY_MASK = (
+    M.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+#: Frames PX4 v1.16 accepts for SET_POSITION_TARGET_LOCAL_NED; everything else is dropped.
+SUPPORTED_LOCAL_FRAMES = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED)
+ODD_FRAMES = tuple(f for f in (*range(0, 26), 99, 254, 255) if f not in SUPPORTED_LOCAL_FRAMES)
+
+
+# --------------------------------------------------------------------------- fuzz corpus
+
+
+class FuzzCorpus:
+    """Generates hostile datagrams for a vehicle with sysid ``own``.
+
+    Rule: no *valid, correctly addressed* frame in here may arm vehicle ``own`` or its
+    sibling ``own + 1``, so "nobody armed" is a fair assertion. Valid frames addressed to
+    ``own`` only carry NaN/inf/out-of-range values or harmless requests; everything that
+    could legitimately change flight state (ARM p1=1, SETUP_SIGNING, MANUAL_CONTROL, stream
+    rates of known messages, PARAM_SET of real parameters) goes to other sysids/compids.
+    """
+
+    def __init__(self, own: int, seed: int) -> None:
+        self.own = own
+        self.rng = random.Random(seed)
+        self.codec = M.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        self.codec1 = mavlink1.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        self.other_sysids = (own + 1, own + 5, 1, 2, 200, GCS_SYSID, 255)
+        self.random_message_classes = list(M.mavlink_map.values())
+        self.counts: dict[str, int] = {}
+        self.kinds: list[tuple[str, Callable[[], bytes]]] = [
+            ("random_bytes", self.random_bytes),
+            ("magic_garbage", self.magic_garbage),
+            ("flipped", self.flipped),
+            ("truncated", self.truncated),
+            ("bad_crc", self.bad_crc),
+            ("unknown_msgid", self.unknown_msgid),
+            ("nan_inf_to_own", self.nan_inf_to_own),
+            ("to_other_target", self.to_other_target),
+            ("odd_setpoint", self.odd_setpoint),
+            ("random_message", self.random_message),
+            ("structural", self.structural),
+        ]
+        self.weights = [8, 8, 16, 10, 6, 6, 16, 10, 10, 6, 4]
+
+    def next(self) -> bytes:
+        name, make = self.rng.choices(self.kinds, self.weights)[0]
+        self.counts[name] = self.counts.get(name, 0) + 1
+        return make()
+
+    # -- helpers
+
+    def pack(self, msg: object, src: tuple[int, int] | None = None) -> bytes:
+        sysid, compid = src if src is not None else self.random_source()
+        self.codec.srcSystem, self.codec.srcComponent = sysid, compid
+        return msg.pack(self.codec)  # type: ignore[attr-defined]
+
+    def random_source(self) -> tuple[int, int]:
+        r = self.rng.random()
+        if r < 0.7:
+            return (GCS_SYSID, GCS_COMPID)
+        if r < 0.8:
+            return (255, 190)  # QGC's pair, which MAVSDK filters
+        if r < 0.85:
+            return (self.own, 1)  # spoofing the vehicle itself
+        return (self.rng.randrange(256), self.rng.randrange(256))
+
+    def nasty(self) -> float:
+        return self.rng.choice(NASTY_FLOATS)
+
+    def maybe_nasty(self, p: float = 0.5) -> float:
+        return self.nasty() if self.rng.random() < p else self.rng.uniform(-1e4, 1e4)
+
+    def frame_v2(self, msgid: int, payload: bytes, crc_extra: int, incompat: int = 0, sysid: int = GCS_SYSID) -> bytes:
+        header = struct.pack(
+            "<BBBBBBBHB", 0xFD, len(payload), incompat, 0, self.rng.randrange(256), sysid, GCS_COMPID,
+            msgid & 0xFFFF, msgid >> 16,
+        )
+        crc = x25crc(header[1:] + payload)
+        crc.accumulate(bytes([crc_extra]))
+        return header + payload + struct.pack("<H", crc.crc)
+
+    def valid_frame(self) -> bytes:
+        """A correctly framed frame from one of the 'safe' valid generators."""
+        return self.rng.choice((self.nan_inf_to_own, self.to_other_target, self.odd_setpoint, self.heartbeat))()
+
+    def heartbeat(self) -> bytes:
+        msg = M.MAVLink_heartbeat_message(
+            self.rng.randrange(256), self.rng.randrange(256), self.rng.randrange(256),
+            self.rng.randrange(2**32), self.rng.randrange(256), self.rng.randrange(256),
+        )
+        return self.pack(msg)
+
+    def command_long(self, target: tuple[int, int], command: int, *params: float) -> bytes:
+        p = list(params) + [NAN] * (7 - len(params))
+        return self.pack(M.MAVLink_command_long_message(target[0], target[1], command, self.rng.randrange(4), *p))
+
+    def command_int(self, target: tuple[int, int], command: int, p1_4: list[float], x: int, y: int, z: float) -> bytes:
+        msg = M.MAVLink_command_int_message(
+            target[0], target[1], self.rng.randrange(256), command, 0, 0, *p1_4, x, y, z
+        )
+        return self.pack(msg)
+
+    def own_target(self) -> tuple[int, int]:
+        return (self.own, self.rng.choice((1, 0)))
+
+    # -- categories
+
+    def random_bytes(self) -> bytes:
+        return self.rng.randbytes(self.rng.choice((0, 1, 2, 5, 11, 12, 20, 64, 280, self.rng.randrange(600))))
+
+    def magic_garbage(self) -> bytes:
+        magic = self.rng.choice((b"\xfd", b"\xfe", b"\xfd\xfd"))
+        return magic + self.rng.randbytes(self.rng.randrange(300))
+
+    def flipped(self) -> bytes:
+        frame = bytearray(self.valid_frame())
+        for _ in range(self.rng.choice((1, 1, 2, 3, 8))):
+            frame[self.rng.randrange(len(frame))] ^= 1 << self.rng.randrange(8)
+        return bytes(frame)
+
+    def truncated(self) -> bytes:
+        frame = self.valid_frame()
+        return frame[: self.rng.randrange(len(frame))]
+
+    def bad_crc(self) -> bytes:
+        frame = bytearray(self.valid_frame())
+        frame[-1 - self.rng.randrange(2)] ^= 1 + self.rng.randrange(255)
+        return bytes(frame)
+
+    def unknown_msgid(self) -> bytes:
+        msgid = self.rng.choice((2**24 - 1, 60000, 12345, 9999, 500, 4095, self.rng.randrange(2**24)))
+        while msgid in M.mavlink_map:
+            msgid = self.rng.randrange(2**24)
+        payload = self.rng.randbytes(self.rng.randrange(256))
+        return self.frame_v2(msgid, payload, crc_extra=self.rng.randrange(256))
+
+    def nan_inf_to_own(self) -> bytes:
+        """Valid frames to ``own`` with NaN/inf/out-of-range values, or harmless requests."""
+        t = self.own_target()
+        n = self.nasty
+        choice = self.rng.randrange(16)
+        if choice == 0:  # ARM/DISARM with p1 that is neither 0 nor 1 (PX4: no ACK), or disarm
+            p1 = self.rng.choice((NAN, INF, -INF, 2.0, -1.0, 7.0, 0.0))
+            return self.command_long(t, M.MAV_CMD_COMPONENT_ARM_DISARM, p1, n(), n())
+        if choice == 1:
+            return self.command_long(
+                t, M.MAV_CMD_DO_SET_MODE, self.rng.choice((NAN, INF, 1.0, 157.0)),
+                self.rng.choice((NAN, INF, -INF, -1.0, 0.0, 300.0, 4.0, 6.0, 3.0)),
+                self.rng.choice((NAN, INF, 0.0, 3.0, 99.0)), n(),
+            )
+        if choice == 2:
+            return self.command_long(t, M.MAV_CMD_NAV_TAKEOFF, n(), n(), n(), n(), n(), n(), n())
+        if choice == 3:
+            return self.command_long(t, self.rng.choice((M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)), n(), n(), n(), n(), n(), n(), n())
+        if choice == 4:  # non-finite home: PX4 DENIED
+            nonfinite = (NAN, INF, -INF)
+            return self.command_long(
+                t, M.MAV_CMD_DO_SET_HOME, 0.0, n(), n(), n(),
+                self.rng.choice(nonfinite), self.rng.choice(nonfinite), self.rng.choice(nonfinite),
+            )
+        if choice == 5:
+            nonfinite = (NAN, INF, -INF)
+            return self.command_long(
+                t, M.MAV_CMD_DO_REPOSITION, n(), self.rng.choice((NAN, 0.0, 1.0, 3.0)), n(), n(),
+                self.rng.choice(nonfinite), self.rng.choice(nonfinite), self.rng.choice(nonfinite),
+            )
+        if choice == 6:  # stream-rate commands for message ids that do not exist
+            cmd = self.rng.choice((M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE))
+            p1 = self.rng.choice((NAN, INF, -INF, 1e12, -5.0, 9999.0, 70000.0, 2.0**24))
+            return self.command_long(t, cmd, p1, self.rng.choice((NAN, INF, -INF, 0.0, 1e6, -1.0)), n(), n(), n(), n(), n())
+        if choice == 7:  # requests that must get an answer, with NaN in the unused params
+            cmd = self.rng.choice((
+                M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                M.MAV_CMD_REQUEST_PROTOCOL_VERSION, M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_GET_MESSAGE_INTERVAL,
+            ))
+            p1 = float(self.rng.choice((148, 242, 49, 245, 1, 24, 33, 32, 147, 300, 0)))
+            return self.command_long(t, cmd, p1, n(), n(), n(), n(), n(), n())
+        if choice == 8:  # unknown commands: UNSUPPORTED
+            cmd = self.rng.choice((31999, 0, 65535, 1, 50000))
+            return self.command_long(t, cmd, n(), n(), n(), n(), n(), n(), n())
+        if choice == 9:  # COMMAND_INT with NaN-as-int coordinates and inf altitude
+            cmd = self.rng.choice((M.MAV_CMD_DO_REPOSITION, M.MAV_CMD_DO_SET_HOME, M.MAV_CMD_NAV_LAND, M.MAV_CMD_DO_SET_MODE, 31999))
+            xy = (INT32_MAX, INT32_MIN, 0x7FF80000, 0)
+            return self.command_int(t, cmd, [n(), n(), n(), n()], self.rng.choice(xy), self.rng.choice(xy), n())
+        if choice == 10:  # parameters that do not exist, or a type mismatch (PX4: no reply)
+            name = self.rng.choice((b"FUZZ_NOPE", b"", b"\xff\xfe\x00garbage", b"A" * 16, b"SYS_AUTOSTART", b"\x00"))
+            ptype = M.MAV_PARAM_TYPE_REAL32 if name == b"SYS_AUTOSTART" else self.rng.randrange(256)
+            return self.pack(M.MAVLink_param_set_message(t[0], t[1], name, n(), ptype))
+        if choice == 11:
+            name = self.rng.choice((b"FUZZ_NOPE", b"", b"\xff\xfe\xfd", b"MIS_TAKEOFF_ALT", b"Z" * 16))
+            index = self.rng.choice((-1, -2, 32767, -32768, self.rng.randrange(-32768, 32768)))
+            return self.pack(M.MAVLink_param_request_read_message(t[0], t[1], name, index))
+        if choice == 12:
+            if self.rng.random() < 0.01:  # a full list is a burst of PARAM_VALUEs; keep it rare
+                return self.pack(M.MAVLink_param_request_list_message(t[0], t[1]))
+            return self.pack(M.MAVLink_mission_request_list_message(t[0], t[1], self.rng.randrange(256)))
+        if choice == 13:
+            return self.pack(M.MAVLink_mission_count_message(t[0], t[1], self.rng.randrange(65536), self.rng.randrange(256)))
+        if choice == 14:
+            if self.rng.random() < 0.5:
+                return self.pack(M.MAVLink_ping_message(self.rng.randrange(2**64), self.rng.randrange(2**32), 0, 0))
+            return self.pack(M.MAVLink_timesync_message(self.rng.randrange(-(2**63), 2**63), self.rng.randrange(-(2**63), 2**63)))
+        # SET_ATTITUDE_TARGET with a NaN/inf quaternion (not in offboard: no effect)
+        q = [n(), n(), n(), n()]
+        return self.pack(M.MAVLink_set_attitude_target_message(0, t[0], t[1], self.rng.randrange(256), q, n(), n(), n(), n()))
+
+    def to_other_target(self) -> bytes:
+        """Flight-changing messages, addressed to other systems or to other components of ``own``."""
+        if self.rng.random() < 0.75:
+            t = (self.rng.choice(self.other_sysids), self.rng.choice((1, 0, 2, 190)))
+        else:
+            t = (self.own, self.rng.choice((2, 100, 190, 250)))
+        choice = self.rng.randrange(11)
+        if choice == 0:
+            return self.command_long(t, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, self.rng.choice((NAN, 0.0, 21196.0)))
+        if choice == 1:
+            return self.command_long(t, M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
+        if choice == 2:
+            return self.command_long(t, M.MAV_CMD_DO_SET_MODE, 1.0, float(self.rng.choice((6, 4, 3))), float(self.rng.choice((0, 5, 6))))
+        if choice == 3:  # would silence the streams the test checks afterwards
+            msgid = float(self.rng.choice((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)))
+            return self.command_long(t, M.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, -1.0)
+        if choice == 4:
+            return self.command_long(t, self.rng.choice((M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, M.MAV_CMD_DO_FLIGHTTERMINATION)), 1.0)
+        if choice == 5:
+            return self.pack(M.MAVLink_param_set_message(t[0], t[1], b"MIS_TAKEOFF_ALT", self.nasty(), M.MAV_PARAM_TYPE_REAL32))
+        if choice == 6:
+            return self.pack(M.MAVLink_setup_signing_message(t[0], t[1], list(self.rng.randbytes(32)), self.rng.randrange(2**48)))
+        if choice == 7:
+            return self.pack(M.MAVLink_manual_control_message(t[0], 0, 0, 1000, 0, 0))
+        if choice == 8:
+            return self.pack(M.MAVLink_set_mode_message(t[0], 1, OFFBOARD_CUSTOM_MODE))
+        if choice == 9:
+            return self.pack(M.MAVLink_set_position_target_local_ned_message(
+                0, t[0], t[1], M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK, 0, 0, 0, 0.0, 3.0, -1.0, 0, 0, 0, 0, 0))
+        return self.command_int(t, M.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, NAN, NAN, NAN], 0, 0, NAN)
+
+    def odd_setpoint(self) -> bytes:
+        """Setpoints PX4 drops: unsupported frames, FORCE bit, nothing usable, NaN/inf."""
+        t = self.own_target() if self.rng.random() < 0.8 else (self.rng.choice(self.other_sysids), 1)
+        if self.rng.random() < 0.2:
+            msg = M.MAVLink_set_position_target_global_int_message(
+                0, t[0], t[1], self.rng.choice(ODD_FRAMES + SUPPORTED_LOCAL_FRAMES), self.rng.randrange(65536),
+                self.rng.choice((INT32_MAX, INT32_MIN, 0)), self.rng.choice((INT32_MAX, INT32_MIN, 0)),
+                self.nasty(), self.maybe_nasty(), self.maybe_nasty(), self.maybe_nasty(), 0, 0, 0, self.nasty(), self.nasty(),
+            )
+            return self.pack(msg)
+        return self.pack(junk_setpoint(self.rng, t))
+
+    def random_message(self) -> bytes:
+        """Any message of the dialect with random fields; addressed elsewhere if it has a target."""
+        while True:
+            cls = self.rng.choice(self.random_message_classes)
+            array_lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+            kwargs = {name: self.random_field(ftype, array_lengths[name]) for name, ftype in zip(cls.fieldnames, cls.fieldtypes)}
+            if "target_system" in kwargs:
+                kwargs["target_system"] = self.rng.choice(self.other_sysids)
+            elif cls.id in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
+                continue
+            try:
+                return self.pack(cls(**kwargs))
+            except (struct.error, ValueError, TypeError, OverflowError):
+                continue
+
+    def random_field(self, ftype: str, n: int) -> object:
+        if ftype == "char":
+            return self.rng.randbytes(n or 1)
+
+        def one() -> object:
+            if ftype in ("float", "double"):
+                return self.maybe_nasty(0.6)
+            bits = int(ftype[ftype.index("int") + 3 : -2])
+            if ftype.startswith("u"):
+                return self.rng.randrange(1 << bits)
+            return self.rng.randrange(-(1 << (bits - 1)), 1 << (bits - 1))
+
+        return [one() for _ in range(n)] if n else one()
+
+    def structural(self) -> bytes:
+        choice = self.rng.randrange(8)
+        if choice == 0:  # MAVLink 1 frames (PX4 parses them too): only harmless content
+            self.codec1.srcSystem = GCS_SYSID
+            if self.rng.random() < 0.5:
+                return mavlink1.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(self.codec1)
+            target = self.rng.choice(self.other_sysids)
+            return mavlink1.MAVLink_command_long_message(target, 1, 400, 0, 1.0, 0, 0, 0, 0, 0, 0).pack(self.codec1)
+        if choice == 1:  # several frames in one datagram, some broken
+            parts = [self.valid_frame() for _ in range(self.rng.randrange(2, 12))]
+            parts.insert(self.rng.randrange(len(parts)), self.rng.randbytes(self.rng.randrange(40)))
+            return b"".join(parts)
+        if choice == 2:  # "signed" frame with a garbage signature (no signing configured)
+            frame = bytearray(self.valid_frame())
+            body = self.frame_resign(frame, incompat=0x01)
+            return body + self.rng.randbytes(13)
+        if choice == 3:  # unknown incompat flags: MAVLink says drop
+            frame = bytearray(self.valid_frame())
+            return self.frame_resign(frame, incompat=self.rng.choice((0x02, 0x04, 0x80, 0xFE)))
+        if choice == 4:  # payload longer than the message (extra bytes), correct CRC
+            msg = M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+            payload = struct.pack("<IBBBBB", 0, 6, 8, 0, 4, 3) + self.rng.randbytes(self.rng.randrange(1, 200))
+            return self.frame_v2(msg.id, payload[:255], msg.crc_extra)
+        if choice == 5:  # zero-length payload: all fields zero (target 0)
+            cls = self.rng.choice(self.random_message_classes)
+            return self.frame_v2(cls.id, b"", cls.crc_extra)
+        if choice == 6:  # a big datagram of frames
+            return b"".join(self.valid_frame() for _ in range(self.rng.randrange(20, 100)))
+        return b""
+
+    def frame_resign(self, frame: bytearray, incompat: int) -> bytes:
+        """Set incompat flags on a MAVLink 2 frame and recompute its CRC."""
+        if frame[0] != 0xFD:
+            return bytes(frame)
+        length = frame[1]
+        frame[2] = incompat
+        msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+        cls = M.mavlink_map.get(msgid)
+        crc = x25crc(bytes(frame[1 : 10 + length]))
+        crc.accumulate(bytes([cls.crc_extra if cls else 0]))
+        return bytes(frame[: 10 + length]) + struct.pack("<H", crc.crc)
+
+
+def junk_setpoint(rng: random.Random, target: tuple[int, int]) -> object:
+    """A SET_POSITION_TARGET_LOCAL_NED that PX4 v1.16 drops (notes §6).
+
+    Unsupported frame, or LOCAL_NED with the FORCE bit, or LOCAL_NED with nothing usable (all
+    position/velocity/acceleration fields ignored). Velocity east 3 m/s, so that a vehicle which
+    applied it anyway would drift east visibly.
+    """
+    choice = rng.randrange(3)
+    if choice == 0:
+        frame, mask = rng.choice(ODD_FRAMES), rng.choice((VELOCITY_ONLY_MASK, 0, rng.randrange(65536)))
+    elif choice == 1:
+        frame, mask = M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK | M.POSITION_TARGET_TYPEMASK_FORCE_SET
+    else:
+        frame, mask = M.MAV_FRAME_LOCAL_NED, 0x01FF  # ignore x..az: nothing left
+    return M.MAVLink_set_position_target_local_ned_message(
+        0, target[0], target[1], frame, mask, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    )
+
+
+# --------------------------------------------------------------------------- raw GCS client
+
+
+@dataclass
+class VehicleLink:
+    """The test's end of one vehicle's onboard link: a socket where the vehicle sends."""
+
+    sysid: int
+    sock: socket.socket
+    vehicle_addr: tuple[str, int]
+    codec: M.MAVLink
+    heartbeats: list[tuple[float, int, int, int]] = field(default_factory=list)  # t, base, custom, status
+    lpn_times: list[float] = field(default_factory=list)
+    lpn: object | None = None
+    landed_state: int | None = None
+    acks: list[object] = field(default_factory=list)
+    bad_frames: int = 0
+    foreign: int = 0
+    ever_armed: bool = False
+    setpoint: object | None = None
+    junk_rng: random.Random | None = None
+    next_hb_s: float = 0.0
+    next_sp_s: float = 0.0
+
+    def armed(self) -> bool:
+        return bool(self.heartbeats) and bool(self.heartbeats[-1][1] & ARMED_FLAG)
+
+    def custom_mode(self) -> int | None:
+        return self.heartbeats[-1][2] if self.heartbeats else None
+
+    def ned_m(self) -> tuple[float, float, float]:
+        assert self.lpn is not None, f"no LOCAL_POSITION_NED from sysid {self.sysid}"
+        return (self.lpn.x, self.lpn.y, self.lpn.z)
+
+    def speed_m_s(self) -> float:
+        assert self.lpn is not None
+        return math.sqrt(self.lpn.vx**2 + self.lpn.vy**2 + self.lpn.vz**2)
+
+    def send(self, msg: object) -> None:
+        self.sock.sendto(msg.pack(self.codec), self.vehicle_addr)  # type: ignore[attr-defined]
+
+    def __str__(self) -> str:
+        hb = self.heartbeats[-1] if self.heartbeats else None
+        return f"sysid {self.sysid}: last heartbeat {hb}, landed_state {self.landed_state}, lpn {self.lpn}"
+
+
+class RawGcs:
+    """A minimal pymavlink ground station over raw sockets (the codec only, no mavutil)."""
+
+    def __init__(self, mock: MockProcess) -> None:
+        self.mock = mock
+        self.links: list[VehicleLink] = []
+        for k in range(mock.count):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            sock.bind(("127.0.0.1", mock.onboard_port + k))
+            sock.setblocking(False)
+            codec = M.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+            codec.robust_parsing = True
+            self.links.append(VehicleLink(mock.sysid(k), sock, ("127.0.0.1", mock.bind_port + k), codec))
+
+    def close(self) -> None:
+        for link in self.links:
+            link.sock.close()
+
+    def pump(self) -> None:
+        """Drain every socket, then send what is due (1 Hz GCS heartbeat, 20 Hz setpoints)."""
+        now = time.monotonic()
+        for link in self.links:
+            while True:
+                try:
+                    data = link.sock.recv(65535)
+                except BlockingIOError:
+                    break
+                for msg in link.codec.parse_buffer(data) or ():
+                    self.handle(link, msg, now)
+            if now >= link.next_hb_s:
+                link.next_hb_s = now + 1.0
+                link.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3))
+            if link.setpoint is not None and now >= link.next_sp_s:
+                link.next_sp_s = now + 0.05
+                link.send(link.setpoint)
+                if link.junk_rng is not None:
+                    link.send(junk_setpoint(link.junk_rng, (link.sysid, 1)))
+
+    @staticmethod
+    def handle(link: VehicleLink, msg: object, now: float) -> None:
+        mtype = msg.get_type()  # type: ignore[attr-defined]
+        if mtype == "BAD_DATA":
+            link.bad_frames += 1
+            return
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (link.sysid, 1):  # type: ignore[attr-defined]
+            link.foreign += 1
+            return
+        if mtype == "HEARTBEAT":
+            link.heartbeats.append((now, msg.base_mode, msg.custom_mode, msg.system_status))  # type: ignore[attr-defined]
+            if msg.base_mode & ARMED_FLAG:  # type: ignore[attr-defined]
+                link.ever_armed = True
+        elif mtype == "LOCAL_POSITION_NED":
+            link.lpn = msg
+            link.lpn_times.append(now)
+        elif mtype == "EXTENDED_SYS_STATE":
+            link.landed_state = msg.landed_state  # type: ignore[attr-defined]
+        elif mtype == "COMMAND_ACK":
+            link.acks.append(msg)
+
+    def wait(self, predicate: Callable[[], object], timeout_s: float, what: str) -> object:
+        def check() -> object:
+            assert self.mock.alive(), f"mock exited while waiting for {what}\n{self.mock.describe()}"
+            return predicate()
+
+        try:
+            return wait_until(check, timeout_s, what, poll_s=0.005, on_poll=self.pump)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; {'; '.join(str(l) for l in self.links)}") from None
+
+    def command(self, link: VehicleLink, command: int, *params: float) -> int:
+        """COMMAND_LONG with MAVSDK's retry pattern (0.5 s x 4 sends); returns the ACK result."""
+        p = list(params) + [NAN] * (7 - len(params))
+        for attempt in range(4):
+            first = len(link.acks)
+            link.send(M.MAVLink_command_long_message(link.sysid, 1, command, 0, *p))
+            try:
+                ack = self.wait(
+                    lambda: next((a for a in link.acks[first:] if a.command == command), None), 0.5, f"ACK of {command}"
+                )
+            except AssertionError:
+                continue
+            assert (ack.target_system, ack.target_component) in ((GCS_SYSID, GCS_COMPID), (0, 0)), (
+                f"COMMAND_ACK of {command} addressed to {ack.target_system}/{ack.target_component}, not to the sender"
+            )
+            return int(ack.result)
+        raise AssertionError(f"no COMMAND_ACK for command {command} {p} from sysid {link.sysid} after 4 sends")
+
+
+def udp_socket_stats(port: int) -> tuple[int, int] | None:
+    """(rx_queue bytes, drops) of the loopback UDP socket bound to ``port``, from /proc/net/udp."""
+    wanted = f"0100007F:{port:04X}"
+    with open("/proc/net/udp") as f:
+        next(f)
+        for line in f:
+            cols = line.split()
+            if cols[1] == wanted:
+                return int(cols[4].split(":")[1], 16), int(cols[-1])
+    return None
+
+
+# --------------------------------------------------------------------------- the test
+
+
+@pytest.fixture
+def mock(tmp_path: Path) -> Iterator[MockProcess]:
+    proc = start_mock(tmp_path, count=2, first_sysid=FIRST_SYSID, params={"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M}, truth=False)
+    try:
+        yield proc
+    finally:
+        proc.stop()
+
+
+@pytest.fixture
+def gcs(mock: MockProcess) -> Iterator[RawGcs]:
+    client = RawGcs(mock)
+    try:
+        yield client
+    finally:
+        client.close()
+
+
+def fuzz(mock: MockProcess, gcs: RawGcs) -> dict[str, object]:
+    """Throw FUZZ_FRAMES datagrams at vehicle 0, flow-controlled on its socket's rx queue."""
+    corpus = FuzzCorpus(own=mock.sysid(0), seed=SEED)
+    target = ("127.0.0.1", mock.bind_port)
+    stats0 = udp_socket_stats(mock.bind_port)
+    assert stats0 is not None, f"no UDP socket bound to 127.0.0.1:{mock.bind_port}\n{mock.describe()}"
+    sent = 0
+    send_errors = 0
+    last_progress = time.monotonic()
+    start = time.monotonic()
+    max_hb_gap = {link.sysid: 0.0 for link in gcs.links}
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        # The mock answers whoever sends to it; its replies to the fuzzer are not read.
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        while sent < FUZZ_FRAMES:
+            for _ in range(50):
+                try:
+                    sock.sendto(corpus.next(), target)
+                except OSError:
+                    send_errors += 1
+                sent += 1
+            gcs.pump()
+            now = time.monotonic()
+            for link in gcs.links:
+                if link.heartbeats:
+                    max_hb_gap[link.sysid] = max(max_hb_gap[link.sysid], now - link.heartbeats[-1][0])
+            assert mock.alive(), f"mock died after {sent} fuzz frames\n{mock.describe()}"
+            assert now - start < FUZZ_DEADLINE_S, f"fuzzing took over {FUZZ_DEADLINE_S} s ({sent} frames sent)"
+            # Flow control: let the mock drain its socket so the kernel does not drop frames.
+            while True:
+                queued, _ = udp_socket_stats(mock.bind_port) or (0, 0)
+                if queued < 48 * 1024:
+                    last_progress = time.monotonic()
+                    break
+                assert time.monotonic() - last_progress < 5.0, (
+                    f"mock stopped reading its socket ({queued} bytes queued) after {sent} frames\n{mock.describe()}"
+                )
+                gcs.pump()
+                time.sleep(0.0005)
+    gcs.wait(lambda: (udp_socket_stats(mock.bind_port) or (0, 0))[0] == 0, 10.0, "the mock to drain its socket")
+    stats1 = udp_socket_stats(mock.bind_port) or (0, 0)
+    return {
+        "frames": sent,
+        "send_errors": send_errors,
+        "seconds": round(time.monotonic() - start, 2),
+        "kernel_drops": stats1[1] - stats0[1],
+        "max_heartbeat_gap_s": {k: round(v, 2) for k, v in max_hb_gap.items()},
+        "by_kind": corpus.counts,
+    }
+
+
+def check_streams(gcs: RawGcs, window_s: float = 3.0) -> dict[int, tuple[float, float]]:
+    """HEARTBEAT ~1 Hz and LOCAL_POSITION_NED ~30 Hz on every link over ``window_s``."""
+    start = time.monotonic()
+    hb0 = {l.sysid: len(l.heartbeats) for l in gcs.links}
+    # Measure from heartbeat to heartbeat, so the 1 Hz figure is not quantised by the window.
+    gcs.wait(lambda: all(len(l.heartbeats) > hb0[l.sysid] for l in gcs.links), 2.5, "a heartbeat from every vehicle")
+    gcs.wait(lambda: time.monotonic() - start >= window_s, window_s + 1.0, "the measuring window")
+    rates: dict[int, tuple[float, float]] = {}
+    for l in gcs.links:
+        hb_times = [h[0] for h in l.heartbeats[hb0[l.sysid]:]]
+        assert len(hb_times) >= 2, f"sysid {l.sysid}: {len(hb_times)} heartbeats in {window_s} s"
+        hb_hz = (len(hb_times) - 1) / (hb_times[-1] - hb_times[0])
+        lpn = [t for t in l.lpn_times if t >= start]
+        lpn_hz = len(lpn) / (time.monotonic() - start)
+        rates[l.sysid] = (hb_hz, lpn_hz)
+        assert 0.9 <= hb_hz <= 1.1, f"sysid {l.sysid}: HEARTBEAT at {hb_hz:.2f} Hz, PX4 sends 1 Hz"
+        assert 27.0 <= lpn_hz <= 33.0, f"sysid {l.sysid}: LOCAL_POSITION_NED at {lpn_hz:.1f} Hz, PX4 onboard 30 Hz"
+    return rates
+
+
+def fly(gcs: RawGcs, link: VehicleLink) -> dict[str, float]:
+    """Hold, arm, takeoff, offboard 1 m/s north for 3 s (junk setpoints interleaved), land."""
+    accepted = M.MAV_RESULT_ACCEPTED
+    # Whatever mode the fuzz left it in: a mode change while disarmed is always accepted.
+    assert gcs.command(link, M.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0) == accepted
+    gcs.wait(lambda: link.custom_mode() == HOLD_CUSTOM_MODE, 2.0, "Hold")
+    assert not link.armed()
+    ground = link.ned_m()
+
+    assert gcs.command(link, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == accepted
+    gcs.wait(link.armed, 2.0, "armed")
+    assert gcs.command(link, M.MAV_CMD_NAV_TAKEOFF) == accepted
+    gcs.wait(
+        lambda: link.custom_mode() == HOLD_CUSTOM_MODE
+        and link.landed_state == M.MAV_LANDED_STATE_IN_AIR
+        and abs(link.ned_m()[2] - (ground[2] - TAKEOFF_ALT_M)) < 0.15
+        and link.speed_m_s() < 0.1,
+        8.0,
+        f"takeoff to {TAKEOFF_ALT_M} m done (Hold, in air, at rest)",
+    )
+
+    def velocity(vn: float, ve: float, vd: float) -> object:
+        return M.MAVLink_set_position_target_local_ned_message(
+            0, link.sysid, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+        )
+
+    link.setpoint = velocity(0.0, 0.0, 0.0)
+    gcs.pump()
+    assert gcs.command(link, M.MAV_CMD_DO_SET_MODE, 1.0 + ARMED_FLAG, 6.0, 0.0) == accepted
+    gcs.wait(lambda: link.custom_mode() == OFFBOARD_CUSTOM_MODE, 2.0, "OFFBOARD")
+    hover = link.ned_m()
+
+    link.setpoint, link.next_sp_s = velocity(1.0, 0.0, 0.0), 0.0
+    link.junk_rng = random.Random(SEED + 1)
+    leg_start = time.monotonic()
+
+    def leg_over() -> bool:
+        assert link.custom_mode() == OFFBOARD_CUSTOM_MODE, f"left OFFBOARD mid-leg: {link}"
+        return time.monotonic() - leg_start >= 3.0
+
+    gcs.wait(leg_over, 4.0, "the velocity leg to end")
+    link.setpoint, link.next_sp_s = velocity(0.0, 0.0, 0.0), 0.0
+    gcs.pump()
+    leg_s = time.monotonic() - leg_start
+    link.junk_rng = None
+    gcs.wait(lambda: link.speed_m_s() < 0.02, 3.0, "at rest after the leg")
+    moved = tuple(b - a for a, b in zip(hover, link.ned_m()))
+    tol = 0.1 * leg_s + 0.15
+    assert abs(moved[0] - leg_s) <= tol and abs(moved[1]) <= 0.15 and abs(moved[2]) <= 0.15, (
+        f"moved {moved} m in a {leg_s:.2f} s leg at 1 m/s north with junk setpoints (east 3 m/s in "
+        f"unsupported frames / FORCE / nothing-usable masks, which PX4 drops) interleaved; expected "
+        f"({leg_s:.2f}, 0, 0) +- ({tol:.2f}, 0.15, 0.15)"
+    )
+
+    assert gcs.command(link, M.MAV_CMD_DO_SET_MODE, 1.0 + ARMED_FLAG, 4.0, 3.0) == accepted
+    link.setpoint = None
+    gcs.wait(lambda: link.custom_mode() == HOLD_CUSTOM_MODE, 2.0, "Hold after offboard")
+    assert gcs.command(link, M.MAV_CMD_NAV_LAND) == accepted
+    gcs.wait(lambda: link.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 8.0, "landed")
+    landed_at = time.monotonic()
+    gcs.wait(lambda: not link.armed(), 3.5, "auto-disarm after landing (COM_DISARM_LAND 2 s)")
+    return {"leg_s": leg_s, "moved_north_m": moved[0], "disarm_after_landing_s": time.monotonic() - landed_at}
+
+
+@pytest.mark.e2e
+def test_vehicle_survives_100k_hostile_frames_then_flies_normally(mock: MockProcess, gcs: RawGcs) -> None:
+    gcs.wait(
+        lambda: all(l.heartbeats and l.lpn is not None for l in gcs.links), 10.0, "heartbeats and LOCAL_POSITION_NED from both vehicles"
+    )
+    report = fuzz(mock, gcs)
+    print(f"fuzz report: {report}")
+    assert mock.alive(), mock.describe()
+    for link in gcs.links:
+        gap = report["max_heartbeat_gap_s"][link.sysid]  # type: ignore[index]
+        # MAVSDK drops a system after 3 s without HEARTBEAT (notes §2).
+        assert gap < 3.0, f"sysid {link.sysid}: {gap} s without HEARTBEAT during the fuzz"
+        assert not link.ever_armed, f"sysid {link.sysid} armed during the fuzz, though nothing valid asked it to"
+
+    rates = check_streams(gcs)
+    print(f"stream rates after fuzz (Hz, HEARTBEAT / LOCAL_POSITION_NED): {rates}")
+    flight = fly(gcs, gcs.links[0])
+    print(f"flight after fuzz: {flight}")
+    for link in gcs.links:
+        assert link.bad_frames == 0, f"sysid {link.sysid}: {link.bad_frames} frames from the mock failed to parse"
+    assert not gcs.links[1].ever_armed, "the sibling vehicle armed though only vehicle 0 was flown"
+
+    # SIGTERM (a supervisor's stop) must end it cleanly too.
+    mock.stopped = True
+    mock.proc.send_signal(signal.SIGTERM)
+    try:
+        rc = mock.proc.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        mock.stopped = False  # let the fixture kill it
+        raise AssertionError(f"mock did not exit within 5 s of SIGTERM\n{mock.describe()}") from None
+    assert rc in (0, 128 + signal.SIGTERM), f"mock exited with {rc} after SIGTERM\n{mock.describe()}"
+    assert "Traceback" not in mock.stderr_text(), mock.describe()
