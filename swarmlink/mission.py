@@ -333,16 +333,18 @@ def _load_yaml(text: str, source: str) -> Any:
 # Layer 2: schema checks. Each helper gets the field path it checks and the line to blame.
 
 
-def _show(value: Any) -> str:
+def _show(value: Any, depth: int = 0) -> str:
     """A value the way the user wrote it (roughly), shortened for messages."""
-    if value is None:
+    if depth > 3:
+        text = "..."  # deep nesting, or an alias that contains itself
+    elif value is None:
         text = "null"
     elif isinstance(value, bool):
         text = "true" if value else "false"
     elif isinstance(value, _LineList):
-        text = "[" + ", ".join(_show(v) for v in value) + "]"
+        text = "[" + ", ".join(_show(v, depth + 1) for v in value[:10]) + "]"
     elif isinstance(value, _LineDict):
-        text = "{" + ", ".join(f"{k}: {_show(v)}" for k, v in value.items()) + "}"
+        text = "{" + ", ".join(f"{k}: {_show(v, depth + 1)}" for k, v in value.items()) + "}"
     else:
         text = repr(value)
     return text if len(text) <= 80 else text[:77] + "..."
@@ -700,6 +702,10 @@ def _abbreviate(ids: Sequence[str], limit: int = 8) -> str:
     return ", ".join([*ids[:3], "...", *ids[-2:]])
 
 
+def _count(k: int, noun: str) -> str:
+    return f"{k} {noun}" if k == 1 else f"{k} {noun}s"
+
+
 def _components(n: int, edges: Sequence[tuple[int, int]]) -> list[list[int]]:
     """Connected components, only to say in the message which vehicles are cut off."""
     parent = list(range(n))
@@ -734,7 +740,7 @@ def _check_formation(
     else:
         pos = np.array([v.target_ned_m for v in specs], dtype=np.float64)
     planar = bool(np.ptp(pos[:, 2]) <= _PLANAR_TOL_M)
-    got_edges = f"{len(edges)} edges over {n} vehicles"
+    got_edges = f"{_count(len(edges), 'edge')} over {_count(n, 'vehicle')}"
 
     if not is_connected(n, edge_array):
         parts = _components(n, edges)
@@ -767,21 +773,22 @@ def _check_formation(
                     f"{required_bearing_rank(n, d)} needed); add edges or change targets",
                     got_edges)
 
-    for k, spec in enumerate(specs):
-        places = [("start", spec.start_ned_m, lines[k].start)]
-        if spec.target_ned_m is not None:
-            places.append(("target", spec.target_ned_m, lines[k].target))
-        for what, place, line in places:
-            for o, obstacle in enumerate(obstacles):
-                gap = float(np.linalg.norm(np.subtract(place, obstacle.center_ned_m)))
-                keep_out = obstacle.radius_m + avoidance.margin_m
-                if gap < keep_out:
-                    ck.fail(line, f"vehicles[{k}].{what}",
-                            f"is inside obstacles[{o}] (line {obstacle_lines[o]}: centre "
-                            f"{_show_vec(obstacle.center_ned_m)}, radius "
-                            f"{obstacle.radius_m:g} m + avoidance.margin {avoidance.margin_m:g} m"
-                            f" = {keep_out:g} m); move it out",
-                            f"{gap:.3g} m from the centre")
+    if obstacles:
+        centres = np.array([o.center_ned_m for o in obstacles], dtype=np.float64)
+        keep_out = np.array([o.radius_m for o in obstacles]) + avoidance.margin_m
+        # places[k, 0] is the start of vehicle k, places[k, 1] its target (NaN when ignored).
+        places = np.stack([starts, starts * np.nan if task == "consensus" else pos], axis=1)
+        gaps = np.linalg.norm(places[:, :, None, :] - centres[None, None, :, :], axis=3)
+        inside = np.argwhere(gaps < keep_out)  # row-major: first vehicle, start before target
+        if len(inside):
+            k, which, o = (int(x) for x in inside[0])
+            what = ("start", "target")[which]
+            obstacle = obstacles[o]
+            ck.fail((lines[k].start, lines[k].target)[which], f"vehicles[{k}].{what}",
+                    f"is inside obstacles[{o}] (line {obstacle_lines[o]}: centre "
+                    f"{_show_vec(obstacle.center_ned_m)}, radius {obstacle.radius_m:g} m "
+                    f"+ avoidance.margin {avoidance.margin_m:g} m = {keep_out[o]:g} m); move it out",
+                    f"{gaps[k, which, o]:.3g} m from the centre")
 
     lam = hessian_max_eigenvalue(task, pos, edge_array, planar)
     loop = control.gain * lam / control.rate_hz
@@ -789,19 +796,21 @@ def _check_formation(
     gain_line = cm.key_lines.get("gain", root.key_lines["control"])
     said = (f"gain*lambda_max/rate_hz = {control.gain:g}*{lam:.4g}/{control.rate_hz:g} "
             f"= {loop:.3g}")
+    fix = (f"for a monotone approach (below 1) lower gain under {control.rate_hz / lam:.3g} "
+           f"or raise rate_hz over {control.gain * lam:.3g}") if lam > 0 else ""
     if loop >= 2.0:
         ck.fail(gain_line, "control.gain",
-                f"the sampled control loop diverges: {said} >= 2; lower gain or raise rate_hz "
-                "until it is below 1", f"gain {control.gain:g}")
+                f"the sampled control loop diverges: {said} >= 2; {fix}", f"gain {control.gain:g}")
     if loop >= 1.0:
         ck.warn(gain_line, "control.gain",
                 f"the sampled control loop overshoots: {said} >= 1, so vehicles oscillate "
-                "about the target before settling; lower gain or raise rate_hz")
+                f"about the target before settling; {fix}")
 
     spacing = max(_MIN_START_SPACING_M, 2.0 * avoidance.agent_radius_m)
-    close = [(i, j, float(np.linalg.norm(starts[i] - starts[j])))
-             for i in range(n) for j in range(i + 1, n)]
-    close = [c for c in close if c[2] < spacing]
+    close: list[tuple[int, int, float]] = []
+    for i in range(n - 1):  # one row at a time: O(n) memory for large swarms
+        row = np.linalg.norm(starts[i + 1:] - starts[i], axis=1)
+        close += [(i, i + 1 + int(j), float(row[j])) for j in np.flatnonzero(row < spacing)]
     for i, j, gap in close[:_MAX_LISTED]:
         why = (f"closer than 2*avoidance.agent_radius = {2 * avoidance.agent_radius_m:g} m, "
                "so the vehicles overlap" if gap < 2 * avoidance.agent_radius_m
@@ -813,9 +822,9 @@ def _check_formation(
                 f"{len(close) - _MAX_LISTED} more pairs of starts closer than {spacing:g} m")
 
     if control.kinematics == "unicycle" and not planar:
-        which = "starts" if task == "consensus" else "targets"
+        where = "starts" if task == "consensus" else "targets"
         ck.warn(root.key_lines["vehicles"], "vehicles",
-                f"unicycle mission is not planar (the {which} have different down values); "
+                f"unicycle mission is not planar (the {where} have different down values); "
                 "unicycles steer in the horizontal plane only, and down is flown as a plain "
                 "integrator")
     return planar

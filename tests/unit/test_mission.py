@@ -275,7 +275,7 @@ def test_disconnected_graph_is_reported_at_the_graph_key() -> None:
     text = edit(BASE, "graph: complete", "graph: [[r1, r2]]")
     with raises_at(6, "graph", r"the graph is disconnected: \{r1, r2\} \| \{r3\}; every vehicle "
                                r"must be linked, directly or through others, to every other; "
-                               r"got 1 edges over 3 vehicles"):
+                               r"got 1 edge over 3 vehicles"):
         parse(text)
 
 
@@ -532,14 +532,16 @@ def test_sampled_loop_that_diverges_is_an_error_and_one_that_overshoots_a_warnin
     # Complete graph on 3 vehicles: lambda_max of L (x) I is 3.
     text = edit(BASE, "  max_speed: 1.0", "  max_speed: 1.0\n  gain: 14\n  rate_hz: 20")
     with raises_at(6, "control.gain", r"the sampled control loop diverges: "
-                                      r"gain\*lambda_max/rate_hz = 14\*3/20 = 2\.1 >= 2; lower gain or "
-                                      r"raise rate_hz until it is below 1; got gain 14"):
+                                      r"gain\*lambda_max/rate_hz = 14\*3/20 = 2\.1 >= 2; for a monotone "
+                                      r"approach \(below 1\) lower gain under 6\.67 or raise rate_hz "
+                                      r"over 42; got gain 14"):
         parse(text)
     m = parse(edit(text, "gain: 14", "gain: 8"))
     assert m.warnings == (
         "m.yaml:6: control.gain: the sampled control loop overshoots: "
         "gain*lambda_max/rate_hz = 8*3/20 = 1.2 >= 1, so vehicles oscillate about the target "
-        "before settling; lower gain or raise rate_hz",
+        "before settling; for a monotone approach (below 1) lower gain under 6.67 or raise "
+        "rate_hz over 24",
     )
 
 
