@@ -15,8 +15,13 @@ with nothing ahead, p_i' = 0 when f_i = 0. Theorem 1 holds: kappa_i = sat(h^T f)
 hence V' = -sum_i kappa_i |f_i|^2 cos^2(phi_i) <= 0 (eq. 3).
 
 Hard guard (beyond the paper): an agent already inside an inflated sphere (within the margin)
-sets c_i = 0 at once, so it moves along the tangent of the centre direction and never gets closer
-to the centre; with margin > nu_max / rate_hz no sampled step can then reach the true sphere.
+sets c_i = 0 at once for the sphere it avoids, and for *every* sphere it is inside the inward
+component of its velocity is removed (the velocity is zeroed if the projections conflict or if
+they would turn it against f_i). Inside the margin no vehicle then moves toward any centre, so
+the distance to a fixed obstacle never shrinks, and neither does the distance between two
+vehicles inside each other's spheres (d/dt |p_i - p_j|^2 = 2 (p_i - p_j)^T (v_i - v_j) >= 0, also
+exactly over a sampled step). With margin > nu_max / rate_hz no sampled step from outside can
+reach a true sphere. Every velocity still has f_i^T p_i' >= 0, so V' <= 0 is kept.
 
 Unicycle (paper eqs. 8-11, plus the saturation the paper leaves open)::
 
@@ -145,12 +150,12 @@ def _blended_direction(
     spheres: SphereSet,
     params: LawParams,
     dt_s: float,
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """h_i of eq. 6 for every agent, the new c_i, and which agents have a sphere ahead."""
+) -> tuple[FloatArray, FloatArray, BoolArray, RimHits | None]:
+    """h_i of eq. 6 for every agent, the new c_i, which agents have a sphere ahead, the hits."""
     n = len(f_hat)
     decay = float(np.exp(-params.blend_rate_per_s * dt_s))
     if not len(spheres):
-        return f_hat, 1.0 - (1.0 - blend) * decay, np.zeros(n, dtype=bool)
+        return f_hat, 1.0 - (1.0 - blend) * decay, np.zeros(n, dtype=bool), None
     hits = rim_hits(pos, f_hat, spheres, params.trigger_distance_m)
     chosen = _nearest_ahead(n, spheres, hits)
     ahead = chosen >= 0
@@ -162,7 +167,34 @@ def _blended_direction(
         new_blend[ahead] = c
         mixed = c[:, None] * f_hat[ahead] + (1.0 - c)[:, None] * hits.rim_bearing[rows]
         h[ahead] = _unit(mixed)[0]
-    return h, new_blend, ahead
+    return h, new_blend, ahead, hits
+
+
+def _enforce_shells(
+    vel: FloatArray, flow: FloatArray, pos: FloatArray, spheres: SphereSet, hits: RimHits | None
+) -> FloatArray:
+    """Remove every inward velocity component for the spheres an agent is inside (the guard)."""
+    if hits is None or not np.any(hits.inside):
+        return vel
+    rows = np.flatnonzero(hits.inside)
+    agents = spheres.agent[rows]
+    u = spheres.center_ned_m[rows] - pos[agents]
+    u_hat = _unit(u)[0]
+    out = vel.copy()
+    # Sequential projections onto the half-spaces {v . u_hat <= 0}; rows of one agent in turn.
+    for k in range(rows.size):
+        a = agents[k]
+        inward = float(out[a] @ u_hat[k])
+        if inward > 0.0:
+            out[a] -= inward * u_hat[k]
+    # Conflicting constraints, or a velocity turned against the flow: stand still.
+    residual = np.einsum("ij,ij->i", out[agents], u_hat) > 1e-12
+    against = np.einsum("ij,ij->i", out, flow) < 0.0
+    bad = np.zeros(len(vel), dtype=bool)
+    bad[agents[residual]] = True
+    bad |= against
+    out[bad] = 0.0
+    return out
 
 
 def _vertical_and_budget(
@@ -215,12 +247,13 @@ def compute_command(
 
     if not params.unicycle:
         f_hat, f_norm = _unit(f)
-        h, new_blend, ahead = _blended_direction(f_hat, pos, blend, spheres, params, dt_s)
+        h, new_blend, ahead, hits = _blended_direction(f_hat, pos, blend, spheres, params, dt_s)
         along = np.maximum(np.einsum("ij,ij->i", h, f), 0.0)
         vel = h * np.minimum(along, vmax)[:, None]
         if planar:
             horizontal, vz = _vertical_and_budget(vel[:, :2], vertical, vmax)
             vel = np.column_stack([horizontal, vz])
+        vel = _enforce_shells(vel, f, pos, spheres, hits)
         speed = np.sqrt(np.einsum("ij,ij->i", vel[:, :2], vel[:, :2]))
         return Command(vel, zeros, speed, new_blend, ahead)
 
@@ -235,7 +268,7 @@ def compute_command(
     # Aim at the rim of a slightly larger sphere than the one that blocks forward motion, so
     # the heading settles outside the blocking cone instead of creeping toward its edge.
     aim = SphereSet(spheres.agent, spheres.center_ned_m, spheres.radius_m * _UNICYCLE_AIM_WIDE)
-    h, new_blend, ahead = _blended_direction(f_hat, pos, blend, aim, params, dt_s)
+    h, new_blend, ahead, _ = _blended_direction(f_hat, pos, blend, aim, params, dt_s)
     v = np.clip(np.einsum("ij,ij->i", heading, f_h), -vmax, vmax)
     steer = h * f_norm[:, None]  # equals f_h when nothing is ahead
     w = np.clip(
@@ -243,12 +276,17 @@ def compute_command(
         -params.max_yaw_rate_rad_s,
         params.max_yaw_rate_rad_s,
     )
+    travel_hits = None
     if len(spheres):
         travel = heading * np.sign(v)[:, None]
-        blocked = _nearest_ahead(n, spheres, rim_hits(pos, travel, spheres, params.trigger_distance_m))
-        v = np.where(blocked >= 0, 0.0, v)
+        travel_hits = rim_hits(pos, travel, spheres, params.trigger_distance_m)
+        v = np.where(_nearest_ahead(n, spheres, travel_hits) >= 0, 0.0, v)
     vertical_flow = vertical if planar else f[:, 2]
     horizontal, vz = _vertical_and_budget(heading[:, :2] * v[:, None], vertical_flow, vmax)
-    v_scaled = np.einsum("ij,ij->i", horizontal, heading[:, :2])
     vel = np.column_stack([horizontal, vz])
+    guarded = _enforce_shells(vel, f, pos, spheres, travel_hits)
+    # A unicycle cannot slide sideways: if the guard bent its velocity, it stops instead.
+    bent = np.any(guarded != vel, axis=1)
+    vel[bent] = 0.0
+    v_scaled = np.einsum("ij,ij->i", vel[:, :2], heading[:, :2])
     return Command(vel, w, v_scaled, new_blend, ahead)
