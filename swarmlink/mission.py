@@ -24,6 +24,10 @@ an overshooting sampled loop) become ``Mission.warnings``, each shaped like an e
 
 from __future__ import annotations
 
+# Longer than the ~600-line guideline of STYLE.md §2 on purpose: the schema, its checks and the
+# dataclasses they build change together, one schema version at a time. If it grows further,
+# split by concept: the line-keeping YAML loader (layer 1) is the part that stands on its own.
+
 import difflib
 import math
 import os
@@ -322,7 +326,8 @@ def _load_yaml(text: str, source: str) -> Any:
         raise MissionError(f"{source}:{line}: yaml: {problem}") from exc
     except yaml.reader.ReaderError as exc:
         line = text[: exc.position].count("\n") + 1
-        raise MissionError(f"{source}:{line}: yaml: {exc.reason} (character {exc.character!r})")
+        raise MissionError(
+            f"{source}:{line}: yaml: {exc.reason} (character {exc.character!r})") from exc
     except yaml.YAMLError as exc:
         raise MissionError(f"{source}:1: yaml: {exc}") from exc
     finally:
@@ -400,7 +405,7 @@ class _Checker:
                 self.fail(value.key_lines[key], where, f"unknown key {shown}; {hint}")
         for key in required:
             if key not in value:
-                self.fail(value.line, _join(path, key), "required key is missing")
+                self.fail(line, _join(path, key), "required key is missing")
         return value
 
     def number(
@@ -422,7 +427,7 @@ class _Checker:
                       f"{_show(value)} (YAML reads yes/no/on/off/true/false as booleans)")
         if not isinstance(value, (int, float)):
             got = _show(value)
-            if isinstance(value, str) and _looks_numeric(value):
+            if isinstance(value, str) and _is_exponent_number(value):
                 got += " (YAML 1.1 reads a number like 1e3 as text; write 1.0e+3)"
             self.fail(line, path, "must be a number", got)
         try:
@@ -479,12 +484,13 @@ class _Checker:
         return value
 
 
-def _looks_numeric(text: str) -> bool:
+def _is_exponent_number(text: str) -> bool:
+    """Whether YAML 1.1 left ``text`` as a string although Python reads it as a number (1e3)."""
     try:
-        float(text)
+        number = float(text)
     except ValueError:
         return False
-    return True
+    return math.isfinite(number) and "e" in text.lower()
 
 
 @dataclass(frozen=True)

@@ -339,8 +339,8 @@ def test_unknown_keys_suggest_the_closest_known_key() -> None:
 @pytest.mark.parametrize(("drop", "line", "path"), [
     ("name: tri\n", 1, "name"),
     ("graph: complete\n", 1, "graph"),
-    ("  task: relative_position\n", 4, "control.task"),
-    ("  max_speed: 1.0\n", 4, "control.max_speed"),
+    ("  task: relative_position\n", 3, "control.task"),
+    ("  max_speed: 1.0\n", 3, "control.max_speed"),
     ("    target: [0.0, 0.0, -5.0]\n", 11, "vehicles[1].target"),
     ("    start: [-9.0, 4.0, -5.0]\n", 14, "vehicles[2].start"),
 ])
