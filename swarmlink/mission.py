@@ -310,8 +310,9 @@ _LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)
 
 
 def _load_yaml(text: str, source: str) -> Any:
-    loader = _LineLoader(text)
+    loader: _LineLoader | None = None
     try:
+        loader = _LineLoader(text)  # the reader already refuses unprintable characters here
         return loader.get_single_data()
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
@@ -326,12 +327,15 @@ def _load_yaml(text: str, source: str) -> Any:
         raise MissionError(f"{source}:{line}: yaml: {problem}") from exc
     except yaml.reader.ReaderError as exc:
         line = text[: exc.position].count("\n") + 1
+        char = exc.character
+        shown = f"#x{char:04x}" if isinstance(char, int) else repr(char)
         raise MissionError(
-            f"{source}:{line}: yaml: {exc.reason} (character {exc.character!r})") from exc
+            f"{source}:{line}: yaml: unacceptable character {shown}: {exc.reason}") from exc
     except yaml.YAMLError as exc:
         raise MissionError(f"{source}:1: yaml: {exc}") from exc
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 # --------------------------------------------------------------------------------------------

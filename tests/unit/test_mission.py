@@ -646,3 +646,23 @@ def test_readme_example_is_a_valid_mission() -> None:
     assert m.warnings == ()
     assert m.name == "paper-fig3" and len(m.vehicles) == 3 and m.planar
 
+
+
+def test_unprintable_characters_and_self_referencing_aliases_are_reported() -> None:
+    with pytest.raises(MissionError, match=r"^m\.yaml:17: yaml: unacceptable character #x0007: "
+                                           r"special characters are not allowed$"):
+        parse(BASE + "x: \x07\n")
+    with raises_at(9, "vehicles[0].start[0]", r"must be a number; got \[.*\]"):
+        parse(edit(BASE, "[-9.0, 0.0, -5.0]", "&s [*s, 1, 2]"))
+
+
+def test_bearing_formation_is_checked_in_3d_when_not_planar() -> None:
+    with raises_at(7, "graph", r"bearing formation is not infinitesimally bearing rigid in 3-D "
+                               r"\(rank 4 of 5 needed\); add edges or change targets; "
+                               r"got 2 edges over 3 vehicles"):
+        parse(formation("bearing", ["[0, 0, -5]", "[0, 4, -5]", "[3, 8, -7]"], graph="path"))
+
+
+def test_mission_error_is_a_value_error() -> None:
+    with pytest.raises(ValueError):
+        parse("swarmlink: 2\n")
