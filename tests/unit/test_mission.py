@@ -110,11 +110,11 @@ def vehicles_block(rows: list[tuple[str, str]]) -> str:
     return "\n".join(out) + "\n"
 
 
-def formation(task: str, targets: list[str], graph: str = "complete", extra: str = "") -> str:
+def formation(task: str, targets: list[str], graph: str = "complete") -> str:
     """A mission of ``task`` whose starts are spread out and whose targets are given."""
     starts = [f"[{-20.0 - 3 * k}, {3.0 * k}, -5.0]" for k in range(len(targets))]
     return (f"swarmlink: 1\nname: f\ncontrol:\n  task: {task}\n  max_speed: 1.0\n  gain: 0.01\n"
-            f"{extra}graph: {graph}\n" + vehicles_block(list(zip(starts, targets))))
+            f"graph: {graph}\n" + vehicles_block(list(zip(starts, targets))))
 
 
 # --- loading -----------------------------------------------------------------------------------
@@ -197,7 +197,8 @@ def test_load_mission_reads_a_file_and_keeps_the_path_as_given(tmp_path: Path) -
 
 def test_load_mission_errors_name_the_file(tmp_path: Path) -> None:
     missing = tmp_path / "nope.yaml"
-    with pytest.raises(MissionError, match=rf"^{re.escape(str(missing))}: cannot read mission file: no such file$"):
+    no_such_file = rf"^{re.escape(str(missing))}: cannot read mission file: no such file$"
+    with pytest.raises(MissionError, match=no_such_file):
         load_mission(missing)
     with pytest.raises(MissionError, match="cannot read mission file: it is a directory"):
         load_mission(tmp_path)
@@ -212,7 +213,8 @@ def test_load_mission_errors_name_the_file(tmp_path: Path) -> None:
 
 
 def test_anchors_and_merge_keys_work() -> None:
-    text = BASE + "avoidance: &av {margin: 0.1}\nconvergence:\n  <<: {tolerance: 0.5, timeout_s: 9}\n  timeout_s: 10\n"
+    text = BASE + ("avoidance: &av {margin: 0.1}\n"
+                   "convergence:\n  <<: {tolerance: 0.5, timeout_s: 9}\n  timeout_s: 10\n")
     m = parse(text)
     assert m.avoidance.margin_m == 0.1
     assert m.convergence == ConvergenceConfig(0.5, 10.0)
@@ -288,7 +290,8 @@ def test_yaml_syntax_error_gives_the_line() -> None:
         parse(text)
     with pytest.raises(MissionError, match=r"^m\.yaml:3: yaml: found character '\\t'"):
         parse("swarmlink: 1\nname: x\n\tcontrol: 1\n")
-    with pytest.raises(MissionError, match=r"^m\.yaml:2: yaml: expected a single document in the stream \(line 1\), but found another document$"):
+    with pytest.raises(MissionError, match=r"^m\.yaml:2: yaml: expected a single document in the "
+                                           r"stream \(line 1\), but found another document$"):
         parse("swarmlink: 1\n---\nswarmlink: 1\n")
 
 
@@ -363,7 +366,8 @@ def test_a_boolean_is_not_a_number() -> None:
 
 def test_wrong_types_are_named() -> None:
     with raises_at(5, "control.max_speed",
-                   r"must be a number; got '1e3' \(YAML 1\.1 reads a number like 1e3 as text; write 1\.0e\+3\)"):
+                   r"must be a number; got '1e3' \(YAML 1\.1 reads a number like 1e3 as text; "
+                   r"write 1\.0e\+3\)"):
         parse(edit(BASE, "max_speed: 1.0", "max_speed: 1e3"))
     with raises_at(5, "control.max_speed", r"must be a number; got 'fast'"):
         parse(edit(BASE, "max_speed: 1.0", "max_speed: fast"))
