@@ -305,6 +305,13 @@ def _construct_sequence(loader: _LineLoader, node: yaml.SequenceNode) -> Iterato
         data.item_lines.append(item_node.start_mark.line + 1)
 
 
+# YAML 1.1 (PyYAML) reads a plain 1e3 or 1e-06 as text; YAML 1.2 and every user read it as a
+# number. A quoted '1e3' stays text.
+_LineLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 _LineLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
 _LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)
 
@@ -432,7 +439,7 @@ class _Checker:
         if not isinstance(value, (int, float)):
             got = _show(value)
             if isinstance(value, str) and _is_exponent_number(value):
-                got += " (YAML 1.1 reads a number like 1e3 as text; write 1.0e+3)"
+                got += " (quoted, so it is text; write the number without quotes)"
             self.fail(line, path, "must be a number", got)
         try:
             number = float(value)
@@ -489,7 +496,7 @@ class _Checker:
 
 
 def _is_exponent_number(text: str) -> bool:
-    """Whether YAML 1.1 left ``text`` as a string although Python reads it as a number (1e3)."""
+    """Whether ``text`` reads as a number although YAML kept it as a string (it was quoted)."""
     try:
         number = float(text)
     except ValueError:

@@ -121,8 +121,7 @@ def _edge_force_and_energy(terms: EdgeTerms, pos: FloatArray) -> tuple[FloatArra
         energy = 0.25 * s * s
     else:  # bearing
         w = np.einsum("kab,kb->ka", terms.projector, delta)
-        # |P δ|^2 = δ^T P δ because P is a symmetric projector.
-        energy = 0.5 * np.einsum("ij,ij->i", w, delta)
+        energy = 0.5 * np.einsum("ij,ij->i", w, w)
     return w, energy
 
 

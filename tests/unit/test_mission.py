@@ -366,9 +366,10 @@ def test_a_boolean_is_not_a_number() -> None:
 
 def test_wrong_types_are_named() -> None:
     with raises_at(5, "control.max_speed",
-                   r"must be a number; got '1e3' \(YAML 1\.1 reads a number like 1e3 as text; "
-                   r"write 1\.0e\+3\)"):
-        parse(edit(BASE, "max_speed: 1.0", "max_speed: 1e3"))
+                   r"must be a number; got '1e3' \(quoted, so it is text; write the number without quotes\)"):
+        parse(edit(BASE, "max_speed: 1.0", "max_speed: '1e3'"))
+    # A plain exponent is a number (YAML 1.2 reading), unlike PyYAML's YAML 1.1 default.
+    assert parse(edit(BASE, "max_speed: 1.0", "max_speed: 2e0")).control.max_speed_m_s == 2.0
     with raises_at(5, "control.max_speed", r"must be a number; got 'fast'"):
         parse(edit(BASE, "max_speed: 1.0", "max_speed: fast"))
     with raises_at(5, "control.max_speed", r"must be a number; got null"):

@@ -1,0 +1,88 @@
+"""`swarmlink validate` and `swarmlink sim` as a user runs them: output, files, exit codes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarmlink.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+FIG3 = str(ROOT / "missions" / "paper-fig3.yaml")
+
+
+def test_validate_prints_a_preflight_summary(capsys):
+    assert main(["validate", FIG3]) == 0
+    out = capsys.readouterr().out
+    for fact in ("vehicles: 3", "relative_position", "planar", "max speed 1 m/s", "obstacles: 1"):
+        assert fact in out
+
+
+def test_validate_reports_an_invalid_mission_with_file_line_and_field(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(Path(FIG3).read_text().replace("max_speed: 1.0", "max_speed: -1.0"))
+    assert main(["validate", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {bad}:")
+    assert "control.max_speed" in err and "got -1" in err
+    assert "Traceback" not in err
+
+
+def test_sim_json_is_exactly_one_object_with_the_contract_fields(capsys):
+    assert main(["sim", FIG3, "--json"]) == 0
+    out = capsys.readouterr().out
+    summary = json.loads(out)  # one object, nothing else on stdout
+    assert set(summary) == {"converged", "time_s", "final_V", "max_speed", "min_obstacle_clearance",
+                            "min_inter_agent_distance", "final_positions"}
+    assert summary["converged"] is True
+    assert summary["final_V"] < 0.01
+    assert 0 < summary["max_speed"] <= 1.0
+    assert summary["min_obstacle_clearance"] > 0
+    assert set(summary["final_positions"]) == {"r1", "r2", "r3"}
+    assert all(len(v) == 3 for v in summary["final_positions"].values())
+
+
+def test_sim_writes_trace_and_plot(tmp_path, capsys):
+    trace, plot = tmp_path / "t.csv", tmp_path / "p.png"
+    assert main(["sim", FIG3, "--trace", str(trace), "--plot", str(plot), "-q"]) == 0
+    with trace.open() as stream:
+        rows = list(csv.DictReader(stream))
+    assert list(rows[0]) == ["t", "id", "north", "east", "down", "v_north", "v_east", "v_down", "V"]
+    assert {r["id"] for r in rows} == {"r1", "r2", "r3"}
+    assert float(rows[0]["north"]) == -9.0 and float(rows[0]["t"]) == 0.0
+    assert float(rows[-1]["V"]) < 0.01
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plot.stat().st_size > 20_000
+
+
+def test_sim_exits_1_when_the_mission_does_not_converge(tmp_path, capsys):
+    short = tmp_path / "short.yaml"
+    short.write_text(Path(FIG3).read_text().replace("timeout_s: 120", "timeout_s: 2"))
+    assert main(["sim", str(short), "--json"]) == 1
+    assert json.loads(capsys.readouterr().out)["converged"] is False
+
+
+def test_sim_refuses_an_unwritable_trace_before_flying(tmp_path, capsys):
+    assert main(["sim", FIG3, "--trace", str(tmp_path / "no" / "such" / "dir.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write the trace" in err and "folder exists" in err
+
+
+def test_console_script_runs_as_a_user_would(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "swarmlink", "sim", FIG3], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "paper-fig3: converged" in proc.stdout
+    assert "sim t=" in proc.stderr  # progress, on stderr so stdout stays clean
+    missing = subprocess.run([sys.executable, "-m", "swarmlink", "sim", str(tmp_path / "nope.yaml")],
+                             capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2
+    assert "error:" in missing.stderr and "Traceback" not in missing.stderr
+    usage = subprocess.run([sys.executable, "-m", "swarmlink", "fly"], capture_output=True, text=True,
+                           timeout=60)
+    assert usage.returncode == 2 and "--help" in usage.stderr
