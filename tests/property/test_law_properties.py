@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -26,7 +26,12 @@ def law_params(unicycle, vmax=1.0, planar=False):
 
 
 def spheres_for(pos, centers, radii):
-    obstacles = obstacle_spheres(len(pos), centers, radii, margin_m=0.5)
+    """Obstacles (only those no agent is inside: the law is defined outside true spheres) and
+    spheres around every nearby agent."""
+    centers = np.asarray(centers, float).reshape(-1, 3)
+    radii = np.asarray(radii, float)
+    clear = np.linalg.norm(centers[:, None, :] - pos[None, :, :], axis=2).min(axis=1) > radii + 1e-6
+    obstacles = obstacle_spheres(len(pos), centers[clear], radii[clear], margin_m=0.5)
     ia, ib, _ = pairs_within(pos, pos, 5.0, same_set=True)
     return concat_spheres(obstacles, agent_spheres(ia, pos, ib, 1.0))
 
@@ -75,6 +80,9 @@ def test_speed_limit_flow_alignment_and_finiteness(task, pos, targets, centers, 
        shift=arrays(np.float64, (3,), elements=st.floats(-1000, 1000)),
        centers=arrays(np.float64, (2, 3), elements=st.floats(-20, 20)), unicycle=st.booleans())
 def test_translating_everything_leaves_the_commands_unchanged(task, pos, targets, shift, centers, unicycle):
+    # Coincident vehicles have no bearing to each other; rounding after a shift may create them.
+    gaps = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(N) * 1e9
+    assume(gaps.min() > 1e-3)
     targets = targets + np.arange(N)[:, None] * 0.1
     terms = prepare_edges(task, targets, EDGES)
     params = law_params(unicycle)
