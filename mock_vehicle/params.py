@@ -1,0 +1,213 @@
+"""The mock's PX4 parameter set and its wire encoding.
+
+Owns: the list of parameters (name, type, default, meaning), validation of values coming from
+the command line or PARAM_SET, and PX4's *bytewise* INT32 encoding (notes §7: the int32 bits
+travel inside PARAM_VALUE's float field). It must not know about sockets; the server keeps one
+``ParamStore`` per vehicle and the model reads its limits from that mapping.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+
+__all__ = [
+    "MAV_PARAM_TYPE_INT32",
+    "MAV_PARAM_TYPE_REAL32",
+    "PARAM_DEFS",
+    "ParamDef",
+    "ParamStore",
+    "decode_param_value",
+    "default_params",
+    "encode_param_value",
+    "parse_param_assignment",
+]
+
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
+
+_INT32_MIN = -(2**31)
+_INT32_MAX = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    """One parameter as PX4 declares it."""
+
+    name: str
+    """PX4 name, at most 16 characters."""
+    param_type: int
+    """MAV_PARAM_TYPE_INT32 or MAV_PARAM_TYPE_REAL32 (PX4 has no other types)."""
+    default: float
+    """Default value (PX4 v1.16 / SIH SITL defaults, notes §5.3, §7 and §14)."""
+    doc: str
+    """What it does in the mock, with its unit."""
+
+
+def _real(name: str, default: float, doc: str) -> ParamDef:
+    return ParamDef(name, MAV_PARAM_TYPE_REAL32, float(default), doc)
+
+
+def _int(name: str, default: int, doc: str) -> ParamDef:
+    return ParamDef(name, MAV_PARAM_TYPE_INT32, float(default), doc)
+
+
+#: Every parameter the mock serves, in PARAM_REQUEST_LIST order (stable indices).
+PARAM_DEFS: tuple[ParamDef, ...] = (
+    _int("COM_ARM_WO_GPS", 1, "allow arming without GPS (informational)"),
+    _real("COM_DISARM_LAND", 2.0, "s landed before auto-disarm; <= 0 disables"),
+    _real("COM_DISARM_PRFLT", 10.0, "s armed without takeoff before auto-disarm (+ COM_SPOOLUP_TIME); <= 0 disables"),
+    _int("COM_DL_LOSS_T", 10, "s without GCS heartbeat before 'Connection to ground station lost'"),
+    _real("COM_FAIL_ACT_T", 5.0, "s failsafe hold delay (not applied, as observed on PX4 SITL)"),
+    _int("COM_HOME_EN", 1, "1: home is set on arming; 0: DO_SET_HOME is denied"),
+    _int("COM_LOW_BAT_ACT", 3, "low battery action (informational; the battery never drains)"),
+    _int("COM_OBL_RC_ACT", 0, "offboard-loss action: 0 Position 1 Altitude 2 Stabilized 3 Return 4 Land 5 Hold 6 Terminate 7 Disarm"),
+    _real("COM_OF_LOSS_T", 1.0, "s without offboard setpoint before the offboard-loss failsafe"),
+    _int("COM_RCL_EXCEPT", 0, "RC-loss exceptions bitmask (bit 2: offboard)"),
+    _real("COM_RC_LOSS_T", 0.5, "s without MANUAL_CONTROL before manual control counts as lost"),
+    _int("COM_RC_IN_MODE", 1, "manual control input mode (SITL sets 1)"),
+    _real("COM_SPOOLUP_TIME", 1.0, "s of motor spool-up added to COM_DISARM_PRFLT"),
+    _int("COM_TAKEOFF_ACT", 0, "action after takeoff: 0 Hold"),
+    _int("MAV_COMP_ID", 1, "component id (read-only in the mock)"),
+    _int("MAV_FWDEXTSP", 1, "1: accept external setpoints (SET_POSITION_TARGET_*); 0: drop them"),
+    _int("MAV_SYS_ID", 1, "system id (read-only in the mock: the command line decides)"),
+    _int("MAV_TYPE", 2, "MAV_TYPE reported in HEARTBEAT (2 quadrotor)"),
+    _real("MC_YAWRATE_MAX", 200.0, "deg/s limit of commanded yaw rate (multicopter)"),
+    _real("MIS_TAKEOFF_ALT", 2.5, "m above the current altitude for NAV_TAKEOFF with NaN altitude"),
+    _int("MOCK_HEALTH_FAIL", 0, "mock only: 1 fails the preflight checks (SYS_STATUS health, arming denied)"),
+    _real("MOCK_UNI_YR_MAX", 90.0, "mock only: deg/s yaw-rate limit of --kinematics unicycle"),
+    _real("MPC_ACC_DOWN_MAX", 3.0, "m/s^2 maximum downward acceleration"),
+    _real("MPC_ACC_HOR", 3.0, "m/s^2 horizontal acceleration limit"),
+    _real("MPC_ACC_HOR_MAX", 5.0, "m/s^2 (informational)"),
+    _real("MPC_ACC_UP_MAX", 4.0, "m/s^2 maximum upward acceleration"),
+    _real("MPC_JERK_AUTO", 4.0, "m/s^3 (informational; the mock has no jerk limit)"),
+    _real("MPC_LAND_ALT1", 10.0, "m above home: above it land descends at MPC_Z_V_AUTO_DN"),
+    _real("MPC_LAND_ALT2", 5.0, "m above home: below it land descends at MPC_LAND_SPEED"),
+    _real("MPC_LAND_SPEED", 0.7, "m/s final landing descent speed"),
+    _real("MPC_TKO_SPEED", 1.5, "m/s takeoff climb speed"),
+    _real("MPC_VEL_MANUAL", 10.0, "m/s horizontal speed at full stick in Position mode"),
+    _real("MPC_XY_CRUISE", 5.0, "m/s horizontal speed of auto modes (Hold reposition, RTL)"),
+    _real("MPC_XY_P", 0.95, "1/s horizontal position gain"),
+    _real("MPC_XY_VEL_MAX", 12.0, "m/s horizontal speed limit"),
+    _real("MPC_YAWRAUTO_MAX", 45.0, "deg/s yaw rate when tracking a yaw angle"),
+    _real("MPC_Z_P", 1.0, "1/s vertical position gain"),
+    _real("MPC_Z_VEL_MAX_DN", 1.5, "m/s descent speed limit"),
+    _real("MPC_Z_VEL_MAX_UP", 3.0, "m/s climb speed limit"),
+    _real("MPC_Z_V_AUTO_DN", 1.5, "m/s auto descent speed"),
+    _real("MPC_Z_V_AUTO_UP", 3.0, "m/s auto climb speed (RTL climb)"),
+    _real("NAV_ACC_RAD", 10.0, "m acceptance radius (informational)"),
+    _int("NAV_DLL_ACT", 0, "GCS-loss action (0: warn only, the only one the mock implements)"),
+    _int("NAV_RCL_ACT", 2, "manual-control-loss action in Position mode: 1 Hold 2 Return 3 Land"),
+    _real("RTL_DESCEND_ALT", 10.0, "m above home at which RTL starts the final landing"),
+    _real("RTL_MIN_DIST", 10.0, "m: within this horizontal distance of home RTL does not climb"),
+    _real("RTL_RETURN_ALT", 30.0, "m above home RTL climbs to before returning"),
+    _int("SYS_AUTOSTART", 10040, "airframe (10040 sihsim_quadx, as PX4 SITL)"),
+)
+
+_DEFS_BY_NAME = {d.name: d for d in PARAM_DEFS}
+
+
+def default_params(sysid: int) -> dict[str, float]:
+    """Default values, with MAV_SYS_ID set to the vehicle's system id."""
+    values = {d.name: d.default for d in PARAM_DEFS}
+    values["MAV_SYS_ID"] = float(sysid)
+    return values
+
+
+def encode_param_value(param_type: int, value: float) -> float:
+    """The float that goes into PARAM_VALUE.param_value (bytewise for INT32)."""
+    if param_type == MAV_PARAM_TYPE_INT32:
+        return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+    return float(value)
+
+
+def decode_param_value(param_type: int, wire_value: float) -> float:
+    """Inverse of ``encode_param_value`` for PARAM_SET."""
+    if param_type == MAV_PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", wire_value))[0])
+    return float(struct.unpack("<f", struct.pack("<f", wire_value))[0])
+
+
+def parse_param_assignment(text: str) -> tuple[str, float]:
+    """Parse ``NAME=VALUE`` from the command line.
+
+    Raises:
+        ValueError: unknown name, non-numeric or non-finite value, or a fraction for INT32,
+            with a message naming the parameter.
+    """
+    name, sep, raw = text.partition("=")
+    name = name.strip().upper()
+    if not sep or not name:
+        raise ValueError(f"--param must be NAME=VALUE; got {text!r}")
+    definition = _DEFS_BY_NAME.get(name)
+    if definition is None:
+        raise ValueError(f"--param {name}: unknown parameter (known: see README); got {text!r}")
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"--param {name}: value must be a number; got {raw!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"--param {name}: value must be finite; got {raw!r}")
+    if definition.param_type == MAV_PARAM_TYPE_INT32:
+        if value != int(value) or not _INT32_MIN <= value <= _INT32_MAX:
+            raise ValueError(f"--param {name}: INT32 parameter needs an integer; got {raw!r}")
+    return name, value
+
+
+class ParamStore(Mapping[str, float]):
+    """One vehicle's parameter values: a read-only mapping for the model, set() for PARAM_SET."""
+
+    def __init__(self, sysid: int, overrides: Mapping[str, float] | None = None) -> None:
+        self._values = default_params(sysid)
+        for name, value in (overrides or {}).items():
+            if name not in self._values:
+                raise KeyError(name)
+            self._values[name] = value
+        self._names = [d.name for d in PARAM_DEFS]
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def index_of(self, name: str) -> int:
+        """Stable index of ``name`` in PARAM_REQUEST_LIST order; -1 if unknown."""
+        try:
+            return self._names.index(name)
+        except ValueError:
+            return -1
+
+    def name_at(self, index: int) -> str | None:
+        """Name at ``index``, or None when out of range."""
+        if 0 <= index < len(self._names):
+            return self._names[index]
+        return None
+
+    def type_of(self, name: str) -> int:
+        """MAV_PARAM_TYPE of ``name`` (KeyError if unknown)."""
+        return _DEFS_BY_NAME[name].param_type
+
+    def set(self, name: str, param_type: int, wire_value: float) -> bool:
+        """Apply a PARAM_SET. Returns False (and changes nothing) when PX4 would not answer.
+
+        PX4 answers nothing for an unknown name or a type mismatch (notes §7); the mock also
+        refuses a non-finite REAL32, so NaN can never reach the kinematics.
+        """
+        definition = _DEFS_BY_NAME.get(name)
+        if definition is None or definition.param_type != param_type:
+            return False
+        if not math.isfinite(wire_value) and param_type == MAV_PARAM_TYPE_REAL32:
+            return False
+        value = decode_param_value(param_type, wire_value)
+        if not math.isfinite(value):
+            return False
+        if name in ("MAV_SYS_ID", "MAV_COMP_ID"):
+            value = self._values[name]  # identity is fixed by the command line; echo the old value
+        self._values[name] = value
+        return True
