@@ -612,6 +612,7 @@ def _enter_rtl(w: Any, params: Mapping[str, float]) -> None:
     else:
         w.rtl_alt_down_m = d  # close to home: return at the current height (§14)
     w.rtl_phase = 0
+    w.target_ned_m = (n, e, w.rtl_alt_down_m)
     if w.armed:
         amsl = w.origin_alt_m - w.rtl_alt_down_m
         above = hd - w.rtl_alt_down_m
