@@ -30,7 +30,6 @@ from .control.obstacles import (
     agent_spheres,
     concat_spheres,
     empty_spheres,
-    obstacle_spheres,
     pairs_within,
     slice_at_altitude,
 )
@@ -41,9 +40,12 @@ __all__ = ["SimProgress", "SimResult", "Trajectory", "SwarmModel", "simulate", "
 
 FloatArray = npt.NDArray[np.float64]
 
-# Pairs farther apart than this are not tracked for the least inter-agent distance; if no pair
-# ever comes this close, the figure reported is taken from the start and end (both >= it).
-_MIN_DISTANCE_CUTOFF_M = 5.0
+# Neighbour lists reach at least this far (plus the skin). The least inter-agent distance is
+# exact whenever it falls below it; small swarms are measured over all pairs every tick.
+_MIN_DISTANCE_CUTOFF_M = 2.0
+_EXACT_PAIRS_UP_TO = 64
+# How often the neighbour lists are rebuilt; the skin grows with it (2 nu_max per second).
+_REBUILD_PERIOD_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -132,44 +134,70 @@ class SwarmModel:
             mission.control.task, mission.targets_ned_m()[:, : self.dim], mission.edge_array()
         )
         av = mission.avoidance
-        self.obstacles = obstacle_spheres(
-            self.n,
-            [o.center_ned_m for o in mission.obstacles],
-            [o.radius_m for o in mission.obstacles],
-            av.margin_m,
-        )
+        self.obstacle_centers_ned_m = np.array(
+            [o.center_ned_m for o in mission.obstacles], dtype=np.float64
+        ).reshape(-1, 3)
+        self.obstacle_radii_m = np.array([o.radius_m for o in mission.obstacles], dtype=np.float64)
+        self.obstacle_inflated_m = self.obstacle_radii_m + av.margin_m
         self.agent_sphere_radius_m = av.agent_radius_m + av.margin_m if av.agent_radius_m > 0 else 0.0
         self.agent_reach_m = (
             av.trigger_distance_m + self.agent_sphere_radius_m if av.agent_radius_m > 0 else 0.0
         )
         self.pair_cutoff_m = max(self.agent_reach_m, _MIN_DISTANCE_CUTOFF_M)
+        # An obstacle matters once its inflated surface is within the trigger distance.
+        largest = float(self.obstacle_inflated_m.max()) if len(self.obstacle_inflated_m) else 0.0
+        self.obstacle_cutoff_m = av.trigger_distance_m + largest
         vmax = mission.control.max_speed_m_s
-        rebuild_period_s = max(self.dt_s, 1.0 / (2.0 * vmax))
+        rebuild_period_s = max(self.dt_s, _REBUILD_PERIOD_S)
         self.rebuild_every = max(1, int(rebuild_period_s / self.dt_s))
         # Between rebuilds a pair closes at most 2 vmax per second (plus one tick of slack).
         self.skin_m = 2.0 * vmax * (self.rebuild_every + 1) * self.dt_s
         self._pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None = None
+        self._obstacle_pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] = (
+            np.zeros(0, np.int64), np.zeros(0, np.int64))
         self._tick = 0
+        # Least distance over every listed pair at the last tick (>= the true least; equal
+        # whenever the true least is below pair_cutoff_m).
+        self.list_min_distance_m = math.inf
+
+    def _rebuild(self, pos: FloatArray) -> None:
+        ia, ib, _ = pairs_within(pos, pos, self.pair_cutoff_m + self.skin_m, same_set=True)
+        once = ia < ib  # each unordered pair once; both directions are restored per tick
+        self._pairs = (ia[once], ib[once])
+        if len(self.obstacle_radii_m):
+            ia_o, io, _ = pairs_within(pos, self.obstacle_centers_ned_m,
+                                       self.obstacle_cutoff_m + self.skin_m, same_set=False)
+            self._obstacle_pairs = (ia_o, io)
+
+    def obstacle_pairs(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """(agent, obstacle) index pairs that may matter until the next rebuild."""
+        return self._obstacle_pairs
 
     def near_pairs(self, pos: FloatArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray]:
         """Ordered pairs (i, j), i != j, closer than ``pair_cutoff_m``, with their distances."""
         if self._pairs is None or self._tick % self.rebuild_every == 0:
-            ia, ib, _ = pairs_within(pos, pos, self.pair_cutoff_m + self.skin_m, same_set=True)
-            self._pairs = (ia, ib)
+            self._rebuild(pos)
+        assert self._pairs is not None
         ia, ib = self._pairs
         diff = pos[ia] - pos[ib]
-        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        keep = dist < self.pair_cutoff_m
-        return ia[keep], ib[keep], dist[keep]
+        dist2 = np.einsum("ij,ij->i", diff, diff)
+        self.list_min_distance_m = math.sqrt(float(dist2.min())) if dist2.size else math.inf
+        keep = np.flatnonzero(dist2 < self.pair_cutoff_m * self.pair_cutoff_m)
+        ia, ib, dist = ia[keep], ib[keep], np.sqrt(dist2[keep])
+        return np.concatenate([ia, ib]), np.concatenate([ib, ia]), np.concatenate([dist, dist])
 
     def spheres(self, pos: FloatArray, ia: npt.NDArray[np.int64], ib: npt.NDArray[np.int64], dist: FloatArray) -> SphereSet:
         """Obstacles plus, with agent avoidance, every vehicle within reach of each agent."""
         others = empty_spheres()
         if self.agent_sphere_radius_m > 0:
             close = dist < self.agent_reach_m
-            others = agent_spheres(ia[close], pos, ib[close], self.agent_sphere_radius_m)
-        spheres = concat_spheres(self.obstacles, others)
-        return slice_at_altitude(spheres, pos) if self.planar else spheres
+            others = agent_spheres(ia[close], pos, ib[close], self.agent_sphere_radius_m,
+                                   query_down_m=pos[:, 2] if self.planar else None)
+        ia_o, io = self._obstacle_pairs
+        obstacles = SphereSet(ia_o, self.obstacle_centers_ned_m[io], self.obstacle_inflated_m[io])
+        if self.planar:
+            obstacles = slice_at_altitude(obstacles, pos)
+        return concat_spheres(obstacles, others)
 
     def command(
         self, pos: FloatArray, yaw: FloatArray, blend: FloatArray
@@ -208,15 +236,30 @@ def _integrate(
 def _segment_clearance(
     p0: FloatArray, p1: FloatArray, centers: FloatArray, radii: FloatArray
 ) -> float:
-    """Least distance from the segments p0->p1 to the obstacle surfaces (negative = inside)."""
+    """Least distance from segments p0[k]->p1[k] to spheres (centers[k], radii[k]); < 0 inside."""
+    if len(p0) == 0:
+        return math.inf
+    # Segments are short (one tick); only pairs already within 1 m of the surface can set a
+    # new minimum below that, the rest are bounded by their end points.
+    ends = np.linalg.norm(centers - p0, axis=1) - radii
+    near = ends < 1.0
+    if not np.any(near):
+        return float(ends.min())
+    p0, p1, centers, radii = p0[near], p1[near], centers[near], radii[near]
     seg = p1 - p0
     seg_len2 = np.einsum("ij,ij->i", seg, seg)
-    rel = centers[None, :, :] - p0[:, None, :]
-    t = np.einsum("ikj,ij->ik", rel, seg) / np.where(seg_len2 > 0, seg_len2, 1.0)[:, None]
-    t = np.clip(t, 0.0, 1.0)
-    closest = p0[:, None, :] + t[:, :, None] * seg[:, None, :]
-    d = np.linalg.norm(centers[None, :, :] - closest, axis=2) - radii[None, :]
-    return float(d.min())
+    t = np.einsum("ij,ij->i", centers - p0, seg) / np.where(seg_len2 > 0, seg_len2, 1.0)
+    closest = p0 + np.clip(t, 0.0, 1.0)[:, None] * seg
+    return float((np.linalg.norm(centers - closest, axis=1) - radii).min())
+
+
+def _all_obstacles_clearance(pos: FloatArray, centers: FloatArray, radii: FloatArray) -> float:
+    """Least distance from any position to any true obstacle surface (chunked)."""
+    best = math.inf
+    for start in range(0, len(pos), 256):
+        d = np.linalg.norm(pos[start : start + 256, None, :] - centers[None, :, :], axis=2) - radii
+        best = min(best, float(d.min()))
+    return best
 
 
 def _all_pairs_min(pos: FloatArray) -> float:
@@ -262,10 +305,11 @@ def simulate(
     unicycle = model.params.unicycle
     trajectory = Trajectory(mission.ids) if record else None
 
-    centers = np.array([o.center_ned_m for o in mission.obstacles], dtype=np.float64).reshape(-1, 3)
-    radii = np.array([o.radius_m for o in mission.obstacles], dtype=np.float64)
-    clearance = math.inf if len(radii) else None
+    centers = model.obstacle_centers_ned_m
+    radii = model.obstacle_radii_m
+    clearance = _all_obstacles_clearance(pos, centers, radii) if len(radii) else None
     min_pair = _all_pairs_min(pos) if n > 1 else math.inf
+    exact_pairs = 1 < n <= _EXACT_PAIRS_UP_TO
     max_speed = 0.0
     next_progress = 0.0
     converged = False
@@ -273,9 +317,11 @@ def simulate(
     lyap = math.inf
     while True:
         t = tick * dt
-        cmd, lyap, dist = model.command(pos, yaw, blend)
-        if dist.size:
-            min_pair = min(min_pair, float(dist.min()))
+        cmd, lyap, _ = model.command(pos, yaw, blend)
+        if exact_pairs:
+            min_pair = min(min_pair, _all_pairs_min(pos))
+        else:
+            min_pair = min(min_pair, model.list_min_distance_m)
         if progress is not None and t >= next_progress:
             progress(SimProgress(t, lyap, max_speed, timeout_s))
             next_progress += progress_every_s
@@ -293,7 +339,9 @@ def simulate(
             trajectory.lyapunov.append(lyap)
         new_pos, yaw = _integrate(pos, yaw, cmd, dt, unicycle)
         if clearance is not None:
-            clearance = min(clearance, _segment_clearance(pos, new_pos, centers, radii))
+            # Only pairs in the neighbour list can come near; the others stay beyond its cutoff.
+            ia_o, io = model.obstacle_pairs()
+            clearance = min(clearance, _segment_clearance(pos[ia_o], new_pos[ia_o], centers[io], radii[io]))
         pos = new_pos
         blend = cmd.blend
         tick += 1
@@ -302,9 +350,9 @@ def simulate(
         trajectory.pos_ned_m.append(pos)
         trajectory.vel_ned_m_s.append(np.zeros_like(pos))
         trajectory.lyapunov.append(lyap)
-    if n > 1 and not math.isfinite(min_pair):
-        min_pair = _all_pairs_min(pos)
-    if n > 1 and min_pair >= model.pair_cutoff_m:
+    if clearance is not None:
+        clearance = min(clearance, _all_obstacles_clearance(pos, centers, radii))
+    if n > 1:
         min_pair = min(min_pair, _all_pairs_min(pos))
     final = {vid: [float(x) for x in pos[i]] for i, vid in enumerate(mission.ids)}
     return SimResult(

@@ -137,9 +137,11 @@ def _nearest_ahead(n: int, spheres: SphereSet, hits: RimHits) -> IntArray:
     if rows.size == 0:
         return chosen
     agents = spheres.agent[rows]
-    order = np.lexsort((hits.surface_distance_m[rows], agents))
-    first = np.unique(agents[order], return_index=True)[1]
-    chosen[agents[order][first]] = rows[order][first]
+    surface = hits.surface_distance_m[rows]
+    nearest = np.full(n, np.inf)
+    np.minimum.at(nearest, agents, surface)
+    winners = surface == nearest[agents]  # ties: any of them (same distance, either rim)
+    chosen[agents[winners]] = rows[winners]
     return chosen
 
 
@@ -180,18 +182,31 @@ def _enforce_shells(
     agents = spheres.agent[rows]
     u = spheres.center_ned_m[rows] - pos[agents]
     u_hat = _unit(u)[0]
+    violating = np.einsum("ij,ij->i", vel[agents], u_hat) > 0.0
+    if not np.any(violating):
+        return vel
+    all_agents, all_u_hat = agents, u_hat
+    rows, agents, u_hat = rows[violating], agents[violating], u_hat[violating]
     out = vel.copy()
-    # Sequential projections onto the half-spaces {v . u_hat <= 0}; rows of one agent in turn.
-    for k in range(rows.size):
-        a = agents[k]
-        inward = float(out[a] @ u_hat[k])
-        if inward > 0.0:
-            out[a] -= inward * u_hat[k]
+    # Sequential projections onto the half-spaces {v . u_hat <= 0}: each pass takes the k-th
+    # row of every agent at once (agents are rarely inside more than two spheres).
+    order = np.argsort(agents, kind="stable")
+    sorted_agents = agents[order]
+    first_row = np.searchsorted(sorted_agents, sorted_agents, side="left")
+    rank = np.arange(rows.size) - first_row
+    # Two passes settle nearly every case; whatever is still violated stands still below.
+    for k in range(min(int(rank.max()) + 1, 2)):
+        sel = order[rank == k]
+        a = agents[sel]
+        inward = np.einsum("ij,ij->i", out[a], u_hat[sel])
+        push = inward > 0.0
+        out[a[push]] -= inward[push, None] * u_hat[sel][push]
     # Conflicting constraints, or a velocity turned against the flow: stand still.
-    residual = np.einsum("ij,ij->i", out[agents], u_hat) > 1e-12
+    # Checked against every sphere the agent is inside: a projection may break another one.
+    residual = np.einsum("ij,ij->i", out[all_agents], all_u_hat) > 1e-12
     against = np.einsum("ij,ij->i", out, flow) < 0.0
     bad = np.zeros(len(vel), dtype=bool)
-    bad[agents[residual]] = True
+    bad[all_agents[residual]] = True
     bad |= against
     out[bad] = 0.0
     return out

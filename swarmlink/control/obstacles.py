@@ -77,13 +77,24 @@ def obstacle_spheres(
 
 
 def agent_spheres(
-    query_index: IntArray, other_pos_ned_m: FloatArray, other_index: IntArray, radius_m: float
+    query_index: IntArray,
+    other_pos_ned_m: FloatArray,
+    other_index: IntArray,
+    radius_m: float,
+    *,
+    query_down_m: FloatArray | None = None,
 ) -> SphereSet:
-    """Spheres of radius ``radius_m`` around other vehicles, one row per (query, other) pair."""
+    """Spheres of radius ``radius_m`` around other vehicles, one row per (query, other) pair.
+
+    With ``query_down_m`` (planar flight) each sphere is centred at its querying agent's own
+    altitude instead: a vertical cylinder, so a vehicle slightly above or below still counts
+    with its full radius and every rim bearing stays horizontal.
+    """
+    center = np.asarray(other_pos_ned_m, dtype=np.float64)[other_index]
+    if query_down_m is not None:
+        center[:, 2] = query_down_m[query_index]
     return SphereSet(
-        np.asarray(query_index, dtype=np.int64),
-        np.asarray(other_pos_ned_m, dtype=np.float64)[other_index],
-        np.full(len(query_index), float(radius_m)),
+        np.asarray(query_index, dtype=np.int64), center, np.full(len(query_index), float(radius_m))
     )
 
 
@@ -154,8 +165,10 @@ def pairs_within(
     order = np.argsort(key_b, kind="stable")
     sorted_keys = key_b[order]
     key_a = (ca + 1) @ mult
+    # Probe only along axes the points spread over: a planar swarm needs 9 cells, not 27.
+    spread = [(-1, 0, 1) if span[axis] > 3 else (0,) for axis in range(3)]
     offsets = np.array(
-        [[dx, dy, dz] for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)],
+        [[dx, dy, dz] for dx in spread[0] for dy in spread[1] for dz in spread[2]],
         dtype=np.int64,
     ) @ mult
     probe = key_a[:, None] + offsets[None, :]
@@ -240,12 +253,15 @@ def rim_hits(
         ahead[idx] = moving & (cos_angle > cos_alpha)
         w = d_hat - cos_angle[:, None] * u_hat
         w_norm = np.sqrt(np.einsum("ij,ij->i", w, w))
-        # Straight at the centre: turn right in the horizontal plane, i.e. down x u.
-        right = np.stack([-u_hat[:, 1], u_hat[:, 0], np.zeros(idx.size)], axis=1)
-        right_norm = np.sqrt(np.einsum("ij,ij->i", right, right))
-        right = np.where(
-            (right_norm > 1e-9)[:, None], right / np.maximum(right_norm, 1e-300)[:, None], _EAST
-        )
-        w_hat = np.where((w_norm > 1e-9)[:, None], w / np.maximum(w_norm, 1e-300)[:, None], right)
+        w_hat = w / np.maximum(w_norm, 1e-300)[:, None]
+        straight = np.flatnonzero(w_norm <= 1e-9)
+        if straight.size:
+            # Straight at the centre: turn right in the horizontal plane, i.e. down x u.
+            u_s = u_hat[straight]
+            right = np.stack([-u_s[:, 1], u_s[:, 0], np.zeros(straight.size)], axis=1)
+            right_norm = np.sqrt(np.einsum("ij,ij->i", right, right))
+            w_hat[straight] = np.where(
+                (right_norm > 1e-9)[:, None], right / np.maximum(right_norm, 1e-300)[:, None], _EAST
+            )
         rim[idx] = cos_alpha[:, None] * u_hat + sin_alpha[:, None] * w_hat
     return RimHits(ahead, inside, surface, rim)

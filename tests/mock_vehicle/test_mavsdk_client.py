@@ -142,12 +142,8 @@ def displacement(a: tuple[float, float, float], b: tuple[float, float, float]) -
     return (b[0] - a[0], b[1] - a[1], b[2] - a[2])
 
 
-def truth_at_rest(mock: MockProcess, sysid: int, since_s: float) -> tuple[float, float, float]:
-    """The newest truth position of ``sysid``, from a record written at rest.
-
-    ``since_s`` is a monotonic time; the caller waited for the vehicle to stop before it,
-    so the newest record (10 Hz) already describes the resting vehicle.
-    """
+def truth_at_rest(mock: MockProcess, sysid: int) -> tuple[float, float, float]:
+    """The newest truth position of ``sysid``; the caller has waited for it to be at rest."""
     assert mock.truth_path is not None
     records = truth_for(read_truth(mock.truth_path), sysid)
     assert records, f"no truth records for sysid {sysid} in {mock.truth_path}"
@@ -213,7 +209,7 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
     wait_all(flights, lambda f: f.mode() == FlightMode.OFFBOARD and f.offboard.is_active(), 2.0, "OFFBOARD", mock)
     wait_truth_settled(mock, sysids)
     hover_telemetry = {f.sysid: f.ned_m() for f in flights}
-    hover_truth = {f.sysid: truth_at_rest(mock, f.sysid, time.monotonic()) for f in flights}
+    hover_truth = {f.sysid: truth_at_rest(mock, f.sysid) for f in flights}
 
     leg_start = time.monotonic()
     for f in flights:
@@ -234,7 +230,7 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
 
     for f in flights:
         moved = displacement(hover_telemetry[f.sysid], f.ned_m())
-        moved_truth = displacement(hover_truth[f.sysid], truth_at_rest(mock, f.sysid, time.monotonic()))
+        moved_truth = displacement(hover_truth[f.sysid], truth_at_rest(mock, f.sysid))
         # Single integrator with equal accel/decel limits: distance = speed x commanded time.
         expected = tuple(v * leg_s for v in f.leg_ned_m_s)
         tol = 0.1 * LEG_SPEED_M_S * leg_s + 0.15
@@ -246,12 +242,11 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
             assert abs(moved_truth[axis] - moved[axis]) <= 0.05, (
                 f"sysid {f.sysid}: truth displacement {moved_truth} disagrees with telemetry {moved} on {name}"
             )
-        records = [r for r in truth_for(read_truth(mock.truth_path), f.sysid)]
-        peak = max(
-            math.sqrt(float(r["v_north"]) ** 2 + float(r["v_east"]) ** 2 + float(r["v_down"]) ** 2) for r in records
-        )
+        # Takeoff and landing are vertical, so the horizontal peak belongs to the leg.
+        records = truth_for(read_truth(mock.truth_path), f.sysid)
+        peak = max(math.hypot(float(r["v_north"]), float(r["v_east"])) for r in records)
         assert 0.9 * LEG_SPEED_M_S <= peak <= 1.1 * LEG_SPEED_M_S, (
-            f"sysid {f.sysid}: truth peak speed {peak:.3f} m/s for a {LEG_SPEED_M_S} m/s command"
+            f"sysid {f.sysid}: truth peak horizontal speed {peak:.3f} m/s for a {LEG_SPEED_M_S} m/s command"
         )
 
     for f in flights:
@@ -292,7 +287,7 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
     for f in flights:
         last = truth_for(records, f.sysid)[-1]
         first = truth_for(records, f.sysid)[0]
-        assert last["armed"] is False and last["landed"] is True, f"truth at the end: {last}"
+        assert not last["armed"] and last["landed"], f"truth at the end: {last}"
         assert abs(float(last["down"]) - float(first["down"])) < 0.05, (
             f"sysid {f.sysid}: truth down {last['down']} after landing, started at {first['down']}"
         )

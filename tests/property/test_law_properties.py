@@ -119,3 +119,25 @@ def test_agents_already_in_formation_get_a_zero_command(task, targets, shift, un
     cmd = compute_command(flow, targets + shift, np.zeros(N), initial_blend(N),
                           obstacle_spheres(N, np.zeros((0, 3)), [], 0.5), law_params(unicycle), 0.05)
     np.testing.assert_allclose(cmd.vel_ned_m_s, 0.0, atol=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(a=arrays(np.float64, st.tuples(st.integers(1, 60), st.just(3)), elements=st.floats(-30, 30)),
+       b=arrays(np.float64, st.tuples(st.integers(1, 60), st.just(3)), elements=st.floats(-30, 30)),
+       cutoff=st.floats(0.5, 20.0), same=st.booleans(), planar=st.booleans())
+def test_grid_neighbour_search_finds_exactly_the_brute_force_pairs(a, b, cutoff, same, planar):
+    if planar:
+        a[:, 2] = -5.0
+        b[:, 2] = -5.0
+    if same:
+        b = a
+    ia, ib, dist = pairs_within(a, b, cutoff, same_set=same)
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    expect = d < cutoff
+    if same:
+        np.fill_diagonal(expect, False)
+    got = np.zeros_like(expect)
+    got[ia, ib] = True
+    assert (got == expect).all()
+    assert len(ia) == int(expect.sum())  # no pair twice
+    np.testing.assert_allclose(dist, d[ia, ib])
