@@ -20,6 +20,7 @@ import math
 import random
 import selectors
 import socket
+import struct
 import threading
 import time
 from collections import Counter
@@ -28,6 +29,8 @@ from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 from pymavlink.dialects.v20 import development as mavlink
+
+from mock_vehicle.crc import crc16_mcrf4xx as _crc16
 
 from mock_vehicle import handlers, model
 from mock_vehicle.geo import GeoOrigin
@@ -59,6 +62,11 @@ _MAX_DATAGRAMS_PER_WAKE = 64
 _PROTOCOL_VERSION_CRC_EXTRA = 217  # message 300 is missing from pymavlink 2.4.50's dialects
 
 _STREAM, _PHYSICS, _TRUTH, _HOUSEKEEPING = range(4)
+#: Physics tick of a vehicle that is disarmed on the ground (nothing can change but the clock).
+IDLE_PHYSICS_INTERVAL_S = 0.1
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_CRC_EXTRA_BYTES = [bytes([i]) for i in range(256)]
 
 
 @dataclass(frozen=True)
@@ -119,6 +127,7 @@ class Link:
         self._defaults = {mid: 1.0 / hz for mid, hz in defaults_hz.items()}
         self.intervals: dict[int, float | None] = dict(self._defaults)
         self.generation: dict[int, int] = {}
+        self._frame_msg_id = 0
 
     @property
     def local_port(self) -> int:
@@ -156,9 +165,28 @@ class Link:
         self.dests = dests
 
     def pack(self, msg: Any) -> bytes:
-        buf: bytes = msg.pack(self.mav)
+        """Frame ``msg`` with this link's sequence number (and signature, if signing)."""
+        if self.mav.signing.sign_outgoing:
+            buf: bytes = msg.pack(self.mav)
+        else:
+            # pymavlink's generated pack() builds the payload and hands it to _pack(); the
+            # generic _pack() costs more than everything else per message, so an equivalent
+            # MAVLink 2 framer is slotted in for this one call.
+            msg._pack = self._frame
+            self._frame_msg_id = msg.id
+            buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
         return buf
+
+    def _frame(self, mav: Any, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
+        """MAVLink 2 framing of ``payload`` (trailing zeros trimmed, as the spec allows)."""
+        payload = payload.rstrip(b"\0") or payload[:1]
+        msg_id = self._frame_msg_id
+        header = _HEADER.pack(0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                              msg_id & 0xFFFF, msg_id >> 16)
+        body = header[1:] + payload
+        crc = _crc16(body + _CRC_EXTRA_BYTES[crc_extra], 0xFFFF)
+        return header + payload + _CRC.pack(crc)
 
     def send_bytes(self, buf: bytes, addr: tuple[str, int] | None = None) -> None:
         """Send to one address, or to every destination of the link."""
@@ -198,6 +226,7 @@ class MockVehicle:
         self._mode_pair = (self.state.mode, self.state.user_mode)
         self._statustext_id = 0
         self._text_limit: dict[str, float] = {}
+        self.physics_gen = 0
 
     # ---- model
 
@@ -210,11 +239,19 @@ class MockVehicle:
         if dt > 0:
             self._commit(model.step(self.state, None, dt, self.params), now)
 
+    @property
+    def idle(self) -> bool:
+        """Disarmed on the ground: the physics can tick slowly."""
+        return not self.state.armed and self.state.landed
+
     def apply(self, command: model.Command, now: float) -> Result:
         """Apply a command at ``now``; return its MAV_RESULT (ACCEPTED for setpoints)."""
         self.advance(now)
+        was_idle = self.idle
         new = model.step(self.state, command, 0.0, self.params)
         self._commit(new, now)
+        if was_idle and not self.idle:
+            self.server.restart_physics(self, now)  # back to the full tick rate at once
         return new.result if new.result is not None else Result.ACCEPTED
 
     def _commit(self, new: VehicleState, now: float) -> None:
@@ -424,6 +461,10 @@ class MockServer:
     def schedule(self, due: float, kind: int, obj: Any, msg_id: int, gen: int) -> None:
         heapq.heappush(self._heap, (due, next(self._counter), kind, obj, msg_id, gen))
 
+    def restart_physics(self, vehicle: MockVehicle, now: float) -> None:
+        vehicle.physics_gen += 1
+        self.schedule(now + 1.0 / self.config.physics_rate_hz, _PHYSICS, vehicle, 0, vehicle.physics_gen)
+
     def run(self) -> None:
         """Serve until ``stop()``."""
         if not self._started:
@@ -469,9 +510,11 @@ class MockServer:
                 self.schedule(nxt, _STREAM, link, msg_id, gen)
             elif kind == _PHYSICS:
                 vehicle = obj
+                if gen != vehicle.physics_gen:
+                    continue
                 vehicle.advance(now)
-                nxt = due + 1.0 / self.config.physics_rate_hz
-                self.schedule(max(nxt, now), _PHYSICS, vehicle, 0, 0)
+                nxt = due + (IDLE_PHYSICS_INTERVAL_S if vehicle.idle else 1.0 / self.config.physics_rate_hz)
+                self.schedule(max(nxt, now), _PHYSICS, vehicle, 0, gen)
             elif kind == _TRUTH:
                 self._write_truth()
                 nxt = due + 1.0 / self.config.truth_rate_hz
