@@ -140,8 +140,12 @@ def _nearest_ahead(n: int, spheres: SphereSet, hits: RimHits) -> IntArray:
     surface = hits.surface_distance_m[rows]
     nearest = np.full(n, np.inf)
     np.minimum.at(nearest, agents, surface)
-    winners = surface == nearest[agents]  # ties: any of them (same distance, either rim)
-    chosen[agents[winners]] = rows[winners]
+    winners = surface == nearest[agents]
+    # Ties (equal distances) go to the lowest row, so the choice never depends on ordering luck.
+    first = np.full(n, np.iinfo(np.int64).max)
+    np.minimum.at(first, agents[winners], rows[winners])
+    has = first != np.iinfo(np.int64).max
+    chosen[has] = first[has]
     return chosen
 
 
@@ -201,13 +205,16 @@ def _enforce_shells(
         inward = np.einsum("ij,ij->i", out[a], u_hat[sel])
         push = inward > 0.0
         out[a[push]] -= inward[push, None] * u_hat[sel][push]
-    # Conflicting constraints, or a velocity turned against the flow: stand still.
-    # Checked against every sphere the agent is inside: a projection may break another one.
+    # Conflicting constraints, or a velocity turned to 90 deg or more from the flow (Theorem
+    # 1(b) needs strictly less): stand still. Residuals are checked against every sphere the
+    # agent is inside, since a projection may break another one.
     residual = np.einsum("ij,ij->i", out[all_agents], all_u_hat) > 1e-12
-    against = np.einsum("ij,ij->i", out, flow) < 0.0
-    bad = np.zeros(len(vel), dtype=bool)
+    power = np.einsum("ij,ij->i", out, flow)
+    size = np.sqrt(np.einsum("ij,ij->i", out, out) * np.einsum("ij,ij->i", flow, flow))
+    projected = np.zeros(len(vel), dtype=bool)
+    projected[agents] = True
+    bad = projected & (power <= 1e-9 * size) & (size > 0.0)
     bad[all_agents[residual]] = True
-    bad |= against
     out[bad] = 0.0
     return out
 

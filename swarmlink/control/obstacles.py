@@ -202,7 +202,8 @@ class RimHits:
     surface_distance_m: FloatArray
     """(k,) distance from the agent to the inflated surface (negative inside)."""
     rim_bearing: FloatArray
-    """(k, 3) unit h^d toward the rim, in the plane of the direction and the centre."""
+    """(k, 3) unit h^d toward the rim, in the plane of the direction and the centre (rows
+    that are ahead; zero elsewhere)."""
 
 
 def rim_hits(
@@ -232,36 +233,42 @@ def rim_hits(
         per-row ``RimHits``.
     """
     k = len(spheres)
-    p = pos_ned_m[spheres.agent]
-    u = spheres.center_ned_m - p
+    u = spheres.center_ned_m - pos_ned_m[spheres.agent]
     dist = np.sqrt(np.einsum("ij,ij->i", u, u))
     surface = dist - spheres.radius_m
     ahead = np.zeros(k, dtype=bool)
+    # The rim bearing is only filled for rows that are ahead: the law never reads the others.
     rim = np.zeros((k, 3))
     inside = surface <= 0.0
-    near = surface < trigger_distance_m
-    idx = np.flatnonzero(near)
+    idx = np.flatnonzero(surface < trigger_distance_m)
     if idx.size:
         d = direction[spheres.agent[idx]]
         d_norm = np.sqrt(np.einsum("ij,ij->i", d, d))
-        moving = d_norm > _EPS
-        d_hat = d / np.where(moving, d_norm, 1.0)[:, None]
-        u_hat = u[idx] / np.maximum(dist[idx], _EPS)[:, None]
-        cos_angle = np.einsum("ij,ij->i", d_hat, u_hat)
-        sin_alpha = np.clip(spheres.radius_m[idx] / np.maximum(dist[idx], _EPS), 0.0, 1.0)
+        inv_dist = 1.0 / np.maximum(dist[idx], _EPS)
+        # cos(angle(d, u)) > cos(alpha)  <=>  d.u / (|d| |u|) > sqrt(1 - (R/|u|)^2)
+        cos_angle = np.einsum("ij,ij->i", d, u[idx]) * inv_dist / np.where(d_norm > _EPS, d_norm, 1.0)
+        sin_alpha = np.minimum(spheres.radius_m[idx] * inv_dist, 1.0)
         cos_alpha = np.sqrt(1.0 - sin_alpha * sin_alpha)
-        ahead[idx] = moving & (cos_angle > cos_alpha)
-        w = d_hat - cos_angle[:, None] * u_hat
-        w_norm = np.sqrt(np.einsum("ij,ij->i", w, w))
-        w_hat = w / np.maximum(w_norm, 1e-300)[:, None]
-        straight = np.flatnonzero(w_norm <= 1e-9)
-        if straight.size:
-            # Straight at the centre: turn right in the horizontal plane, i.e. down x u.
-            u_s = u_hat[straight]
-            right = np.stack([-u_s[:, 1], u_s[:, 0], np.zeros(straight.size)], axis=1)
-            right_norm = np.sqrt(np.einsum("ij,ij->i", right, right))
-            w_hat[straight] = np.where(
-                (right_norm > 1e-9)[:, None], right / np.maximum(right_norm, 1e-300)[:, None], _EAST
-            )
-        rim[idx] = cos_alpha[:, None] * u_hat + sin_alpha[:, None] * w_hat
+        hit = (d_norm > _EPS) & (cos_angle > cos_alpha)
+        sel = np.flatnonzero(hit)
+        if sel.size:
+            rows = idx[sel]
+            ahead[rows] = True
+            u_hat = u[rows] * inv_dist[sel, None]
+            d_hat = d[sel] / d_norm[sel, None]
+            w = d_hat - cos_angle[sel, None] * u_hat
+            w_norm = np.sqrt(np.einsum("ij,ij->i", w, w))
+            w_hat = w / np.maximum(w_norm, 1e-300)[:, None]
+            straight = np.flatnonzero(w_norm <= 1e-9)
+            if straight.size:
+                # Straight at the centre: turn right in the horizontal plane, i.e. down x u.
+                u_s = u_hat[straight]
+                right = np.stack([-u_s[:, 1], u_s[:, 0], np.zeros(straight.size)], axis=1)
+                right_norm = np.sqrt(np.einsum("ij,ij->i", right, right))
+                w_hat[straight] = np.where(
+                    (right_norm > 1e-9)[:, None],
+                    right / np.maximum(right_norm, 1e-300)[:, None],
+                    _EAST,
+                )
+            rim[rows] = cos_alpha[sel, None] * u_hat + sin_alpha[sel, None] * w_hat
     return RimHits(ahead, inside, surface, rim)

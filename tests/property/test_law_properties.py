@@ -75,14 +75,18 @@ def test_speed_limit_flow_alignment_and_finiteness(task, pos, targets, centers, 
         assert np.all(np.einsum("ij,ij->i", f_used, cmd.vel_ned_m_s)[moving] > 0)
 
 
+# Coordinates on a 1/1024 m lattice and whole-metre shifts: every sum and difference is exact in
+# float64, so a translated swarm presents the law with bit-identical relative geometry and any
+# difference in the answer can only come from a dependence on absolute position.
+LATTICE = st.integers(-50 * 1024, 50 * 1024).map(lambda k: k / 1024)
+
+
 @settings(max_examples=100, deadline=None)
-@given(task=st.sampled_from(TASKS), pos=positions(), targets=positions(),
-       shift=arrays(np.float64, (3,), elements=st.floats(-1000, 1000)),
-       centers=arrays(np.float64, (2, 3), elements=st.floats(-20, 20)), unicycle=st.booleans())
+@given(task=st.sampled_from(TASKS), pos=arrays(np.float64, (N, 3), elements=LATTICE),
+       targets=positions(),
+       shift=arrays(np.float64, (3,), elements=st.integers(-1000, 1000).map(float)),
+       centers=arrays(np.float64, (2, 3), elements=LATTICE), unicycle=st.booleans())
 def test_translating_everything_leaves_the_commands_unchanged(task, pos, targets, shift, centers, unicycle):
-    # Coincident vehicles have no bearing to each other; rounding after a shift may create them.
-    gaps = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(N) * 1e9
-    assume(gaps.min() > 1e-3)
     targets = targets + np.arange(N)[:, None] * 0.1
     terms = prepare_edges(task, targets, EDGES)
     params = law_params(unicycle)
