@@ -67,20 +67,23 @@ def main() -> None:
     args = parser.parse_args()
     print(f"# swarmlink sim benchmark, python {platform.python_version()}, {os.cpu_count()} cores, "
           f"{args.sim_seconds:g} s simulated per case at 20 Hz, best of {args.repeats}")
-    print(f"{'vehicles':>8} {'case':<22} {'wall s':>8} {'agent-steps/s':>14} {'x real time':>12} "
-          f"{'min clearance m':>16} {'min gap m':>10}")
+    print(f"{'vehicles':>8} {'case':<22} {'wall s':>8} {'cpu s':>7} {'agent-steps/s':>14} "
+          f"{'x real time':>12} {'min clearance m':>16} {'min gap m':>10}")
     for n in args.sizes:
         for obstacles, agents in ((False, False), (True, False), (True, True)):
             mission = parse_mission(ring_mission(n, obstacles, agents, args.sim_seconds), "bench.yaml")
             best = math.inf
+            best_cpu = math.inf
             for _ in range(args.repeats):
-                started = time.perf_counter()
+                started, started_cpu = time.perf_counter(), time.process_time()
                 result = simulate(mission)
                 best = min(best, time.perf_counter() - started)
+                best_cpu = min(best_cpu, time.process_time() - started_cpu)
             case = "plain" if not obstacles else "obstacles" if not agents else "obstacles+agents"
             steps = result.ticks * n
             clearance = result.min_obstacle_clearance_m
-            print(f"{n:>8} {case:<22} {best:>8.3f} {steps / best:>14,.0f} {result.time_s / best:>12.0f} "
+            print(f"{n:>8} {case:<22} {best:>8.3f} {best_cpu:>7.3f} {steps / best:>14,.0f} "
+                  f"{result.time_s / best:>12.0f} "
                   f"{'-' if clearance is None else f'{clearance:.3f}':>16} "
                   f"{result.min_inter_agent_distance_m:>10.3f}", flush=True)
 

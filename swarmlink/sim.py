@@ -161,9 +161,10 @@ class SwarmModel:
         self.list_min_distance_m = math.inf
 
     def _rebuild(self, pos: FloatArray) -> None:
-        ia, ib, _ = pairs_within(pos, pos, self.pair_cutoff_m + self.skin_m, same_set=True)
-        once = ia < ib  # each unordered pair once; both directions are restored per tick
-        self._pairs = (ia[once], ib[once])
+        # Each unordered pair once; both directions are restored per tick.
+        ia, ib, _ = pairs_within(pos, pos, self.pair_cutoff_m + self.skin_m, same_set=True,
+                                 unique=True)
+        self._pairs = (ia, ib)
         if len(self.obstacle_radii_m):
             ia_o, io, _ = pairs_within(pos, self.obstacle_centers_ned_m,
                                        self.obstacle_cutoff_m + self.skin_m, same_set=False)

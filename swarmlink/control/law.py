@@ -192,19 +192,14 @@ def _enforce_shells(
     all_agents, all_u_hat = agents, u_hat
     rows, agents, u_hat = rows[violating], agents[violating], u_hat[violating]
     out = vel.copy()
-    # Sequential projections onto the half-spaces {v . u_hat <= 0}: each pass takes the k-th
-    # row of every agent at once (agents are rarely inside more than two spheres).
-    order = np.argsort(agents, kind="stable")
-    sorted_agents = agents[order]
-    first_row = np.searchsorted(sorted_agents, sorted_agents, side="left")
-    rank = np.arange(rows.size) - first_row
-    # Two passes settle nearly every case; whatever is still violated stands still below.
-    for k in range(min(int(rank.max()) + 1, 2)):
-        sel = order[rank == k]
-        a = agents[sel]
-        inward = np.einsum("ij,ij->i", out[a], u_hat[sel])
-        push = inward > 0.0
-        out[a[push]] -= inward[push, None] * u_hat[sel][push]
+    # One violated sphere (the usual case): project its inward component out. Several at once
+    # (a vehicle squeezed between spheres): stop, which satisfies all of them.
+    count = np.bincount(agents, minlength=len(vel))
+    single = count[agents] == 1
+    a1 = agents[single]
+    inward = np.einsum("ij,ij->i", vel[a1], u_hat[single])
+    out[a1] -= inward[:, None] * u_hat[single]
+    out[count > 1] = 0.0
     # Conflicting constraints, or a velocity turned to 90 deg or more from the flow (Theorem
     # 1(b) needs strictly less): stand still. Residuals are checked against every sphere the
     # agent is inside, since a projection may break another one.

@@ -136,6 +136,7 @@ def pairs_within(
     cutoff_m: float,
     *,
     same_set: bool,
+    unique: bool = False,
 ) -> tuple[IntArray, IntArray, FloatArray]:
     """All pairs (a, b) with |pos_a[a] - pos_b[b]| < cutoff_m, found with a uniform grid.
 
@@ -145,6 +146,8 @@ def pairs_within(
         cutoff_m: > 0 search radius.
         same_set: the two arrays are the same agents; pairs (i, i) are dropped and both
             (i, j) and (j, i) are returned.
+        unique: with ``same_set``, return each unordered pair once (either direction); this
+            probes only half of the neighbouring cells and costs about half as much.
 
     Returns:
         (ia, ib, distance) arrays of equal length.
@@ -167,10 +170,12 @@ def pairs_within(
     key_a = (ca + 1) @ mult
     # Probe only along axes the points spread over: a planar swarm needs 9 cells, not 27.
     spread = [(-1, 0, 1) if span[axis] > 3 else (0,) for axis in range(3)]
-    offsets = np.array(
-        [[dx, dy, dz] for dx in spread[0] for dy in spread[1] for dz in spread[2]],
-        dtype=np.int64,
-    ) @ mult
+    cells = [(dx, dy, dz) for dx in spread[0] for dy in spread[1] for dz in spread[2]]
+    half = same_set and unique
+    if half:
+        # Cell pairs are symmetric: keep the zero offset and the lexicographically positive ones.
+        cells = [c for c in cells if c >= (0, 0, 0)]
+    offsets = np.array(cells, dtype=np.int64) @ mult
     probe = key_a[:, None] + offsets[None, :]
     start = np.searchsorted(sorted_keys, probe, side="left").ravel()
     stop = np.searchsorted(sorted_keys, probe, side="right").ravel()
@@ -186,7 +191,11 @@ def pairs_within(
     diff = a[ia] - b[ib]
     dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     keep = dist < cutoff_m
-    if same_set:
+    if half:
+        # Within one cell each pair appears twice: keep i < j there (the zero offset is first).
+        in_cell = np.repeat(np.tile(np.arange(offsets.size) == 0, len(a)), counts)
+        keep &= ~in_cell | (ia < ib)
+    elif same_set:
         keep &= ia != ib
     return ia[keep], ib[keep], dist[keep]
 

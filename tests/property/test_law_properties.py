@@ -130,6 +130,7 @@ def test_agents_already_in_formation_get_a_zero_command(task, targets, shift, un
        b=arrays(np.float64, st.tuples(st.integers(1, 60), st.just(3)), elements=st.floats(-30, 30)),
        cutoff=st.floats(0.5, 20.0), same=st.booleans(), planar=st.booleans())
 def test_grid_neighbour_search_finds_exactly_the_brute_force_pairs(a, b, cutoff, same, planar):
+    """Also the unique (half-shell) search: every unordered pair exactly once."""
     if planar:
         a[:, 2] = -5.0
         b[:, 2] = -5.0
@@ -145,3 +146,9 @@ def test_grid_neighbour_search_finds_exactly_the_brute_force_pairs(a, b, cutoff,
     assert (got == expect).all()
     assert len(ia) == int(expect.sum())  # no pair twice
     np.testing.assert_allclose(dist, d[ia, ib])
+    if same:
+        ua, ub, _ = pairs_within(a, a, cutoff, same_set=True, unique=True)
+        once = np.zeros_like(expect)
+        once[ua, ub] = True
+        assert ((once | once.T) == expect).all()
+        assert len(ua) == int(expect.sum()) // 2
