@@ -28,7 +28,9 @@ __all__ = [
     "MockProcess",
     "free_udp_port_block",
     "read_truth",
+    "horizontal_distance_m",
     "start_mock",
+    "truth_for",
     "wait_until",
 ]
 
@@ -170,6 +172,7 @@ def start_mock(
     params: dict[str, float] | None = None,
     truth: bool = True,
     extra_args: Sequence[str] = (),
+    log_level: str = "INFO",
 ) -> MockProcess:
     """Start ``python -m mock_vehicle`` on free loopback ports with ``--no-gcs``.
 
@@ -193,7 +196,7 @@ def start_mock(
         str(bind_port),
         "--no-gcs",
         "--log-level",
-        "INFO",
+        log_level,
     ]
     for name, value in (params or {}).items():
         argv += ["--param", f"{name}={value}"]

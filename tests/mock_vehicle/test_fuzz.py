@@ -555,7 +555,10 @@ def udp_socket_stats(port: int) -> tuple[int, int] | None:
 
 @pytest.fixture
 def mock(tmp_path: Path) -> Iterator[MockProcess]:
-    proc = start_mock(tmp_path, count=2, first_sysid=FIRST_SYSID, params={"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M}, truth=False)
+    proc = start_mock(tmp_path, count=2, first_sysid=FIRST_SYSID, params={"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M}, truth=False,
+        # Per-frame INFO lines (one per refused command) would only slow the mock down.
+        log_level="WARNING",
+    )
     try:
         yield proc
     finally:

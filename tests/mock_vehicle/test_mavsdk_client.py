@@ -245,6 +245,8 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
         # Takeoff and landing are vertical, so the horizontal peak belongs to the leg.
         records = truth_for(read_truth(mock.truth_path), f.sysid)
         peak = max(math.hypot(float(r["v_north"]), float(r["v_east"])) for r in records)
+        print(f"sysid {f.sysid}: leg {leg_s:.2f} s, telemetry moved {tuple(round(x, 3) for x in moved)}, "
+              f"truth moved {tuple(round(x, 3) for x in moved_truth)}, truth peak {peak:.3f} m/s")
         assert 0.9 * LEG_SPEED_M_S <= peak <= 1.1 * LEG_SPEED_M_S, (
             f"sysid {f.sysid}: truth peak horizontal speed {peak:.3f} m/s for a {LEG_SPEED_M_S} m/s command"
         )
@@ -274,6 +276,7 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
     wait_all(flights, disarmed, COM_DISARM_LAND_S + 2 * TELEMETRY_LATENCY_S + 0.5, "auto-disarm after landing", mock)
     for f in flights:
         delay = disarmed_at[f.sysid] - on_ground_at[f.sysid]
+        print(f"sysid {f.sysid}: auto-disarm seen {delay:.2f} s after the landing was seen")
         assert COM_DISARM_LAND_S - TELEMETRY_LATENCY_S <= delay <= COM_DISARM_LAND_S + TELEMETRY_LATENCY_S, (
             f"sysid {f.sysid}: disarmed {delay:.2f} s after MAVSDK saw the landing; PX4 waits COM_DISARM_LAND "
             f"= {COM_DISARM_LAND_S} s (+- {TELEMETRY_LATENCY_S} s of 1 Hz telemetry)"
