@@ -683,6 +683,25 @@ def _check_obstacles(ck: _Checker, root: _LineDict) -> tuple[list[Obstacle], lis
     return obstacles, list(items.item_lines)
 
 
+def _check_margin_step(ck: _Checker, root: _LineDict, control: ControlConfig,
+                       avoidance: AvoidanceConfig, has_obstacles: bool) -> None:
+    """Warn when one sampled step can cross the margin (the guard then acts too late)."""
+    if not has_obstacles and avoidance.agent_radius_m <= 0:
+        return
+    step = control.max_speed_m_s / control.rate_hz
+    if avoidance.margin_m > step:
+        return
+    section = root.get("avoidance")
+    if isinstance(section, _LineDict) and "margin" in section.key_lines:
+        line = section.key_lines["margin"]
+    else:
+        line = root.key_lines.get("avoidance", root.key_lines.get("control", 1))
+    ck.warn(line, "avoidance.margin",
+            f"{avoidance.margin_m:g} m is not more than one control step "
+            f"(max_speed/rate_hz = {step:.3g} m), so a vehicle may cross the margin into an "
+            f"obstacle before the guard acts; raise margin above {step:.3g} m or rate_hz")
+
+
 def _check_avoidance(ck: _Checker, root: _LineDict) -> AvoidanceConfig:
     m = ck.optional_mapping(root, "avoidance", _AVOIDANCE_KEYS)
     if m is None:
@@ -885,6 +904,7 @@ def parse_mission(text: str, source: str) -> Mission:
     convergence = _check_convergence(ck, root)
     planar = _check_formation(ck, root, control, specs, lines, edges, obstacles, obstacle_lines,
                               avoidance)
+    _check_margin_step(ck, root, control, avoidance, bool(obstacles))
     return Mission(
         schema_version=version, name=name, origin=origin, control=control, edges=edges,
         vehicles=tuple(specs), obstacles=tuple(obstacles), avoidance=avoidance,

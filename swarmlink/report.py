@@ -74,7 +74,8 @@ def aligned_targets(mission: Mission, final_pos: FloatArray) -> FloatArray | Non
         rot = u @ fix @ vt
         t0 = t0.copy()
         t0[:, :dim] = a @ rot
-    return t0 + centroid
+    placed: FloatArray = t0 + centroid
+    return placed
 
 
 def write_plot(path: str | os.PathLike[str], mission: Mission, trajectory: Trajectory, title: str) -> None:

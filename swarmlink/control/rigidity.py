@@ -74,7 +74,8 @@ def _unit_scaled(pos: npt.ArrayLike) -> FloatArray:
     p = np.asarray(pos, dtype=np.float64)
     p = p - p.mean(axis=0)
     scale = float(np.max(np.linalg.norm(p, axis=1))) if len(p) else 0.0
-    return p / scale if scale > 0 else p
+    scaled: FloatArray = p / scale if scale > 0 else p
+    return scaled
 
 
 def _rank(matrix: FloatArray) -> int:

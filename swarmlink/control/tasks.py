@@ -160,9 +160,8 @@ def formation_gradient(
     if gain != 1.0:
         f *= gain
     half = 0.5 * energy
-    v_share = np.bincount(e[:, 0], weights=half, minlength=n) + np.bincount(
-        e[:, 1], weights=half, minlength=n
-    )
+    v_share: FloatArray = np.bincount(e[:, 0], weights=half, minlength=n).astype(np.float64)
+    v_share += np.bincount(e[:, 1], weights=half, minlength=n)
     return f, v_share
 
 

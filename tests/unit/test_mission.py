@@ -671,3 +671,12 @@ def test_bearing_formation_is_checked_in_3d_when_not_planar() -> None:
 def test_mission_error_is_a_value_error() -> None:
     with pytest.raises(ValueError):
         parse("swarmlink: 2\n")
+
+
+def test_a_margin_thinner_than_one_control_step_is_warned() -> None:
+    text = BASE.replace("max_speed: 1.0", "max_speed: 4.0")
+    doc = text + "obstacles:\n  - {center: [30.0, 30.0, -5.0], radius: 1.0}\navoidance: {margin: 0.1}\n"
+    mission = parse(doc)
+    assert any("avoidance.margin: 0.1 m is not more than one control step (max_speed/rate_hz = 0.2 m)"
+               in w for w in mission.warnings)
+    assert not any("avoidance.margin" in w for w in parse(BASE).warnings)
