@@ -64,6 +64,10 @@ LIFTOFF_HEIGHT_M = 0.05
 #: Terminal speed of a vehicle with its motors off [m/s].
 FALL_SPEED_MAX_M_S = 30.0
 FORCE_ARM_MAGIC = 21196
+#: Position gain of the auto modes [1/s]. PX4 flies them along a jerk-limited trajectory; the
+#: mock approximates that with a braking profile at half the acceleration limit and this gain
+#: for the last metre, so an auto target is reached without PX4's slow exponential tail.
+AUTO_POSITION_GAIN = 2.0
 
 
 class Kinematics(enum.Enum):
@@ -803,23 +807,24 @@ def _setpoints(w: Any, dt: float, params: Mapping[str, float]) -> tuple[Vec3, fl
         rate = _clamp(m.r, -1, 1) * math.radians(_positive(params, "MC_YAWRATE_MAX"))
         return (c * fwd - s * right, s * fwd + c * right, vz), NAN, rate, False
     tn, te, td = w.target_ned_m
+    k_auto, a_xy, a_z = AUTO_POSITION_GAIN, 0.5 * acc_xy, 0.5 * acc_z
     if mode is NavMode.AUTO_TAKEOFF:
-        vz = max(-_positive(params, "MPC_TKO_SPEED"), _axis_to(td - d, z_p, acc_z))
-        vx, vy = _axis_to(tn - n, xy_p, acc_xy), _axis_to(te - e, xy_p, acc_xy)
+        vz = max(-_positive(params, "MPC_TKO_SPEED"), _axis_to(td - d, k_auto, a_z))
+        vx, vy = _axis_to(tn - n, k_auto, a_xy), _axis_to(te - e, k_auto, a_xy)
         return (vx, vy, vz), w.target_yaw_rad, NAN, False
     if mode is NavMode.AUTO_LAND or (mode is NavMode.AUTO_RTL and w.rtl_phase == 2):
-        vx, vy = _axis_to(tn - n, xy_p, acc_xy), _axis_to(te - e, xy_p, acc_xy)
+        vx, vy = _axis_to(tn - n, k_auto, a_xy), _axis_to(te - e, k_auto, a_xy)
         if mode is NavMode.AUTO_RTL:
             hn, he, _ = w.home_ned_m
-            vx, vy = _axis_to(hn - n, xy_p, acc_xy), _axis_to(he - e, xy_p, acc_xy)
+            vx, vy = _axis_to(hn - n, k_auto, a_xy), _axis_to(he - e, k_auto, a_xy)
         return (vx, vy, _land_speed(w, params)), w.target_yaw_rad, NAN, False
     # Hold / reposition / RTL climb and return / Mission stand-in: fly to the target point
     cruise = w.auto_speed_m_s if math.isfinite(w.auto_speed_m_s) else _positive(params, "MPC_XY_CRUISE")
     en, ee = tn - n, te - e
     dist = math.hypot(en, ee)
-    speed = min(cruise, xy_p * dist, math.sqrt(2.0 * acc_xy * dist))
+    speed = min(cruise, k_auto * dist, math.sqrt(2.0 * a_xy * dist))
     vx, vy = (en / dist * speed, ee / dist * speed) if dist > 1e-9 else (0.0, 0.0)
-    vz = _axis_to(td - d, z_p, acc_z)
+    vz = _axis_to(td - d, k_auto, a_z)
     if mode is NavMode.AUTO_RTL:
         vz = max(vz, -_positive(params, "MPC_Z_V_AUTO_UP"))
         if w.rtl_phase == 0:

@@ -173,7 +173,7 @@ class Link:
             # generic _pack() costs more than everything else per message, so an equivalent
             # MAVLink 2 framer is slotted in for this one call.
             msg._pack = self._frame
-            self._frame_msg_id = msg.id
+            self._frame_msg_id = msg._header.msgId  # not msg.id: STATUSTEXT has a field "id"
             buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
         return buf

@@ -162,6 +162,19 @@ class MavClient:
     def texts(self, since: int = 0) -> list[str]:
         return [m.text for m in self.messages("STATUSTEXT", since)]
 
+    def full_texts(self, since: int = 0) -> list[str]:
+        """STATUSTEXTs with multi-chunk ones (same non-zero id) joined."""
+        out: list[str] = []
+        open_chunks: dict[int, int] = {}
+        for m in self.messages("STATUSTEXT", since):
+            if m.id and m.id in open_chunks:
+                out[open_chunks[m.id]] += m.text
+            else:
+                if m.id:
+                    open_chunks[m.id] = len(out)
+                out.append(m.text)
+        return out
+
     def latest(self, mtype: str, sysid: int | None = None) -> Any:
         msgs = self.messages(mtype, 0, sysid)
         return msgs[-1] if msgs else None
