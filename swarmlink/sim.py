@@ -155,6 +155,7 @@ class SwarmModel:
         self._pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None = None
         self._obstacle_pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] = (
             np.zeros(0, np.int64), np.zeros(0, np.int64))
+        self._obstacle_rows = empty_spheres()
         self._tick = 0
         # Least distance over every listed pair at the last tick (>= the true least; equal
         # whenever the true least is below pair_cutoff_m).
@@ -169,6 +170,8 @@ class SwarmModel:
             ia_o, io, _ = pairs_within(pos, self.obstacle_centers_ned_m,
                                        self.obstacle_cutoff_m + self.skin_m, same_set=False)
             self._obstacle_pairs = (ia_o, io)
+            self._obstacle_rows = SphereSet(ia_o, self.obstacle_centers_ned_m[io],
+                                            self.obstacle_inflated_m[io])
 
     def obstacle_pairs(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
         """(agent, obstacle) index pairs that may matter until the next rebuild."""
@@ -180,7 +183,7 @@ class SwarmModel:
             self._rebuild(pos)
         assert self._pairs is not None
         ia, ib = self._pairs
-        diff = pos[ia] - pos[ib]
+        diff = np.take(pos, ia, axis=0) - np.take(pos, ib, axis=0)
         dist2 = np.einsum("ij,ij->i", diff, diff)
         self.list_min_distance_m = math.sqrt(float(dist2.min())) if dist2.size else math.inf
         keep = np.flatnonzero(dist2 < self.pair_cutoff_m * self.pair_cutoff_m)
@@ -194,8 +197,7 @@ class SwarmModel:
             close = dist < self.agent_reach_m
             others = agent_spheres(ia[close], pos, ib[close], self.agent_sphere_radius_m,
                                    query_down_m=pos[:, 2] if self.planar else None)
-        ia_o, io = self._obstacle_pairs
-        obstacles = SphereSet(ia_o, self.obstacle_centers_ned_m[io], self.obstacle_inflated_m[io])
+        obstacles = self._obstacle_rows
         if self.planar:
             obstacles = slice_at_altitude(obstacles, pos)
         return concat_spheres(obstacles, others)
@@ -242,11 +244,13 @@ def _segment_clearance(
         return math.inf
     # Segments are short (one tick); only pairs already within 1 m of the surface can set a
     # new minimum below that, the rest are bounded by their end points.
-    ends = np.linalg.norm(centers - p0, axis=1) - radii
-    near = ends < 1.0
-    if not np.any(near):
+    rel = centers - p0
+    ends = np.sqrt(np.einsum("ij,ij->i", rel, rel)) - radii
+    near = np.flatnonzero(ends < 1.0)
+    if near.size == 0:
         return float(ends.min())
-    p0, p1, centers, radii = p0[near], p1[near], centers[near], radii[near]
+    p0, p1 = np.take(p0, near, axis=0), np.take(p1, near, axis=0)
+    centers, radii = np.take(centers, near, axis=0), np.take(radii, near)
     seg = p1 - p0
     seg_len2 = np.einsum("ij,ij->i", seg, seg)
     t = np.einsum("ij,ij->i", centers - p0, seg) / np.where(seg_len2 > 0, seg_len2, 1.0)
@@ -342,7 +346,9 @@ def simulate(
         if clearance is not None:
             # Only pairs in the neighbour list can come near; the others stay beyond its cutoff.
             ia_o, io = model.obstacle_pairs()
-            clearance = min(clearance, _segment_clearance(pos[ia_o], new_pos[ia_o], centers[io], radii[io]))
+            clearance = min(clearance, _segment_clearance(
+                np.take(pos, ia_o, axis=0), np.take(new_pos, ia_o, axis=0),
+                np.take(centers, io, axis=0), np.take(radii, io)))
         pos = new_pos
         blend = cmd.blend
         tick += 1

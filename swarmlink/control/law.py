@@ -171,7 +171,8 @@ def _blended_direction(
         rows = chosen[ahead]
         c = np.where(hits.inside[rows], 0.0, new_blend[ahead])
         new_blend[ahead] = c
-        mixed = c[:, None] * f_hat[ahead] + (1.0 - c)[:, None] * hits.rim_bearing[rows]
+        mixed = c[:, None] * np.compress(ahead, f_hat, axis=0) + (1.0 - c)[:, None] * np.take(
+            hits.rim_bearing, rows, axis=0)
         h[ahead] = _unit(mixed)[0]
     return h, new_blend, ahead, hits
 
@@ -184,9 +185,9 @@ def _enforce_shells(
         return vel
     rows = np.flatnonzero(hits.inside)
     agents = spheres.agent[rows]
-    u = spheres.center_ned_m[rows] - pos[agents]
+    u = np.take(spheres.center_ned_m, rows, axis=0) - np.take(pos, agents, axis=0)
     u_hat = _unit(u)[0]
-    violating = np.einsum("ij,ij->i", vel[agents], u_hat) > 0.0
+    violating = np.einsum("ij,ij->i", np.take(vel, agents, axis=0), u_hat) > 0.0
     if not np.any(violating):
         return vel
     all_agents, all_u_hat = agents, u_hat
@@ -197,18 +198,21 @@ def _enforce_shells(
     count = np.bincount(agents, minlength=len(vel))
     single = count[agents] == 1
     a1 = agents[single]
-    inward = np.einsum("ij,ij->i", vel[a1], u_hat[single])
-    out[a1] -= inward[:, None] * u_hat[single]
+    u1 = np.compress(single, u_hat, axis=0)
+    inward = np.einsum("ij,ij->i", np.take(vel, a1, axis=0), u1)
+    out[a1] -= inward[:, None] * u1
     out[count > 1] = 0.0
     # Conflicting constraints, or a velocity turned to 90 deg or more from the flow (Theorem
     # 1(b) needs strictly less): stand still. Residuals are checked against every sphere the
     # agent is inside, since a projection may break another one.
-    residual = np.einsum("ij,ij->i", out[all_agents], all_u_hat) > 1e-12
-    power = np.einsum("ij,ij->i", out, flow)
-    size = np.sqrt(np.einsum("ij,ij->i", out, out) * np.einsum("ij,ij->i", flow, flow))
-    projected = np.zeros(len(vel), dtype=bool)
-    projected[agents] = True
-    bad = projected & (power <= 1e-9 * size) & (size > 0.0)
+    residual = np.einsum("ij,ij->i", np.take(out, all_agents, axis=0), all_u_hat) > 1e-12
+    moved = np.unique(agents)
+    out_m = np.take(out, moved, axis=0)
+    flow_m = np.take(flow, moved, axis=0)
+    power = np.einsum("ij,ij->i", out_m, flow_m)
+    size = np.sqrt(np.einsum("ij,ij->i", out_m, out_m) * np.einsum("ij,ij->i", flow_m, flow_m))
+    bad = np.zeros(len(vel), dtype=bool)
+    bad[moved[(power <= 1e-9 * size) & (size > 0.0)]] = True
     bad[all_agents[residual]] = True
     out[bad] = 0.0
     return out

@@ -90,9 +90,9 @@ def agent_spheres(
     altitude instead: a vertical cylinder, so a vehicle slightly above or below still counts
     with its full radius and every rim bearing stays horizontal.
     """
-    center = np.asarray(other_pos_ned_m, dtype=np.float64)[other_index]
+    center = np.take(np.asarray(other_pos_ned_m, dtype=np.float64), other_index, axis=0)
     if query_down_m is not None:
-        center[:, 2] = query_down_m[query_index]
+        center[:, 2] = np.take(query_down_m, query_index)
     return SphereSet(
         np.asarray(query_index, dtype=np.int64), center, np.full(len(query_index), float(radius_m))
     )
@@ -121,10 +121,10 @@ def slice_at_altitude(spheres: SphereSet, pos_ned_m: FloatArray) -> SphereSet:
     """
     if not len(spheres):
         return spheres
-    own_down = pos_ned_m[spheres.agent, 2]
+    own_down = np.take(pos_ned_m[:, 2], spheres.agent)
     dz = spheres.center_ned_m[:, 2] - own_down
     keep = np.abs(dz) < spheres.radius_m
-    center = spheres.center_ned_m[keep].copy()
+    center = np.compress(keep, spheres.center_ned_m, axis=0)
     center[:, 2] = own_down[keep]
     radius = np.sqrt(spheres.radius_m[keep] ** 2 - dz[keep] ** 2)
     return SphereSet(spheres.agent[keep], center, radius)
@@ -188,7 +188,7 @@ def pairs_within(
     # Position within each run: a global arange minus the run's starting offset.
     run_start = np.repeat(np.cumsum(counts) - counts, counts)
     ib = order[np.repeat(start, counts) + np.arange(total) - run_start]
-    diff = a[ia] - b[ib]
+    diff = np.take(a, ia, axis=0) - np.take(b, ib, axis=0)
     dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     keep = dist < cutoff_m
     if half:
@@ -242,7 +242,7 @@ def rim_hits(
         per-row ``RimHits``.
     """
     k = len(spheres)
-    u = spheres.center_ned_m - pos_ned_m[spheres.agent]
+    u = spheres.center_ned_m - np.take(pos_ned_m, spheres.agent, axis=0)
     dist = np.sqrt(np.einsum("ij,ij->i", u, u))
     surface = dist - spheres.radius_m
     ahead = np.zeros(k, dtype=bool)
@@ -251,11 +251,12 @@ def rim_hits(
     inside = surface <= 0.0
     idx = np.flatnonzero(surface < trigger_distance_m)
     if idx.size:
-        d = direction[spheres.agent[idx]]
+        d = np.take(direction, np.take(spheres.agent, idx), axis=0)
         d_norm = np.sqrt(np.einsum("ij,ij->i", d, d))
         inv_dist = 1.0 / np.maximum(dist[idx], _EPS)
         # cos(angle(d, u)) > cos(alpha)  <=>  d.u / (|d| |u|) > sqrt(1 - (R/|u|)^2)
-        cos_angle = np.einsum("ij,ij->i", d, u[idx]) * inv_dist / np.where(d_norm > _EPS, d_norm, 1.0)
+        u_near = np.take(u, idx, axis=0)
+        cos_angle = np.einsum("ij,ij->i", d, u_near) * inv_dist / np.where(d_norm > _EPS, d_norm, 1.0)
         sin_alpha = np.minimum(spheres.radius_m[idx] * inv_dist, 1.0)
         cos_alpha = np.sqrt(1.0 - sin_alpha * sin_alpha)
         hit = (d_norm > _EPS) & (cos_angle > cos_alpha)
@@ -263,8 +264,8 @@ def rim_hits(
         if sel.size:
             rows = idx[sel]
             ahead[rows] = True
-            u_hat = u[rows] * inv_dist[sel, None]
-            d_hat = d[sel] / d_norm[sel, None]
+            u_hat = np.take(u_near, sel, axis=0) * inv_dist[sel, None]
+            d_hat = np.take(d, sel, axis=0) / d_norm[sel, None]
             w = d_hat - cos_angle[sel, None] * u_hat
             w_norm = np.sqrt(np.einsum("ij,ij->i", w, w))
             w_hat = w / np.maximum(w_norm, 1e-300)[:, None]

@@ -107,7 +107,8 @@ def prepare_edges(task: str, targets: npt.ArrayLike, edges: npt.ArrayLike) -> Ed
 def _edge_force_and_energy(terms: EdgeTerms, pos: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Per edge: the term w_k added to f_j (and subtracted from f_i), and V_k."""
     e = terms.edges
-    delta = pos[e[:, 0]] - pos[e[:, 1]]
+    # np.take on rows is several times faster than fancy indexing (hot path).
+    delta = np.take(pos, e[:, 0], axis=0) - np.take(pos, e[:, 1], axis=0)
     task = terms.task
     if task == "consensus":
         w = delta
