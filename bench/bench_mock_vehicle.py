@@ -14,6 +14,9 @@ over ``--window`` seconds measures:
   ``--tolerance`` (10 %) of both;
 * the mock's CPU time (utime + stime of every process in its session, from /proc/PID/stat)
   as a percentage of one core, in total and per vehicle;
+* with ``--fly``, the same while every vehicle flies: the receiver streams a 20 Hz offboard
+  velocity setpoint to each (as a swarm agent would), switches it to OFFBOARD and arms it, so
+  the vehicles climb and move north during the window (the number still armed is reported);
 * the receiver's own CPU (it shares the machine's cores with the mock) and any datagrams the
   kernel dropped on the receiver's sockets (a receiver that falls behind would make the mock
   look slow).
@@ -125,6 +128,7 @@ class VehicleCounts:
     hb_first: float = 0.0
     hb_last: float = 0.0
     hb_n: int = 0
+    armed: bool = False
     lpn_n: int = 0
     datagrams: int = 0
     frames: int = 0
@@ -144,6 +148,7 @@ class Result:
     wrong_sysid: int
     startup_s: float
     silent: int
+    armed: int
     notes: list[str] = field(default_factory=list)
 
     def holds(self, tol: float) -> bool:
@@ -177,6 +182,9 @@ class Receiver:
             mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3
         ).pack(codec)
         self.next_heartbeat_s = 0.0
+        self.setpoints: list[bytes] | None = None
+        self.next_setpoint_s = 0.0
+        self.codec = codec
         self.counting = False
         self.counts = [VehicleCounts() for _ in range(count)]
         self.seen = [False] * count
@@ -186,6 +194,28 @@ class Receiver:
         self.epoll.close()
         for s in self.socks:
             s.close()
+
+    def command_all(self, command: int, *params: float) -> None:
+        """One COMMAND_LONG to every vehicle (target sysid, compid 1); replies are not awaited."""
+        p = list(params) + [float("nan")] * (7 - len(params))
+        for k, (s, target) in enumerate(zip(self.socks, self.targets)):
+            msg = mavlink2.MAVLink_command_long_message(self.first_sysid + k, 1, command, 0, *p)
+            s.sendto(msg.pack(self.codec), target)
+
+    def stream_velocity(self, vn: float, ve: float, vd: float) -> None:
+        """From now on, send every vehicle this LOCAL_NED velocity setpoint at 20 Hz."""
+        ignore = (
+            mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        )
+        self.setpoints = [
+            mavlink2.MAVLink_set_position_target_local_ned_message(
+                0, self.first_sysid + k, 1, mavlink2.MAV_FRAME_LOCAL_NED, ignore, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+            ).pack(self.codec)
+            for k in range(self.count)
+        ]
 
     def run_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -201,7 +231,14 @@ class Receiver:
                         s.sendto(self.gcs_heartbeat, target)
                     except OSError:
                         pass
-            for fd, _ in self.epoll.poll(min(0.05, end - now)):
+            if self.setpoints is not None and now >= self.next_setpoint_s:
+                self.next_setpoint_s = now + 0.05
+                for s, target, sp in zip(self.socks, self.targets, self.setpoints):
+                    try:
+                        s.sendto(sp, target)
+                    except OSError:
+                        pass
+            for fd, _ in self.epoll.poll(min(0.01, end - now)):
                 k = self.by_fd[fd]
                 s = self.socks[k]
                 c = self.counts[k]
@@ -211,22 +248,25 @@ class Receiver:
                         n = s.recv_into(buf)
                     except BlockingIOError:
                         break
-                    if not self.counting:
-                        continue
                     t = time.monotonic()
-                    c.datagrams += 1
+                    counting = self.counting
+                    c.datagrams += counting
                     i = 0
                     # Walk the MAVLink 2 frames in the datagram: 10 header bytes, payload, 2 CRC
                     # bytes, 13 more if signed. Anything else ends the walk.
                     while i + 12 <= n and buf[i] == 0xFD:
                         plen = buf[i + 1]
                         msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-                        c.frames += 1
+                        c.frames += counting
                         if buf[i + 5] != self.first_sysid + k:
-                            c.wrong_sysid += 1
+                            c.wrong_sysid += counting
                         elif msgid == MSG_LOCAL_POSITION_NED:
-                            c.lpn_n += 1
+                            c.lpn_n += counting
+                        elif msgid == MSG_HEARTBEAT and not counting:
+                            c.armed = plen > 6 and bool(buf[i + 16] & 0x80)
                         elif msgid == MSG_HEARTBEAT:
+                            # base_mode is payload byte 6; bit 7 = SAFETY_ARMED.
+                            c.armed = plen > 6 and bool(buf[i + 16] & 0x80)
                             if c.hb_n == 0:
                                 c.hb_first = t
                             c.hb_last = t
@@ -254,6 +294,17 @@ def run_one(count: int, args: argparse.Namespace) -> tuple[Result, list[str]]:
         silent = receiver.seen.count(False)
         if proc.poll() is not None:
             notes.append(f"mock exited with {proc.returncode}; log {log.name}")
+        if args.fly:
+            # Setpoints first, then OFFBOARD (always accepted while disarmed), then arm (needs
+            # a fresh setpoint in OFFBOARD); each sent twice in case a datagram is lost.
+            receiver.stream_velocity(0.5, 0.0, -0.3)
+            receiver.run_for(0.3)
+            for _ in range(2):
+                receiver.command_all(176, 1.0, 6.0, 0.0)
+                receiver.run_for(0.3)
+            for _ in range(2):
+                receiver.command_all(400, 1.0)
+                receiver.run_for(0.3)
         receiver.run_for(args.warmup)
 
         receiver.counting = True
@@ -271,7 +322,8 @@ def run_one(count: int, args: argparse.Namespace) -> tuple[Result, list[str]]:
     finally:
         receiver.close()
         try:
-            os.killpg(proc.pid, signal.SIGINT)
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
             proc.wait(timeout=15)
         except (ProcessLookupError, subprocess.TimeoutExpired):
             try:
@@ -299,6 +351,7 @@ def run_one(count: int, args: argparse.Namespace) -> tuple[Result, list[str]]:
         wrong_sysid=sum(c.wrong_sysid for c in receiver.counts),
         startup_s=startup_s,
         silent=silent,
+        armed=sum(c.armed for c in receiver.counts),
         notes=notes,
     )
     return result, argv
@@ -306,30 +359,36 @@ def run_one(count: int, args: argparse.Namespace) -> tuple[Result, list[str]]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--counts", type=int, nargs="+", default=[10, 50, 100, 150, 200])
+    # One process hosts at most 254 vehicles (sysids 1..254).
+    parser.add_argument("--counts", type=int, nargs="+", default=[10, 50, 100, 150, 200, 250])
     parser.add_argument("--window", type=float, default=10.0, help="measuring window per N, s")
     parser.add_argument("--warmup", type=float, default=3.0, help="seconds after every vehicle spoke")
     parser.add_argument("--startup-timeout", type=float, default=60.0)
     parser.add_argument("--tolerance", type=float, default=0.10, help="allowed relative rate error")
     parser.add_argument("--sysid", type=int, default=1, help="first sysid")
+    parser.add_argument("--fly", action="store_true", help="arm every vehicle and fly it in offboard (20 Hz setpoints)")
     args = parser.parse_args(argv)
 
     print(f"command: {shlex.join([sys.executable, *sys.argv])}")
     print(f"machine: {os.cpu_count()} cores; nominal HEARTBEAT {NOMINAL_HEARTBEAT_HZ} Hz, "
-          f"LOCAL_POSITION_NED {NOMINAL_LPN_HZ} Hz, tolerance {args.tolerance:.0%}, window {args.window} s")
+          f"LOCAL_POSITION_NED {NOMINAL_LPN_HZ} Hz, tolerance {args.tolerance:.0%}, window {args.window} s, "
+          f"{'flying in offboard (20 Hz setpoints)' if args.fly else 'idle on the ground'}")
     results: list[Result] = []
     for count in args.counts:
+        if args.sysid + count - 1 > 254:
+            print(f"  N={count}: skipped, sysids {args.sysid}..{args.sysid + count - 1} exceed 254")
+            continue
         result, mock_argv = run_one(count, args)
         results.append(result)
         print(f"  N={count}: {shlex.join(mock_argv)}", flush=True)
         print_row(result, args.tolerance)
 
     print()
-    print("| N | HB Hz min / median | LPN Hz min / median | holds ±10 % | mock CPU % of a core | per vehicle % | receiver CPU % | machine busy % | frames/s per vehicle | receiver drops |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| N | armed | HB Hz min / median | LPN Hz min / median | holds ±10 % | mock CPU % of a core | per vehicle % | receiver CPU % | machine busy % | frames/s per vehicle | receiver drops |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         print(
-            f"| {r.count} | {min(r.hb_hz):.2f} / {statistics.median(r.hb_hz):.2f} | "
+            f"| {r.count} | {r.armed} | {min(r.hb_hz):.2f} / {statistics.median(r.hb_hz):.2f} | "
             f"{min(r.lpn_hz):.1f} / {statistics.median(r.lpn_hz):.1f} | {'yes' if r.holds(args.tolerance) else 'no'} | "
             f"{r.mock_cpu_pct:.0f} | {r.mock_cpu_pct / r.count:.2f} | {r.receiver_cpu_pct:.0f} | "
             f"{r.machine_busy_pct:.0f} | {r.frames_per_vehicle_s:.0f} | {r.receiver_drops} |"
@@ -342,6 +401,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def print_row(r: Result, tol: float) -> None:
     extra = []
+    if r.armed:
+        extra.append(f"{r.armed} armed at the end")
     if r.silent:
         extra.append(f"{r.silent} vehicles never spoke")
     if r.wrong_sysid:

@@ -519,6 +519,14 @@ class RawGcs:
         except AssertionError as exc:
             raise AssertionError(f"{exc}; {'; '.join(str(l) for l in self.links)}") from None
 
+    def acks_for(self, link: VehicleLink, msg: object, command: int, wait_s: float) -> list[int]:
+        """Send ``msg`` once and return the results of every COMMAND_ACK(command) within ``wait_s``."""
+        first = len(link.acks)
+        link.send(msg)
+        end = time.monotonic() + wait_s
+        self.wait(lambda: time.monotonic() >= end, wait_s + 1.0, f"answers to command {command}")
+        return [int(a.result) for a in link.acks[first:] if a.command == command]
+
     def command(self, link: VehicleLink, command: int, *params: float) -> int:
         """COMMAND_LONG with MAVSDK's retry pattern (0.5 s x 4 sends); returns the ACK result."""
         p = list(params) + [NAN] * (7 - len(params))
@@ -741,3 +749,61 @@ def test_vehicle_survives_100k_hostile_frames_then_flies_normally(mock: MockProc
         raise AssertionError(f"mock did not exit within 5 s of SIGTERM\n{mock.describe()}") from None
     assert rc in (0, 128 + signal.SIGTERM), f"mock exited with {rc} after SIGTERM\n{mock.describe()}"
     assert "Traceback" not in mock.stderr_text(), mock.describe()
+
+
+def command_long(sysid: int, command: int, *params: float) -> object:
+    p = list(params) + [NAN] * (7 - len(params))
+    return M.MAVLink_command_long_message(sysid, 1, command, 0, *p)
+
+
+def command_int(sysid: int, command: int, x: int, y: int, z: float, *params: float) -> object:
+    p = list(params) + [NAN] * (4 - len(params))
+    return M.MAVLink_command_int_message(sysid, 1, M.MAV_FRAME_GLOBAL, command, 0, 0, *p, x, y, z)
+
+
+@pytest.mark.e2e
+def test_hostile_commands_get_px4s_answers_and_never_crash(mock: MockProcess, gcs: RawGcs) -> None:
+    """Hand-picked hostile commands, each answered as PX4 v1.16 answers it (notes §5, §14).
+
+    ``None`` means "no COMMAND_ACK at all". Every row is tried, mismatches are collected, and
+    after each row the process must still be alive and heartbeating.
+    """
+    gcs.wait(lambda: all(l.heartbeats for l in gcs.links), 10.0, "heartbeats from both vehicles")
+    link = gcs.links[0]
+    own, other = link.sysid, gcs.links[1].sysid
+    accepted, denied, unsupported, failed = (
+        M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED,
+    )
+    home_cmd = M.MAV_CMD_DO_SET_HOME
+    rows: list[tuple[str, object, int, int | None | tuple[int, ...]]] = [
+        ("DO_SET_HOME with NaN lat/lon/alt", command_long(own, home_cmd, 0.0, NAN, NAN, NAN, NAN, NAN, NAN), home_cmd, denied),
+        ("DO_SET_HOME with inf lat", command_long(own, home_cmd, 0.0, NAN, NAN, NAN, INF, 8.5, 500.0), home_cmd, denied),
+        ("COMMAND_INT DO_SET_HOME, x=y=INT32_MAX (NaN)", command_int(own, home_cmd, INT32_MAX, INT32_MAX, 500.0, 0.0), home_cmd, denied),
+        ("COMMAND_INT with x=y=0x7ff80000 (NaN bits sent as int)", command_int(own, home_cmd, 0x7FF80000, 0x7FF80000, 500.0, 0.0), home_cmd, denied),
+        # Finite but absurd altitudes: any answer will do, as long as the process survives.
+        ("DO_SET_HOME at 1e38 m AMSL", command_long(own, home_cmd, 0.0, NAN, NAN, NAN, 47.39, 8.54, 1e38), home_cmd, (accepted, denied)),
+        ("COMMAND_INT DO_SET_HOME at 1e7 m AMSL", command_int(own, home_cmd, 473977420, 85455940, 1e7, 0.0), home_cmd, (accepted, denied)),
+        ("ARM with p1 = NaN", command_long(own, M.MAV_CMD_COMPONENT_ARM_DISARM, NAN), M.MAV_CMD_COMPONENT_ARM_DISARM, None),
+        ("ARM with p1 = inf", command_long(own, M.MAV_CMD_COMPONENT_ARM_DISARM, INF), M.MAV_CMD_COMPONENT_ARM_DISARM, None),
+        ("ARM addressed to the sibling's sysid", command_long(other, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), M.MAV_CMD_COMPONENT_ARM_DISARM, None),
+        ("ARM addressed to component 2", M.MAVLink_command_long_message(own, 2, 400, 0, 1.0, NAN, NAN, NAN, NAN, NAN, NAN), 400, None),
+        ("unknown command 31999", command_long(own, 31999), 31999, unsupported),
+        ("REQUEST_MESSAGE of unknown id 9999", command_long(own, M.MAV_CMD_REQUEST_MESSAGE, 9999.0), M.MAV_CMD_REQUEST_MESSAGE, denied),
+        ("REQUEST_MESSAGE of id NaN", command_long(own, M.MAV_CMD_REQUEST_MESSAGE, NAN), M.MAV_CMD_REQUEST_MESSAGE, (denied, failed)),
+        ("SET_MESSAGE_INTERVAL of HEARTBEAT", command_long(own, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0.0, 100000.0), M.MAV_CMD_SET_MESSAGE_INTERVAL, failed),
+        ("SET_MESSAGE_INTERVAL of id inf", command_long(own, M.MAV_CMD_SET_MESSAGE_INTERVAL, INF, 100000.0), M.MAV_CMD_SET_MESSAGE_INTERVAL, failed),
+        ("SET_MESSAGE_INTERVAL of id NaN", command_long(own, M.MAV_CMD_SET_MESSAGE_INTERVAL, NAN, 100000.0), M.MAV_CMD_SET_MESSAGE_INTERVAL, failed),
+        ("DO_FLIGHTTERMINATION while disarmed", command_long(own, M.MAV_CMD_DO_FLIGHTTERMINATION, 1.0), M.MAV_CMD_DO_FLIGHTTERMINATION, denied),
+    ]
+    mismatches = []
+    for name, msg, command, expected in rows:
+        results = gcs.acks_for(link, msg, command, wait_s=0.6)
+        assert mock.alive(), f"mock died on: {name}\n{mock.describe()}"
+        got = results[0] if results else None
+        ok = got in expected if isinstance(expected, tuple) else got == expected
+        if not ok:
+            mismatches.append(f"{name}: expected {expected}, got {results or 'no ACK'}")
+    hb_before = len(link.heartbeats)
+    gcs.wait(lambda: len(link.heartbeats) >= hb_before + 2, 3.0, "two more heartbeats after the hostile commands")
+    assert not link.ever_armed and not gcs.links[1].ever_armed, "a hostile command armed a vehicle"
+    assert not mismatches, "answers that differ from PX4's:\n  " + "\n  ".join(mismatches)
