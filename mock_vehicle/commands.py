@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import development as mavlink
 
 from mock_vehicle import model
+from mock_vehicle.geo import ALT_LIMIT_M, valid_lat_lon
 from mock_vehicle.model import Result
 from mock_vehicle.modes import nan_safe_round
 
@@ -119,6 +120,8 @@ def execute_command(vehicle: MockVehicle, link: Link, addr: tuple[str, int],
         # PX4: the MAVLink receiver ACKs at once, then the commander sends its real result.
         return [Result.ACCEPTED, vehicle.apply(model.SetMode(p1, p2, p3), now)]
     if cmd == M.MAV_CMD_NAV_TAKEOFF:
+        if math.isfinite(p7) and abs(p7) > ALT_LIMIT_M:
+            return [Result.DENIED]
         return [vehicle.apply(model.Takeoff(_amsl_to_down(vehicle, p7, args.frame)), now)]
     if cmd == M.MAV_CMD_NAV_LAND:
         return [vehicle.apply(model.Land(), now)]
@@ -128,7 +131,7 @@ def execute_command(vehicle: MockVehicle, link: Link, addr: tuple[str, int],
         return [_reposition(vehicle, args, now)]
     if cmd == M.MAV_CMD_DO_CHANGE_ALTITUDE:
         down = _amsl_to_down(vehicle, p1, args.frame)
-        if not math.isfinite(down):
+        if not math.isfinite(down) or abs(p1) > ALT_LIMIT_M:
             return [Result.DENIED]
         return [vehicle.apply(model.Reposition((NAN, NAN, down)), now)]
     if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
@@ -136,7 +139,7 @@ def execute_command(vehicle: MockVehicle, link: Link, addr: tuple[str, int],
     if cmd == M.MAV_CMD_DO_SET_HOME:
         if nan_safe_round(p1) == 1:
             return [vehicle.apply(model.SetHome(None), now)]
-        if not (math.isfinite(p5) and math.isfinite(p6) and math.isfinite(p7)):
+        if not (valid_lat_lon(p5, p6) and math.isfinite(p7) and abs(p7) <= ALT_LIMIT_M):
             return [Result.DENIED]
         n, e = vehicle.origin.project(p5, p6)
         return [vehicle.apply(model.SetHome((n, e, vehicle.origin.alt_m - p7)), now)]
@@ -187,8 +190,12 @@ def _reposition(vehicle: MockVehicle, args: CommandArgs, now: float) -> Result:
     for value in (p1, p4, p5, p6, p7):
         if math.isinf(value):
             return Result.DENIED
+    if abs(p7) > ALT_LIMIT_M:
+        return Result.DENIED
     if _unset(p5) or _unset(p6):
         north = east = NAN
+    elif not valid_lat_lon(p5, p6):
+        return Result.DENIED
     else:
         north, east = vehicle.origin.project(p5, p6)
     down = _amsl_to_down(vehicle, p7, args.frame)
@@ -201,7 +208,7 @@ def _set_message_interval(vehicle: MockVehicle, link: Link, args: CommandArgs, n
     for extra in (p3, p4, p7):
         if not (math.isnan(extra) or extra == 0.0):
             return Result.FAILED  # PX4: response target / instance parameters unsupported
-    if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT or not math.isfinite(p2):
+    if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT or not math.isfinite(p2) or p2 > INT32_MAX:
         return Result.FAILED
     if msg_id not in vehicle.streamable_ids:
         return Result.FAILED

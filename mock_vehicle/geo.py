@@ -11,9 +11,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["EARTH_RADIUS_M", "GeoOrigin"]
+__all__ = ["EARTH_RADIUS_M", "GeoOrigin", "valid_lat_lon"]
 
 EARTH_RADIUS_M = 6_371_000.0
+
+
+#: Altitudes the mock accepts from clients [m AMSL]; beyond them a command is denied.
+ALT_LIMIT_M = 100_000.0
+
+
+def valid_lat_lon(lat_deg: float, lon_deg: float) -> bool:
+    """Finite latitude in [-90, 90] and longitude in [-180, 180]."""
+    return math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) <= 90.0 and abs(lon_deg) <= 180.0
 
 
 @dataclass(frozen=True)
@@ -56,7 +65,7 @@ class GeoOrigin:
         sin_ref, cos_ref = math.sin(ref_lat), math.cos(ref_lat)
         lat = math.asin(cos_c * sin_ref + x_rad * sin_c * cos_ref / c)
         lon = ref_lon + math.atan2(y_rad * sin_c, c * cos_ref * cos_c - x_rad * sin_ref * sin_c)
-        return math.degrees(lat), math.degrees(lon)
+        return math.degrees(lat), math.remainder(math.degrees(lon), 360.0)
 
     def offset(self, north_m: float, east_m: float) -> GeoOrigin:
         """The origin moved by (north_m, east_m) on the ground (same altitude)."""

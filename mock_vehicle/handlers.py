@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import development as mavlink
 
 from mock_vehicle import model
+from mock_vehicle.geo import ALT_LIMIT_M, valid_lat_lon
 from mock_vehicle.commands import (
     MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
     MAV_CMD_REQUEST_PROTOCOL_VERSION,
@@ -129,8 +130,12 @@ def _on_global_int(vehicle: MockVehicle, link: Link, addr: Addr, msg: Any, now: 
     if frame not in _GLOBAL_SETPOINT_FRAMES:
         _apply_setpoint(vehicle, SetpointRejected("frame", f"{name} coordinate frame {frame} unsupported"), now)
         return
-    n, e = vehicle.origin.project(msg.lat_int * 1e-7, msg.lon_int * 1e-7)
-    alt = float(msg.alt)
+    lat, lon, alt = msg.lat_int * 1e-7, msg.lon_int * 1e-7, float(msg.alt)
+    if not msg.type_mask & 0x7:  # position used
+        if not valid_lat_lon(lat, lon) or not (math.isfinite(alt) and abs(alt) <= ALT_LIMIT_M):
+            vehicle.drop("setpoint_non_finite", now)
+            return
+    n, e = vehicle.origin.project(lat, lon)
     if frame == M.MAV_FRAME_GLOBAL_INT:
         down = vehicle.origin.alt_m - alt
     elif frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT:

@@ -501,9 +501,15 @@ class MockServer:
                     continue
                 if link.dests:
                     vehicle = link.vehicle
-                    msg = vehicle.telemetry.build(msg_id, vehicle.snapshot(now))
-                    if msg is not None:
-                        link.send(msg)
+                    try:
+                        msg = vehicle.telemetry.build(msg_id, vehicle.snapshot(now))
+                        if msg is not None:
+                            link.send(msg)
+                    except (struct.error, ValueError, OverflowError):
+                        # a field out of its wire range must cost one message, not the process
+                        vehicle.drop("encode_error", now)
+                        if vehicle.drops["encode_error"] <= 3:
+                            log.exception("sysid %d: cannot encode message %d", vehicle.sysid, msg_id)
                 nxt = due + interval
                 if nxt < now - interval:
                     nxt = now + interval  # fell behind: skip rather than burst
@@ -516,7 +522,7 @@ class MockServer:
                 nxt = due + (IDLE_PHYSICS_INTERVAL_S if vehicle.idle else 1.0 / self.config.physics_rate_hz)
                 self.schedule(max(nxt, now), _PHYSICS, vehicle, 0, gen)
             elif kind == _TRUTH:
-                self._write_truth()
+                self._write_truth(now)
                 nxt = due + 1.0 / self.config.truth_rate_hz
                 self.schedule(max(nxt, now), _TRUTH, None, 0, 0)
             else:
@@ -536,11 +542,12 @@ class MockServer:
             if vehicle.drops != vehicle._drops_logged and now - vehicle._last_drop_log_s >= DROP_LOG_INTERVAL_S:
                 vehicle.flush_drop_log(now)
 
-    def _write_truth(self) -> None:
+    def _write_truth(self, now: float) -> None:
         if self._truth is None:
             return
         lines = []
         for v in self.vehicles:
+            v.advance(now)  # the exact model state at this instant, not an extrapolation
             s = v.state
             n, e, d = s.pos_ned_m
             vn, ve, vd = s.vel_ned_m_s

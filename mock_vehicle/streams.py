@@ -125,13 +125,37 @@ def standard_mode_for(mode: NavMode) -> int:
     return _STANDARD_MODES.get(mode, M.MAV_STANDARD_MODE_NON_STANDARD)
 
 
+_INT32_MAX = 2**31 - 1
+
+
+def _i32(x: float) -> int:
+    """Round into int32 range (a wild home or target must not make a field unpackable)."""
+    if not math.isfinite(x):
+        return 0
+    v = int(round(x))
+    return -_INT32_MAX if v < -_INT32_MAX else _INT32_MAX if v > _INT32_MAX else v
+
+
 def _deg_e7(deg: float) -> int:
-    return int(round(deg * 1e7))
+    return _i32(deg * 1e7)
+
+
+def _mm(metres: float) -> int:
+    return _i32(metres * 1000.0)
 
 
 def _i16(x: float) -> int:
+    if not math.isfinite(x):
+        return 0
     v = int(round(x))
     return -_INT16_MAX if v < -_INT16_MAX else _INT16_MAX if v > _INT16_MAX else v
+
+
+def _u16(x: float) -> int:
+    if not math.isfinite(x):
+        return 0
+    v = int(round(x))
+    return 0 if v < 0 else 0xFFFE if v > 0xFFFE else v
 
 
 @dataclass
@@ -251,8 +275,8 @@ class TelemetryBuilder:
             snap.time_boot_ms,
             _deg_e7(lat),
             _deg_e7(lon),
-            int(round(snap.alt_amsl_m * 1000.0)),
-            int(round((snap.alt_amsl_m - snap.home_alt_amsl_m) * 1000.0)),
+            _mm(snap.alt_amsl_m),
+            _mm(snap.alt_amsl_m - snap.home_alt_amsl_m),
             _i16(vx * 100.0),
             _i16(vy * 100.0),
             _i16(vz * 100.0),
@@ -276,7 +300,7 @@ class TelemetryBuilder:
         lat, lon = self.origin.reproject(s.home_ned_m[0], s.home_ned_m[1])
         h = 0.5 * s.home_yaw_rad
         return M.MAVLink_home_position_message(
-            _deg_e7(lat), _deg_e7(lon), int(round(snap.home_alt_amsl_m * 1000.0)),
+            _deg_e7(lat), _deg_e7(lon), _mm(snap.home_alt_amsl_m),
             s.home_ned_m[0], s.home_ned_m[1], s.home_ned_m[2],
             [math.cos(h), 0.0, 0.0, math.sin(h)], 0.0, 0.0, 0.0,
             snap.time_boot_ms * 1000,
@@ -287,16 +311,16 @@ class TelemetryBuilder:
         vn, ve, _ = snap.vel_ned_m_s
         speed = math.hypot(vn, ve)
         cog = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000 if speed > 0.1 else _UINT16_MAX
-        alt_mm = int(round(snap.alt_amsl_m * 1000.0))
+        alt_mm = _mm(snap.alt_amsl_m)
         return M.MAVLink_gps_raw_int_message(
             snap.time_boot_ms * 1000, M.GPS_FIX_TYPE_3D_FIX, _deg_e7(lat), _deg_e7(lon), alt_mm,
-            80, 120, int(round(speed * 100.0)), cog, 16, alt_mm + 47000, 500, 800, 200, 0, 0,
+            80, 120, _u16(speed * 100.0), cog, 16, _i32(alt_mm + 47000.0), 500, 800, 200, 0, 0,
         )
 
     def _gps_global_origin(self, snap: Snapshot) -> object:
         o = self.origin
         return M.MAVLink_gps_global_origin_message(
-            _deg_e7(o.lat_deg), _deg_e7(o.lon_deg), int(round(o.alt_m * 1000.0)),
+            _deg_e7(o.lat_deg), _deg_e7(o.lon_deg), _mm(o.alt_m),
             snap.time_boot_ms * 1000,
         )
 

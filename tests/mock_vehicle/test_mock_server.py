@@ -601,7 +601,8 @@ def test_offboard_switch_needs_a_setpoint_newer_than_com_of_loss_t(mock_env):
 def test_rejected_setpoints_are_not_proof_of_life(mock_env, frame, mask, vel, text):
     env = mock_env(params=FAST)
     c = env.client
-    take_off(env)
+    c.heartbeat()
+    arm(c)  # armed on the ground is enough: switching to OFFBOARD now needs a valid setpoint
     mark = c.mark()
     c.send(M.MAVLink_set_position_target_local_ned_message(0, 1, 1, frame, mask, 0, 0, 0, *vel, 0, 0, 0, 0, 0))
     c.command_long(SET_MODE, (1, 6, 0))
@@ -615,7 +616,6 @@ def test_rejected_setpoints_are_not_proof_of_life(mock_env, frame, mask, vel, te
 def test_setpoints_disabled_by_mav_fwdextsp_and_filtered_on_target(mock_env):
     env = mock_env(params={**FAST, "MAV_FWDEXTSP": 0})
     c = env.client
-    take_off(env)
     c.velocity_ned(0, 0, 0)
     c.velocity_ned(0, 0, 0, sysid=2)
     mark = c.mark()
