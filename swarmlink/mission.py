@@ -42,6 +42,7 @@ import yaml
 
 from swarmlink.control.rigidity import (
     bearing_rigidity_rank,
+    connected_components,
     distance_rigidity_rank,
     hessian_max_eigenvalue,
     is_bearing_rigid,
@@ -742,24 +743,6 @@ def _count(k: int, noun: str) -> str:
     return f"{k} {noun}" if k == 1 else f"{k} {noun}s"
 
 
-def _components(n: int, edges: Sequence[tuple[int, int]]) -> list[list[int]]:
-    """Connected components, only to say in the message which vehicles are cut off."""
-    parent = list(range(n))
-
-    def root_of(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for i, j in edges:
-        parent[root_of(i)] = root_of(j)
-    groups: dict[int, list[int]] = {}
-    for i in range(n):
-        groups.setdefault(root_of(i), []).append(i)
-    return sorted(groups.values())
-
-
 def _check_formation(
     ck: _Checker, root: _LineDict, control: ControlConfig, specs: Sequence[VehicleSpec],
     lines: Sequence[_VehicleLines], edges: tuple[tuple[int, int], ...],
@@ -779,7 +762,7 @@ def _check_formation(
     got_edges = f"{_count(len(edges), 'edge')} over {_count(n, 'vehicle')}"
 
     if not is_connected(n, edge_array):
-        parts = _components(n, edges)
+        parts = connected_components(n, edge_array)
         shown = " | ".join("{" + _abbreviate([ids[i] for i in part], 4) + "}"
                            for part in parts[:4])
         more = f" | ... ({len(parts)} parts)" if len(parts) > 4 else ""

@@ -21,6 +21,7 @@ import numpy.typing as npt
 from .tasks import TASKS, hessian_vector_product, prepare_edges
 
 __all__ = [
+    "connected_components",
     "is_connected",
     "distance_rigidity_matrix",
     "bearing_rigidity_matrix",
@@ -46,13 +47,11 @@ def _as_edges(edges: npt.ArrayLike) -> IntArray:
     return arr.reshape(-1, 2)
 
 
-def is_connected(n_agents: int, edges: npt.ArrayLike) -> bool:
-    """Whether the undirected graph on ``n_agents`` vertices with ``edges (m, 2)`` is connected.
+def connected_components(n_agents: int, edges: npt.ArrayLike) -> list[list[int]]:
+    """The vertex sets of the connected components, each sorted, in order of their least vertex.
 
     Union-find with path halving; O(m alpha(n)).
     """
-    if n_agents <= 1:
-        return True
     parent = list(range(n_agents))
 
     def find(a: int) -> int:
@@ -61,13 +60,19 @@ def is_connected(n_agents: int, edges: npt.ArrayLike) -> bool:
             a = parent[a]
         return a
 
-    components = n_agents
     for i, j in _as_edges(edges).tolist():
         ri, rj = find(i), find(j)
         if ri != rj:
             parent[ri] = rj
-            components -= 1
-    return components == 1
+    groups: dict[int, list[int]] = {}
+    for i in range(n_agents):
+        groups.setdefault(find(i), []).append(i)
+    return sorted(groups.values())
+
+
+def is_connected(n_agents: int, edges: npt.ArrayLike) -> bool:
+    """Whether the undirected graph on ``n_agents`` vertices with ``edges (m, 2)`` is connected."""
+    return n_agents <= 1 or len(connected_components(n_agents, edges)) == 1
 
 
 def _unit_scaled(pos: npt.ArrayLike) -> FloatArray:
