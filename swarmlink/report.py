@@ -54,9 +54,10 @@ def write_trace(stream: IO[str], trajectory: Trajectory) -> int:
 def aligned_targets(mission: Mission, final_pos: FloatArray) -> FloatArray | None:
     """The target formation placed where the swarm ended, for drawing (None for consensus).
 
-    Every task here is blind to translation, and the distance task also to rotation: the targets
-    are moved onto the final centroid, and for distance tasks rotated onto the final positions
-    (Kabsch, in the horizontal plane for planar missions).
+    Every task here is blind to translation, and the distance task also to rotation and
+    reflection: the targets are moved onto the final centroid, and for distance tasks turned
+    (and mirrored, if that fits better) onto the final positions by orthogonal Procrustes, in
+    the horizontal plane for planar missions.
     """
     if mission.control.task == "consensus":
         return None
@@ -68,12 +69,8 @@ def aligned_targets(mission: Mission, final_pos: FloatArray) -> FloatArray | Non
         a = t0[:, :dim]
         b = (final_pos - centroid)[:, :dim]
         u, _, vt = np.linalg.svd(a.T @ b)
-        sign = np.sign(np.linalg.det(u @ vt)) or 1.0
-        fix = np.eye(dim)
-        fix[-1, -1] = sign
-        rot = u @ fix @ vt
         t0 = t0.copy()
-        t0[:, :dim] = a @ rot
+        t0[:, :dim] = a @ (u @ vt)
     placed: FloatArray = t0 + centroid
     return placed
 

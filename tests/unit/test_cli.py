@@ -86,3 +86,18 @@ def test_console_script_runs_as_a_user_would(tmp_path):
     usage = subprocess.run([sys.executable, "-m", "swarmlink", "fly"], capture_output=True, text=True,
                            timeout=60)
     assert usage.returncode == 2 and "--help" in usage.stderr
+
+
+def test_plot_places_a_distance_formation_onto_where_the_swarm_ended():
+    """The drawn target triangle must lie on the final positions (turned or mirrored)."""
+    import numpy as np
+
+    from swarmlink.mission import load_mission
+    from swarmlink.report import aligned_targets
+    from swarmlink.sim import simulate
+
+    mission = load_mission(ROOT / "missions" / "paper-fig5.yaml")
+    result = simulate(mission)
+    final = np.array([result.final_positions_ned_m[v] for v in mission.ids])
+    placed = aligned_targets(mission, final)
+    assert np.abs(placed - final).max() < 0.05
