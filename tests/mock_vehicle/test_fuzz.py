@@ -520,11 +520,19 @@ class RawGcs:
             raise AssertionError(f"{exc}; {'; '.join(str(l) for l in self.links)}") from None
 
     def acks_for(self, link: VehicleLink, msg: object, command: int, wait_s: float) -> list[int]:
-        """Send ``msg`` once and return the results of every COMMAND_ACK(command) within ``wait_s``."""
+        """Send ``msg`` once; the results of the COMMAND_ACKs(command) that came within ``wait_s``.
+
+        Returns as soon as one ACK is in (PX4 answers within 1-15 ms, notes §14); waits the
+        full ``wait_s`` only to establish that there is no answer.
+        """
         first = len(link.acks)
         link.send(msg)
         end = time.monotonic() + wait_s
-        self.wait(lambda: time.monotonic() >= end, wait_s + 1.0, f"answers to command {command}")
+
+        def answered_or_over() -> bool:
+            return time.monotonic() >= end or any(a.command == command for a in link.acks[first:])
+
+        self.wait(answered_or_over, wait_s + 1.0, f"answers to command {command}")
         return [int(a.result) for a in link.acks[first:] if a.command == command]
 
     def command(self, link: VehicleLink, command: int, *params: float) -> int:

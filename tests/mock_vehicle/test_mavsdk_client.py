@@ -326,7 +326,14 @@ def test_mavsdk_flies_two_vehicles_of_one_process_on_independent_legs(mock_facto
     east = Flight(12, systems[12], (0.0, LEG_SPEED_M_S, 0.0))
 
     # --spawn 0,0 0,4: the second vehicle stands 4 m east of the first (global position).
-    wait_all([north, east], lambda f: f.telemetry.health_all_ok(), 10.0, "health_all_ok", mock)
+    # The Telemetry plugin only caches what arrives after it was created: wait for a position.
+    wait_all(
+        [north, east],
+        lambda f: f.telemetry.health_all_ok() and math.isfinite(f.telemetry.position().latitude_deg),
+        10.0,
+        "health_all_ok and a global position",
+        mock,
+    )
     p0, p1 = north.telemetry.position(), east.telemetry.position()
     lat_m = (p1.latitude_deg - p0.latitude_deg) * 111_320.0
     lon_m = (p1.longitude_deg - p0.longitude_deg) * 111_320.0 * math.cos(math.radians(p0.latitude_deg))
