@@ -414,7 +414,18 @@ def step(
             _advance(w, h, params)
             remaining -= h
     w.events = tuple(w.events)
-    return VehicleState(**vars(w))
+    return _freeze(vars(w))
+
+
+def _freeze(fields: dict[str, Any]) -> VehicleState:
+    """A VehicleState from a complete field dict, without the generated __init__.
+
+    The frozen dataclass's __init__ sets each of its ~40 fields through object.__setattr__ and
+    was most of a step's cost; every field is present here, so filling __dict__ is equivalent.
+    """
+    new = object.__new__(VehicleState)
+    new.__dict__.update(fields)
+    return new
 
 
 # ---------------------------------------------------------------------------- commands

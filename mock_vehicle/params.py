@@ -176,6 +176,11 @@ class ParamStore(Mapping[str, float]):
     def __len__(self) -> int:
         return len(self._names)
 
+    @property
+    def live(self) -> Mapping[str, float]:
+        """The values as a plain dict, updated in place by ``set`` (fast lookups for the model)."""
+        return self._values
+
     def index_of(self, name: str) -> int:
         """Stable index of ``name`` in PARAM_REQUEST_LIST order; -1 if unknown."""
         try:

@@ -237,7 +237,7 @@ class MockVehicle:
         """Step the model up to ``now``."""
         dt = self.model_time(now) - self.state.time_s
         if dt > 0:
-            self._commit(model.step(self.state, None, dt, self.params), now)
+            self._commit(model.step(self.state, None, dt, self.params.live), now)
 
     @property
     def idle(self) -> bool:
@@ -246,9 +246,12 @@ class MockVehicle:
 
     def apply(self, command: model.Command, now: float) -> Result:
         """Apply a command at ``now``; return its MAV_RESULT (ACCEPTED for setpoints)."""
-        self.advance(now)
+        if not isinstance(command, model.OffboardSetpoint) or self.idle:
+            # A setpoint stream (20 Hz per vehicle) is applied at the last physics tick, at
+            # most one tick (20 ms) before it arrived, which halves its cost; commands are exact.
+            self.advance(now)
         was_idle = self.idle
-        new = model.step(self.state, command, 0.0, self.params)
+        new = model.step(self.state, command, 0.0, self.params.live)
         self._commit(new, now)
         if was_idle and not self.idle:
             self.server.restart_physics(self, now)  # back to the full tick rate at once
@@ -277,7 +280,7 @@ class MockVehicle:
         n, e, d = s.pos_ned_m
         vn, ve, vd = s.vel_ned_m_s
         snap = Snapshot(
-            s, self.params, self.origin, int(self.model_time(now) * 1000.0),
+            s, self.params.live, self.origin, int(self.model_time(now) * 1000.0),
             (n + vn * dt, e + ve * dt, min(0.0, d + vd * dt)), s.vel_ned_m_s,
             math.remainder(s.yaw_rad + s.yaw_rate_rad_s * dt, 2.0 * math.pi),
         )
