@@ -152,7 +152,7 @@ def run(config: ServerConfig) -> int:
         try:
             server.start()
         except OSError as exc:
-            print(f"error: {exc.strerror or exc}", file=sys.stderr)
+            print(f"error: {exc.strerror or exc}", file=sys.stderr)  # names the port or file
             return 1
         cfg = config
         log.info(

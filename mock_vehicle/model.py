@@ -770,7 +770,7 @@ def _axis_to(err: float, gain: float, acc: float) -> float:
 
 
 def _land_speed(w: Any, params: Mapping[str, float]) -> float:
-    height = -w.pos_ned_m[2]
+    height: float = -w.pos_ned_m[2]
     fast = _positive(params, "MPC_Z_V_AUTO_DN")
     slow = _positive(params, "MPC_LAND_SPEED")
     alt1, alt2 = params["MPC_LAND_ALT1"], params["MPC_LAND_ALT2"]

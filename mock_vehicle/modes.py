@@ -64,7 +64,8 @@ class NavMode(enum.Enum):
     @property
     def is_auto(self) -> bool:
         """AUTO.* modes: base_mode gets AUTO|GUIDED|STABILIZE."""
-        return self.value[0] == 4
+        main: int = self.value[0]
+        return main == 4
 
     @property
     def needs_manual_control(self) -> bool:

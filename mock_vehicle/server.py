@@ -400,7 +400,10 @@ class MockServer:
                 phase = random.Random(vehicle.sysid).random()
                 self.schedule(now + phase / cfg.physics_rate_hz, _PHYSICS, vehicle, 0, 0)
             if cfg.truth_path:
-                self._truth = open(cfg.truth_path, "w", encoding="utf-8")  # noqa: SIM115 - closed in close()
+                try:
+                    self._truth = open(cfg.truth_path, "w", encoding="utf-8")  # noqa: SIM115 - closed in close()
+                except OSError as exc:
+                    raise OSError(exc.errno, f"cannot write --truth {cfg.truth_path}: {exc.strerror}") from exc
                 self.schedule(now, _TRUTH, None, 0, 0)
         except BaseException:
             self.close()
@@ -535,8 +538,13 @@ class MockServer:
     def _housekeeping(self, now: float) -> None:
         for vehicle in self.vehicles:
             loss_s = float(vehicle.params["COM_DL_LOSS_T"])
+            wall_10us = int((time.time() - _SIGNING_EPOCH_S) * 1e5)
             for link in vehicle.links:
                 link.refresh_dests(now)
+                if link.mav.signing.sign_outgoing:
+                    # the signing clock ticks once per packet; keep it up with real time, or a
+                    # receiver that joins later rejects our "new stream" as a minute too old
+                    link.mav.signing.timestamp = max(link.mav.signing.timestamp, wall_10us)
                 if link.gcs_connected and now - link.gcs_seen_s > loss_s:
                     link.gcs_connected = False
                     vehicle.say(Severity.WARNING, "Connection to ground station lost", now)

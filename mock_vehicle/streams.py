@@ -122,7 +122,7 @@ _NAN21 = [_NAN] * 21
 
 def standard_mode_for(mode: NavMode) -> int:
     """CURRENT_MODE.standard_mode as PX4 reports it (§14; Hold and Offboard are NON_STANDARD)."""
-    return _STANDARD_MODES.get(mode, M.MAV_STANDARD_MODE_NON_STANDARD)
+    return int(_STANDARD_MODES.get(mode, M.MAV_STANDARD_MODE_NON_STANDARD))
 
 
 _INT32_MAX = 2**31 - 1

@@ -204,3 +204,11 @@ def test_unicycle_vehicle_flies_along_its_heading_via_cli(spawn, tmp_path):
         assert proc.stop() == 0
     finally:
         c.close()
+
+
+def test_unwritable_truth_file_is_exit_1(spawn, tmp_path):
+    bad = tmp_path / "no_such_dir" / "truth.jsonl"
+    proc = spawn("--bind-port", str(free_block(1)), "--onboard-port", str(free_block(1)), "--no-gcs",
+                 "--truth", str(bad))
+    assert proc.p.wait(10) == 1
+    assert "cannot write --truth" in proc.stderr() and "Traceback" not in proc.stderr()

@@ -440,8 +440,7 @@ def test_gcs_link_streams_forwards_heartbeats_and_reports_gcs_loss(mock_env):
 def test_udpout_client_learned_from_its_first_message(mock_env):
     env = mock_env(onboard_to_client=False)  # nowhere configured to send: like MAVSDK udpout
     c = env.client
-    time.sleep(0)  # nothing to wait for: the mock must not send before hearing from us
-    assert c.mark() == 0
+    assert c.mark() == 0  # it has nowhere to send until it hears from us
     c.heartbeat()
     c.wait_for("HEARTBEAT", 2.0)
     c.wait_for("LOCAL_POSITION_NED", 1.0)
@@ -717,3 +716,22 @@ def test_two_vehicles_have_own_ids_origins_and_filter_commands(mock_env):
     c.ack(ARM, mark, sysid=8)
     assert len(c.acks(ARM, mark)) == 1
     assert env.server.vehicle(1).state.armed and not env.server.vehicle(0).state.armed
+
+
+def test_manual_control_enables_position_mode_and_its_loss_is_a_failsafe(mock_env):
+    env = mock_env(params={"COM_RC_LOSS_T": 0.3})
+    c = env.client
+    c.heartbeat()
+    mark = c.mark()
+
+    def sticks() -> None:
+        c.send(M.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0))
+
+    sticks()  # the first manual control source switches a fresh vehicle to Position (PX4)
+    mode_is(c, custom_mode_for(NavMode.POSCTL), mark)
+    sticks()
+    arm(c)
+    mark = c.mark()
+    # sticks stop: after COM_RC_LOSS_T the NAV_RCL_ACT (2: Return) failsafe
+    c.wait_for("STATUSTEXT", 2.0, mark, lambda m: m.text == "Failsafe activated\t")
+    mode_is(c, RTL, mark)
