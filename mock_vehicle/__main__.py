@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import re
 import signal
 import sys
 from collections.abc import Sequence
@@ -57,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--require-signing", action="store_true", help="with --signing-key: drop unsigned input")
     p.add_argument("--log-level", default="INFO", type=str.upper,
                    choices=["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"])
+    # argparse takes "-3,0" (a spawn south of home) or "-33.9,151.2,20" for an option name, as
+    # it only recognises plain negative numbers; teach it number lists (no flag looks like one).
+    p._negative_number_matcher = re.compile(r"^-\.?\d[\d.,eE+-]*$")
     return p
 
 

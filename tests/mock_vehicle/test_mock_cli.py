@@ -69,6 +69,15 @@ def test_bad_arguments_exit_2_with_a_clear_message(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+def test_negative_coordinates_parse():
+    from mock_vehicle.__main__ import build_parser, config_from_args
+
+    args = build_parser().parse_args(["--count", "2", "--spawn", "-3,0", "0,-6.5", "--home", "-33.9,151.2,-2"])
+    cfg = config_from_args(args)
+    assert cfg.spawns_ne_m == ((-3.0, 0.0), (0.0, -6.5))
+    assert (cfg.home.lat_deg, cfg.home.lon_deg, cfg.home.alt_m) == (-33.9, 151.2, -2.0)
+
+
 @pytest.mark.parametrize("argv", [["--kinematics", "boat"], ["--gcs-port", "1", "--no-gcs"], ["--count", "x"]])
 def test_argparse_errors_exit_2(argv, capsys):
     assert main(argv) == 2
