@@ -37,7 +37,7 @@ from types import TracebackType
 from typing import Any, Literal
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.dialects.v20 import development as mavlink
 
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3, px4_local_to_geodetic
@@ -255,7 +255,7 @@ _MAV_RESULTS = {
     M.MAV_RESULT_DENIED: CommandResult.DENIED,
     M.MAV_RESULT_UNSUPPORTED: CommandResult.UNSUPPORTED,
     M.MAV_RESULT_FAILED: CommandResult.FAILED,
-    6: CommandResult.CANCELLED,  # MAV_RESULT_CANCELLED, absent from pymavlink 2.4.50's common
+    6: CommandResult.CANCELLED,  # MAV_RESULT_CANCELLED, absent from pymavlink 2.4.50
 }
 
 

@@ -1,0 +1,120 @@
+"""MAVLink encoding of the vehicle link, with the dialect codec and no socket: endpoint URLs,
+setpoint type masks, PX4 mode decoding and the bytewise INT32 parameter encoding."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import development as M
+
+from swarmlink.transport.mavlink_link import (
+    BODY_VELOCITY_TYPE_MASK,
+    NED_VELOCITY_TYPE_MASK,
+    FlightMode,
+    MavlinkEndpoint,
+    decode_param_int32,
+    decode_px4_mode,
+    encode_param_int32,
+    parse_mavlink_url,
+    px4_sitl_endpoint,
+    setpoint_type_mask,
+)
+
+
+@pytest.mark.parametrize(
+    ("url", "expected"),
+    [
+        ("udpin://0.0.0.0:14540", MavlinkEndpoint("udpin", "0.0.0.0", 14540)),
+        ("udpout://127.0.0.1:14580", MavlinkEndpoint("udpout", "127.0.0.1", 14580)),
+        ("udpin:127.0.0.1:14561", MavlinkEndpoint("udpin", "127.0.0.1", 14561)),
+        ("udpout:localhost:14581", MavlinkEndpoint("udpout", "localhost", 14581)),
+        ("udp://0.0.0.0:14540", MavlinkEndpoint("udpin", "0.0.0.0", 14540)),
+        ("  udp://192.168.1.7:14550 ", MavlinkEndpoint("udpin", "192.168.1.7", 14550)),
+    ],
+)
+def test_mavsdk_and_pymavlink_url_forms_parse(url, expected):
+    assert parse_mavlink_url(url) == expected
+
+
+@pytest.mark.parametrize("url", ["tcp://127.0.0.1:5760", "udpin://127.0.0.1", "udpin//127.0.0.1:1",
+                                 "serial:/dev/ttyUSB0:57600", "udpout://127.0.0.1:0", "udpin://h:99999", ""])
+def test_bad_urls_raise_value_error_naming_the_url(url):
+    with pytest.raises(ValueError, match="mavlink URL") as info:
+        parse_mavlink_url(url)
+    assert repr(url) in str(info.value)
+
+
+def test_endpoint_prints_in_pymavlink_form():
+    assert str(parse_mavlink_url("udpin://127.0.0.1:14561")) == "udpin:127.0.0.1:14561"
+
+
+@pytest.mark.parametrize("k", [0, 1, 7])
+def test_px4_sitl_defaults_per_instance(k):
+    endpoint, sysid = px4_sitl_endpoint(k)
+    assert endpoint == MavlinkEndpoint("udpin", "0.0.0.0", 14540 + k)
+    assert sysid == k + 1
+
+
+def test_type_masks_match_the_numbers_in_the_px4_notes():
+    assert setpoint_type_mask(velocity=True, yaw=True) == 0x9C7  # MAVSDK set_velocity_ned
+    assert setpoint_type_mask(velocity=True) == 0xDC7
+    assert setpoint_type_mask(position=True, yaw=True) == 0x9F8  # MAVSDK set_position_ned
+    assert NED_VELOCITY_TYPE_MASK == BODY_VELOCITY_TYPE_MASK == 0x5C7
+
+
+def test_velocity_mask_uses_velocity_and_yaw_rate_only():
+    mask = NED_VELOCITY_TYPE_MASK
+    for ignored in ("X", "Y", "Z", "AX", "AY", "AZ", "YAW"):
+        assert mask & getattr(M, f"POSITION_TARGET_TYPEMASK_{ignored}_IGNORE")
+    for used in ("VX", "VY", "VZ", "YAW_RATE"):
+        assert not mask & getattr(M, f"POSITION_TARGET_TYPEMASK_{used}_IGNORE")
+    assert not mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET
+
+
+def test_setpoint_round_trips_through_the_dialect():
+    tx = M.MAVLink(None, srcSystem=3, srcComponent=M.MAV_COMP_ID_ONBOARD_COMPUTER)
+    msg = M.MAVLink_set_position_target_local_ned_message(
+        1234, 3, 1, M.MAV_FRAME_LOCAL_NED, NED_VELOCITY_TYPE_MASK,
+        0.0, 0.0, 0.0, 1.0, -0.5, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0)
+    rx = M.MAVLink(None)
+    (decoded,) = rx.parse_buffer(msg.pack(tx))
+    assert decoded.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert (decoded.coordinate_frame, decoded.type_mask) == (1, 0x5C7)
+    assert (decoded.vx, decoded.vy, decoded.vz, decoded.yaw_rate) == (1.0, -0.5, 0.25, 0.0)
+    assert (decoded.get_srcSystem(), decoded.get_srcComponent()) == (3, 191)
+
+
+@pytest.mark.parametrize(
+    ("base", "custom", "mode"),
+    [
+        (29, 50593792, FlightMode.HOLD),
+        (157, 33816576, FlightMode.TAKEOFF),
+        (145, 393216, FlightMode.OFFBOARD),
+        (29, 84148224, FlightMode.RTL),
+        (29, 100925440, FlightMode.LAND),
+        (81, 196608, FlightMode.POSCTL),
+        (29, 67371008, FlightMode.MISSION),
+        (65, 327680, FlightMode.ACRO),
+        (0, 393216, FlightMode.UNKNOWN),  # no CUSTOM_MODE_ENABLED: MAVSDK says UNKNOWN too
+        (1, 0x07040000, FlightMode.UNKNOWN),  # AUTO sub 7 is reserved
+    ],
+)
+def test_px4_custom_modes_decode_as_in_the_notes(base, custom, mode):
+    assert decode_px4_mode(base, custom) is mode
+
+
+@pytest.mark.parametrize("value", [0, 1, 5, -1, 10040, 2**31 - 1, -(2**31)])
+def test_int32_params_travel_bytewise(value):
+    wire = encode_param_int32(value)
+    assert decode_param_int32(wire) == value
+    if value == 5:
+        assert wire != 5.0 and 0.0 < wire < 1e-40  # a denormal, not a cast
+
+
+def test_int32_encoding_survives_the_param_set_wire():
+    tx = M.MAVLink(None, srcSystem=1, srcComponent=191)
+    msg = M.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", encode_param_int32(5), M.MAV_PARAM_TYPE_INT32)
+    (decoded,) = M.MAVLink(None).parse_buffer(msg.pack(tx))
+    assert decode_param_int32(decoded.param_value) == 5
+    assert not math.isnan(decoded.param_value)
