@@ -585,3 +585,25 @@ def test_any_command_sequence_keeps_the_state_finite_and_within_limits(seq, kine
         if s.armed:
             assert math.hypot(*s.vel_ned_m_s[:2]) <= p["MPC_XY_VEL_MAX"] + 1e-6
             assert -p["MPC_Z_VEL_MAX_UP"] - 1e-6 <= s.vel_ned_m_s[2] <= p["MPC_Z_VEL_MAX_DN"] + 1e-6
+
+
+def test_reboot_only_while_disarmed_and_resets_the_modes():
+    p = params()
+    s = airborne(p)
+    assert step(s, model.Reboot(), 0, p).result is Result.DENIED
+    s = step(initial_state(), POSCTL, 0, p)
+    s = step(s, model.Reboot(), 0, p)
+    assert s.result is Result.ACCEPTED and s.mode is NavMode.AUTO_LOITER and s.landed
+
+
+def test_set_home_moves_the_rtl_destination():
+    p = params()
+    s = step(airborne(p), model.SetHome((6.0, 0.0, 0.0)), 0, p)
+    assert s.result is Result.ACCEPTED and s.home_ned_m == (6.0, 0.0, 0.0)
+    s = step(s, ReturnToLaunch(), 0, p)
+    for _ in range(3000):
+        s = step(s, None, 0.02, p)
+        if not s.armed:
+            break
+    assert not s.armed and abs(s.pos_ned_m[0] - 6.0) < 0.3
+    assert step(initial_state(), model.SetHome(None), 0, params(COM_HOME_EN=0)).result is Result.DENIED

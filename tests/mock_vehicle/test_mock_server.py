@@ -377,6 +377,12 @@ def test_flight_termination_and_home_commands(mock_env):
     c.command_long(M.MAV_CMD_DO_SET_HOME, (0, NAN, NAN, NAN, NAN, NAN, NAN))
     assert c.ack(M.MAV_CMD_DO_SET_HOME, mark).result == M.MAV_RESULT_DENIED  # no coordinates
     mark = c.mark()
+    c.command_long(M.MAV_CMD_DO_SET_HOME, (0, NAN, NAN, NAN, 95.0, 8.0, 500.0))
+    assert c.ack(M.MAV_CMD_DO_SET_HOME, mark).result == M.MAV_RESULT_DENIED  # latitude out of range
+    mark = c.mark()
+    c.command_long(M.MAV_CMD_DO_CHANGE_ALTITUDE, (NAN,))
+    assert c.ack(M.MAV_CMD_DO_CHANGE_ALTITUDE, mark).result == M.MAV_RESULT_DENIED
+    mark = c.mark()
     c.command_long(M.MAV_CMD_DO_SET_HOME, (1,))
     assert c.ack(M.MAV_CMD_DO_SET_HOME, mark).result == 0
 
