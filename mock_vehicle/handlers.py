@@ -75,7 +75,12 @@ def _on_command(vehicle: MockVehicle, link: Link, addr: Addr, msg: Any, now: flo
         return
     args = CommandArgs.from_int(msg) if is_int else CommandArgs.from_long(msg)
     results = list(execute_command(vehicle, link, addr, src, args, now))
-    vehicle.command_cache[key] = (payload, now, results)
+    if results and all(r is Result.ACCEPTED for r in results):
+        vehicle.command_cache[key] = (payload, now, results)
+    else:
+        # a refused command changed nothing, so a resend (e.g. ARM after the cause was fixed)
+        # must be evaluated again, as PX4 does
+        vehicle.command_cache.pop(key, None)
     _ack(vehicle, link, addr, src, command, results)
 
 

@@ -741,3 +741,16 @@ def test_manual_control_enables_position_mode_and_its_loss_is_a_failsafe(mock_en
     # sticks stop: after COM_RC_LOSS_T the NAV_RCL_ACT (2: Return) failsafe
     c.wait_for("STATUSTEXT", 2.0, mark, lambda m: m.text == "Failsafe activated\t")
     mode_is(c, RTL, mark)
+
+
+def test_a_refused_command_resent_after_the_cause_is_fixed_is_evaluated_again(mock_env):
+    env = mock_env()
+    c = env.client
+    c.command_long(SET_MODE, (1, 6, 0))  # Offboard while disarmed: accepted, but cannot arm yet
+    mark = c.mark()
+    c.command_long(ARM, (1,))
+    assert c.ack(ARM, mark).result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    c.velocity_ned(0.0, 0.0, 0.0)
+    mark = c.mark()
+    c.command_long(ARM, (1,))  # byte-identical resend, now with a setpoint
+    assert c.ack(ARM, mark).result == M.MAV_RESULT_ACCEPTED
