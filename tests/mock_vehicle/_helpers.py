@@ -173,13 +173,16 @@ def start_mock(
     truth: bool = True,
     extra_args: Sequence[str] = (),
     log_level: str = "INFO",
+    onboard_port: int | None = None,
 ) -> MockProcess:
     """Start ``python -m mock_vehicle`` on free loopback ports with ``--no-gcs``.
 
     The vehicle's onboard/API ports (where it sends, where the test client listens)
-    and its bind ports (where it listens) are two free blocks of ``count`` ports.
+    and its bind ports (where it listens) are two free blocks of ``count`` ports; pass
+    ``onboard_port`` to make several processes send to one client port.
     """
-    onboard_port = free_udp_port_block(count)
+    if onboard_port is None:
+        onboard_port = free_udp_port_block(count)
     bind_port = free_udp_port_block(count, avoid=range(onboard_port, onboard_port + count))
     truth_path = tmp_dir / "truth.jsonl" if truth else None
     argv = [

@@ -43,7 +43,9 @@ def mock_factory(tmp_path: Path) -> Iterator[object]:
     """Start mock processes; SIGINT (then SIGKILL) every one of them at teardown."""
     started: list[MockProcess] = []
 
-    def start(count: int, first_sysid: int, extra_args: tuple[str, ...] = ()) -> MockProcess:
+    def start(
+        count: int, first_sysid: int, extra_args: tuple[str, ...] = (), onboard_port: int | None = None
+    ) -> MockProcess:
         run_dir = tmp_path / f"mock{len(started)}"
         run_dir.mkdir()
         mock = start_mock(
@@ -52,6 +54,7 @@ def mock_factory(tmp_path: Path) -> Iterator[object]:
             first_sysid=first_sysid,
             params={"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M},
             extra_args=extra_args,
+            onboard_port=onboard_port,
         )
         started.append(mock)
         return mock
@@ -96,10 +99,10 @@ class Flight:
     sysid: int
     system: System
     leg_ned_m_s: tuple[float, float, float]
+    mock: MockProcess
     action: Action = field(init=False)
     telemetry: Telemetry = field(init=False)
     offboard: Offboard = field(init=False)
-    marks: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.action = Action(self.system)
@@ -124,11 +127,12 @@ class Flight:
         )
 
 
-def wait_all(flights: list[Flight], predicate, timeout_s: float, what: str, mock: MockProcess) -> None:
+def wait_all(flights: list[Flight], predicate, timeout_s: float, what: str) -> None:
     """Wait until ``predicate(flight)`` holds for every flight; say which did not."""
 
     def check() -> bool:
-        assert mock.alive(), f"mock exited while waiting for {what}\n{mock.describe()}"
+        for f in flights:
+            assert f.mock.alive(), f"mock of sysid {f.sysid} exited while waiting for {what}\n{f.mock.describe()}"
         return all(predicate(f) for f in flights)
 
     try:
@@ -142,8 +146,9 @@ def displacement(a: tuple[float, float, float], b: tuple[float, float, float]) -
     return (b[0] - a[0], b[1] - a[1], b[2] - a[2])
 
 
-def truth_at_rest(mock: MockProcess, sysid: int) -> tuple[float, float, float]:
-    """The newest truth position of ``sysid``; the caller has waited for it to be at rest."""
+def truth_at_rest(f: Flight) -> tuple[float, float, float]:
+    """The newest truth position of ``f``; the caller has waited for it to be at rest."""
+    mock, sysid = f.mock, f.sysid
     assert mock.truth_path is not None
     records = truth_for(read_truth(mock.truth_path), sysid)
     assert records, f"no truth records for sysid {sysid} in {mock.truth_path}"
@@ -153,40 +158,50 @@ def truth_at_rest(mock: MockProcess, sysid: int) -> tuple[float, float, float]:
     return (float(last["north"]), float(last["east"]), float(last["down"]))
 
 
-def wait_truth_settled(mock: MockProcess, sysids: list[int]) -> None:
-    """Wait until the truth file has a fresh at-rest record for every sysid."""
-    assert mock.truth_path is not None
-    start_len: dict[int, int] = {s: len(truth_for(read_truth(mock.truth_path), s)) for s in sysids}
+def wait_truth_settled(flights: list[Flight]) -> None:
+    """Wait until each vehicle's truth file has a fresh at-rest record for it."""
+    start_len = {f.sysid: len(truth_for(read_truth(f.mock.truth_path), f.sysid)) for f in flights}
 
     def settled() -> bool:
-        records = read_truth(mock.truth_path)
-        for s in sysids:
-            mine = truth_for(records, s)
+        for f in flights:
+            mine = truth_for(read_truth(f.mock.truth_path), f.sysid)
             # Two new records at 10 Hz: the newest one was written after the caller's wait.
-            if len(mine) < start_len[s] + 2:
+            if len(mine) < start_len[f.sysid] + 2:
                 return False
             last = mine[-1]
             if math.sqrt(sum(float(last[k]) ** 2 for k in ("v_north", "v_east", "v_down"))) >= 0.05:
                 return False
         return True
 
-    wait_until(settled, 3.0, f"fresh at-rest truth records for sysids {sysids} in {mock.truth_path}", poll_s=0.05)
-
-
-def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
-    """Arm, take off, offboard velocity leg, stop, land, auto-disarm: all vehicles in lockstep."""
     sysids = [f.sysid for f in flights]
+    wait_until(settled, 3.0, f"fresh at-rest truth records for sysids {sysids}", poll_s=0.05)
 
-    wait_all(flights, lambda f: f.telemetry.health_all_ok(), 10.0, "health_all_ok", mock)
+
+def fly_mission(flights: list[Flight]) -> None:
+    """Arm, take off, offboard velocity leg, stop, land, auto-disarm: all vehicles in lockstep."""
+
+    wait_all(flights, lambda f: f.telemetry.health_all_ok(), 10.0, "health_all_ok")
     for f in flights:
         # MIS_TAKEOFF_ALT was set with --param; read it back over the param protocol.
         assert f.action.get_takeoff_altitude() == pytest.approx(TAKEOFF_ALT_M, abs=1e-6)
         assert f.mode() == FlightMode.HOLD, f"PX4 boots in Hold (AUTO.LOITER): {f}"
     ground_ned = {f.sysid: f.ned_m() for f in flights}
 
-    for f in flights:
+    # One at a time: MAVSDK sends every command on every connection, so a vehicle that does
+    # not filter on target_system would arm along with its neighbour (notes §1, §13.11).
+    for i, f in enumerate(flights):
         f.action.arm()
-    wait_all(flights, lambda f: f.telemetry.armed(), 2.0 + TELEMETRY_LATENCY_S, "armed", mock)
+        wait_all([f], lambda f: f.telemetry.armed(), 2.0 + TELEMETRY_LATENCY_S, "armed")
+        later = flights[i + 1 :]
+        if later:
+            seen_at = time.monotonic()
+
+            def others_stayed_disarmed() -> bool:
+                for other in later:
+                    assert not other.telemetry.armed(), f"sysid {other.sysid} armed with sysid {f.sysid}: {other}"
+                return time.monotonic() - seen_at >= TELEMETRY_LATENCY_S
+
+            wait_until(others_stayed_disarmed, TELEMETRY_LATENCY_S + 1.0, "one heartbeat period")
 
     for f in flights:
         f.action.takeoff()
@@ -199,17 +214,16 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
         and f.speed_m_s() < 0.1,
         8.0,
         f"in the air, Hold, at {TAKEOFF_ALT_M} m and at rest after takeoff",
-        mock,
     )
 
     for f in flights:
         # MAVSDK's own pattern: one setpoint, then start() at once (notes §6, §13.10).
         f.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         f.offboard.start()
-    wait_all(flights, lambda f: f.mode() == FlightMode.OFFBOARD and f.offboard.is_active(), 2.0, "OFFBOARD", mock)
-    wait_truth_settled(mock, sysids)
+    wait_all(flights, lambda f: f.mode() == FlightMode.OFFBOARD and f.offboard.is_active(), 2.0, "OFFBOARD")
+    wait_truth_settled(flights)
     hover_telemetry = {f.sysid: f.ned_m() for f in flights}
-    hover_truth = {f.sysid: truth_at_rest(mock, f.sysid) for f in flights}
+    hover_truth = {f.sysid: truth_at_rest(f) for f in flights}
 
     leg_start = time.monotonic()
     for f in flights:
@@ -225,12 +239,12 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
     for f in flights:
         f.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
     leg_s = time.monotonic() - leg_start
-    wait_all(flights, lambda f: f.speed_m_s() < 0.02, 3.0, "at rest after the leg (telemetry)", mock)
-    wait_truth_settled(mock, sysids)
+    wait_all(flights, lambda f: f.speed_m_s() < 0.02, 3.0, "at rest after the leg (telemetry)")
+    wait_truth_settled(flights)
 
     for f in flights:
         moved = displacement(hover_telemetry[f.sysid], f.ned_m())
-        moved_truth = displacement(hover_truth[f.sysid], truth_at_rest(mock, f.sysid))
+        moved_truth = displacement(hover_truth[f.sysid], truth_at_rest(f))
         # Single integrator with equal accel/decel limits: distance = speed x commanded time.
         expected = tuple(v * leg_s for v in f.leg_ned_m_s)
         tol = 0.1 * LEG_SPEED_M_S * leg_s + 0.15
@@ -243,7 +257,7 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
                 f"sysid {f.sysid}: truth displacement {moved_truth} disagrees with telemetry {moved} on {name}"
             )
         # Takeoff and landing are vertical, so the horizontal peak belongs to the leg.
-        records = truth_for(read_truth(mock.truth_path), f.sysid)
+        records = truth_for(read_truth(f.mock.truth_path), f.sysid)
         peak = max(math.hypot(float(r["v_north"]), float(r["v_east"])) for r in records)
         print(f"sysid {f.sysid}: leg {leg_s:.2f} s, telemetry moved {tuple(round(x, 3) for x in moved)}, "
               f"truth moved {tuple(round(x, 3) for x in moved_truth)}, truth peak {peak:.3f} m/s")
@@ -253,7 +267,7 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
 
     for f in flights:
         f.offboard.stop()
-    wait_all(flights, lambda f: f.mode() == FlightMode.HOLD, 2.0, "Hold after offboard.stop()", mock)
+    wait_all(flights, lambda f: f.mode() == FlightMode.HOLD, 2.0, "Hold after offboard.stop()")
 
     for f in flights:
         f.action.land()
@@ -265,7 +279,7 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
         return f.sysid in on_ground_at
 
     # 1 m at MPC_LAND_SPEED 0.7 m/s plus landed detection and 1 Hz EXTENDED_SYS_STATE.
-    wait_all(flights, on_ground, 8.0, "landed (in_air false)", mock)
+    wait_all(flights, on_ground, 8.0, "landed (in_air false)")
     disarmed_at: dict[int, float] = {}
 
     def disarmed(f: Flight) -> bool:
@@ -273,7 +287,7 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
             disarmed_at[f.sysid] = time.monotonic()
         return f.sysid in disarmed_at
 
-    wait_all(flights, disarmed, COM_DISARM_LAND_S + 2 * TELEMETRY_LATENCY_S + 0.5, "auto-disarm after landing", mock)
+    wait_all(flights, disarmed, COM_DISARM_LAND_S + 2 * TELEMETRY_LATENCY_S + 0.5, "auto-disarm after landing")
     for f in flights:
         delay = disarmed_at[f.sysid] - on_ground_at[f.sysid]
         print(f"sysid {f.sysid}: auto-disarm seen {delay:.2f} s after the landing was seen")
@@ -283,13 +297,12 @@ def fly_mission(mock: MockProcess, flights: list[Flight]) -> None:
         )
         assert LandedState(f.telemetry.landed_state()) == LandedState.ON_GROUND, str(f)
     # After an auto-disarm PX4 reports the last user mode that allows arming: Hold here.
-    wait_all(flights, lambda f: f.mode() == FlightMode.HOLD, 2.0, "Hold after auto-disarm", mock)
+    wait_all(flights, lambda f: f.mode() == FlightMode.HOLD, 2.0, "Hold after auto-disarm")
 
-    wait_truth_settled(mock, sysids)
-    records = read_truth(mock.truth_path)
+    wait_truth_settled(flights)
     for f in flights:
-        last = truth_for(records, f.sysid)[-1]
-        first = truth_for(records, f.sysid)[0]
+        records = truth_for(read_truth(f.mock.truth_path), f.sysid)
+        last, first = records[-1], records[0]
         assert not last["armed"] and last["landed"], f"truth at the end: {last}"
         assert abs(float(last["down"]) - float(first["down"])) < 0.05, (
             f"sysid {f.sysid}: truth down {last['down']} after landing, started at {first['down']}"
@@ -309,7 +322,7 @@ def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(m
     mock = mock_factory(count=1, first_sysid=7)
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{mock.onboard_port}") == 0
     systems = wait_for_systems(gcs, mock, {7}, timeout_s=10.0)
-    fly_mission(mock, [Flight(7, systems[7], (LEG_SPEED_M_S, 0.0, 0.0))])
+    fly_mission([Flight(7, systems[7], (LEG_SPEED_M_S, 0.0, 0.0), mock)])
     assert_clean_exit(mock)
 
 
@@ -322,8 +335,8 @@ def test_mavsdk_flies_two_vehicles_of_one_process_on_independent_legs(mock_facto
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{mock.onboard_port}") == 0
     assert gcs.add_any_connection(f"udpout://127.0.0.1:{mock.bind_port + 1}") == 0
     systems = wait_for_systems(gcs, mock, {11, 12}, timeout_s=10.0)
-    north = Flight(11, systems[11], (LEG_SPEED_M_S, 0.0, 0.0))
-    east = Flight(12, systems[12], (0.0, LEG_SPEED_M_S, 0.0))
+    north = Flight(11, systems[11], (LEG_SPEED_M_S, 0.0, 0.0), mock)
+    east = Flight(12, systems[12], (0.0, LEG_SPEED_M_S, 0.0), mock)
 
     # --spawn 0,0 0,4: the second vehicle stands 4 m east of the first (global position).
     # The Telemetry plugin only caches what arrives after it was created: wait for a position.
@@ -332,12 +345,29 @@ def test_mavsdk_flies_two_vehicles_of_one_process_on_independent_legs(mock_facto
         lambda f: f.telemetry.health_all_ok() and math.isfinite(f.telemetry.position().latitude_deg),
         10.0,
         "health_all_ok and a global position",
-        mock,
     )
     p0, p1 = north.telemetry.position(), east.telemetry.position()
     lat_m = (p1.latitude_deg - p0.latitude_deg) * 111_320.0
     lon_m = (p1.longitude_deg - p0.longitude_deg) * 111_320.0 * math.cos(math.radians(p0.latitude_deg))
     assert abs(lat_m) < 0.3 and abs(lon_m - 4.0) < 0.3, f"spawn offset seen as {lat_m:.2f} m N, {lon_m:.2f} m E"
 
-    fly_mission(mock, [north, east])
+    fly_mission([north, east])
     assert_clean_exit(mock)
+
+
+@pytest.mark.e2e
+def test_mavsdk_flies_two_vehicles_sharing_one_connection_without_crosstalk(mock_factory, gcs: Mavsdk) -> None:
+    # Two processes, one vehicle each, both sending to the same MAVSDK udpin port: one
+    # connection sees two systems, and MAVSDK sends every command and setpoint to both
+    # remotes (notes §1). Each vehicle must act only on what is addressed to its sysid.
+    first = mock_factory(count=1, first_sysid=31)
+    second = mock_factory(count=1, first_sysid=32, onboard_port=first.onboard_port)
+    assert gcs.add_any_connection(f"udpin://127.0.0.1:{first.onboard_port}") == 0
+    systems = wait_for_systems(gcs, first, {31, 32}, timeout_s=10.0)
+    assert second.alive(), second.describe()
+    fly_mission([
+        Flight(31, systems[31], (LEG_SPEED_M_S, 0.0, 0.0), first),
+        Flight(32, systems[32], (0.0, LEG_SPEED_M_S, 0.0), second),
+    ])
+    assert_clean_exit(first)
+    assert_clean_exit(second)
