@@ -546,6 +546,11 @@ class MavlinkVehicleLink:
             self._flush_drop_log(now_s)
 
     def _receive(self, data: bytes, addr: tuple[str, int], now_s: float) -> None:
+        if self._peer is not None and addr != self._peer:
+            # Like PX4, we lock onto the first sender (udpin) or our target (udpout): a stranger
+            # can neither inject telemetry nor hijack the link.
+            self._drop("foreign_address", now_s)
+            return
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data) or []
@@ -573,10 +578,8 @@ class MavlinkVehicleLink:
             if header.srcComponent != _MAV_AUTOPILOT_COMPID:
                 self._drop("foreign_compid", now_s)
                 continue
-            if self._peer is None or (self.endpoint.mode == "udpin" and addr != self._peer):
-                if self._peer is not None:
-                    log.warning("sysid %d: vehicle moved from %s to %s", self.target_sysid, self._peer, addr)
-                self._peer = addr
+            if self._peer is None:
+                self._peer = addr  # udpin: the first frame from the autopilot names its address
             try:
                 self._handle(msg, now_s)
             except (ValueError, TypeError, OverflowError, struct.error):
