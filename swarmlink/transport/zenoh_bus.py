@@ -1,0 +1,658 @@
+"""The peer bus: agent states and presence over Eclipse Zenoh (zenoh-python 1.x).
+
+This module owns everything swarmlink says to Zenoh: the key expressions (built here and
+nowhere else), the session configuration, one ``PeerBus`` per agent or monitor, and the
+embedded ``Router`` the launcher runs. It must not run the control law, read the mission file,
+or talk MAVLink; ``agent.py`` decides what a stale neighbour means. It reads time only through
+an injected ``Clock``.
+
+Key expressions (STYLE.md §2)::
+
+    swarmlink/{swarm}/agent/{agent_id}/state    one AgentState per tick (messages.py format)
+    swarmlink/{swarm}/alive/{agent_id}          liveliness token, held while the agent runs
+
+Receive path. Zenoh calls ``PeerBus._on_state`` on its own thread for every sample; the callback
+decodes, checks the sender against the key, and stores the newest state per sender in a dict
+behind a lock. The agent's loop reads copies (``snapshot``, ``neighbours``) when it ticks. The
+callback never raises: a bad message is counted under ``dropped[reason]`` and logged at most
+once per sender every ``DROP_LOG_INTERVAL_S`` (STYLE.md §4: remote errors are counted, not
+raised). Its only allocations beyond the decode are the key string Zenoh hands over and the
+stored ``ReceivedState``, because this path sits inside the reaction latency (a neighbour
+publishes -> our setpoint leaves the socket).
+
+Facts about zenoh-python 1.10 this module relies on:
+
+- ``Config.insert_json5(path, json_text)`` with paths ``mode``, ``connect/endpoints``,
+  ``listen/endpoints``, ``scouting/multicast/enabled``, ``adminspace/enabled``. Bad values
+  raise ``zenoh.ZError`` at insert time; ``Config.from_file`` accepts only ``.json``,
+  ``.json5`` and ``.yaml`` files.
+- ``session.liveliness().declare_subscriber(selector, callback, history=True)`` reports tokens
+  that existed before it was declared as PUT samples; a token's end (undeclare, session close,
+  or its lease expiring after a crash, 10 s by default) is a DELETE. Tokens are reported per
+  key: two sessions holding the same key give one PUT and one DELETE when the last goes.
+- ``mode: "router"`` is supported by ``zenoh.open``. Since Zenoh 1.9 peers form a clique: a
+  router introduces peers to each other (gossip, on by default) and they then talk directly;
+  it no longer relays between peers that cannot reach each other (``peers_failover_brokering``
+  was removed). Sessions in ``mode: "client"`` are relayed by the router.
+- A router's bound port (for ``tcp/127.0.0.1:0``) can be read from its admin space at
+  ``@/<zid>/router`` (JSON with ``locators``) once ``adminspace/enabled`` is true.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+import zenoh
+
+from swarmlink.clock import Clock
+from swarmlink.errors import SwarmlinkError
+from swarmlink.messages import (
+    REJECT_REASONS,
+    AgentState,
+    StateMessageError,
+    decode_state,
+    encode_state,
+    is_valid_id,
+)
+
+__all__ = [
+    "DROP_REASONS",
+    "DROP_LOG_INTERVAL_S",
+    "BusConfigError",
+    "ReceivedState",
+    "PeerBus",
+    "Router",
+    "zenoh_config",
+    "state_key",
+    "state_selector",
+    "alive_key",
+    "alive_selector",
+    "sender_from_state_key",
+    "sender_from_alive_key",
+]
+
+log = logging.getLogger(__name__)
+
+DROP_REASONS: Final = (*REJECT_REASONS, "stale_seq", "own_id", "bad_key", "internal")
+"""Keys of ``PeerBus.dropped``. Those of ``messages.REJECT_REASONS`` come from
+``decode_state``; the bus adds:
+
+- ``stale_seq``: a seq not newer than the last one kept from that sender (reordered, duplicate);
+- ``own_id``: another session publishes under our own agent id (two agents share an id);
+- ``bad_key``: a sample on a key that does not name a valid agent id;
+- ``internal``: an unexpected exception in our callback (a bug; logged with its traceback).
+"""
+
+DROP_LOG_INTERVAL_S: Final = 5.0
+"""At most one WARNING about dropped messages per sender in this many seconds."""
+
+MODES: Final = ("peer", "client", "router")
+
+_ROOT: Final = "swarmlink"
+_FORBIDDEN_CHARS: Final = frozenset("/*$#?")
+_MAX_LOG_BUCKETS: Final = 256
+_MAX_KEY_CACHE: Final = 1024
+_RUST_LOCATION: Final = re.compile(r"\s+at \S+\.rs:\d+\.?")
+_RUST_MESSAGE: Final = re.compile(
+    r'Message \{ msg: "(?P<msg>.*)", location: '
+    r"(?:Some\(Location \{ line: (?P<line>\d+), column: (?P<column>\d+) \}\)|None) \}",
+    re.DOTALL,
+)
+
+
+class BusConfigError(SwarmlinkError, ValueError):
+    """The Zenoh setup is unusable: a bad config file, endpoint, mode, key segment or port."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReceivedState:
+    """The newest state kept from one sender, with when it arrived."""
+
+    state: AgentState
+    """The decoded message."""
+    received_monotonic_s: float
+    """Our clock's ``monotonic_s()`` when the callback stored it [s]."""
+
+
+# --- key expressions ------------------------------------------------------------------------
+
+
+def state_key(swarm: str, agent_id: str) -> str:
+    """``swarmlink/{swarm}/agent/{agent_id}/state``: where one agent publishes its state.
+
+    Raises:
+        BusConfigError: ``swarm`` is not a plain key segment, or ``agent_id`` is not a wire id.
+    """
+    return f"{_ROOT}/{_segment('swarm', swarm)}/agent/{_agent_segment(agent_id)}/state"
+
+
+def state_selector(swarm: str) -> str:
+    """``swarmlink/{swarm}/agent/*/state``: every agent's state in one swarm."""
+    return f"{_ROOT}/{_segment('swarm', swarm)}/agent/*/state"
+
+
+def alive_key(swarm: str, agent_id: str) -> str:
+    """``swarmlink/{swarm}/alive/{agent_id}``: one agent's liveliness token."""
+    return f"{_ROOT}/{_segment('swarm', swarm)}/alive/{_agent_segment(agent_id)}"
+
+
+def alive_selector(swarm: str) -> str:
+    """``swarmlink/{swarm}/alive/*``: every agent's liveliness token in one swarm."""
+    return f"{_ROOT}/{_segment('swarm', swarm)}/alive/*"
+
+
+def sender_from_state_key(key: str) -> str | None:
+    """The agent id in a state key, or None if ``key`` is not ``swarmlink/*/agent/<id>/state``
+    with a valid wire id (see ``messages.is_valid_id``)."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != _ROOT or parts[2] != "agent" or parts[4] != "state":
+        return None
+    return parts[3] if is_valid_id(parts[3]) else None
+
+
+def sender_from_alive_key(key: str) -> str | None:
+    """The agent id in a liveliness key, or None if ``key`` is not ``swarmlink/*/alive/<id>``."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != _ROOT or parts[2] != "alive":
+        return None
+    return parts[3] if is_valid_id(parts[3]) else None
+
+
+def _segment(name: str, value: str) -> str:
+    """``value`` if it can stand as one literal key-expression segment; else BusConfigError."""
+    if not isinstance(value, str) or not value or _FORBIDDEN_CHARS.intersection(value):
+        raise BusConfigError(
+            f"{name} must be a non-empty Zenoh key segment without '/', '*', '$', '#' or '?'; "
+            f"got {value!r}"
+        )
+    return value
+
+
+def _agent_segment(agent_id: str) -> str:
+    """``agent_id`` if it is a valid wire id (so receivers will accept its messages)."""
+    if not isinstance(agent_id, str) or not is_valid_id(agent_id):
+        raise BusConfigError(f"agent id must match [A-Za-z0-9_-]{{1,64}}; got {agent_id!r}")
+    return agent_id
+
+
+# --- configuration --------------------------------------------------------------------------
+
+
+def zenoh_config(
+    connect: Sequence[str],
+    listen: Sequence[str],
+    config_file: str | None,
+    mode: str | None = None,
+) -> zenoh.Config:
+    """Build a session configuration from the ``--zenoh-*`` flags.
+
+    The JSON5 file (``--zenoh-config``) is loaded first, so TLS, authentication and access
+    control are configured the way Zenoh documents them; the flags then replace the file's
+    values (STYLE.md §5). Whenever ``connect`` or ``listen`` is given, multicast scouting is
+    turned off: explicit endpoints mean the operator chose the topology, and tests and CI must
+    never depend on multicast.
+
+    Args:
+        connect: endpoints to connect to, e.g. ``["tcp/127.0.0.1:7447"]``; replace the file's.
+        listen: endpoints to listen on; replace the file's (empty: keep the file's or Zenoh's
+            default, which for a peer is ``tcp/[::]:0``).
+        config_file: path of a Zenoh config (``.json5``, ``.json`` or ``.yaml``), or None.
+        mode: ``"peer"``, ``"client"`` or ``"router"``; None keeps the file's mode, or Zenoh's
+            default (peer) without a file.
+
+    Returns:
+        A config for ``PeerBus`` or ``zenoh.open``.
+
+    Raises:
+        BusConfigError: the file cannot be read or is invalid, an endpoint is malformed, or the
+            mode is unknown; the message names the file or the value.
+    """
+    if mode is not None and mode not in MODES:
+        raise BusConfigError(f"zenoh mode must be one of {', '.join(MODES)}; got {mode!r}")
+    if config_file is not None:
+        try:
+            config = zenoh.Config.from_file(config_file)
+        except zenoh.ZError as exc:
+            raise BusConfigError(f"zenoh config {config_file}: {_zerror_text(exc)}") from exc
+    else:
+        config = zenoh.Config()
+    if mode is not None:
+        _insert(config, "mode", mode, "zenoh mode")
+    if connect:
+        _insert(config, "connect/endpoints", list(connect), "--zenoh-connect endpoint")
+    if listen:
+        _insert(config, "listen/endpoints", list(listen), "--zenoh-listen endpoint")
+    if connect or listen:
+        _insert(config, "scouting/multicast/enabled", False, "scouting")
+    return config
+
+
+def _insert(config: zenoh.Config, path: str, value: Any, what: str) -> None:
+    """``config[path] = value`` (as JSON), turning Zenoh's error into a BusConfigError."""
+    try:
+        config.insert_json5(path, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise BusConfigError(f"{what} {value!r}: {_zerror_text(exc, location=False)}") from exc
+
+
+def _zerror_text(exc: BaseException, *, location: bool = True) -> str:
+    """Zenoh's message without the Rust debug wrapping and source locations (noise for a user).
+
+    ``Json5Err(Message { msg: "...", location: Some(Location { line: 1, column: 8 }) })``
+    becomes ``line 1, column 8: ...`` (just ``...`` with ``location=False``, for values whose
+    position in Zenoh's internal JSON text means nothing to the user).
+    """
+    text = _RUST_LOCATION.sub("", str(exc)).strip()
+    match = _RUST_MESSAGE.search(text)
+    if match is None:
+        return text
+    if not (location and match["line"]):
+        return match["msg"]
+    return f"line {match['line']}, column {match['column']}: {match['msg']}"
+
+
+def _open_session(config: zenoh.Config, who: str) -> zenoh.Session:
+    """``zenoh.open(config)``; a failure (port in use, bad TLS files...) is a BusConfigError."""
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise BusConfigError(f"cannot open a zenoh session for {who}: {_zerror_text(exc)}") from exc
+
+
+# --- the bus ------------------------------------------------------------------------------
+
+
+class _DropLog:
+    """Drops from one sender since its last WARNING, for rate-limited logging."""
+
+    __slots__ = ("last_warning_s", "counts")
+
+    def __init__(self) -> None:
+        self.last_warning_s: float | None = None
+        self.counts: dict[str, int] = {}
+
+
+class PeerBus:
+    """One Zenoh session for one agent (or a monitor): publish our state, keep the others'.
+
+    An agent (``agent_id`` given) declares a publisher on ``state_key`` and a liveliness token
+    on ``alive_key``. Anyone subscribed (``subscribe=True``, the default) keeps the newest
+    state per sender and the set of live tokens. A monitor (``agent_id=None``) publishes
+    nothing and declares no token.
+
+    Use as a context manager; leaving it undeclares everything and closes the session, which
+    removes our token at once for every peer::
+
+        with PeerBus("demo", "uav-1", config=zenoh_config([ep], [], None), clock=clock) as bus:
+            bus.publish(state)
+            fresh = bus.neighbours(clock.monotonic_s(), stale_after_s=1.0)
+
+    Messages from our own session never come back to us (the subscriber takes remote samples
+    only). A lower seq from a sender is accepted only when its ``stamp_s`` is later than the
+    kept one's, which is what a restarted sender looks like; anything else not newer is
+    ``stale_seq``.
+
+    Args:
+        swarm: the swarm (mission) name, a key segment.
+        agent_id: our agent id, or None for a monitor.
+        config: the session configuration (see ``zenoh_config``).
+        clock: where ``received_monotonic_s`` and the drop-log rate limit read time.
+        subscribe: whether to receive states and liveliness (an agent that only publishes, or
+            a test sender, may pass False).
+
+    Raises:
+        BusConfigError: a bad swarm name or agent id, or the session could not be opened.
+    """
+
+    def __init__(
+        self,
+        swarm: str,
+        agent_id: str | None,
+        *,
+        config: zenoh.Config,
+        clock: Clock,
+        subscribe: bool = True,
+    ) -> None:
+        self.swarm = swarm
+        """The swarm name in every key."""
+        self.agent_id = agent_id
+        """Our agent id, or None for a monitor."""
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._states: dict[str, ReceivedState] = {}
+        self._alive: set[str] = set()
+        self._dropped: dict[str, int] = dict.fromkeys(DROP_REASONS, 0)
+        self._received = 0
+        self._drop_logs: dict[str, _DropLog] = {}
+        self._senders_by_key: dict[str, str | None] = {}
+        self._closed = False
+        self._log = logging.LoggerAdapter(log, {"agent": agent_id or "monitor"})
+
+        # Validate every key before opening anything, so a bad name leaks no session.
+        selector = state_selector(swarm)
+        liveliness_selector = alive_selector(swarm)
+        own_state_key = state_key(swarm, agent_id) if agent_id is not None else None
+        own_alive_key = alive_key(swarm, agent_id) if agent_id is not None else None
+
+        self._session = _open_session(config, f"agent {agent_id!r}" if agent_id else "monitor")
+        self._publisher: zenoh.Publisher | None = None
+        self._token: zenoh.LivelinessToken | None = None
+        self._subscribers: list[zenoh.Subscriber[None]] = []
+        try:
+            if subscribe:
+                # Remote only: our own publications would otherwise come straight back.
+                self._subscribers.append(self._session.declare_subscriber(
+                    selector, self._on_state, allowed_origin=zenoh.Locality.REMOTE
+                ))
+                # history=True: tokens declared before we joined are reported as PUTs.
+                self._subscribers.append(self._session.liveliness().declare_subscriber(
+                    liveliness_selector, self._on_alive, history=True
+                ))
+            if own_state_key is not None and own_alive_key is not None:
+                # DROP, not BLOCK: a slow link must never stall the control loop, and the next
+                # tick's state supersedes a dropped one anyway. express: no batching delay.
+                self._publisher = self._session.declare_publisher(
+                    own_state_key,
+                    encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.DROP,
+                    express=True,
+                )
+                self._token = self._session.liveliness().declare_token(own_alive_key)
+        except zenoh.ZError as exc:
+            self.close()
+            raise BusConfigError(
+                f"cannot declare on the zenoh session of swarm {swarm!r}: {_zerror_text(exc)}"
+            ) from exc
+        self._log.debug("peer bus open: swarm %r, zid %s", swarm, self._session.zid())
+
+    # -- context manager and lifetime --
+
+    def __enter__(self) -> PeerBus:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        """True after ``close()``."""
+        return self._closed
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The underlying session (for diagnostics such as ``session.info``; do not close it)."""
+        return self._session
+
+    def close(self) -> None:
+        """Undeclare the token, subscribers and publisher, then close the session. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        # zenoh's stubs leave undeclare() and close() unannotated, hence the type: ignores.
+        try:
+            # The token first: peers should see us leave before our data stops.
+            if self._token is not None:
+                self._token.undeclare()  # type: ignore[no-untyped-call]
+            for subscriber in self._subscribers:
+                subscriber.undeclare()  # type: ignore[no-untyped-call]
+            if self._publisher is not None:
+                self._publisher.undeclare()  # type: ignore[no-untyped-call]
+        finally:
+            self._session.close()  # type: ignore[no-untyped-call]
+            self._log.debug("peer bus closed")
+
+    # -- sending --
+
+    def publish(self, state: AgentState) -> None:
+        """Send our state on ``state_key(swarm, agent_id)``.
+
+        Args:
+            state: our state; ``state.sender`` must be our agent id.
+
+        Raises:
+            RuntimeError: this bus is a monitor or is closed.
+            ValueError: ``state.sender`` is not our id, or the state breaks a wire rule.
+        """
+        if self._publisher is None or self._closed:
+            raise RuntimeError(
+                "this PeerBus cannot publish: it is "
+                + ("closed" if self._closed else "a monitor (agent_id=None)")
+            )
+        if state.sender != self.agent_id:
+            raise ValueError(
+                f"state.sender must be this bus's agent id {self.agent_id!r}; got {state.sender!r}"
+            )
+        self._publisher.put(encode_state(state))
+
+    # -- reading --
+
+    def snapshot(self) -> dict[str, ReceivedState]:
+        """A copy of the newest state kept per sender (stale ones included)."""
+        with self._lock:
+            return dict(self._states)
+
+    def alive_ids(self) -> frozenset[str]:
+        """Agent ids whose liveliness token is present (ours included, once declared)."""
+        with self._lock:
+            return frozenset(self._alive)
+
+    def is_fresh(self, sender: str, now_s: float, stale_after_s: float) -> bool:
+        """Whether ``sender`` counts as a live neighbour at ``now_s``.
+
+        Fresh means both: its last state arrived at most ``stale_after_s`` before ``now_s``,
+        and its liveliness token is present (a token's DELETE makes it stale at once, without
+        waiting for the age to run out).
+
+        Args:
+            sender: the agent id.
+            now_s: the current time on this bus's clock (``clock.monotonic_s()``) [s].
+            stale_after_s: the mission's ``network.stale_after_s`` [s].
+        """
+        with self._lock:
+            received = self._states.get(sender)
+            return (
+                received is not None
+                and sender in self._alive
+                and now_s - received.received_monotonic_s <= stale_after_s
+            )
+
+    def neighbours(self, now_s: float, stale_after_s: float) -> dict[str, AgentState]:
+        """The states of every fresh sender other than us (see ``is_fresh``).
+
+        Args:
+            now_s: the current time on this bus's clock [s].
+            stale_after_s: the mission's ``network.stale_after_s`` [s].
+        """
+        with self._lock:
+            return {
+                sender: received.state
+                for sender, received in self._states.items()
+                if sender != self.agent_id
+                and sender in self._alive
+                and now_s - received.received_monotonic_s <= stale_after_s
+            }
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """A copy of the drop counters: every key of ``DROP_REASONS``, zero or more."""
+        with self._lock:
+            return dict(self._dropped)
+
+    @property
+    def received(self) -> int:
+        """States accepted so far (stored in the snapshot)."""
+        with self._lock:
+            return self._received
+
+    # -- Zenoh callbacks (Zenoh's threads; must never raise) --
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        sender: str | None = None
+        try:
+            key = str(sample.key_expr)
+            sender = self._senders_by_key.get(key, "")
+            if sender == "":
+                sender = sender_from_state_key(key)
+                if len(self._senders_by_key) < _MAX_KEY_CACHE:
+                    self._senders_by_key[key] = sender
+            if sender is None:
+                self._drop("bad_key", None, f"sample on {key!r}: not a valid agent state key")
+                return
+            if sender == self.agent_id:
+                self._drop("own_id", sender, f"another session publishes under our id on {key!r}")
+                return
+            try:
+                state = decode_state(sample.payload.to_bytes(), key_sender=sender)
+            except StateMessageError as exc:
+                self._drop(exc.reason, sender, str(exc))
+                return
+            now_s = self._clock.monotonic_s()
+            with self._lock:
+                kept = self._states.get(sender)
+                if kept is None or state.seq > kept.state.seq:
+                    verdict = "newer"
+                elif state.seq < kept.state.seq and state.stamp_s > kept.state.stamp_s:
+                    verdict = "restarted"  # seq went back but the sender's clock went on
+                else:
+                    verdict = "stale"
+                if verdict != "stale":
+                    self._states[sender] = ReceivedState(state, now_s)
+                    self._received += 1
+            if verdict == "stale":
+                assert kept is not None
+                self._drop(
+                    "stale_seq", sender, f"seq {state.seq} is not newer than {kept.state.seq}"
+                )
+            elif verdict == "restarted":
+                self._log.info("neighbour %r restarted (seq went back to %d)", sender, state.seq)
+        except Exception:  # noqa: BLE001  # a callback that raises is lost inside Zenoh
+            self._drop("internal", sender, "unexpected error in the state callback")
+            self._log.exception("unexpected error handling a state sample from %r", sender)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            agent = sender_from_alive_key(key)
+            if agent is None:
+                self._drop("bad_key", None, f"liveliness token {key!r}: not a valid agent key")
+                return
+            joined = sample.kind == zenoh.SampleKind.PUT
+            with self._lock:
+                changed = (agent in self._alive) != joined
+                if joined:
+                    self._alive.add(agent)
+                else:
+                    self._alive.discard(agent)
+            if changed and agent != self.agent_id:
+                self._log.info("neighbour %r %s", agent, "joined" if joined else "left")
+        except Exception:  # noqa: BLE001  # a callback that raises is lost inside Zenoh
+            self._drop("internal", None, "unexpected error in the liveliness callback")
+            self._log.exception("unexpected error handling a liveliness sample")
+
+    def _drop(self, reason: str, sender: str | None, detail: str) -> None:
+        """Count one dropped sample and log it, at most once per sender per interval."""
+        now_s = self._clock.monotonic_s()
+        bucket_name = sender if sender is not None else "?"
+        with self._lock:
+            self._dropped[reason] = self._dropped.get(reason, 0) + 1
+            bucket = self._drop_logs.get(bucket_name)
+            if bucket is None:
+                # A hostile peer inventing ids must not grow this without bound.
+                if len(self._drop_logs) >= _MAX_LOG_BUCKETS:
+                    bucket_name = "*"
+                bucket = self._drop_logs.setdefault(bucket_name, _DropLog())
+            bucket.counts[reason] = bucket.counts.get(reason, 0) + 1
+            due = (
+                bucket.last_warning_s is None
+                or now_s - bucket.last_warning_s >= DROP_LOG_INTERVAL_S
+            )
+            if not due:
+                return
+            counts = bucket.counts
+            bucket.counts = {}
+            bucket.last_warning_s = now_s
+        total = sum(counts.values())
+        summary = ", ".join(f"{name}: {n}" for name, n in sorted(counts.items()))
+        self._log.warning(
+            "dropped %d message(s) from %s (%s); latest: %s",
+            total,
+            repr(sender) if sender is not None else "an unknown sender",
+            summary,
+            detail,
+        )
+
+
+# --- the embedded router ------------------------------------------------------------------
+
+
+class Router:
+    """A Zenoh session in router mode, for ``swarmlink run``: the swarm's meeting point.
+
+    Agents connect to ``endpoints``; with Zenoh's gossip (on by default) peers learn each other
+    through the router and connect directly, and clients are relayed by it. The router's admin
+    space is enabled (read-only, Zenoh's default permissions) so that a listen port of 0 can
+    be resolved to the port the OS chose, with no free-port race.
+
+    Args:
+        listen: the endpoint to listen on, e.g. ``"tcp/127.0.0.1:0"`` (any free loopback port).
+        config_file: an optional Zenoh config file applied first (see ``zenoh_config``).
+        timeout_s: how long to wait for the admin space to report the bound endpoints [s].
+
+    Raises:
+        BusConfigError: the endpoint or file is invalid, the port is in use, or the bound
+            endpoints could not be read within ``timeout_s``.
+    """
+
+    def __init__(
+        self, listen: str = "tcp/127.0.0.1:0", *, config_file: str | None = None,
+        timeout_s: float = 5.0,
+    ) -> None:
+        config = zenoh_config([], [listen], config_file, mode="router")
+        _insert(config, "adminspace/enabled", True, "adminspace")
+        self._session = _open_session(config, f"the router on {listen}")
+        try:
+            self.endpoints: tuple[str, ...] = _bound_locators(self._session, timeout_s)
+            """The endpoints the router listens on, with real port numbers."""
+        except BaseException:
+            self._session.close()  # type: ignore[no-untyped-call]  # unannotated in the stubs
+            raise
+        log.info("zenoh router listening on %s", ", ".join(self.endpoints))
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The router's own session (it can publish and subscribe like any other)."""
+        return self._session
+
+    def close(self) -> None:
+        """Close the router. Idempotent."""
+        self._session.close()  # type: ignore[no-untyped-call]  # unannotated in the stubs
+
+    def __enter__(self) -> Router:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+def _bound_locators(session: zenoh.Session, timeout_s: float) -> tuple[str, ...]:
+    """The router's listening locators, read from its admin space ``@/<zid>/router``."""
+    selector = f"@/{session.zid()}/router"
+    for reply in session.get(selector, timeout=timeout_s):
+        sample = reply.ok
+        if sample is None:
+            continue
+        try:
+            locators = json.loads(sample.payload.to_bytes())["locators"]
+        except (ValueError, KeyError, TypeError):
+            continue
+        if isinstance(locators, list) and locators and all(isinstance(x, str) for x in locators):
+            return tuple(locators)
+    raise BusConfigError(
+        f"the zenoh router did not report its endpoints at {selector} within {timeout_s} s"
+    )

@@ -1,0 +1,355 @@
+"""PeerBus between real Zenoh sessions on loopback TCP, multicast scouting off.
+
+Every session is opened through the ``net`` fixture, which closes all of them at teardown even
+when a test fails. Every wait is a bounded ``wait_until``: discovery and declarations propagate
+asynchronously, so senders publish repeatedly until the receiver has what the test needs, and
+timeouts are generous for a loaded 2-core CI machine (no timing is asserted).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import socket
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+import zenoh
+
+from swarmlink.clock import Clock, ManualClock, MonotonicClock
+from swarmlink.messages import AgentState, encode_state
+from swarmlink.transport.zenoh_bus import (
+    DROP_REASONS,
+    BusConfigError,
+    PeerBus,
+    Router,
+    alive_key,
+    state_key,
+    zenoh_config,
+)
+
+SWARM = "itest"
+TIMEOUT_S = 15.0
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+
+
+def wait_until(predicate: Callable[[], object], timeout_s: float = TIMEOUT_S, *, what: str) -> None:
+    """Poll ``predicate`` until it is true; fail naming ``what`` if ``timeout_s`` runs out."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f"still false after {timeout_s} s: {what}")
+        time.sleep(0.02)
+
+
+def free_port() -> int:
+    """A port the OS just gave us (it may be taken again before we bind; callers retry)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def state_of(sender: str, seq: int, **changes: object) -> AgentState:
+    base = AgentState(
+        sender=sender, seq=seq, stamp_s=time.time(), phase="formation",
+        pos_ned_m=(float(seq), 1.0, -5.0), vel_ned_m_s=(0.5, 0.0, 0.0), yaw_rad=0.25,
+        v_share=0.5, degraded=False,
+    )
+    return dataclasses.replace(base, **changes)
+
+
+class Sender:
+    """Publishes a fresh state (next seq) for one agent each time it is called."""
+
+    def __init__(self, bus: PeerBus) -> None:
+        assert bus.agent_id is not None
+        self.bus = bus
+        self.seq = 0
+
+    def __call__(self, **changes: object) -> AgentState:
+        self.seq += 1
+        state = state_of(self.bus.agent_id or "", self.seq, **changes)
+        self.bus.publish(state)
+        return state
+
+
+class Net:
+    """Opens sessions on one loopback swarm and remembers them for teardown."""
+
+    def __init__(self) -> None:
+        self.closers: list[Callable[[], None]] = []
+        self.endpoint = ""
+
+    def hub(self, agent_id: str | None = "hub", **kwargs: object) -> PeerBus:
+        """The first bus: listens on a free port, which becomes ``self.endpoint``."""
+        for _ in range(5):
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            try:
+                bus = self._bus(agent_id, zenoh_config([], [endpoint], None), **kwargs)
+            except BusConfigError as exc:
+                if "Address already in use" in str(exc):
+                    continue  # someone took the port between our probe and Zenoh's bind
+                raise
+            self.endpoint = endpoint
+            return bus
+        pytest.fail("no free loopback port after 5 tries")
+
+    def bus(self, agent_id: str | None, *, connect: str | None = None, mode: str | None = None,
+            **kwargs: object) -> PeerBus:
+        """A bus that connects to ``connect`` (default: the hub) and listens on loopback only."""
+        target = connect or self.endpoint
+        assert target, "open the hub first"
+        listen = [] if mode == "client" else [LOOPBACK_ANY_PORT]
+        return self._bus(agent_id, zenoh_config([target], listen, None, mode=mode), **kwargs)
+
+    def raw_session(self, *, connect: str | None = None) -> zenoh.Session:
+        """A plain Zenoh session, as a hostile or buggy peer would have."""
+        session = zenoh.open(zenoh_config([connect or self.endpoint], [LOOPBACK_ANY_PORT], None))
+        self.closers.append(session.close)
+        return session
+
+    def router(self) -> Router:
+        router = Router(LOOPBACK_ANY_PORT)
+        self.closers.append(router.close)
+        return router
+
+    def _bus(self, agent_id: str | None, config: zenoh.Config, *, clock: Clock | None = None,
+             subscribe: bool = True) -> PeerBus:
+        bus = PeerBus(SWARM, agent_id, config=config, clock=clock or MonotonicClock(),
+                      subscribe=subscribe)
+        self.closers.append(bus.close)
+        return bus
+
+    def close_all(self) -> None:
+        errors = []
+        for close in reversed(self.closers):
+            try:
+                close()
+            except Exception as exc:  # keep closing the rest; report at the end
+                errors.append(exc)
+        self.closers.clear()
+        assert not errors, errors
+
+
+@pytest.fixture
+def net() -> Iterator[Net]:
+    network = Net()
+    try:
+        yield network
+    finally:
+        network.close_all()
+
+
+def test_agents_receive_each_others_states_and_a_monitor_sees_everyone(net: Net):
+    a = net.hub("a")
+    b = net.bus("b")
+    c = net.bus("c")
+    monitor = net.bus(None)
+    senders = {bus.agent_id: Sender(bus) for bus in (a, b, c)}
+    expected_everywhere = {"a", "b", "c"}
+
+    def all_received() -> bool:
+        for send in senders.values():
+            send()
+        return (
+            set(a.snapshot()) == {"b", "c"}
+            and set(b.snapshot()) == {"a", "c"}
+            and set(c.snapshot()) == {"a", "b"}
+            and set(monitor.snapshot()) == expected_everywhere
+        )
+
+    wait_until(all_received, what="every agent has the other two states, the monitor all three")
+
+    sent = senders["b"](phase="takeoff", degraded=True)
+    wait_until(lambda: monitor.snapshot()["b"].state.seq == sent.seq, what="monitor has b's latest")
+    assert monitor.snapshot()["b"].state == sent
+    assert "a" not in a.snapshot(), "our own publications never come back to us"
+    assert sum(a.dropped.values()) == 0
+    assert sum(monitor.dropped.values()) == 0
+
+
+def test_a_late_monitor_sees_existing_tokens_and_a_closed_session_disappears(net: Net):
+    a = net.hub("a")
+    b = net.bus("b")
+    wait_until(lambda: a.alive_ids() >= {"a", "b"}, what="a sees both tokens")
+
+    monitor = net.bus(None)  # joins after both tokens exist: liveliness history reports them
+    wait_until(lambda: monitor.alive_ids() == {"a", "b"}, what="monitor sees a and b alive")
+    send_b = Sender(b)
+    wait_until(lambda: send_b() and "b" in monitor.snapshot(), what="monitor gets b's state")
+    now_s = MonotonicClock().monotonic_s()
+    assert monitor.is_fresh("b", now_s, stale_after_s=60.0)
+
+    b.close()
+    wait_until(lambda: "b" not in monitor.alive_ids(), what="b's token gone after b closed")
+    wait_until(lambda: "b" not in a.alive_ids(), what="a also sees b leave")
+    # The last state is kept, but without a token b is stale however recent that state is.
+    assert "b" in monitor.snapshot()
+    assert not monitor.is_fresh("b", MonotonicClock().monotonic_s(), stale_after_s=60.0)
+    assert "b" not in a.neighbours(MonotonicClock().monotonic_s(), stale_after_s=60.0)
+    assert monitor.alive_ids() == {"a"}
+
+
+def test_a_neighbour_goes_stale_when_its_last_state_is_older_than_stale_after(net: Net):
+    clock = ManualClock(start_monotonic_s=100.0)
+    a = net.hub("a", clock=clock)
+    b = net.bus("b")
+    send_b = Sender(b)
+    wait_until(lambda: send_b() and a.is_fresh("b", 100.0, 1.0), what="a has a fresh state of b")
+    assert a.snapshot()["b"].received_monotonic_s == 100.0  # stamped with the injected clock
+
+    assert a.is_fresh("b", now_s=101.0, stale_after_s=1.0)  # exactly stale_after_s: still fresh
+    assert not a.is_fresh("b", now_s=101.001, stale_after_s=1.0)
+    assert set(a.neighbours(100.5, 1.0)) == {"b"}
+    assert a.neighbours(102.0, 1.0) == {}
+    assert not a.is_fresh("nobody", 100.0, 1.0)
+
+    clock.advance(5.0)
+    wait_until(lambda: send_b() and a.snapshot()["b"].received_monotonic_s == 105.0,
+               what="a new state of b is stamped at the new time")
+    assert a.is_fresh("b", now_s=105.5, stale_after_s=1.0)
+
+
+def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
+    net: Net, caplog: pytest.LogCaptureFixture
+):
+    caplog.set_level(logging.WARNING, logger="swarmlink.transport.zenoh_bus")
+    clock = ManualClock()  # frozen: the drop-log rate limit is exact
+    a = net.hub("a", clock=clock)
+    b = net.bus("b", subscribe=False)
+    send_b = Sender(b)
+    wait_until(lambda: send_b() and "b" in a.snapshot(), what="a receives b")
+
+    attacker = net.raw_session()
+    on_b = attacker.declare_publisher(state_key(SWARM, "b"))
+    on_a = attacker.declare_publisher(state_key(SWARM, "a"))
+    on_bad_key = attacker.declare_publisher(f"swarmlink/{SWARM}/agent/not.an.id/state")
+    for publisher in (on_b, on_a, on_bad_key):
+        wait_until(lambda: publisher.matching_status, what=f"{publisher.key_expr} reaches a")
+
+    valid = json.loads(encode_state(state_of("b", 1)))
+    hostile = {
+        "decode": [b"\xff\xfe", b"{not json", b"[]"],
+        "version": [json.dumps({**valid, "v": 2}).encode()],
+        "nonfinite": [json.dumps({**valid, "p": [0.0, math.nan, 0.0]}).encode()],
+        "schema": [json.dumps({**valid, "p": [1.0, 2.0]}).encode()],
+        "spoofed": [encode_state(state_of("c", 10**6))],  # c's message on b's key
+        "stale_seq": [encode_state(state_of("b", 1, stamp_s=0.0))],  # an old replay
+    }
+    before = a.received
+    for payloads in hostile.values():
+        for payload in payloads:
+            on_b.put(payload)
+            send_b()  # good messages interleaved with the bad
+    on_a.put(encode_state(state_of("a", 5)))  # someone else claims to be us
+    on_bad_key.put(b"{}")
+
+    expected = {reason: len(payloads) for reason, payloads in hostile.items()}
+    expected.update(own_id=1, bad_key=1)
+    wait_until(lambda: all(a.dropped[r] >= n for r, n in expected.items()),
+               what=f"drop counters reach {expected}; now {a.dropped}")
+    wait_until(lambda: a.snapshot()["b"].state.seq == send_b.seq, what="b's latest is kept")
+
+    dropped = a.dropped
+    assert set(dropped) == set(DROP_REASONS)
+    assert {r: dropped[r] for r in expected} == expected
+    assert dropped["internal"] == 0
+    assert a.received - before >= len(hostile)  # every interleaved good message got through
+    assert set(a.snapshot()) == {"b"}, "no state for the spoofed or bad-key senders"
+
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    about_b = [m for m in warnings if "from 'b'" in m]
+    assert len(about_b) == 1, warnings  # rate-limited: one per sender per 5 s
+    assert "dropped 1 message(s) from 'b' (decode: 1); latest: state message: must be UTF-8" in about_b[0]
+    assert any("from 'a' (own_id: 1)" in m for m in warnings)
+    assert any("from an unknown sender (bad_key: 1)" in m for m in warnings)
+
+    clock.advance(5.0)  # the next drop from b is due a WARNING, with what piled up meanwhile
+    on_b.put(b"again")
+    wait_until(lambda: a.dropped["decode"] == 4, what="the fourth decode drop")
+    wait_until(lambda: len([r for r in caplog.records if "from 'b'" in r.getMessage()]) == 2,
+               what="a second warning about b")
+    second = [r.getMessage() for r in caplog.records if "from 'b'" in r.getMessage()][-1]
+    # b's 8 hostile messages plus "again", less the one already reported in the first warning.
+    assert second.startswith("dropped 8 message(s) from 'b' (decode: 3, nonfinite: 1, schema: 1, "
+                             "spoofed: 1, stale_seq: 1, version: 1); latest: state message: must be JSON")
+
+
+def test_a_restarted_sender_is_accepted_although_its_seq_starts_over(net: Net):
+    a = net.hub("a")
+    first = net.bus("b", subscribe=False)
+    for seq in range(1, 50):
+        first.publish(state_of("b", seq))
+    wait_until(lambda: first.publish(state_of("b", 50)) or (
+        "b" in a.snapshot() and a.snapshot()["b"].state.seq == 50), what="a has b's seq 50")
+    first.close()
+    wait_until(lambda: "b" not in a.alive_ids(), what="the first b left")
+
+    second = net.bus("b", subscribe=False)
+    restarted = Sender(second)
+    wait_until(lambda: restarted() and a.snapshot()["b"].state.seq < 50,
+               what="a takes the restarted b's low seq")
+    wait_until(lambda: a.is_fresh("b", MonotonicClock().monotonic_s(), 60.0),
+               what="the restarted b is fresh (new token, new state)")
+    assert a.dropped["stale_seq"] <= 1  # at most a state in flight when b went down
+
+
+@pytest.mark.parametrize("mode", ["peer", "client"])
+def test_the_router_joins_sessions_that_know_only_the_router(net: Net, mode: str):
+    router = net.router()
+    endpoint = router.endpoints[0]
+    assert endpoint.startswith("tcp/127.0.0.1:") and not endpoint.endswith(":0")
+
+    a = net.bus("a", connect=endpoint, mode=mode)
+    b = net.bus("b", connect=endpoint, mode=mode)
+    monitor = net.bus(None, connect=endpoint, mode=mode)
+    send_a, send_b = Sender(a), Sender(b)
+
+    def exchanged() -> bool:
+        send_a()
+        send_b()
+        return "b" in a.snapshot() and "a" in b.snapshot() and set(monitor.snapshot()) == {"a", "b"}
+
+    wait_until(exchanged, what=f"{mode}s exchange states through the router")
+    wait_until(lambda: monitor.alive_ids() == {"a", "b"}, what="monitor sees both tokens")
+    if mode == "client":
+        # Clients have one link, to the router: everything above was relayed by it.
+        assert a.session.info.peers_zid() == []
+        assert [str(z) for z in a.session.info.routers_zid()] == [str(router.session.zid())]
+
+
+def test_the_router_reports_a_port_in_use_as_a_bus_config_error(net: Net):
+    router = net.router()
+    with pytest.raises(BusConfigError, match=r"Address already in use"):
+        Router(router.endpoints[0])
+
+
+def test_misuse_of_publish_raises_locally(net: Net):
+    a = net.hub("a")
+    monitor = net.bus(None)
+    with pytest.raises(RuntimeError, match="a monitor"):
+        monitor.publish(state_of("a", 1))
+    with pytest.raises(ValueError, match=r"state.sender must be this bus's agent id 'a'; got 'b'"):
+        a.publish(state_of("b", 1))
+    with pytest.raises(ValueError, match=r"'p\[0\]'|Out of range"):
+        a.publish(state_of("a", 1, pos_ned_m=(math.nan, 0.0, 0.0)))
+    a.close()
+    a.close()  # idempotent
+    assert a.closed
+    with pytest.raises(RuntimeError, match="closed"):
+        a.publish(state_of("a", 2))
+
+
+def test_liveliness_keys_of_other_swarms_and_tokens_by_raw_sessions_are_tracked_by_key(net: Net):
+    a = net.hub("a")
+    raw = net.raw_session()
+    token = raw.liveliness().declare_token(alive_key(SWARM, "x"))
+    other = raw.liveliness().declare_token(alive_key("other-swarm", "y"))
+    wait_until(lambda: "x" in a.alive_ids(), what="a sees x's token")
+    assert "y" not in a.alive_ids()
+    token.undeclare()
+    other.undeclare()
+    wait_until(lambda: "x" not in a.alive_ids(), what="x's token gone after undeclare")
