@@ -418,6 +418,7 @@ class VehicleLink:
     lpn_times: list[float] = field(default_factory=list)
     lpn: object | None = None
     landed_state: int | None = None
+    landed_states_seen: list[int] = field(default_factory=list)
     acks: list[object] = field(default_factory=list)
     bad_frames: int = 0
     foreign: int = 0
@@ -429,6 +430,10 @@ class VehicleLink:
 
     def armed(self) -> bool:
         return bool(self.heartbeats) and bool(self.heartbeats[-1][1] & ARMED_FLAG)
+
+    def heartbeat_modes(self) -> tuple[int, int, int] | None:
+        """(base_mode, custom_mode, system_status) of the newest HEARTBEAT."""
+        return self.heartbeats[-1][1:] if self.heartbeats else None
 
     def custom_mode(self) -> int | None:
         return self.heartbeats[-1][2] if self.heartbeats else None
@@ -506,6 +511,8 @@ class RawGcs:
             link.lpn_times.append(now)
         elif mtype == "EXTENDED_SYS_STATE":
             link.landed_state = msg.landed_state  # type: ignore[attr-defined]
+            if not link.landed_states_seen or link.landed_states_seen[-1] != link.landed_state:
+                link.landed_states_seen.append(link.landed_state)
         elif mtype == "COMMAND_ACK":
             link.acks.append(msg)
 
@@ -668,10 +675,14 @@ def fly(gcs: RawGcs, link: VehicleLink) -> dict[str, float]:
     assert gcs.command(link, M.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0) == accepted
     gcs.wait(lambda: link.custom_mode() == HOLD_CUSTOM_MODE, 2.0, "Hold")
     assert not link.armed()
+    # HEARTBEAT fields as real PX4 sends them (notes §14): Hold disarmed = base_mode 29, STANDBY.
+    assert link.heartbeat_modes() == (29, HOLD_CUSTOM_MODE, M.MAV_STATE_STANDBY), link.heartbeat_modes()
     ground = link.ned_m()
 
     assert gcs.command(link, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == accepted
     gcs.wait(link.armed, 2.0, "armed")
+    assert link.heartbeat_modes() == (157, HOLD_CUSTOM_MODE, M.MAV_STATE_ACTIVE), link.heartbeat_modes()
+    takeoff_from = len(link.landed_states_seen) - 1
     assert gcs.command(link, M.MAV_CMD_NAV_TAKEOFF) == accepted
     gcs.wait(
         lambda: link.custom_mode() == HOLD_CUSTOM_MODE
@@ -691,6 +702,8 @@ def fly(gcs: RawGcs, link: VehicleLink) -> dict[str, float]:
     gcs.pump()
     assert gcs.command(link, M.MAV_CMD_DO_SET_MODE, 1.0 + ARMED_FLAG, 6.0, 0.0) == accepted
     gcs.wait(lambda: link.custom_mode() == OFFBOARD_CUSTOM_MODE, 2.0, "OFFBOARD")
+    # OFFBOARD with a setpoint stream, armed: CUSTOM | STABILIZE | ARMED = 145 (notes §14).
+    assert link.heartbeat_modes() == (145, OFFBOARD_CUSTOM_MODE, M.MAV_STATE_ACTIVE), link.heartbeat_modes()
     hover = link.ned_m()
 
     link.setpoint, link.next_sp_s = velocity(1.0, 0.0, 0.0), 0.0
@@ -719,7 +732,12 @@ def fly(gcs: RawGcs, link: VehicleLink) -> dict[str, float]:
     link.setpoint = None
     gcs.wait(lambda: link.custom_mode() == HOLD_CUSTOM_MODE, 2.0, "Hold after offboard")
     assert gcs.command(link, M.MAV_CMD_NAV_LAND) == accepted
+    landing_from = len(link.landed_states_seen) - 1
     gcs.wait(lambda: link.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 8.0, "landed")
+    # EXTENDED_SYS_STATE: TAKEOFF(3) while the takeoff runs, LANDING(4) while landing (notes §3.1).
+    seen = link.landed_states_seen
+    assert seen[takeoff_from:][:3] == [M.MAV_LANDED_STATE_ON_GROUND, M.MAV_LANDED_STATE_TAKEOFF, M.MAV_LANDED_STATE_IN_AIR], seen
+    assert seen[landing_from:] == [M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_LANDING, M.MAV_LANDED_STATE_ON_GROUND], seen
     landed_at = time.monotonic()
     gcs.wait(lambda: not link.armed(), 3.5, "auto-disarm after landing (COM_DISARM_LAND 2 s)")
     return {"leg_s": leg_s, "moved_north_m": moved[0], "disarm_after_landing_s": time.monotonic() - landed_at}

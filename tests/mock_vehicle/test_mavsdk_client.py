@@ -31,6 +31,10 @@ from _helpers import MockProcess, read_truth, start_mock, truth_for, wait_until
 TAKEOFF_ALT_M = 1.0
 LEG_SPEED_M_S = 1.0
 LEG_DURATION_S = 3.0
+#: The --truth JSON-lines fields of the CLI contract.
+TRUTH_FIELDS = frozenset(
+    {"t", "sysid", "north", "east", "down", "v_north", "v_east", "v_down", "yaw", "mode", "armed", "landed"}
+)
 #: PX4's COM_DISARM_LAND default: disarm 2 s after touchdown.
 COM_DISARM_LAND_S = 2.0
 #: MAVSDK learns armed/in_air from 1 Hz HEARTBEAT / EXTENDED_SYS_STATE (Action sets the latter
@@ -303,6 +307,12 @@ def fly_mission(flights: list[Flight]) -> None:
     for f in flights:
         records = truth_for(read_truth(f.mock.truth_path), f.sysid)
         last, first = records[-1], records[0]
+        missing = TRUTH_FIELDS - set(first)
+        assert not missing, f"truth records lack {sorted(missing)}: {first}"
+        times = [float(r["t"]) for r in records]
+        assert all(b > a for a, b in zip(times, times[1:])), f"sysid {f.sysid}: truth t not increasing"
+        rate_hz = (len(times) - 1) / (times[-1] - times[0])
+        assert 9.5 <= rate_hz <= 10.5, f"sysid {f.sysid}: truth written at {rate_hz:.2f} Hz, contract says 10 Hz"
         assert not last["armed"] and last["landed"], f"truth at the end: {last}"
         assert abs(float(last["down"]) - float(first["down"])) < 0.05, (
             f"sysid {f.sysid}: truth down {last['down']} after landing, started at {first['down']}"
