@@ -24,6 +24,7 @@ import pytest
 from mavsdk import ComponentType, Configuration, Mavsdk, System
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
+from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
 from _helpers import MockProcess, read_truth, start_mock, truth_for, wait_until
@@ -332,7 +333,14 @@ def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(m
     mock = mock_factory(count=1, first_sysid=7)
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{mock.onboard_port}") == 0
     systems = wait_for_systems(gcs, mock, {7}, timeout_s=10.0)
-    fly_mission([Flight(7, systems[7], (LEG_SPEED_M_S, 0.0, 0.0), mock)])
+    # INT32 parameters travel byte-wise in the float field (notes §7); MAVSDK decodes them so.
+    param = Param(systems[7])
+    assert param.get_param_int("MAV_SYS_ID") == 7
+    param.set_param_int("COM_OBL_RC_ACT", 0)  # the default; MAVSDK checks the exact echo
+    assert param.get_param_int("COM_OBL_RC_ACT") == 0
+    flight = Flight(7, systems[7], (LEG_SPEED_M_S, 0.0, 0.0), mock)
+    flight.action.set_takeoff_altitude(TAKEOFF_ALT_M)  # PARAM_SET MIS_TAKEOFF_ALT, echo compared
+    fly_mission([flight])
     assert_clean_exit(mock)
 
 
