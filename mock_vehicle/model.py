@@ -1,4 +1,4 @@
-"""The pure vehicle model: kinematics, flight modes, failsafes, landed detection, auto-disarm.
+"""The pure vehicle model: flight modes, arming, failsafes, landed detection, auto-disarm.
 
 Rule 1: no sockets, no clock, no logging. Time enters only as ``dt_s``; the model keeps its
 own ``time_s`` (seconds since the vehicle booted) by summing the steps.
@@ -6,39 +6,51 @@ Rule 2: the state is immutable. ``step(state, command, dt_s, params)`` returns a
 ``VehicleState``; what happened during the step (the command's MAV_RESULT and the STATUSTEXTs
 PX4 would print) is carried in the returned state's ``result`` and ``events``.
 
-Physics (single integrator with limits, notes §5.3)::
-
-    p' = v,   v' = clamp_acc(v_sp - v),   |v_sp,xy| <= MPC_XY_VEL_MAX,
-    -MPC_Z_VEL_MAX_UP <= v_sp,z <= MPC_Z_VEL_MAX_DN,   z <= 0 (the ground, local NED)
-
-where clamp_acc limits the horizontal change to MPC_ACC_HOR and the vertical one to
-MPC_ACC_UP_MAX (upwards) / MPC_ACC_DOWN_MAX (downwards). Positions are local NED about the
-vehicle's own origin (its spawn point, on the ground). With ``Kinematics.UNICYCLE`` horizontal
-motion is constrained to the heading (lateral setpoint components are ignored) and the yaw rate
-to MOCK_UNI_YR_MAX; vertical motion is the multicopter's.
+The commands are in ``mock_vehicle.inputs`` and the physics in ``mock_vehicle.kinematics``
+(both re-exported here). Positions are local NED about the vehicle's own origin (its spawn
+point, on the ground): down <= 0.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any, Union
+from typing import Any
 
+from mock_vehicle.inputs import (
+    Arm,
+    Command,
+    Disarm,
+    Event,
+    Land,
+    LandedState,
+    ManualControl,
+    OffboardSetpoint,
+    Reboot,
+    Reposition,
+    Result,
+    ReturnToLaunch,
+    SetHome,
+    SetMode,
+    Severity,
+    Takeoff,
+    Terminate,
+)
+from mock_vehicle.kinematics import Kinematics, advance_kinematics, manual_ok, positive, stop_point
 from mock_vehicle.modes import MavState, NavMode, mode_from_set_mode
 
 __all__ = [
     "Arm",
+    "Command",
     "Disarm",
     "Event",
     "Kinematics",
     "Land",
     "LandedState",
     "ManualControl",
-    "Command",
     "OffboardSetpoint",
     "Reboot",
     "Reposition",
@@ -56,182 +68,11 @@ __all__ = [
 
 Vec3 = tuple[float, float, float]
 NAN = float("nan")
-GRAVITY_M_S2 = 9.81
 #: Continuous ground contact needed before PX4's land detector says "landed" [s].
 LAND_DETECT_S = 0.5
 #: Height above the ground at which a climbing vehicle counts as airborne [m].
 LIFTOFF_HEIGHT_M = 0.05
-#: Terminal speed of a vehicle with its motors off [m/s].
-FALL_SPEED_MAX_M_S = 30.0
 FORCE_ARM_MAGIC = 21196
-#: Position gain of the auto modes [1/s]. PX4 flies them along a jerk-limited trajectory; the
-#: mock approximates that with a braking profile at half the acceleration limit and this gain
-#: for the last metre, so an auto target is reached without PX4's slow exponential tail.
-AUTO_POSITION_GAIN = 2.0
-
-
-class Kinematics(enum.Enum):
-    """How horizontal motion follows the velocity setpoint."""
-
-    SINGLE_INTEGRATOR = "single_integrator"
-    UNICYCLE = "unicycle"
-
-
-class Result(enum.IntEnum):
-    """MAV_RESULT values PX4 answers with."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-
-
-class Severity(enum.IntEnum):
-    """MAV_SEVERITY of a STATUSTEXT."""
-
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-
-
-class LandedState(enum.IntEnum):
-    """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
-
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-@dataclass(frozen=True)
-class Event:
-    """Something PX4 would say in a STATUSTEXT."""
-
-    severity: Severity
-    text: str
-
-
-# ---------------------------------------------------------------------------- commands
-
-
-@dataclass(frozen=True)
-class Arm:
-    """COMPONENT_ARM_DISARM p1 = 1."""
-
-    force: bool = False
-    """p2 == 21196: skip the arming checks."""
-
-
-@dataclass(frozen=True)
-class Disarm:
-    """COMPONENT_ARM_DISARM p1 = 0."""
-
-    force: bool = False
-    """p2 == 21196: disarm even in the air (motors off, the vehicle falls)."""
-
-
-@dataclass(frozen=True)
-class SetMode:
-    """DO_SET_MODE params 1-3 (or the SET_MODE message), undecoded (NaN allowed)."""
-
-    base_mode: float
-    main_mode: float
-    sub_mode: float
-
-
-@dataclass(frozen=True)
-class Takeoff:
-    """NAV_TAKEOFF."""
-
-    alt_down_m: float = NAN
-    """Target altitude as local down [m]; NaN: current altitude + MIS_TAKEOFF_ALT."""
-
-
-@dataclass(frozen=True)
-class Land:
-    """NAV_LAND: land at the current position."""
-
-
-@dataclass(frozen=True)
-class ReturnToLaunch:
-    """NAV_RETURN_TO_LAUNCH."""
-
-
-@dataclass(frozen=True)
-class Reposition:
-    """DO_REPOSITION (CHANGE_MODE set) or DO_CHANGE_ALTITUDE: Hold at a new point."""
-
-    target_ned_m: Vec3
-    """Local NED target [m]; a NaN component keeps the current value."""
-    yaw_rad: float = NAN
-    """Heading to hold [rad]; NaN keeps the current heading."""
-    speed_m_s: float = NAN
-    """Ground speed [m/s]; NaN or <= 0: MPC_XY_CRUISE."""
-
-
-@dataclass(frozen=True)
-class SetHome:
-    """DO_SET_HOME."""
-
-    home_ned_m: Vec3 | None = None
-    """Local NED of the new home [m]; None: the current position."""
-
-
-@dataclass(frozen=True)
-class Terminate:
-    """DO_FLIGHTTERMINATION p1 > 0.5: motors off for good."""
-
-
-@dataclass(frozen=True)
-class Reboot:
-    """PREFLIGHT_REBOOT_SHUTDOWN p1 = 1 while disarmed: a fresh boot where the vehicle stands."""
-
-
-@dataclass(frozen=True)
-class OffboardSetpoint:
-    """A validated SET_POSITION_TARGET_* (ignored components are NaN); proof of life."""
-
-    pos_ned_m: Vec3 = (NAN, NAN, NAN)
-    """Position setpoint, local NED [m]."""
-    vel_m_s: Vec3 = (NAN, NAN, NAN)
-    """Velocity setpoint [m/s]; NED, or body (forward, right, down) when ``body_frame``."""
-    acc_m_s2: Vec3 = (NAN, NAN, NAN)
-    """Acceleration setpoint [m/s^2], same frame as the velocity."""
-    yaw_rad: float = NAN
-    """Heading setpoint [rad, 0 = north, clockwise]."""
-    yaw_rate_rad_s: float = NAN
-    """Yaw-rate setpoint [rad/s]."""
-    body_frame: bool = False
-    """MAV_FRAME_BODY_NED: velocity/acceleration are rotated by the heading at reception."""
-
-
-@dataclass(frozen=True)
-class ManualControl:
-    """MANUAL_CONTROL sticks, normalised: x/y/r in [-1, 1], z (throttle) in [0, 1]."""
-
-    x: float
-    y: float
-    z: float
-    r: float
-
-
-Command = Union[
-    Arm,
-    Disarm,
-    SetMode,
-    Takeoff,
-    Land,
-    ReturnToLaunch,
-    Reposition,
-    SetHome,
-    Terminate,
-    Reboot,
-    OffboardSetpoint,
-    ManualControl,
-]
 
 
 # ---------------------------------------------------------------------------- state
@@ -303,7 +144,7 @@ class VehicleState:
 
     def manual_ok(self, params: Mapping[str, float]) -> bool:
         """A MANUAL_CONTROL source younger than COM_RC_LOSS_T exists."""
-        return _manual_ok(self, params)
+        return manual_ok(self, params)
 
     def can_run(self, mode: NavMode, params: Mapping[str, float]) -> bool:
         """Whether ``mode`` could fly now (mode_requirements.cpp, reduced to the mock's inputs)."""
@@ -342,15 +183,11 @@ def _offboard_ok(s: Any, params: Mapping[str, float]) -> bool:
     return s.setpoint is not None and s.time_s - s.setpoint_time_s <= params["COM_OF_LOSS_T"]
 
 
-def _manual_ok(s: Any, params: Mapping[str, float]) -> bool:
-    return s.manual is not None and s.time_s - s.manual_time_s <= params["COM_RC_LOSS_T"]
-
-
 def _can_run(s: Any, mode: NavMode, params: Mapping[str, float]) -> bool:
     if mode is NavMode.OFFBOARD:
         return _offboard_ok(s, params)
     if mode.needs_manual_control:
-        return _manual_ok(s, params)
+        return manual_ok(s, params)
     if mode in (NavMode.AUTO_MISSION, NavMode.TERMINATION):
         return False  # the mock has no mission; termination is not a selectable mode
     return True
@@ -582,19 +419,6 @@ def _request_mode(w: Any, mode: NavMode, params: Mapping[str, float]) -> Result:
     return Result.ACCEPTED
 
 
-def _stop_point(w: Any, params: Mapping[str, float]) -> Vec3:
-    """Where the vehicle comes to rest if it brakes now at the acceleration limits."""
-    n, e, d = w.pos_ned_m
-    if w.landed:
-        return (n, e, d)
-    vn, ve, vd = w.vel_ned_m_s
-    a_xy = _positive(params, "MPC_ACC_HOR")
-    a_z = _positive(params, "MPC_ACC_UP_MAX" if vd > 0 else "MPC_ACC_DOWN_MAX")
-    v_xy = math.hypot(vn, ve)
-    k = v_xy / (2.0 * a_xy)
-    return (n + vn * k, e + ve * k, min(0.0, d + vd * abs(vd) / (2.0 * a_z)))
-
-
 def _enter(w: Any, mode: NavMode, params: Mapping[str, float]) -> None:
     """Switch the active navigation state and set up its targets."""
     w.mode = mode
@@ -608,7 +432,7 @@ def _enter(w: Any, mode: NavMode, params: Mapping[str, float]) -> None:
     elif mode is NavMode.OFFBOARD:
         pass
     else:
-        w.target_ned_m = _stop_point(w, params)
+        w.target_ned_m = stop_point(w, params)
         w.target_yaw_rad = w.yaw_rad
 
 
@@ -679,17 +503,11 @@ def _reposition(w: Any, cmd: Reposition, params: Mapping[str, float]) -> Result:
 # ---------------------------------------------------------------------------- time
 
 
-def _positive(params: Mapping[str, float], name: str, floor: float = 1e-3) -> float:
-    """A limit from the params, kept positive so a silly PARAM_SET cannot break the physics."""
-    value = params[name]
-    return value if value > floor else floor
-
-
 def _advance(w: Any, dt: float, params: Mapping[str, float]) -> None:
     w.time_s += dt
     _failsafes(w, params)
     _mode_progress(w, params)
-    _kinematics(w, dt, params)
+    advance_kinematics(w, dt, params)
     _land_detector(w, dt, params)
     _auto_disarm(w, params)
 
@@ -729,7 +547,7 @@ def _failsafe_action(w: Any, act: int, params: Mapping[str, float], manual_fallb
         4: NavMode.AUTO_LAND,
         5: NavMode.AUTO_LOITER,
     }.get(act, NavMode.AUTO_RTL)
-    if target.needs_manual_control and not (manual_fallback and _manual_ok(w, params)):
+    if target.needs_manual_control and not (manual_fallback and manual_ok(w, params)):
         target = NavMode.AUTO_RTL  # PX4's mode fallback without manual control ends in Return
     w.failsafe = True
     _enter(w, target, params)
@@ -752,183 +570,6 @@ def _mode_progress(w: Any, params: Mapping[str, float]) -> None:
             if math.hypot(n - hn, e - he) < 0.2 and math.hypot(*w.vel_ned_m_s[:2]) < 0.3:
                 w.rtl_phase = 2
                 _say(w, Severity.INFO, "RTL: land at destination")
-
-
-def _clamp(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else hi if x > hi else x
-
-
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _axis_to(err: float, gain: float, acc: float) -> float:
-    """Speed toward a target ``err`` away: P control, capped by the braking-distance profile."""
-    mag = abs(err)
-    speed = min(gain * mag, math.sqrt(2.0 * acc * mag))
-    return speed if err > 0 else -speed
-
-
-def _land_speed(w: Any, params: Mapping[str, float]) -> float:
-    height: float = -w.pos_ned_m[2]
-    fast = _positive(params, "MPC_Z_V_AUTO_DN")
-    slow = _positive(params, "MPC_LAND_SPEED")
-    alt1, alt2 = params["MPC_LAND_ALT1"], params["MPC_LAND_ALT2"]
-    if height >= alt1:
-        return fast
-    if height <= alt2 or alt1 <= alt2:
-        return slow
-    return slow + (fast - slow) * (height - alt2) / (alt1 - alt2)
-
-
-def _setpoints(w: Any, dt: float, params: Mapping[str, float]) -> tuple[Vec3, float, float, bool]:
-    """Velocity setpoint [m/s NED], yaw target [rad] or NaN, yaw-rate setpoint [rad/s] or NaN,
-    and whether the horizontal part comes from a position target (auto steering for unicycles)."""
-    n, e, d = w.pos_ned_m
-    xy_p = _positive(params, "MPC_XY_P")
-    z_p = _positive(params, "MPC_Z_P")
-    acc_xy = _positive(params, "MPC_ACC_HOR")
-    acc_z = min(_positive(params, "MPC_ACC_UP_MAX"), _positive(params, "MPC_ACC_DOWN_MAX"))
-    mode = w.mode
-    if mode is NavMode.OFFBOARD and w.setpoint is not None:
-        sp = w.setpoint
-        vel = []
-        for i, cur in enumerate((n, e, d)):
-            p, v, a = sp.pos_ned_m[i], sp.vel_m_s[i], sp.acc_m_s2[i]
-            gain, acc = (xy_p, acc_xy) if i < 2 else (z_p, acc_z)
-            if math.isfinite(p):
-                vel.append(_axis_to(p - cur, gain, acc) + (v if math.isfinite(v) else 0.0))
-            elif math.isfinite(v):
-                vel.append(v)
-            elif math.isfinite(a):
-                vel.append(w.vel_ned_m_s[i] + a * dt)
-            else:
-                vel.append(0.0)  # a free axis brakes and holds (notes §6)
-        pos_driven = math.isfinite(sp.pos_ned_m[0]) or math.isfinite(sp.pos_ned_m[1])
-        return (vel[0], vel[1], vel[2]), sp.yaw_rad, sp.yaw_rate_rad_s, pos_driven
-    if mode.needs_manual_control and _manual_ok(w, params):
-        m = w.manual
-        v_man = _positive(params, "MPC_VEL_MANUAL")
-        fwd, right = _clamp(m.x, -1, 1) * v_man, _clamp(m.y, -1, 1) * v_man
-        c, s = math.cos(w.yaw_rad), math.sin(w.yaw_rad)
-        throttle = _clamp(m.z, 0, 1) * 2.0 - 1.0
-        vz = -throttle * (params["MPC_Z_VEL_MAX_UP"] if throttle > 0 else params["MPC_Z_VEL_MAX_DN"])
-        if abs(throttle) < 0.1:
-            vz = 0.0
-        rate = _clamp(m.r, -1, 1) * math.radians(_positive(params, "MC_YAWRATE_MAX"))
-        return (c * fwd - s * right, s * fwd + c * right, vz), NAN, rate, False
-    tn, te, td = w.target_ned_m
-    k_auto, a_xy, a_z = AUTO_POSITION_GAIN, 0.5 * acc_xy, 0.5 * acc_z
-    if mode is NavMode.AUTO_TAKEOFF:
-        vz = max(-_positive(params, "MPC_TKO_SPEED"), _axis_to(td - d, k_auto, a_z))
-        vx, vy = _axis_to(tn - n, k_auto, a_xy), _axis_to(te - e, k_auto, a_xy)
-        return (vx, vy, vz), w.target_yaw_rad, NAN, False
-    if mode is NavMode.AUTO_LAND or (mode is NavMode.AUTO_RTL and w.rtl_phase == 2):
-        vx, vy = _axis_to(tn - n, k_auto, a_xy), _axis_to(te - e, k_auto, a_xy)
-        if mode is NavMode.AUTO_RTL:
-            hn, he, _ = w.home_ned_m
-            vx, vy = _axis_to(hn - n, k_auto, a_xy), _axis_to(he - e, k_auto, a_xy)
-        return (vx, vy, _land_speed(w, params)), w.target_yaw_rad, NAN, False
-    # Hold / reposition / RTL climb and return / Mission stand-in: fly to the target point
-    cruise = w.auto_speed_m_s if math.isfinite(w.auto_speed_m_s) else _positive(params, "MPC_XY_CRUISE")
-    en, ee = tn - n, te - e
-    dist = math.hypot(en, ee)
-    speed = min(cruise, k_auto * dist, math.sqrt(2.0 * a_xy * dist))
-    vx, vy = (en / dist * speed, ee / dist * speed) if dist > 1e-9 else (0.0, 0.0)
-    vz = _axis_to(td - d, k_auto, a_z)
-    if mode is NavMode.AUTO_RTL:
-        vz = max(vz, -_positive(params, "MPC_Z_V_AUTO_UP"))
-        if w.rtl_phase == 0:
-            vx, vy = 0.0, 0.0
-    return (vx, vy, vz), w.target_yaw_rad, NAN, True
-
-
-def _kinematics(w: Any, dt: float, params: Mapping[str, float]) -> None:
-    vn, ve, vd = w.vel_ned_m_s
-    n, e, d = w.pos_ned_m
-    if not w.armed:
-        if w.landed:
-            w.vel_ned_m_s = (0.0, 0.0, 0.0)
-            w.yaw_rate_rad_s = 0.0
-            return
-        # motors off in the air: fall, horizontal speed decays
-        acc = _positive(params, "MPC_ACC_HOR")
-        v_xy = math.hypot(vn, ve)
-        scale = max(0.0, v_xy - acc * dt) / v_xy if v_xy > 0 else 0.0
-        new = (vn * scale, ve * scale, min(FALL_SPEED_MAX_M_S, vd + GRAVITY_M_S2 * dt))
-        _integrate(w, new, dt)
-        w.yaw_rate_rad_s = 0.0
-        return
-
-    (sn, se, sd), yaw_target, yaw_rate_sp, pos_driven = _setpoints(w, dt, params)
-    unicycle = w.kinematics is Kinematics.UNICYCLE
-    if unicycle and pos_driven and math.hypot(sn, se) > 0.2:
-        yaw_target = math.atan2(se, sn)  # an auto mode steers a unicycle toward its target
-
-    # speed limits
-    v_max = _positive(params, "MPC_XY_VEL_MAX")
-    s_xy = math.hypot(sn, se)
-    if s_xy > v_max:
-        sn, se = sn / s_xy * v_max, se / s_xy * v_max
-    sd = _clamp(sd, -_positive(params, "MPC_Z_VEL_MAX_UP"), _positive(params, "MPC_Z_VEL_MAX_DN"))
-    if not (math.isfinite(sn) and math.isfinite(se) and math.isfinite(sd)):
-        sn = se = sd = 0.0  # cannot happen with validated inputs; never let NaN into the state
-
-    # yaw
-    yaw_limit = math.radians(_positive(params, "MOCK_UNI_YR_MAX" if unicycle else "MC_YAWRATE_MAX"))
-    if w.landed:
-        rate = 0.0
-    elif math.isfinite(yaw_target):
-        auto_limit = math.radians(_positive(params, "MPC_YAWRAUTO_MAX"))
-        limit = min(auto_limit, yaw_limit) if unicycle else auto_limit
-        rate = _clamp(_wrap_pi(yaw_target - w.yaw_rad) / dt, -limit, limit)
-    elif math.isfinite(yaw_rate_sp):
-        rate = _clamp(yaw_rate_sp, -yaw_limit, yaw_limit)
-    else:
-        rate = 0.0
-    w.yaw_rad = _wrap_pi(w.yaw_rad + rate * dt)
-    w.yaw_rate_rad_s = rate
-
-    # vertical, with the asymmetric acceleration limits (down is positive)
-    dv = sd - vd
-    dv = _clamp(dv, -_positive(params, "MPC_ACC_UP_MAX") * dt, _positive(params, "MPC_ACC_DOWN_MAX") * dt)
-    new_vd = vd + dv
-    acc_xy = _positive(params, "MPC_ACC_HOR") * dt
-    if w.landed:
-        new_vn = new_ve = 0.0  # a landed multicopter does not slide; it must climb first
-        new_vd = min(new_vd, 0.0)
-    elif unicycle:
-        c, s = math.cos(w.yaw_rad), math.sin(w.yaw_rad)
-        u = vn * c + ve * s
-        u_sp = sn * c + se * s  # lateral component ignored
-        if pos_driven:
-            u_sp = max(0.0, u_sp)  # steering to a point: turn on the spot rather than reverse
-        u = _clamp(u + _clamp(u_sp - u, -acc_xy, acc_xy), -v_max, v_max)
-        new_vn, new_ve = u * c, u * s
-    else:
-        dn, de = sn - vn, se - ve
-        mag = math.hypot(dn, de)
-        if mag > acc_xy:
-            dn, de = dn / mag * acc_xy, de / mag * acc_xy
-        new_vn, new_ve = vn + dn, ve + de
-    _integrate(w, (new_vn, new_ve, new_vd), dt)
-    climbing = sd < -0.05
-    w.contact_s = (w.contact_s + dt) if (w.pos_ned_m[2] >= -1e-6 and not climbing) else 0.0
-
-
-def _integrate(w: Any, new_vel: Vec3, dt: float) -> None:
-    vn, ve, vd = w.vel_ned_m_s
-    n, e, d = w.pos_ned_m
-    n += 0.5 * (vn + new_vel[0]) * dt
-    e += 0.5 * (ve + new_vel[1]) * dt
-    d += 0.5 * (vd + new_vel[2]) * dt
-    if d >= 0.0:  # the ground
-        d = 0.0
-        new_vel = (new_vel[0], new_vel[1], min(new_vel[2], 0.0))
-    w.pos_ned_m = (n, e, d)
-    w.vel_ned_m_s = new_vel
-    if not w.armed:
-        w.contact_s = (w.contact_s + dt) if d >= -1e-6 else 0.0
 
 
 def _land_detector(w: Any, dt: float, params: Mapping[str, float]) -> None:
