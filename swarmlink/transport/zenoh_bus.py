@@ -44,7 +44,7 @@ import json
 import logging
 import re
 import threading
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -79,12 +79,15 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-DROP_REASONS: Final = (*REJECT_REASONS, "stale_seq", "own_id", "bad_key", "internal")
+DROP_REASONS: Final = (
+    *REJECT_REASONS, "stale_seq", "own_id", "unknown_sender", "bad_key", "internal"
+)
 """Keys of ``PeerBus.dropped``. Those of ``messages.REJECT_REASONS`` come from
 ``decode_state``; the bus adds:
 
 - ``stale_seq``: a seq not newer than the last one kept from that sender (reordered, duplicate);
 - ``own_id``: another session publishes under our own agent id (two agents share an id);
+- ``unknown_sender``: a valid message from an id outside ``PeerBus(peers=...)``;
 - ``bad_key``: a sample on a key that does not name a valid agent id;
 - ``internal``: an unexpected exception in our callback (a bug; logged with its traceback).
 """
@@ -305,6 +308,9 @@ class PeerBus:
         clock: where ``received_monotonic_s`` and the drop-log rate limit read time.
         subscribe: whether to receive states and liveliness (an agent that only publishes, or
             a test sender, may pass False).
+        peers: if given, the only agent ids whose states and tokens are kept (the mission's
+            vehicles); others are dropped as ``unknown_sender`` (tokens: ignored). Without it a
+            peer inventing ids could grow the state table without bound.
 
     Raises:
         BusConfigError: a bad swarm name or agent id, or the session could not be opened.
@@ -318,6 +324,7 @@ class PeerBus:
         config: zenoh.Config,
         clock: Clock,
         subscribe: bool = True,
+        peers: Collection[str] | None = None,
     ) -> None:
         self.swarm = swarm
         """The swarm name in every key."""
@@ -331,6 +338,7 @@ class PeerBus:
         self._received = 0
         self._drop_logs: dict[str, _DropLog] = {}
         self._senders_by_key: dict[str, str | None] = {}
+        self._peers = frozenset(peers) if peers is not None else None
         self._closed = False
         self._log = logging.LoggerAdapter(log, {"agent": agent_id or "monitor"})
 
@@ -496,6 +504,8 @@ class PeerBus:
         sender: str | None = None
         try:
             key = str(sample.key_expr)
+            # Read and written from Zenoh's threads without the lock: single dict operations
+            # are atomic in CPython, and a race can only overshoot the size cap by a few keys.
             sender = self._senders_by_key.get(key, "")
             if sender == "":
                 sender = sender_from_state_key(key)
@@ -506,6 +516,9 @@ class PeerBus:
                 return
             if sender == self.agent_id:
                 self._drop("own_id", sender, f"another session publishes under our id on {key!r}")
+                return
+            if self._peers is not None and sender not in self._peers:
+                self._drop("unknown_sender", sender, f"{sender!r} is not one of this bus's peers")
                 return
             try:
                 state = decode_state(sample.payload.to_bytes(), key_sender=sender)
@@ -542,6 +555,8 @@ class PeerBus:
             if agent is None:
                 self._drop("bad_key", None, f"liveliness token {key!r}: not a valid agent key")
                 return
+            if self._peers is not None and agent not in self._peers and agent != self.agent_id:
+                return  # not ours to track; its states are dropped as unknown_sender
             joined = sample.kind == zenoh.SampleKind.PUT
             with self._lock:
                 changed = (agent in self._alive) != joined

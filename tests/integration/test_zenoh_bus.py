@@ -117,9 +117,9 @@ class Net:
         return router
 
     def _bus(self, agent_id: str | None, config: zenoh.Config, *, clock: Clock | None = None,
-             subscribe: bool = True) -> PeerBus:
+             subscribe: bool = True, peers: set[str] | None = None) -> PeerBus:
         bus = PeerBus(SWARM, agent_id, config=config, clock=clock or MonotonicClock(),
-                      subscribe=subscribe)
+                      subscribe=subscribe, peers=peers)
         self.closers.append(bus.close)
         return bus
 
@@ -276,6 +276,17 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
     # b's 8 hostile messages plus "again", less the one already reported in the first warning.
     assert second.startswith("dropped 8 message(s) from 'b' (decode: 3, nonfinite: 1, schema: 1, "
                              "spoofed: 1, stale_seq: 1, version: 1); latest: state message: must be JSON")
+
+
+def test_only_the_given_peers_are_kept_when_a_peer_list_is_given(net: Net):
+    a = net.hub("a", peers={"b"})
+    b, stranger = net.bus("b", subscribe=False), net.bus("zz", subscribe=False)
+    send_b, send_stranger = Sender(b), Sender(stranger)
+    wait_until(lambda: send_b() and send_stranger() and "b" in a.snapshot()
+               and a.dropped["unknown_sender"] > 0, what="b kept and the stranger dropped")
+    wait_until(lambda: "b" in a.alive_ids(), what="b's token tracked")
+    assert set(a.snapshot()) == {"b"}
+    assert a.alive_ids() <= {"a", "b"}
 
 
 def test_a_restarted_sender_is_accepted_although_its_seq_starts_over(net: Net):
