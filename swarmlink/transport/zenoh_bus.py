@@ -40,6 +40,9 @@ Facts about zenoh-python 1.10 this module relies on:
 
 from __future__ import annotations
 
+# A little over STYLE.md's ~600 lines on purpose: keys, config, bus and router all rest on the
+# zenoh-python facts above and change together. If it grows, Router moves to zenoh_router.py.
+
 import json
 import logging
 import re

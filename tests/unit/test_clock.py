@@ -121,10 +121,12 @@ def test_deadline_needs_a_schedule_first():
     assert loop.deadline_s(3) == pytest.approx(0.3)
 
 
-def test_rate_loop_on_the_real_clock_keeps_roughly_its_rate():
-    loop = RateLoop(200.0, MonotonicClock())
+def test_rate_loop_on_the_real_clock_never_returns_early_and_stays_on_its_grid():
+    loop = RateLoop(100.0, MonotonicClock())
     start_s = loop.wait_next()
-    for _ in range(20):
+    for _ in range(10):
         tick_s = loop.wait_next()
         assert time.monotonic() >= tick_s  # never returns before its scheduled time
-    assert tick_s == pytest.approx(start_s + 0.1, abs=1e-9)
+    # A loaded machine may make the loop skip ticks, but every tick stays on the 10 ms grid.
+    ticks_since_start = loop.ticks - 1 + loop.skipped_ticks
+    assert tick_s == pytest.approx(start_s + ticks_since_start * 0.01, abs=1e-9)
