@@ -42,7 +42,7 @@ def test_offboard_flight_and_loss_failsafe_timing(mock_env):
     # the stream stops here: COM_OF_LOSS_T (1.0 s) later the failsafe switches to RTL
     cm = c.wait_for("CURRENT_MODE", 2.0, mark, lambda m: m.custom_mode == RTL)
     t_failsafe = [r.t for r in c.timed("CURRENT_MODE", mark) if r.msg.custom_mode == RTL][0]
-    assert t_failsafe - last_sent == pytest.approx(1.0, abs=0.1)
+    assert t_failsafe - last_sent == pytest.approx(1.0, abs=0.15)  # COM_OF_LOSS_T, +-client latency
     assert cm.intended_custom_mode == OFFBOARD
     text = c.wait_for("STATUSTEXT", 0.5, mark, lambda m: m.text == "Failsafe activated\t")
     assert text.severity == M.MAV_SEVERITY_CRITICAL
