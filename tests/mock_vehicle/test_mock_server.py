@@ -387,6 +387,8 @@ def test_gcs_link_streams_forwards_heartbeats_and_reports_gcs_loss(mock_env):
     api, gcs = env.client, env.gcs
     assert gcs is not None
     gcs.wait_for("HEARTBEAT", 2.0)
+    gcs.wait_for("VFR_HUD", 1.0)  # the GCS link has PX4's NORMAL-mode stream set
+    assert not api.messages("VFR_HUD")
     gcs.heartbeat()
     mark = api.mark()
     api.wait_for("HEARTBEAT", 2.0, mark, sysid=245, what="GCS heartbeat forwarded to the API link")
