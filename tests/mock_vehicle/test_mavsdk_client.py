@@ -330,7 +330,8 @@ def assert_clean_exit(mock: MockProcess) -> None:
 
 @pytest.mark.e2e
 def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(mock_factory, gcs: Mavsdk) -> None:
-    mock = mock_factory(count=1, first_sysid=7)
+    home = (-35.363261, 149.165230, 584.0)  # southern/eastern hemisphere: signs must survive
+    mock = mock_factory(count=1, first_sysid=7, extra_args=("--home", ",".join(map(str, home))))
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{mock.onboard_port}") == 0
     systems = wait_for_systems(gcs, mock, {7}, timeout_s=10.0)
     # INT32 parameters travel byte-wise in the float field (notes §7); MAVSDK decodes them so.
@@ -340,6 +341,10 @@ def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(m
     assert param.get_param_int("COM_OBL_RC_ACT") == 0
     flight = Flight(7, systems[7], (LEG_SPEED_M_S, 0.0, 0.0), mock)
     flight.action.set_takeoff_altitude(TAKEOFF_ALT_M)  # PARAM_SET MIS_TAKEOFF_ALT, echo compared
+    wait_all([flight], lambda f: math.isfinite(f.telemetry.home().latitude_deg), 5.0, "HOME_POSITION")
+    got = flight.telemetry.home()
+    assert (got.latitude_deg, got.longitude_deg) == (pytest.approx(home[0], abs=1e-7), pytest.approx(home[1], abs=1e-7))
+    assert got.absolute_altitude_m == pytest.approx(home[2], abs=0.01), f"home altitude {got.absolute_altitude_m}"
     fly_mission([flight])
     assert_clean_exit(mock)
 
