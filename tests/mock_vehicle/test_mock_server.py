@@ -389,8 +389,8 @@ def test_gcs_link_streams_forwards_heartbeats_and_reports_gcs_loss(mock_env):
     gcs.wait_for("HEARTBEAT", 2.0)
     gcs.wait_for("VFR_HUD", 1.0)  # the GCS link has PX4's NORMAL-mode stream set
     assert not api.messages("VFR_HUD")
-    gcs.heartbeat()
     mark = api.mark()
+    gcs.heartbeat()
     api.wait_for("HEARTBEAT", 2.0, mark, sysid=245, what="GCS heartbeat forwarded to the API link")
     api.heartbeat()
     mark_g = gcs.mark()
