@@ -205,14 +205,33 @@ class Receiver:
     def stream_velocity(self, vn: float, ve: float, vd: float) -> None:
         """From now on, send every vehicle this LOCAL_NED velocity setpoint at 20 Hz."""
         ignore = (
-            mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
-            | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
-            | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-            | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+            mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+            | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
         )
         self.setpoints = [
             mavlink2.MAVLink_set_position_target_local_ned_message(
-                0, self.first_sysid + k, 1, mavlink2.MAV_FRAME_LOCAL_NED, ignore, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+                0,
+                self.first_sysid + k,
+                1,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                ignore,
+                0,
+                0,
+                0,
+                vn,
+                ve,
+                vd,
+                0,
+                0,
+                0,
+                0,
+                0,
             ).pack(self.codec)
             for k in range(self.count)
         ]
@@ -278,13 +297,27 @@ def run_one(count: int, args: argparse.Namespace) -> tuple[Result, list[str]]:
     onboard = free_port_block(count)
     bind = free_port_block(count, avoid=range(onboard, onboard + count))
     argv = [
-        sys.executable, "-m", "mock_vehicle", "--count", str(count), "--sysid", str(args.sysid),
-        "--onboard-port", str(onboard), "--bind-port", str(bind), "--no-gcs", "--log-level", "WARNING",
+        sys.executable,
+        "-m",
+        "mock_vehicle",
+        "--count",
+        str(count),
+        "--sysid",
+        str(args.sysid),
+        "--onboard-port",
+        str(onboard),
+        "--bind-port",
+        str(bind),
+        "--no-gcs",
+        "--log-level",
+        "WARNING",
     ]
     receiver = Receiver(onboard, bind, count, args.sysid)
     log = tempfile.NamedTemporaryFile(prefix=f"mock_bench_{count}_", suffix=".log", delete=False)
     t0 = time.monotonic()
-    proc = subprocess.Popen(argv, cwd=REPO, stdin=subprocess.DEVNULL, stdout=log, stderr=log, start_new_session=True)
+    proc = subprocess.Popen(
+        argv, cwd=REPO, stdin=subprocess.DEVNULL, stdout=log, stderr=log, start_new_session=True
+    )
     notes: list[str] = []
     try:
         deadline = t0 + args.startup_timeout
@@ -366,13 +399,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--startup-timeout", type=float, default=60.0)
     parser.add_argument("--tolerance", type=float, default=0.10, help="allowed relative rate error")
     parser.add_argument("--sysid", type=int, default=1, help="first sysid")
-    parser.add_argument("--fly", action="store_true", help="arm every vehicle and fly it in offboard (20 Hz setpoints)")
+    parser.add_argument(
+        "--fly", action="store_true", help="arm every vehicle and fly it in offboard (20 Hz setpoints)"
+    )
     args = parser.parse_args(argv)
 
     print(f"command: {shlex.join([sys.executable, *sys.argv])}")
-    print(f"machine: {os.cpu_count()} cores; nominal HEARTBEAT {NOMINAL_HEARTBEAT_HZ} Hz, "
-          f"LOCAL_POSITION_NED {NOMINAL_LPN_HZ} Hz, tolerance {args.tolerance:.0%}, window {args.window} s, "
-          f"{'flying in offboard (20 Hz setpoints)' if args.fly else 'idle on the ground'}")
+    print(
+        f"machine: {os.cpu_count()} cores; nominal HEARTBEAT {NOMINAL_HEARTBEAT_HZ} Hz, "
+        f"LOCAL_POSITION_NED {NOMINAL_LPN_HZ} Hz, tolerance {args.tolerance:.0%}, window {args.window} s, "
+        f"{'flying in offboard (20 Hz setpoints)' if args.fly else 'idle on the ground'}"
+    )
     results: list[Result] = []
     for count in args.counts:
         if args.sysid + count - 1 > 254:
@@ -384,7 +421,10 @@ def main(argv: list[str] | None = None) -> int:
         print_row(result, args.tolerance)
 
     print()
-    print("| N | armed | HB Hz min / median | LPN Hz min / median | holds ±10 % | mock CPU % of a core | per vehicle % | receiver CPU % | machine busy % | frames/s per vehicle | receiver drops |")
+    print(
+        "| N | armed | HB Hz min / median | LPN Hz min / median | holds ±10 % | mock CPU % of a core "
+        "| per vehicle % | receiver CPU % | machine busy % | frames/s per vehicle | receiver drops |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         print(

@@ -93,7 +93,12 @@ def wait_for_systems(sdk: Mavsdk, mock: MockProcess, sysids: set[int], timeout_s
                 found[sysid] = system
         return set(found) == sysids
 
-    wait_until(all_found, timeout_s, f"MAVSDK to discover autopilots {sorted(sysids)}; got {sorted(found)}", poll_s=0.05)
+    wait_until(
+        all_found,
+        timeout_s,
+        f"MAVSDK to discover autopilots {sorted(sysids)}; got {sorted(found)}",
+        poll_s=0.05,
+    )
     return found
 
 
@@ -137,7 +142,9 @@ def wait_all(flights: list[Flight], predicate, timeout_s: float, what: str) -> N
 
     def check() -> bool:
         for f in flights:
-            assert f.mock.alive(), f"mock of sysid {f.sysid} exited while waiting for {what}\n{f.mock.describe()}"
+            assert (
+                f.mock.alive()
+            ), f"mock of sysid {f.sysid} exited while waiting for {what}\n{f.mock.describe()}"
         return all(predicate(f) for f in flights)
 
     try:
@@ -203,7 +210,9 @@ def fly_mission(flights: list[Flight]) -> None:
 
             def others_stayed_disarmed() -> bool:
                 for other in later:
-                    assert not other.telemetry.armed(), f"sysid {other.sysid} armed with sysid {f.sysid}: {other}"
+                    assert (
+                        not other.telemetry.armed()
+                    ), f"sysid {other.sysid} armed with sysid {f.sysid}: {other}"
                 return time.monotonic() - seen_at >= TELEMETRY_LATENCY_S
 
             wait_until(others_stayed_disarmed, TELEMETRY_LATENCY_S + 1.0, "one heartbeat period")
@@ -258,17 +267,19 @@ def fly_mission(flights: list[Flight]) -> None:
                 f"sysid {f.sysid}: telemetry moved {moved} over a {leg_s:.2f} s leg at {f.leg_ned_m_s} m/s; "
                 f"expected {expected} +- {tol:.2f} m on {name}"
             )
-            assert abs(moved_truth[axis] - moved[axis]) <= 0.05, (
-                f"sysid {f.sysid}: truth displacement {moved_truth} disagrees with telemetry {moved} on {name}"
-            )
+            assert (
+                abs(moved_truth[axis] - moved[axis]) <= 0.05
+            ), f"sysid {f.sysid}: truth displacement {moved_truth} disagrees with telemetry {moved} on {name}"
         # Takeoff and landing are vertical, so the horizontal peak belongs to the leg.
         records = truth_for(read_truth(f.mock.truth_path), f.sysid)
         peak = max(math.hypot(float(r["v_north"]), float(r["v_east"])) for r in records)
-        print(f"sysid {f.sysid}: leg {leg_s:.2f} s, telemetry moved {tuple(round(x, 3) for x in moved)}, "
-              f"truth moved {tuple(round(x, 3) for x in moved_truth)}, truth peak {peak:.3f} m/s")
-        assert 0.9 * LEG_SPEED_M_S <= peak <= 1.1 * LEG_SPEED_M_S, (
-            f"sysid {f.sysid}: truth peak horizontal speed {peak:.3f} m/s for a {LEG_SPEED_M_S} m/s command"
+        print(
+            f"sysid {f.sysid}: leg {leg_s:.2f} s, telemetry moved {tuple(round(x, 3) for x in moved)}, "
+            f"truth moved {tuple(round(x, 3) for x in moved_truth)}, truth peak {peak:.3f} m/s"
         )
+        assert (
+            0.9 * LEG_SPEED_M_S <= peak <= 1.1 * LEG_SPEED_M_S
+        ), f"sysid {f.sysid}: truth peak horizontal speed {peak:.3f} m/s for a {LEG_SPEED_M_S} m/s command"
 
     for f in flights:
         f.offboard.stop()
@@ -292,7 +303,9 @@ def fly_mission(flights: list[Flight]) -> None:
             disarmed_at[f.sysid] = time.monotonic()
         return f.sysid in disarmed_at
 
-    wait_all(flights, disarmed, COM_DISARM_LAND_S + 2 * TELEMETRY_LATENCY_S + 0.5, "auto-disarm after landing")
+    wait_all(
+        flights, disarmed, COM_DISARM_LAND_S + 2 * TELEMETRY_LATENCY_S + 0.5, "auto-disarm after landing"
+    )
     for f in flights:
         delay = disarmed_at[f.sysid] - on_ground_at[f.sysid]
         print(f"sysid {f.sysid}: auto-disarm seen {delay:.2f} s after the landing was seen")
@@ -313,11 +326,13 @@ def fly_mission(flights: list[Flight]) -> None:
         times = [float(r["t"]) for r in records]
         assert all(b > a for a, b in zip(times, times[1:])), f"sysid {f.sysid}: truth t not increasing"
         rate_hz = (len(times) - 1) / (times[-1] - times[0])
-        assert 9.5 <= rate_hz <= 10.5, f"sysid {f.sysid}: truth written at {rate_hz:.2f} Hz, contract says 10 Hz"
+        assert (
+            9.5 <= rate_hz <= 10.5
+        ), f"sysid {f.sysid}: truth written at {rate_hz:.2f} Hz, contract says 10 Hz"
         assert not last["armed"] and last["landed"], f"truth at the end: {last}"
-        assert abs(float(last["down"]) - float(first["down"])) < 0.05, (
-            f"sysid {f.sysid}: truth down {last['down']} after landing, started at {first['down']}"
-        )
+        assert (
+            abs(float(last["down"]) - float(first["down"])) < 0.05
+        ), f"sysid {f.sysid}: truth down {last['down']} after landing, started at {first['down']}"
 
 
 def assert_clean_exit(mock: MockProcess) -> None:
@@ -329,7 +344,9 @@ def assert_clean_exit(mock: MockProcess) -> None:
 
 
 @pytest.mark.e2e
-def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(mock_factory, gcs: Mavsdk) -> None:
+def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(
+    mock_factory, gcs: Mavsdk
+) -> None:
     home = (-35.363261, 149.165230, 584.0)  # southern/eastern hemisphere: signs must survive
     mock = mock_factory(count=1, first_sysid=7, extra_args=("--home", ",".join(map(str, home))))
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{mock.onboard_port}") == 0
@@ -343,8 +360,13 @@ def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(m
     flight.action.set_takeoff_altitude(TAKEOFF_ALT_M)  # PARAM_SET MIS_TAKEOFF_ALT, echo compared
     wait_all([flight], lambda f: math.isfinite(f.telemetry.home().latitude_deg), 5.0, "HOME_POSITION")
     got = flight.telemetry.home()
-    assert (got.latitude_deg, got.longitude_deg) == (pytest.approx(home[0], abs=1e-7), pytest.approx(home[1], abs=1e-7))
-    assert got.absolute_altitude_m == pytest.approx(home[2], abs=0.01), f"home altitude {got.absolute_altitude_m}"
+    assert (got.latitude_deg, got.longitude_deg) == (
+        pytest.approx(home[0], abs=1e-7),
+        pytest.approx(home[1], abs=1e-7),
+    )
+    assert got.absolute_altitude_m == pytest.approx(
+        home[2], abs=0.01
+    ), f"home altitude {got.absolute_altitude_m}"
     fly_mission([flight])
     assert_clean_exit(mock)
 
@@ -372,14 +394,18 @@ def test_mavsdk_flies_two_vehicles_of_one_process_on_independent_legs(mock_facto
     p0, p1 = north.telemetry.position(), east.telemetry.position()
     lat_m = (p1.latitude_deg - p0.latitude_deg) * 111_320.0
     lon_m = (p1.longitude_deg - p0.longitude_deg) * 111_320.0 * math.cos(math.radians(p0.latitude_deg))
-    assert abs(lat_m) < 0.3 and abs(lon_m - 4.0) < 0.3, f"spawn offset seen as {lat_m:.2f} m N, {lon_m:.2f} m E"
+    assert (
+        abs(lat_m) < 0.3 and abs(lon_m - 4.0) < 0.3
+    ), f"spawn offset seen as {lat_m:.2f} m N, {lon_m:.2f} m E"
 
     fly_mission([north, east])
     assert_clean_exit(mock)
 
 
 @pytest.mark.e2e
-def test_mavsdk_flies_two_vehicles_sharing_one_connection_without_crosstalk(mock_factory, gcs: Mavsdk) -> None:
+def test_mavsdk_flies_two_vehicles_sharing_one_connection_without_crosstalk(
+    mock_factory, gcs: Mavsdk
+) -> None:
     # Two processes, one vehicle each, both sending to the same MAVSDK udpin port: one
     # connection sees two systems, and MAVSDK sends every command and setpoint to both
     # remotes (notes §1). Each vehicle must act only on what is addressed to its sysid.
@@ -388,9 +414,11 @@ def test_mavsdk_flies_two_vehicles_sharing_one_connection_without_crosstalk(mock
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{first.onboard_port}") == 0
     systems = wait_for_systems(gcs, first, {31, 32}, timeout_s=10.0)
     assert second.alive(), second.describe()
-    fly_mission([
-        Flight(31, systems[31], (LEG_SPEED_M_S, 0.0, 0.0), first),
-        Flight(32, systems[32], (0.0, LEG_SPEED_M_S, 0.0), second),
-    ])
+    fly_mission(
+        [
+            Flight(31, systems[31], (LEG_SPEED_M_S, 0.0, 0.0), first),
+            Flight(32, systems[32], (0.0, LEG_SPEED_M_S, 0.0), second),
+        ]
+    )
     assert_clean_exit(first)
     assert_clean_exit(second)
