@@ -53,6 +53,8 @@ M = mavlink
 DEFAULT_HOME = GeoOrigin(47.397742, 8.545594, 488.0)
 #: A peer that has not sent anything for this long no longer gets our traffic (MAVSDK uses 10 s).
 PEER_TIMEOUT_S = 10.0
+#: At most this many peers per link get its streams (the least recently heard is dropped).
+MAX_PEERS_PER_LINK = 16
 #: Timers due within this window are run together, to save wake-ups.
 COALESCE_S = 0.002
 DROP_LOG_INTERVAL_S = 5.0
@@ -150,6 +152,9 @@ class Link:
     def note_peer(self, addr: tuple[str, int], now: float) -> None:
         if addr not in self.peers:
             log.info("sysid %d %s link: new peer %s:%d", self.vehicle.sysid, self.name, *addr)
+            if len(self.peers) >= MAX_PEERS_PER_LINK:
+                # many senders (a fuzzer opening a socket per frame) must not multiply our output
+                del self.peers[min(self.peers, key=self.peers.__getitem__)]
             self.peers[addr] = now
             self.refresh_dests(now)
         else:

@@ -212,3 +212,17 @@ def test_two_vehicles_have_own_ids_origins_and_filter_commands(mock_env):
     c.ack(ARM, mark, sysid=8)
     assert len(c.acks(ARM, mark)) == 1
     assert env.server.vehicle(1).state.armed and not env.server.vehicle(0).state.armed
+
+
+def test_many_senders_do_not_multiply_the_output(mock_env):
+    from mock_vehicle.server import MAX_PEERS_PER_LINK
+
+    env = mock_env()
+    senders = [env.new_client() for _ in range(MAX_PEERS_PER_LINK + 4)]
+    for s in senders:
+        s.heartbeat()
+    last = senders[-1]
+    last.wait_for("HEARTBEAT", 2.0)  # the newest peer is served ...
+    link = env.vehicle.links[0]
+    assert len(link.peers) == MAX_PEERS_PER_LINK and len(link.dests) == MAX_PEERS_PER_LINK + 1
+    assert ("127.0.0.1", senders[0].port) not in link.peers  # ... the oldest was dropped
