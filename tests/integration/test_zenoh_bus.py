@@ -62,17 +62,24 @@ def state_of(sender: str, seq: int, **changes: object) -> AgentState:
 
 
 class Sender:
-    """Publishes a fresh state (next seq) for one agent each time it is called."""
+    """Publishes a fresh state (next seq) for one agent each time it is called.
+
+    The bus publishes with Zenoh's DROP congestion policy, so a state in a burst may be lost
+    (the next tick supersedes it); tests therefore keep sending until the receiver has what
+    they need, and look sent states up in ``sent`` by seq.
+    """
 
     def __init__(self, bus: PeerBus) -> None:
         assert bus.agent_id is not None
         self.bus = bus
         self.seq = 0
+        self.sent: dict[int, AgentState] = {}
 
     def __call__(self, **changes: object) -> AgentState:
         self.seq += 1
         state = state_of(self.bus.agent_id or "", self.seq, **changes)
         self.bus.publish(state)
+        self.sent[self.seq] = state
         return state
 
 
@@ -163,9 +170,12 @@ def test_agents_receive_each_others_states_and_a_monitor_sees_everyone(net: Net)
 
     wait_until(all_received, what="every agent has the other two states, the monitor all three")
 
-    sent = senders["b"](phase="takeoff", degraded=True)
-    wait_until(lambda: monitor.snapshot()["b"].state.seq == sent.seq, what="monitor has b's latest")
-    assert monitor.snapshot()["b"].state == sent
+    send_b = senders["b"]
+    wait_until(lambda: send_b(phase="takeoff", degraded=True)
+               and monitor.snapshot()["b"].state.phase == "takeoff", what="monitor has b's takeoff")
+    kept = monitor.snapshot()["b"].state
+    assert kept == send_b.sent[kept.seq]
+    assert kept.degraded
     assert "a" not in a.snapshot(), "our own publications never come back to us"
     assert sum(a.dropped.values()) == 0
     assert sum(monitor.dropped.values()) == 0
@@ -224,9 +234,14 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
     wait_until(lambda: send_b() and "b" in a.snapshot(), what="a receives b")
 
     attacker = net.raw_session()
-    on_b = attacker.declare_publisher(state_key(SWARM, "b"))
-    on_a = attacker.declare_publisher(state_key(SWARM, "a"))
-    on_bad_key = attacker.declare_publisher(f"swarmlink/{SWARM}/agent/not.an.id/state")
+    # BLOCK: a burst of puts right after a link comes up can overflow Zenoh's queue under the
+    # default DROP policy, and this test counts every hostile message exactly.
+    block = zenoh.CongestionControl.BLOCK
+    on_b = attacker.declare_publisher(state_key(SWARM, "b"), congestion_control=block)
+    on_a = attacker.declare_publisher(state_key(SWARM, "a"), congestion_control=block)
+    on_bad_key = attacker.declare_publisher(
+        f"swarmlink/{SWARM}/agent/not.an.id/state", congestion_control=block
+    )
     for publisher in (on_b, on_a, on_bad_key):
         wait_until(lambda: publisher.matching_status, what=f"{publisher.key_expr} reaches a")
 
@@ -251,13 +266,15 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
     expected.update(own_id=1, bad_key=1)
     wait_until(lambda: all(a.dropped[r] >= n for r, n in expected.items()),
                what=f"drop counters reach {expected}; now {a.dropped}")
-    wait_until(lambda: a.snapshot()["b"].state.seq == send_b.seq, what="b's latest is kept")
+    mark = send_b.seq
+    wait_until(lambda: send_b() and a.snapshot()["b"].state.seq > mark,
+               what="b's states keep arriving after the attack")
 
     dropped = a.dropped
     assert set(dropped) == set(DROP_REASONS)
     assert {r: dropped[r] for r in expected} == expected
     assert dropped["internal"] == 0
-    assert a.received - before >= len(hostile)  # every interleaved good message got through
+    assert a.received > before  # good messages interleaved with the attack were kept
     assert set(a.snapshot()) == {"b"}, "no state for the spoofed or bad-key senders"
 
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
@@ -291,21 +308,20 @@ def test_only_the_given_peers_are_kept_when_a_peer_list_is_given(net: Net):
 
 def test_a_restarted_sender_is_accepted_although_its_seq_starts_over(net: Net):
     a = net.hub("a")
-    first = net.bus("b", subscribe=False)
-    for seq in range(1, 50):
-        first.publish(state_of("b", seq))
-    wait_until(lambda: first.publish(state_of("b", 50)) or (
-        "b" in a.snapshot() and a.snapshot()["b"].state.seq == 50), what="a has b's seq 50")
-    first.close()
+    first = Sender(net.bus("b", subscribe=False))
+    first.seq = 100
+    wait_until(lambda: first() and "b" in a.snapshot(), what="a has the first b's state")
+    assert a.snapshot()["b"].state.seq > 100
+    first.bus.close()
     wait_until(lambda: "b" not in a.alive_ids(), what="the first b left")
 
     second = net.bus("b", subscribe=False)
     restarted = Sender(second)
-    wait_until(lambda: restarted() and a.snapshot()["b"].state.seq < 50,
+    wait_until(lambda: restarted() and a.snapshot()["b"].state.seq < 100,
                what="a takes the restarted b's low seq")
     wait_until(lambda: a.is_fresh("b", MonotonicClock().monotonic_s(), 60.0),
                what="the restarted b is fresh (new token, new state)")
-    assert a.dropped["stale_seq"] <= 1  # at most a state in flight when b went down
+    assert a.dropped["stale_seq"] == 0
 
 
 @pytest.mark.parametrize("mode", ["peer", "client"])
