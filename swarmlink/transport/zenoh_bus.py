@@ -34,6 +34,10 @@ Facts about zenoh-python 1.10 this module relies on:
   router introduces peers to each other (gossip, on by default) and they then talk directly;
   it no longer relays between peers that cannot reach each other (``peers_failover_brokering``
   was removed). Sessions in ``mode: "client"`` are relayed by the router.
+- Under the DROP congestion policy (ours, so a slow link never stalls the control loop) a
+  burst of puts can lose messages, most often right after a link comes up (measured on
+  loopback: up to 100 of a 100-message burst). One state per tick is not a burst, and the next
+  tick supersedes a lost state.
 - A router's bound port (for ``tcp/127.0.0.1:0``) can be read from its admin space at
   ``@/<zid>/router`` (JSON with ``locators``) once ``adminspace/enabled`` is true.
 """
