@@ -50,14 +50,16 @@ def build_parser() -> argparse.ArgumentParser:
     gcs.add_argument("--no-gcs", action="store_true", help="no GCS links")
     p.add_argument("--gcs-bind-port", type=int, default=18570, metavar="PORT",
                    help="vehicle k's GCS link listens on 127.0.0.1:PORT+k (default 18570)")
-    p.add_argument("--kinematics", choices=[k.value for k in Kinematics], default=Kinematics.SINGLE_INTEGRATOR.value)
+    p.add_argument("--kinematics", choices=[k.value for k in Kinematics], default=Kinematics.SINGLE_INTEGRATOR.value,
+                   help="unicycle: horizontal motion only along the heading, yaw rate <= MOCK_UNI_YR_MAX")
     p.add_argument("--param", action="extend", nargs="+", default=[], metavar="NAME=VALUE",
                    help="set a parameter on every vehicle (repeatable)")
     p.add_argument("--truth", default=None, metavar="FILE.jsonl", help="write every vehicle's true state at 10 Hz")
     p.add_argument("--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key, 64 hex digits (32 bytes)")
     p.add_argument("--require-signing", action="store_true", help="with --signing-key: drop unsigned input")
     p.add_argument("--log-level", default="INFO", type=str.upper,
-                   choices=["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"])
+                   choices=["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"],
+                   help="INFO logs transitions (modes, peers, texts); WARNING only dropped-input reports")
     # argparse takes "-3,0" (a spawn south of home) or "-33.9,151.2,20" for an option name, as
     # it only recognises plain negative numbers; teach it number lists (no flag looks like one).
     p._negative_number_matcher = re.compile(r"^-\.?\d[\d.,eE+-]*$")
