@@ -166,6 +166,9 @@ def run(config: ServerConfig) -> int:
             cfg.count, cfg.first_sysid, cfg.first_sysid + cfg.count - 1, cfg.bind_port, cfg.onboard_port,
             "no GCS link" if cfg.gcs_port is None else f"GCS link binds :{cfg.gcs_bind_port}.. sends to :{cfg.gcs_port}",
         )
+        if cfg.first_sysid <= 245 <= cfg.first_sysid + cfg.count - 1:
+            log.warning("sysid 245 is MAVSDK's own ground-station id: MAVSDK clients will not see "
+                        "vehicle %d (notes §1)", 245 - cfg.first_sysid)
         server.run()
         log.info("stopped")
         return 0
