@@ -1,5 +1,7 @@
 """The vehicle link over MAVLink 2 with pymavlink as a codec: one PX4 vehicle, one UDP socket.
 
+Dialect: pymavlink's ``development`` (``common`` plus CURRENT_MODE etc., which PX4 sends).
+
 Owns: the MAVLink endpoint syntax, the command and parameter protocols (retries, ACK matching),
 telemetry decoding into the mission frame, and the offboard setpoint encoding. This is the ONLY
 module in swarmlink that imports pymavlink, and it uses it purely as a codec
@@ -459,6 +461,8 @@ class MavlinkVehicleLink:
         """Input dropped or send failures, by reason ("bad_crc", "foreign_sysid", ...)."""
         self._drops_logged: Counter[str] = Counter()
         self._last_drop_log_s = -math.inf
+        self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=50)
+        """Recent STATUSTEXTs: (clock time [s], MAV_SEVERITY, text); PX4 splits texts > 50 chars."""
         self.setpoints_sent = 0
         self.last_setpoint_s = -math.inf
         self._streaming = False
@@ -615,6 +619,13 @@ class MavlinkVehicleLink:
             self._set_origin(back, from_gps=False)
         elif mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
             self._on_ack(msg, now_s)
+        elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
+            raw = msg.text
+            text = (raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)).rstrip("\x00").rstrip()
+            self.status_texts.append((now_s, int(msg.severity), text))
+            # PX4's transitions (arming denied, failsafe, landing detected): worth a line each
+            log.log(logging.WARNING if msg.severity <= M.MAV_SEVERITY_WARNING else logging.INFO,
+                    "sysid %d says: %s", self.target_sysid, text)
         elif mid == M.MAVLINK_MSG_ID_PARAM_VALUE:
             self._on_param_value(msg)
 
@@ -763,6 +774,9 @@ class MavlinkVehicleLink:
             if not -(2**31) <= value < 2**31:
                 raise ValueError(f"parameter {name} INT32 value out of range; got {value}")
             ptype, wire = M.MAV_PARAM_TYPE_INT32, encode_param_int32(value)
+            if decode_param_int32(wire) != value:
+                # bit patterns of a signalling NaN do not survive a Python float (no PX4 param has one)
+                raise ValueError(f"parameter {name} INT32 value cannot be encoded bytewise; got {value}")
         else:
             if not math.isfinite(value):
                 raise ValueError(f"parameter {name} value must be finite; got {value}")

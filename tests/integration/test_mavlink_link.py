@@ -121,18 +121,27 @@ class Mock:
 @pytest.fixture
 def mock(tmp_path: Path) -> Iterator[Mock]:
     """Two mock vehicles (sysid 1, 2) spawned 10 m apart, each with its own local origin."""
-    onboard = _free_block(2)
-    bind = _free_block(2, avoid=range(onboard, onboard + 2))
     truth = tmp_path / "truth.jsonl"
-    argv = [sys.executable, "-m", "mock_vehicle", "--count", "2", "--bind-port", str(bind),
-            "--onboard-port", str(onboard), "--no-gcs", "--home", ",".join(map(str, HOME)),
-            "--spawn", *(f"{n},{e}" for n, e in SPAWNS), "--truth", str(truth),
-            "--param", "MIS_TAKEOFF_ALT=1.5", "MPC_TKO_SPEED=2.5", "MPC_LAND_SPEED=1.5",
-            "--log-level", "INFO"]
     stderr_path = tmp_path / "mock_stderr.txt"
-    with open(stderr_path, "wb") as err:
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
-                                start_new_session=True, cwd=REPO)
+    for _attempt in range(3):
+        # Ports are probed, then bound by the mock: another process may take one in between,
+        # so a mock that exits at start (cannot bind) is retried on a fresh block.
+        onboard = _free_block(2)
+        bind = _free_block(2, avoid=range(onboard, onboard + 2))
+        argv = [sys.executable, "-m", "mock_vehicle", "--count", "2", "--bind-port", str(bind),
+                "--onboard-port", str(onboard), "--no-gcs", "--home", ",".join(map(str, HOME)),
+                "--spawn", *(f"{n},{e}" for n, e in SPAWNS), "--truth", str(truth),
+                "--param", "MIS_TAKEOFF_ALT=1.5", "MPC_TKO_SPEED=2.5", "MPC_LAND_SPEED=1.5",
+                "--log-level", "INFO"]
+        with open(stderr_path, "wb") as err:
+            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                                    start_new_session=True, cwd=REPO)
+        wait_until(lambda: proc.poll() is not None or "serving" in stderr_path.read_text(errors="replace"),
+                   15.0, "mock vehicle serving (or exited)")
+        if proc.poll() is None:
+            break
+    else:
+        pytest.fail(f"mock vehicle did not start: {stderr_path.read_text()[-2000:]}")
     m = Mock(proc, bind, onboard, truth, stderr_path)
     try:
         yield m
@@ -241,6 +250,9 @@ def test_refused_commands_are_results_not_exceptions(mock, links):
     wait_until(lambda: link.telemetry.mode is FlightMode.LAND, 3.0, "mode LAND", pump_all(link))
     arm = link.arm()  # AUTO.LAND prevents arming
     assert finished(link, arm) in (CommandResult.TEMPORARILY_REJECTED, CommandResult.DENIED)
+    # PX4 says why only to links that send a GCS heartbeat, which the link does
+    wait_until(lambda: any("Arming denied" in text for _, _, text in link.status_texts), 2.0,
+               "STATUSTEXT 'Arming denied'", pump_all(link))
     assert link.configure_failsafe().ok  # the failsafe parameter went first
     assert link.start_offboard().result is CommandResult.NO_SETPOINT  # refused before sending
     assert finished(link, link.send_command(31999)) is CommandResult.UNSUPPORTED
@@ -510,3 +522,7 @@ def test_setpoints_are_encoded_as_documented_and_never_resent(raw):
     assert (heartbeats[0].get_srcSystem(), heartbeats[0].get_srcComponent()) == (7, M.MAV_COMP_ID_ONBOARD_COMPUTER)
     with pytest.raises(ValueError, match="3 finite numbers"):
         link.send_velocity_ned(np.array([1.0, math.nan, 0.0]))
+    with pytest.raises(ValueError, match="cannot be encoded bytewise"):
+        link.set_param("SYS_AUTOSTART", 0x7F800001)  # a signalling-NaN bit pattern
+    with pytest.raises(ValueError, match="1..16 ASCII"):
+        link.read_param("A_NAME_LONGER_THAN_16")

@@ -118,3 +118,21 @@ def test_int32_encoding_survives_the_param_set_wire():
     (decoded,) = M.MAVLink(None).parse_buffer(msg.pack(tx))
     assert decode_param_int32(decoded.param_value) == 5
     assert not math.isnan(decoded.param_value)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"target_sysid": 0}, r"target_sysid must be 1\.\.254; got 0"),
+        ({"offboard_loss": "home"}, r"offboard_loss must be one of \['hold', 'land', 'rtl'\]; got 'home'"),
+        ({"source_sysid": 4, "source_compid": 1}, r"must differ from the autopilot's"),
+        ({"mission_origin": (95.0, 0.0, 0.0)}, r"latitude must be in \[-90, 90\]"),
+    ],
+)
+def test_link_arguments_are_checked_before_any_socket_opens(kwargs, message):
+    from swarmlink.transport.mavlink_link import MavlinkVehicleLink
+
+    args = {"target_sysid": 4, "mission_origin": (47.4, 8.5, 488.0)} | kwargs
+    sysid = args.pop("target_sysid")
+    with pytest.raises(ValueError, match=message):
+        MavlinkVehicleLink(parse_mavlink_url("udpout://127.0.0.1:9"), sysid, **args)
