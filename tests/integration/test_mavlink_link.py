@@ -119,8 +119,12 @@ class Mock:
 
 
 @pytest.fixture
-def mock(tmp_path: Path) -> Iterator[Mock]:
-    """Two mock vehicles (sysid 1, 2) spawned 10 m apart, each with its own local origin."""
+def mock(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Mock]:
+    """Two mock vehicles (sysid 1, 2) spawned 10 m apart, each with its own local origin.
+
+    Parametrize indirectly with a list of extra command-line arguments (e.g. the kinematics).
+    """
+    extra_args: list[str] = list(getattr(request, "param", []))
     truth = tmp_path / "truth.jsonl"
     stderr_path = tmp_path / "mock_stderr.txt"
     for _attempt in range(3):
@@ -132,7 +136,7 @@ def mock(tmp_path: Path) -> Iterator[Mock]:
                 "--onboard-port", str(onboard), "--no-gcs", "--home", ",".join(map(str, HOME)),
                 "--spawn", *(f"{n},{e}" for n, e in SPAWNS), "--truth", str(truth),
                 "--param", "MIS_TAKEOFF_ALT=1.5", "MPC_TKO_SPEED=2.5", "MPC_LAND_SPEED=1.5",
-                "--log-level", "INFO"]
+                "--log-level", "INFO", *extra_args]
         with open(stderr_path, "wb") as err:
             proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
                                     start_new_session=True, cwd=REPO)
@@ -357,6 +361,40 @@ def test_leaving_the_context_sends_a_hold_setpoint_and_px4_then_holds(mock, link
     wait_until(lambda: abs(float(mock.last_truth(1)["v_east"])) < 0.05, 3.0, "vehicle stopped (truth)")
     wait_until(lambda: mock.last_truth(1)["mode"] == "AUTO.LOITER", 5.0, "offboard loss -> Hold, not RTL (truth)")
     assert mock.last_truth(1)["armed"] is True and mock.last_truth(1)["landed"] is False
+
+
+@pytest.mark.parametrize("mock", [["--kinematics", "unicycle"]], indirect=True)
+def test_a_unicycle_flies_along_its_heading_on_body_setpoints(mock, links):
+    link = links(mock.udpout(1), 2)
+    link.wait_connected(10.0)
+    pump = pump_all(link)
+    assert finished(link, link.arm()) is CommandResult.ACCEPTED
+    assert finished(link, link.takeoff()) is CommandResult.ACCEPTED
+    wait_until(lambda: link.telemetry.landed_state is LandedState.IN_AIR
+               and link.telemetry.mode is FlightMode.HOLD, 10.0, "airborne in HOLD", pump)
+    next_step = [time.monotonic()]
+
+    def step() -> None:  # 20 Hz: forward 1 m/s, turning right at 0.5 rad/s
+        now = time.monotonic()
+        link.poll(now)
+        if now >= next_step[0]:
+            link.send_body_velocity(1.0, 0.0, 0.5)
+            next_step[0] = max(next_step[0] + 0.05, now)
+
+    step()
+    offboard = link.start_offboard()
+    wait_until(lambda: offboard.done and link.telemetry.mode is FlightMode.OFFBOARD, 3.0, "OFFBOARD", step)
+    assert offboard.result is CommandResult.ACCEPTED
+    yaw0 = link.telemetry.yaw_rad
+    wait_until(lambda: math.remainder(link.telemetry.yaw_rad - yaw0, 2 * math.pi) > 0.6, 4.0,
+               "turned by 0.6 rad", step)
+    t = link.telemetry
+    course = math.atan2(t.vel_ned_m_s[1], t.vel_ned_m_s[0])
+    assert abs(math.remainder(course - t.yaw_rad, 2 * math.pi)) < 0.2  # moving along its heading
+    assert np.linalg.norm(horizontal(t.vel_ned_m_s)) == pytest.approx(1.0, abs=0.15)
+    truth = mock.last_truth(2)
+    assert abs(math.remainder(float(truth["yaw"]) - t.yaw_rad, 2 * math.pi)) < 0.15
+    assert finished(link, link.hold()) is CommandResult.ACCEPTED
 
 
 def test_strangers_spraying_the_link_port_change_nothing(mock, links):
