@@ -7,6 +7,10 @@ exactly as a swarmlink agent or the stock MAVSDK offboard example would: wait fo
 stop offboard (Hold), land and watch PX4's auto-disarm. Displacements are checked twice:
 against MAVSDK's telemetry and against the mock's ``--truth`` ground truth.
 
+Three set-ups: one vehicle; two vehicles of one process, one reached over ``udpin`` and one
+over ``udpout``; and two processes sending to one MAVSDK port, so that one connection carries
+both systems and each vehicle sees the other's commands and setpoints.
+
 The expected behaviour is real PX4's (``/work/shared/px4-mavlink-notes.md`` §4, §13, §14),
 not whatever the mock happens to do. Only MIS_TAKEOFF_ALT is lowered to shorten the
 flight; every other timing (COM_DISARM_LAND 2 s, MPC_LAND_SPEED, heartbeat 1 Hz) is PX4's.
@@ -199,8 +203,8 @@ def fly_mission(flights: list[Flight]) -> None:
         assert f.mode() == FlightMode.HOLD, f"PX4 boots in Hold (AUTO.LOITER): {f}"
     ground_ned = {f.sysid: f.ned_m() for f in flights}
 
-    # One at a time: MAVSDK sends every command on every connection, so a vehicle that does
-    # not filter on target_system would arm along with its neighbour (notes §1, §13.11).
+    # One at a time: MAVSDK sends every command to every remote of a connection, so a vehicle
+    # sharing it that does not filter on target_system would arm with its neighbour (notes §1).
     for i, f in enumerate(flights):
         f.action.arm()
         wait_all([f], lambda f: f.telemetry.armed(), 2.0 + TELEMETRY_LATENCY_S, "armed")
@@ -374,8 +378,7 @@ def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(
 @pytest.mark.e2e
 def test_mavsdk_flies_two_vehicles_of_one_process_on_independent_legs(mock_factory, gcs: Mavsdk) -> None:
     # Vehicle 0 over udpin (it sends first), vehicle 1 over udpout (it must answer MAVSDK's
-    # ephemeral port). MAVSDK sends every message on every connection, so each vehicle also
-    # receives the other's commands and setpoints and must filter on target_system.
+    # ephemeral port).
     mock = mock_factory(count=2, first_sysid=11, extra_args=("--spawn", "0,0", "0,4"))
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{mock.onboard_port}") == 0
     assert gcs.add_any_connection(f"udpout://127.0.0.1:{mock.bind_port + 1}") == 0
