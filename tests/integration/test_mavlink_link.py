@@ -298,6 +298,7 @@ def test_a_flight_arm_takeoff_offboard_hold_land_disarm(mock, links):
     wait_until(lambda: np.linalg.norm(link.telemetry.vel_ned_m_s - vel) < 0.05, 3.0, "velocity tracked", step)
 
     start_pos, start_sent = link.telemetry.pos_ned_m.copy(), link.setpoints_sent
+    start_yaw = link.telemetry.yaw_rad
     start_truth = mock.last_truth(1)
     t0 = time.monotonic()
     wait_until(lambda: time.monotonic() - t0 >= 2.0, 3.0, "2 s of offboard flight", step)
@@ -314,6 +315,8 @@ def test_a_flight_arm_takeoff_offboard_hold_land_disarm(mock, links):
     np.testing.assert_allclose(truth_moved, horizontal(moved), atol=0.25 + np.linalg.norm(truth_moved) * SPHERE_VS_WGS84)
     assert abs(float(end_truth["down"]) - float(start_truth["down"])) < 0.05
     assert end_truth["mode"] == "OFFBOARD"
+    # yaw ignored and yaw_rate 0: the heading holds while the vehicle translates
+    assert abs(math.remainder(link.telemetry.yaw_rad - start_yaw, 2 * math.pi)) < 0.02
 
     # unicycle-style body command: forward 1 m/s, yaw rate 0.6 rad/s
     yaw0 = link.telemetry.yaw_rad
