@@ -93,7 +93,8 @@ class ServerConfig:
     truth_path: str | None = None
     signing_key: bytes | None = None
     require_signing: bool = False
-    physics_rate_hz: float = 50.0
+    physics_rate_hz: float = 60.0
+    """Model tick while armed or airborne; 60 Hz puts every default stream period on its grid."""
     truth_rate_hz: float = 10.0
 
     def spawn_of(self, k: int) -> tuple[float, float]:
@@ -232,8 +233,16 @@ class MockVehicle:
         self._statustext_id = 0
         self._text_limit: dict[str, float] = {}
         self.physics_gen = 0
+        #: Offset of this vehicle's timer grid: spreads the vehicles of a process over 0.2 s.
+        self.phase_s = random.Random(self.sysid).random() * 0.2
 
     # ---- model
+
+    def next_aligned(self, now: float, interval_s: float) -> float:
+        """The first time after ``now`` on this vehicle's phase grid of period ``interval_s``."""
+        base = self.boot_s + self.phase_s
+        k = math.floor((now - base) / interval_s) + 1
+        return base + k * interval_s
 
     def model_time(self, now: float) -> float:
         return now - self.boot_s
@@ -253,7 +262,7 @@ class MockVehicle:
         """Apply a command at ``now``; return its MAV_RESULT (ACCEPTED for setpoints)."""
         if not isinstance(command, model.OffboardSetpoint) or self.idle:
             # A setpoint stream (20 Hz per vehicle) is applied at the last physics tick, at
-            # most one tick (20 ms) before it arrived, which halves its cost; commands are exact.
+            # most one tick (17 ms) before it arrived, which halves its cost; commands are exact.
             self.advance(now)
         was_idle = self.idle
         new = model.step(self.state, command, 0.0, self.params.live)
@@ -402,8 +411,7 @@ class MockServer:
                 if cfg.gcs_port is not None:
                     self._add_link(vehicle, "gcs", 1, cfg.gcs_bind_port + k if cfg.gcs_bind_port else 0,
                                    (cfg.host, cfg.gcs_port), GCS_STREAMS_HZ, now)
-                phase = random.Random(vehicle.sysid).random()
-                self.schedule(now + phase / cfg.physics_rate_hz, _PHYSICS, vehicle, 0, 0)
+                self.schedule(vehicle.next_aligned(now, 1.0 / cfg.physics_rate_hz), _PHYSICS, vehicle, 0, 0)
             if cfg.truth_path:
                 try:
                     self._truth = open(cfg.truth_path, "w", encoding="utf-8")  # noqa: SIM115 - closed in close()
@@ -430,13 +438,13 @@ class MockServer:
         link = Link(vehicle, name, link_id, sock, remote, defaults_hz, self.config)
         vehicle.links.append(link)
         self._selector.register(sock, selectors.EVENT_READ, link)
-        rng = random.Random(vehicle.sysid * 1000 + link_id)
         for msg_id, interval in link.intervals.items():
             if interval is not None:
-                # spread the first sends (and so every later one) over the interval, so that
-                # 100 vehicles do not all burst at once; the first HEARTBEAT comes quickly.
+                # Every stream of a vehicle runs on one phase grid (its periods all divide
+                # 1/60 s multiples), so its messages and physics ticks share wake-ups, while the
+                # vehicles' phases differ, so that 100 vehicles do not all burst at once.
                 link.generation[msg_id] = 0
-                self.schedule(now + rng.random() * min(interval, 0.2), _STREAM, link, msg_id, 0)
+                self.schedule(vehicle.next_aligned(now, interval), _STREAM, link, msg_id, 0)
 
     def stop(self) -> None:
         """Ask ``run()`` to return (thread- and signal-safe)."""
@@ -474,7 +482,8 @@ class MockServer:
 
     def restart_physics(self, vehicle: MockVehicle, now: float) -> None:
         vehicle.physics_gen += 1
-        self.schedule(now + 1.0 / self.config.physics_rate_hz, _PHYSICS, vehicle, 0, vehicle.physics_gen)
+        due = vehicle.next_aligned(now, 1.0 / self.config.physics_rate_hz)
+        self.schedule(due, _PHYSICS, vehicle, 0, vehicle.physics_gen)
 
     def run(self) -> None:
         """Serve until ``stop()``."""
