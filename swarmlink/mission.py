@@ -52,6 +52,7 @@ from swarmlink.control.rigidity import (
     required_distance_rank,
 )
 from swarmlink.errors import MissionError
+from swarmlink.messages import is_valid_id
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -88,7 +89,6 @@ _FloatArray = npt.NDArray[np.float64]
 _IntArray = npt.NDArray[np.int64]
 
 _NAME_RE = re.compile(r"[a-z0-9-]+")
-_ID_RE = re.compile(r"[A-Za-z0-9_-]+")
 _AXES = "(north, east, down)"
 _PLANAR_TOL_M = 1e-9  # "share one down value", allowing for decimal round-off only
 _COINCIDENT_TOL_M = 1e-6
@@ -135,7 +135,7 @@ class VehicleSpec:
     """One vehicle: its id and where it starts and should end up."""
 
     id: str
-    """Unique id matching ``[A-Za-z0-9_-]+``; a Zenoh key segment."""
+    """Unique id matching ``[A-Za-z0-9_-]{1,64}``; a Zenoh key segment."""
     start_ned_m: Vec3
     """Start position [m; mission-frame NED]."""
     target_ned_m: Vec3 | None
@@ -580,9 +580,9 @@ def _check_vehicles(
         path = f"vehicles[{k}]"
         m = ck.mapping(item, path, items.item_lines[k], _VEHICLE_KEYS, required)
         vid = ck.string(m, "id", path)
-        if not _ID_RE.fullmatch(vid):
+        if not is_valid_id(vid):
             ck.fail(m.key_lines["id"], f"{path}.id",
-                    "must match [A-Za-z0-9_-]+ (it becomes a Zenoh key segment)", _show(vid))
+                    "must match [A-Za-z0-9_-]{1,64} (it becomes a Zenoh key segment)", _show(vid))
         if vid in first_use:
             j = first_use[vid]
             ck.fail(m.key_lines["id"], f"{path}.id",

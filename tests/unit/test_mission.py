@@ -455,9 +455,9 @@ def test_task_and_kinematics_must_be_known() -> None:
         parse(edit(BASE, "  max_speed", "  kinematics: car\n  max_speed"))
 
 
-@pytest.mark.parametrize("bad", ["r/1", "'r*'", "'$x'", "a#b", "'r?'", "r 1", "''"])
+@pytest.mark.parametrize("bad", ["r/1", "'r*'", "'$x'", "a#b", "'r?'", "r 1", "''", "r" * 65])
 def test_vehicle_ids_must_be_key_segments(bad: str) -> None:
-    with raises_at(8, "vehicles[0].id", r"must match \[A-Za-z0-9_-\]\+ \(it becomes a Zenoh key "
+    with raises_at(8, "vehicles[0].id", r"must match \[A-Za-z0-9_-\]\{1,64\} \(it becomes a Zenoh key "
                                         r"segment\); got .*"):
         parse(edit(BASE, "id: r1", f"id: {bad}"))
 
