@@ -386,9 +386,10 @@ class MavlinkVehicleLink:
 
     Identity: we send as (``source_sysid``, ``source_compid``), by default (target sysid, 191
     MAV_COMP_ID_ONBOARD_COMPUTER): an agent is the vehicle's companion, and MAVLink gives the
-    components of one vehicle its system id. That can't collide with another vehicle (each
-    vehicle's autopilot is compid 1), nor with MAVSDK (245/190) or QGC (255/190), and PX4 only
-    takes non-GCS heartbeats into account from its own system id. Our HEARTBEAT says
+    components of one vehicle its system id (MAVROS talks to PX4 the same way: its sysid, compid
+    240). That can't collide with another vehicle (each vehicle's autopilot is compid 1), nor
+    with MAVSDK (245/190, which filters 255/190 as QGC), and it stays unique when N agents share
+    one network: agent k is (k, 191). Our HEARTBEAT says
     MAV_TYPE_GCS (autopilot INVALID), as MAVSDK's default does: PX4 sends STATUSTEXT (arming
     denials, failsafe reasons, which we log) only to links that hear a GCS heartbeat, and the
     agent is the vehicle's only commanding peer, so PX4's data-link-loss logic should watch it.
@@ -684,10 +685,10 @@ class MavlinkVehicleLink:
         value = float(decode_param_int32(wire)) if ptype == M.MAV_PARAM_TYPE_INT32 else wire
         self.params[name] = value
         queue = self._queues.get(("param", name))
-        if not queue or queue[0].handle.sends == 0 or queue[0].param is None:
+        head = queue[0] if queue else None
+        if head is None or head.handle.sends == 0 or head.param is None:
             return
-        head = queue[0]
-        _, want_type, want_wire = head.param  # type: ignore[misc]
+        _, want_type, want_wire = head.param
         if not math.isnan(want_wire):  # PARAM_SET: the echo must be what we sent (MAVSDK does this)
             same = ptype == want_type and struct.pack("<f", wire) == struct.pack("<f", want_wire)
             if not same:
