@@ -685,8 +685,10 @@ class MavlinkVehicleLink:
         value = float(decode_param_int32(wire)) if ptype == M.MAV_PARAM_TYPE_INT32 else wire
         self.params[name] = value
         queue = self._queues.get(("param", name))
-        head = queue[0] if queue else None
-        if head is None or head.handle.sends == 0 or head.param is None:
+        if not queue:
+            return
+        head = queue[0]
+        if head.handle.sends == 0 or head.param is None:
             return
         _, want_type, want_wire = head.param
         if not math.isnan(want_wire):  # PARAM_SET: the echo must be what we sent (MAVSDK does this)
