@@ -25,10 +25,8 @@ Rules:
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
-import re
 import socket
 import struct
 import time
@@ -36,13 +34,24 @@ from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3, px4_local_to_geodetic
+from swarmlink.transport.vehicle_link import (
+    OFFBOARD_LOSS_ACTIONS,
+    CommandHandle,
+    CommandResult,
+    FlightMode,
+    LandedState,
+    MavlinkEndpoint,
+    VehicleTelemetry,
+    parse_mavlink_url,
+    px4_sitl_endpoint,
+)
 
 __all__ = [
     "COMMAND_RETRIES",
@@ -83,8 +92,6 @@ SETPOINT_FRESH_S = 0.5
 #: A DO_SET_MODE second ACK (the commander's verdict, notes §14) arrives within a few ms.
 SET_MODE_FOLLOWUP_S = 0.5
 
-#: ``failsafe.offboard_loss`` -> PX4 COM_OBL_RC_ACT (``failsafe.cpp`` fromOffboardLossActParam).
-OFFBOARD_LOSS_ACTIONS: dict[str, int] = {"hold": 5, "land": 4, "rtl": 3}
 
 _PX4_MAIN_AUTO = 4
 _PX4_MAIN_OFFBOARD = 6
@@ -92,51 +99,6 @@ _PX4_SUB_LOITER = 3
 _MAV_AUTOPILOT_COMPID = M.MAV_COMP_ID_AUTOPILOT1
 
 # ---------------------------------------------------------------------------- endpoints
-
-
-@dataclass(frozen=True)
-class MavlinkEndpoint:
-    """Where the link's socket lives: ``udpin`` binds HOST:PORT, ``udpout`` sends to it."""
-
-    mode: Literal["udpin", "udpout"]
-    host: str
-    port: int
-
-    def __str__(self) -> str:
-        return f"{self.mode}:{self.host}:{self.port}"
-
-
-_URL = re.compile(r"^(udpin|udpout|udp)(?::|://)(\[[0-9A-Fa-f:.]+\]|[^:/\s]+):([0-9]{1,5})$")
-
-
-def parse_mavlink_url(url: str) -> MavlinkEndpoint:
-    """Parse a MAVSDK / pymavlink style UDP endpoint.
-
-    Accepts ``udpin://HOST:PORT``, ``udpout://HOST:PORT``, ``udpin:HOST:PORT``,
-    ``udpout:HOST:PORT``, and ``udp://HOST:PORT`` (= udpin, as in MAVSDK).
-
-    Raises:
-        ValueError: naming the URL and the accepted forms.
-    """
-    m = _URL.match(url.strip())
-    if m is None:
-        raise ValueError(
-            f"mavlink URL must be udpin://HOST:PORT, udpout://HOST:PORT (or udpin:HOST:PORT, "
-            f"udpout:HOST:PORT, udp://HOST:PORT); got {url!r}"
-        )
-    scheme, host, port_text = m.groups()
-    port = int(port_text)
-    if not 1 <= port <= 65535:
-        raise ValueError(f"mavlink URL port must be 1..65535; got {port} in {url!r}")
-    mode: Literal["udpin", "udpout"] = "udpout" if scheme == "udpout" else "udpin"
-    return MavlinkEndpoint(mode, host.strip("[]"), port)
-
-
-def px4_sitl_endpoint(instance: int) -> tuple[MavlinkEndpoint, int]:
-    """PX4 SITL multi-vehicle defaults for instance k: ``udpin://0.0.0.0:(14540+k)``, sysid k+1."""
-    if not 0 <= instance <= 253:
-        raise ValueError(f"PX4 SITL instance must be 0..253; got {instance}")
-    return MavlinkEndpoint("udpin", "0.0.0.0", 14540 + instance), instance + 1
 
 
 # ---------------------------------------------------------------------------- codec helpers
@@ -183,29 +145,6 @@ def decode_param_int32(wire: float) -> int:
     return int(struct.unpack("<i", struct.pack("<f", wire))[0])
 
 
-class FlightMode(enum.Enum):
-    """PX4 flight modes by the names MAVSDK uses (HOLD = AUTO.LOITER)."""
-
-    UNKNOWN = "UNKNOWN"
-    MANUAL = "MANUAL"
-    ALTCTL = "ALTCTL"
-    POSCTL = "POSCTL"
-    ORBIT = "ORBIT"
-    ACRO = "ACRO"
-    OFFBOARD = "OFFBOARD"
-    STABILIZED = "STABILIZED"
-    TERMINATION = "TERMINATION"
-    READY = "READY"
-    TAKEOFF = "TAKEOFF"
-    HOLD = "HOLD"
-    MISSION = "MISSION"
-    RTL = "RTL"
-    LAND = "LAND"
-    FOLLOW_TARGET = "FOLLOW_TARGET"
-    PRECLAND = "PRECLAND"
-    VTOL_TAKEOFF = "VTOL_TAKEOFF"
-
-
 _MAIN_MODES = {1: FlightMode.MANUAL, 2: FlightMode.ALTCTL, 3: FlightMode.POSCTL, 5: FlightMode.ACRO,
                6: FlightMode.OFFBOARD, 7: FlightMode.STABILIZED, 10: FlightMode.TERMINATION}
 _AUTO_SUB_MODES = {1: FlightMode.READY, 2: FlightMode.TAKEOFF, 3: FlightMode.HOLD, 4: FlightMode.MISSION,
@@ -225,32 +164,6 @@ def decode_px4_mode(base_mode: int, custom_mode: int) -> FlightMode:
     return _MAIN_MODES.get(main, FlightMode.UNKNOWN)
 
 
-class LandedState(enum.IntEnum):
-    """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-class CommandResult(enum.Enum):
-    """Outcome of a command or parameter operation (MAV_RESULT plus local outcomes)."""
-
-    PENDING = "PENDING"
-    ACCEPTED = "ACCEPTED"
-    TEMPORARILY_REJECTED = "TEMPORARILY_REJECTED"
-    DENIED = "DENIED"
-    UNSUPPORTED = "UNSUPPORTED"
-    FAILED = "FAILED"
-    CANCELLED = "CANCELLED"
-    TIMEOUT = "TIMEOUT"
-    """No ACK / PARAM_VALUE echo after all retries."""
-    NO_SETPOINT = "NO_SETPOINT"
-    """``start_offboard`` refused locally: no fresh setpoint was sent (as MAVSDK's NO_SETPOINT_SET)."""
-
-
 _MAV_RESULTS = {
     M.MAV_RESULT_ACCEPTED: CommandResult.ACCEPTED,
     M.MAV_RESULT_TEMPORARILY_REJECTED: CommandResult.TEMPORARILY_REJECTED,
@@ -259,83 +172,6 @@ _MAV_RESULTS = {
     M.MAV_RESULT_FAILED: CommandResult.FAILED,
     6: CommandResult.CANCELLED,  # MAV_RESULT_CANCELLED, absent from pymavlink 2.4.50
 }
-
-
-class CommandHandle:
-    """A non-blocking operation in flight; ``result`` is final once ``done``.
-
-    A composite handle (``parts``) is ACCEPTED when every part is, otherwise it takes the first
-    part's failure.
-    """
-
-    def __init__(self, description: str, parts: Sequence[CommandHandle] = ()) -> None:
-        self.description = description
-        """What was asked, e.g. "COMMAND_LONG 400 (COMPONENT_ARM_DISARM)"."""
-        self.parts = tuple(parts)
-        self.sends = 0
-        """How many times the request went on the wire (1 + retries)."""
-        self.followup_result: CommandResult | None = None
-        """DO_SET_MODE only: PX4's second ACK (the commander's verdict); ``result`` is the first."""
-        self.value: float | None = None
-        """Parameter operations: the value PX4 echoed (ints decoded from the bytewise encoding)."""
-        self._result = CommandResult.PENDING
-
-    @property
-    def result(self) -> CommandResult:
-        if not self.parts:
-            return self._result
-        for part in self.parts:
-            if part.result is CommandResult.PENDING:
-                return CommandResult.PENDING
-        for part in self.parts:
-            if part.result is not CommandResult.ACCEPTED:
-                return part.result
-        return CommandResult.ACCEPTED
-
-    @property
-    def done(self) -> bool:
-        return self.result is not CommandResult.PENDING
-
-    @property
-    def ok(self) -> bool:
-        return self.result is CommandResult.ACCEPTED
-
-    def _finish(self, result: CommandResult) -> None:
-        if self._result is CommandResult.PENDING:
-            self._result = result
-
-    def __repr__(self) -> str:
-        return f"CommandHandle({self.description!r}, result={self.result.value}, sends={self.sends})"
-
-
-@dataclass(frozen=True)
-class VehicleTelemetry:
-    """What the link knows about its vehicle at one instant (positions in the mission frame)."""
-
-    updated_s: float
-    """Clock time of the last telemetry message of any kind [s]; -inf before any."""
-    pos_ned_m: Vec3
-    """(3,) float64 [m; mission NED]; NaN until LOCAL_POSITION_NED and the origin are known."""
-    vel_ned_m_s: Vec3
-    """(3,) float64 [m/s; NED]; NaN until LOCAL_POSITION_NED is known."""
-    local_pos_ned_m: Vec3
-    """(3,) float64 [m; the vehicle's own local NED about its GPS_GLOBAL_ORIGIN]."""
-    position_s: float
-    """Clock time of the last LOCAL_POSITION_NED [s]; -inf before any."""
-    yaw_rad: float
-    """Heading [rad, clockwise from north, -pi..pi] from ATTITUDE; NaN before any."""
-    mode: FlightMode
-    """Flight mode from the last HEARTBEAT."""
-    armed: bool
-    """HEARTBEAT base_mode SAFETY_ARMED."""
-    landed_state: LandedState
-    """EXTENDED_SYS_STATE.landed_state."""
-    system_status: int
-    """HEARTBEAT.system_status (MAV_STATE: 3 STANDBY, 4 ACTIVE, 5 CRITICAL, ...); -1 before any."""
-    origin_known: bool
-    """The vehicle's GPS_GLOBAL_ORIGIN (or HOME_POSITION) is known, so pos_ned_m is valid."""
-    heartbeat_s: float
-    """Clock time of the last HEARTBEAT from the autopilot [s]; -inf before any."""
 
 
 def _nan3() -> Vec3:

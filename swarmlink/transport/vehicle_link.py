@@ -1,0 +1,265 @@
+"""The vehicle link interface: what an agent may ask of one vehicle, whatever carries it.
+
+Owns the types both backends share (``mavlink_link.MavlinkVehicleLink`` over pymavlink, and
+``mavsdk_link`` over the native MAVSDK): the endpoint syntax, flight modes and landed states,
+the non-blocking ``CommandHandle`` with its ``CommandResult``, the ``VehicleTelemetry``
+snapshot in the mission frame, and the ``VehicleLink`` Protocol the agent programs against.
+Imports neither pymavlink nor mavsdk.
+"""
+
+from __future__ import annotations
+
+import enum
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Literal, Protocol
+
+from swarmlink.geo import Vec3
+
+__all__ = [
+    "OFFBOARD_LOSS_ACTIONS",
+    "CommandHandle",
+    "CommandResult",
+    "FlightMode",
+    "LandedState",
+    "MavlinkEndpoint",
+    "VehicleLink",
+    "VehicleTelemetry",
+    "parse_mavlink_url",
+    "px4_sitl_endpoint",
+]
+
+#: ``failsafe.offboard_loss`` -> PX4 COM_OBL_RC_ACT (``failsafe.cpp`` fromOffboardLossActParam).
+OFFBOARD_LOSS_ACTIONS: dict[str, int] = {"hold": 5, "land": 4, "rtl": 3}
+
+
+@dataclass(frozen=True)
+class MavlinkEndpoint:
+    """Where the link's socket lives: ``udpin`` binds HOST:PORT, ``udpout`` sends to it."""
+
+    mode: Literal["udpin", "udpout"]
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.mode}:{self.host}:{self.port}"
+
+
+_URL = re.compile(r"^(udpin|udpout|udp)(?::|://)(\[[0-9A-Fa-f:.]+\]|[^:/\s]+):([0-9]{1,5})$")
+
+
+def parse_mavlink_url(url: str) -> MavlinkEndpoint:
+    """Parse a MAVSDK / pymavlink style UDP endpoint.
+
+    Accepts ``udpin://HOST:PORT``, ``udpout://HOST:PORT``, ``udpin:HOST:PORT``,
+    ``udpout:HOST:PORT``, and ``udp://HOST:PORT`` (= udpin, as in MAVSDK).
+
+    Raises:
+        ValueError: naming the URL and the accepted forms.
+    """
+    m = _URL.match(url.strip())
+    if m is None:
+        raise ValueError(
+            f"mavlink URL must be udpin://HOST:PORT, udpout://HOST:PORT (or udpin:HOST:PORT, "
+            f"udpout:HOST:PORT, udp://HOST:PORT); got {url!r}"
+        )
+    scheme, host, port_text = m.groups()
+    port = int(port_text)
+    if not 1 <= port <= 65535:
+        raise ValueError(f"mavlink URL port must be 1..65535; got {port} in {url!r}")
+    mode: Literal["udpin", "udpout"] = "udpout" if scheme == "udpout" else "udpin"
+    return MavlinkEndpoint(mode, host.strip("[]"), port)
+
+
+def px4_sitl_endpoint(instance: int) -> tuple[MavlinkEndpoint, int]:
+    """PX4 SITL multi-vehicle defaults for instance k: ``udpin://0.0.0.0:(14540+k)``, sysid k+1."""
+    if not 0 <= instance <= 253:
+        raise ValueError(f"PX4 SITL instance must be 0..253; got {instance}")
+    return MavlinkEndpoint("udpin", "0.0.0.0", 14540 + instance), instance + 1
+
+
+class FlightMode(enum.Enum):
+    """PX4 flight modes by the names MAVSDK uses (HOLD = AUTO.LOITER)."""
+
+    UNKNOWN = "UNKNOWN"
+    MANUAL = "MANUAL"
+    ALTCTL = "ALTCTL"
+    POSCTL = "POSCTL"
+    ORBIT = "ORBIT"
+    ACRO = "ACRO"
+    OFFBOARD = "OFFBOARD"
+    STABILIZED = "STABILIZED"
+    TERMINATION = "TERMINATION"
+    READY = "READY"
+    TAKEOFF = "TAKEOFF"
+    HOLD = "HOLD"
+    MISSION = "MISSION"
+    RTL = "RTL"
+    LAND = "LAND"
+    FOLLOW_TARGET = "FOLLOW_TARGET"
+    PRECLAND = "PRECLAND"
+    VTOL_TAKEOFF = "VTOL_TAKEOFF"
+
+
+class LandedState(enum.IntEnum):
+    """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class CommandResult(enum.Enum):
+    """Outcome of a command or parameter operation (MAV_RESULT plus local outcomes)."""
+
+    PENDING = "PENDING"
+    ACCEPTED = "ACCEPTED"
+    TEMPORARILY_REJECTED = "TEMPORARILY_REJECTED"
+    DENIED = "DENIED"
+    UNSUPPORTED = "UNSUPPORTED"
+    FAILED = "FAILED"
+    CANCELLED = "CANCELLED"
+    TIMEOUT = "TIMEOUT"
+    """No ACK / PARAM_VALUE echo after all retries."""
+    NO_SETPOINT = "NO_SETPOINT"
+    """``start_offboard`` refused locally: no fresh setpoint was sent (as MAVSDK's NO_SETPOINT_SET)."""
+
+
+class CommandHandle:
+    """A non-blocking operation in flight; ``result`` is final once ``done``.
+
+    A composite handle (``parts``) is ACCEPTED when every part is, otherwise it takes the first
+    part's failure.
+    """
+
+    def __init__(self, description: str, parts: Sequence[CommandHandle] = ()) -> None:
+        self.description = description
+        """What was asked, e.g. "COMMAND_LONG 400 (COMPONENT_ARM_DISARM)"."""
+        self.parts = tuple(parts)
+        self.sends = 0
+        """How many times the request went on the wire (1 + retries)."""
+        self.followup_result: CommandResult | None = None
+        """DO_SET_MODE only: PX4's second ACK (the commander's verdict); ``result`` is the first."""
+        self.value: float | None = None
+        """Parameter operations: the value PX4 echoed (ints decoded from the bytewise encoding)."""
+        self._result = CommandResult.PENDING
+
+    @property
+    def result(self) -> CommandResult:
+        if not self.parts:
+            return self._result
+        for part in self.parts:
+            if part.result is CommandResult.PENDING:
+                return CommandResult.PENDING
+        for part in self.parts:
+            if part.result is not CommandResult.ACCEPTED:
+                return part.result
+        return CommandResult.ACCEPTED
+
+    @property
+    def done(self) -> bool:
+        return self.result is not CommandResult.PENDING
+
+    @property
+    def ok(self) -> bool:
+        return self.result is CommandResult.ACCEPTED
+
+    def _finish(self, result: CommandResult) -> None:
+        if self._result is CommandResult.PENDING:
+            self._result = result
+
+    def __repr__(self) -> str:
+        return f"CommandHandle({self.description!r}, result={self.result.value}, sends={self.sends})"
+
+
+@dataclass(frozen=True)
+class VehicleTelemetry:
+    """What the link knows about its vehicle at one instant (positions in the mission frame)."""
+
+    updated_s: float
+    """Clock time of the last telemetry message of any kind [s]; -inf before any."""
+    pos_ned_m: Vec3
+    """(3,) float64 [m; mission NED]; NaN until LOCAL_POSITION_NED and the origin are known."""
+    vel_ned_m_s: Vec3
+    """(3,) float64 [m/s; NED]; NaN until LOCAL_POSITION_NED is known."""
+    local_pos_ned_m: Vec3
+    """(3,) float64 [m; the vehicle's own local NED about its GPS_GLOBAL_ORIGIN]."""
+    position_s: float
+    """Clock time of the last LOCAL_POSITION_NED [s]; -inf before any."""
+    yaw_rad: float
+    """Heading [rad, clockwise from north, -pi..pi] from ATTITUDE; NaN before any."""
+    mode: FlightMode
+    """Flight mode from the last HEARTBEAT."""
+    armed: bool
+    """HEARTBEAT base_mode SAFETY_ARMED."""
+    landed_state: LandedState
+    """EXTENDED_SYS_STATE.landed_state."""
+    system_status: int
+    """HEARTBEAT.system_status (MAV_STATE: 3 STANDBY, 4 ACTIVE, 5 CRITICAL, ...); -1 before any."""
+    origin_known: bool
+    """The vehicle's GPS_GLOBAL_ORIGIN (or HOME_POSITION) is known, so pos_ned_m is valid."""
+    heartbeat_s: float
+    """Clock time of the last HEARTBEAT from the autopilot [s]; -inf before any."""
+
+
+class VehicleLink(Protocol):
+    """One vehicle, as the agent drives it. Nothing blocks: operations return a handle at once.
+
+    Positions are in the mission frame; velocities NED. A setpoint goes out only when the agent
+    calls ``send_velocity_ned`` / ``send_body_velocity`` from a fresh control step.
+    """
+
+    setpoints_sent: int
+    drops: object
+
+    def poll(self, now_s: float) -> None:
+        """Receive what arrived, resolve commands, send what is due (heartbeats, retries)."""
+
+    @property
+    def telemetry(self) -> VehicleTelemetry:
+        """The latest state of the vehicle."""
+
+    def link_up(self, now_s: float) -> bool:
+        """The autopilot was heard recently."""
+
+    def request_message_intervals(self) -> CommandHandle:
+        """Ask for the telemetry streams and the vehicle's origin."""
+
+    def configure_failsafe(self) -> CommandHandle:
+        """Set PX4's offboard-loss action (COM_OBL_RC_ACT) from ``failsafe.offboard_loss``."""
+
+    def arm(self) -> CommandHandle:
+        """Arm (after the failsafe is configured)."""
+
+    def disarm(self) -> CommandHandle:
+        """Disarm (refused in the air)."""
+
+    def takeoff(self, alt_amsl_m: float | None = None) -> CommandHandle:
+        """Take off to an altitude [m AMSL] (None: PX4's MIS_TAKEOFF_ALT above the vehicle)."""
+
+    def start_offboard(self, now_s: float | None = None) -> CommandHandle:
+        """Switch to OFFBOARD right after a setpoint."""
+
+    def hold(self) -> CommandHandle:
+        """Switch to Hold (leaves offboard)."""
+
+    def land(self) -> CommandHandle:
+        """Land at the current position."""
+
+    def send_velocity_ned(self, vel_mission_ned_m_s: Vec3) -> bool:
+        """One velocity setpoint [m/s; NED]."""
+
+    def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float) -> bool:
+        """One unicycle setpoint: forward and down speed [m/s], yaw rate [rad/s]."""
+
+    def close(self) -> None:
+        """Send a zero-velocity setpoint if streaming, then release the link."""
+
+    def __enter__(self) -> VehicleLink: ...
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None: ...
