@@ -8,10 +8,12 @@ YAML gives one), and the first problem found is the one raised.
 
 Validation runs in three layers, each reporting the path it is checking:
 
-1. YAML: syntax, and duplicate keys (YAML would silently keep the last one; we refuse).
+1. YAML: syntax, and duplicate keys (YAML would silently keep the last one; we refuse). The
+   line-keeping loader is ``swarmlink.yaml_lines``.
 2. Schema: unknown keys (with the closest known key suggested), required keys, types (a YAML
    boolean such as ``yes`` is not a number), vector lengths, finite numbers, signs, names, ids and
-   graph references.
+   graph references. The generic checks (mapping, number, vector, choice) are
+   ``swarmlink.checks``; the fields, their rules and defaults are here.
 3. Whole mission: connected graph, distinct neighbouring targets for distance and bearing tasks,
    infinitesimal (distance or bearing) rigidity of the target formation, starts and targets
    outside the obstacles inflated by ``avoidance.margin``, and the sampled-loop number
@@ -24,21 +26,15 @@ an overshooting sampled loop) become ``Mission.warnings``, each shaped like an e
 
 from __future__ import annotations
 
-# Longer than the ~600-line guideline of STYLE.md §2 on purpose: the schema, its checks and the
-# dataclasses they build change together, one schema version at a time. If it grows further,
-# split by concept: the line-keeping YAML loader (layer 1) is the part that stands on its own.
-
 import difflib
 import math
 import os
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, NoReturn
 
 import numpy as np
 import numpy.typing as npt
-import yaml
 
 from swarmlink.control.rigidity import (
     bearing_rigidity_rank,
@@ -51,8 +47,10 @@ from swarmlink.control.rigidity import (
     required_bearing_rank,
     required_distance_rank,
 )
+from swarmlink.checks import Checker, show, show_vec
 from swarmlink.errors import MissionError
 from swarmlink.messages import is_valid_id
+from swarmlink.yaml_lines import LineDict, LineList, load_yaml
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -89,7 +87,6 @@ _FloatArray = npt.NDArray[np.float64]
 _IntArray = npt.NDArray[np.int64]
 
 _NAME_RE = re.compile(r"[a-z0-9-]+")
-_AXES = "(north, east, down)"
 _PLANAR_TOL_M = 1e-9  # "share one down value", allowing for decimal round-off only
 _COINCIDENT_TOL_M = 1e-6
 _MIN_START_SPACING_M = 0.5
@@ -242,267 +239,8 @@ class Mission:
 
 
 # --------------------------------------------------------------------------------------------
-# Layer 1: YAML that remembers lines.
-
-
-class _LineDict(dict[Any, Any]):
-    """A YAML mapping that remembers where it, each key and each value started (1-based)."""
-
-    def __init__(self, line: int) -> None:
-        super().__init__()
-        self.line = line
-        self.key_lines: dict[Any, int] = {}
-        self.value_lines: dict[Any, int] = {}
-        self.duplicates: list[tuple[Any, int, int]] = []  # (key, line, line of first use)
-
-
-class _LineList(list[Any]):
-    """A YAML sequence that remembers where it and each item started (1-based)."""
-
-    def __init__(self, line: int) -> None:
-        super().__init__()
-        self.line = line
-        self.item_lines: list[int] = []
-
-
-class _LineLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` whose mappings and sequences carry their node start lines."""
-
-
-def _construct_mapping(loader: _LineLoader, node: yaml.MappingNode) -> Iterator[_LineDict]:
-    data = _LineDict(node.start_mark.line + 1)
-    yield data  # the two-step form lets anchors and aliases refer to a mapping being built
-    first_lines: dict[Any, int] = {}
-    for key_node, _ in node.value:
-        if key_node.tag == "tag:yaml.org,2002:merge":
-            continue  # '<<: *anchor' keys may be overridden by explicit ones, as YAML says
-        key = loader.construct_object(key_node, deep=True)
-        try:
-            hash(key)
-        except TypeError as exc:
-            raise yaml.constructor.ConstructorError(
-                "while constructing a mapping", node.start_mark,
-                "found unhashable key", key_node.start_mark,
-            ) from exc
-        line = key_node.start_mark.line + 1
-        if key in first_lines:
-            # Not raised here: the validator knows the field path and reports it in order.
-            data.duplicates.append((key, line, first_lines[key]))
-        else:
-            first_lines[key] = line
-    loader.flatten_mapping(node)
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        data[key] = loader.construct_object(value_node, deep=False)
-        data.key_lines[key] = key_node.start_mark.line + 1
-        data.value_lines[key] = value_node.start_mark.line + 1
-
-
-def _construct_sequence(loader: _LineLoader, node: yaml.SequenceNode) -> Iterator[_LineList]:
-    data = _LineList(node.start_mark.line + 1)
-    yield data
-    for item_node in node.value:
-        data.append(loader.construct_object(item_node, deep=False))
-        data.item_lines.append(item_node.start_mark.line + 1)
-
-
-# YAML 1.1 (PyYAML) reads a plain 1e3 or 1e-06 as text; YAML 1.2 and every user read it as a
-# number. A quoted '1e3' stays text.
-_LineLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-_LineLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
-_LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)
-
-
-def _load_yaml(text: str, source: str) -> Any:
-    loader: _LineLoader | None = None
-    try:
-        loader = _LineLoader(text)  # the reader already refuses unprintable characters here
-        return loader.get_single_data()
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line = mark.line + 1 if mark is not None else 1
-        problem = exc.problem or exc.context or "invalid YAML"
-        if exc.context and exc.problem and exc.context_mark is not None:
-            at = exc.context_mark.line + 1
-            if exc.problem.startswith("but "):  # "expected a single document..., but found..."
-                problem = f"{exc.context} (line {at}), {exc.problem}"
-            else:
-                problem += f" ({exc.context} on line {at})"
-        raise MissionError(f"{source}:{line}: yaml: {problem}") from exc
-    except yaml.reader.ReaderError as exc:
-        line = text[: exc.position].count("\n") + 1
-        char = exc.character
-        shown = f"#x{char:04x}" if isinstance(char, int) else repr(char)
-        raise MissionError(
-            f"{source}:{line}: yaml: unacceptable character {shown}: {exc.reason}") from exc
-    except yaml.YAMLError as exc:
-        raise MissionError(f"{source}:1: yaml: {exc}") from exc
-    finally:
-        if loader is not None:
-            loader.dispose()
-
-
-# --------------------------------------------------------------------------------------------
-# Layer 2: schema checks. Each helper gets the field path it checks and the line to blame.
-
-
-def _show(value: Any, depth: int = 0) -> str:
-    """A value the way the user wrote it (roughly), shortened for messages."""
-    if depth > 3:
-        text = "..."  # deep nesting, or an alias that contains itself
-    elif value is None:
-        text = "null"
-    elif isinstance(value, bool):
-        text = "true" if value else "false"
-    elif isinstance(value, _LineList):
-        text = "[" + ", ".join(_show(v, depth + 1) for v in value[:10]) + "]"
-    elif isinstance(value, _LineDict):
-        text = "{" + ", ".join(f"{k}: {_show(v, depth + 1)}" for k, v in value.items()) + "}"
-    else:
-        text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
-
-
-def _show_vec(vec: Sequence[float]) -> str:
-    return "[" + ", ".join(f"{x:.10g}" for x in vec) + "]"
-
-
-def _join(prefix: str, key: str) -> str:
-    return f"{prefix}.{key}" if prefix else key
-
-
-def _suggest(word: str, choices: Sequence[str]) -> str:
-    close = difflib.get_close_matches(word, choices, n=1)
-    if close:
-        return f"did you mean {close[0]!r}?"
-    return "known keys: " + ", ".join(choices)
-
-
-class _Checker:
-    """Collects warnings and raises the first error, both shaped ``FILE:LINE: path: text``."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-        self.warnings: list[str] = []
-
-    def fail(self, line: int, path: str, rule: str, got: str | None = None) -> NoReturn:
-        tail = "" if got is None else f"; got {got}"
-        raise MissionError(f"{self.source}:{line}: {path}: {rule}{tail}")
-
-    def warn(self, line: int, path: str, text: str) -> None:
-        self.warnings.append(f"{self.source}:{line}: {path}: {text}")
-
-    def mapping(
-        self, value: Any, path: str, line: int, allowed: Sequence[str], required: Sequence[str]
-    ) -> _LineDict:
-        """Check a mapping: its type, then duplicate keys, unknown keys, missing keys."""
-        if not isinstance(value, _LineDict):
-            keys = ", ".join(allowed)
-            self.fail(line, path, f"must be a mapping with keys {keys}", _show(value))
-        for key, dup_line, first_line in value.duplicates:
-            self.fail(
-                dup_line, _join(path, str(key)),
-                f"duplicate key (first given on line {first_line}); a key may appear only once",
-                _show(value[key]),
-            )
-        for key in value:
-            if key not in allowed:
-                where = path or "mission"
-                shown = repr(key) if isinstance(key, str) else _show(key)
-                hint = _suggest(str(key), allowed)
-                self.fail(value.key_lines[key], where, f"unknown key {shown}; {hint}")
-        for key in required:
-            if key not in value:
-                self.fail(line, _join(path, key), "required key is missing")
-        return value
-
-    def number(
-        self, m: _LineDict, key: str, path: str, default: float | None = None,
-        *, positive: bool = False, nonneg: bool = False,
-    ) -> float:
-        """A finite number from ``m[key]`` (``default`` when absent), optionally > 0 or >= 0."""
-        if key not in m:
-            assert default is not None, key
-            return default
-        return self.number_value(m[key], _join(path, key), m.key_lines[key],
-                                 positive=positive, nonneg=nonneg)
-
-    def number_value(
-        self, value: Any, path: str, line: int, *, positive: bool = False, nonneg: bool = False
-    ) -> float:
-        if isinstance(value, bool):
-            self.fail(line, path, "must be a number",
-                      f"{_show(value)} (YAML reads yes/no/on/off/true/false as booleans)")
-        if not isinstance(value, (int, float)):
-            got = _show(value)
-            if isinstance(value, str) and _is_exponent_number(value):
-                got += " (quoted, so it is text; write the number without quotes)"
-            self.fail(line, path, "must be a number", got)
-        try:
-            number = float(value)
-        except OverflowError:
-            number = math.inf
-        if not math.isfinite(number):
-            self.fail(line, path, "must be a finite number", _show(number))
-        if positive and not number > 0:
-            self.fail(line, path, "must be > 0", _show(value))
-        if nonneg and number < 0:
-            self.fail(line, path, "must be >= 0", _show(value))
-        return number
-
-    def vector3(self, value: Any, path: str, line: int) -> Vec3:
-        """A list of 3 finite numbers (north, east, down)."""
-        if not isinstance(value, _LineList):
-            self.fail(line, path, f"must be a list of 3 numbers {_AXES}", _show(value))
-        if len(value) != 3:
-            self.fail(line, path, f"must have 3 numbers {_AXES}", str(len(value)))
-        x, y, z = (self.number_value(item, f"{path}[{k}]", value.item_lines[k])
-                   for k, item in enumerate(value))
-        return (x, y, z)
-
-    def string(self, m: _LineDict, key: str, path: str) -> str:
-        value = m[key]
-        if not isinstance(value, str):
-            self.fail(m.key_lines[key], _join(path, key), "must be a string", _show(value))
-        return value
-
-    def choice(self, m: _LineDict, key: str, path: str, choices: Sequence[str],
-               default: str | None = None) -> str:
-        if key not in m:
-            assert default is not None, key
-            return default
-        value = self.string(m, key, path)
-        if value not in choices:
-            close = difflib.get_close_matches(value, choices, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            self.fail(m.key_lines[key], _join(path, key),
-                      "must be one of " + ", ".join(choices), _show(value) + hint)
-        return value
-
-    def optional_mapping(self, root: _LineDict, key: str, allowed: Sequence[str],
-                         required: Sequence[str] = ()) -> _LineDict | None:
-        """An optional section; ``key:`` with no value counts as absent."""
-        if root.get(key) is None:
-            return None
-        return self.mapping(root[key], key, root.key_lines[key], allowed, required)
-
-    def item_lines(self, value: Any, path: str, line: int, what: str) -> _LineList:
-        if not isinstance(value, _LineList):
-            self.fail(line, path, f"must be a list of {what}", _show(value))
-        return value
-
-
-def _is_exponent_number(text: str) -> bool:
-    """Whether ``text`` reads as a number although YAML kept it as a string (it was quoted)."""
-    try:
-        number = float(text)
-    except ValueError:
-        return False
-    return math.isfinite(number) and "e" in text.lower()
+# Layer 2: schema checks (layer 1, the YAML loader, is swarmlink.yaml_lines). Each helper gets
+# the field path it checks and the line to blame.
 
 
 @dataclass(frozen=True)
@@ -520,7 +258,7 @@ _AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius")
 _CONVERGENCE_KEYS = ("tolerance", "timeout_s")
 
 
-def _check_version(ck: _Checker, root: _LineDict) -> int:
+def _check_version(ck: Checker, root: LineDict) -> int:
     if "swarmlink" not in root:
         ck.fail(root.line, "swarmlink",
                 f"required key is missing; a mission file starts with 'swarmlink: {SCHEMA_VERSION}'"
@@ -528,29 +266,29 @@ def _check_version(ck: _Checker, root: _LineDict) -> int:
     value, line = root["swarmlink"], root.key_lines["swarmlink"]
     if isinstance(value, bool) or not isinstance(value, int):
         ck.fail(line, "swarmlink", f"must be the integer schema version {SCHEMA_VERSION}",
-                _show(value))
+                show(value))
     if value != SCHEMA_VERSION:
         ck.fail(line, "swarmlink",
                 f"unsupported schema version; this swarmlink reads version {SCHEMA_VERSION}",
-                _show(value))
+                show(value))
     return value
 
 
-def _check_origin(ck: _Checker, root: _LineDict) -> Origin | None:
+def _check_origin(ck: Checker, root: LineDict) -> Origin | None:
     m = ck.optional_mapping(root, "origin", ("lat", "lon", "alt"), ("lat", "lon", "alt"))
     if m is None:
         return None
     lat = ck.number(m, "lat", "origin")
     lon = ck.number(m, "lon", "origin")
     if not -90.0 <= lat <= 90.0:
-        ck.fail(m.key_lines["lat"], "origin.lat", "must be between -90 and 90 degrees", _show(lat))
+        ck.fail(m.key_lines["lat"], "origin.lat", "must be between -90 and 90 degrees", show(lat))
     if not -180.0 <= lon <= 180.0:
         ck.fail(m.key_lines["lon"], "origin.lon", "must be between -180 and 180 degrees",
-                _show(lon))
+                show(lon))
     return Origin(lat_deg=lat, lon_deg=lon, alt_m=ck.number(m, "alt", "origin"))
 
 
-def _check_control(ck: _Checker, root: _LineDict) -> ControlConfig:
+def _check_control(ck: Checker, root: LineDict) -> ControlConfig:
     m = ck.mapping(root["control"], "control", root.key_lines["control"], _CONTROL_KEYS,
                    ("task", "max_speed"))
     return ControlConfig(
@@ -564,7 +302,7 @@ def _check_control(ck: _Checker, root: _LineDict) -> ControlConfig:
 
 
 def _check_vehicles(
-    ck: _Checker, root: _LineDict, task: str
+    ck: Checker, root: LineDict, task: str
 ) -> tuple[list[VehicleSpec], list[_VehicleLines]]:
     items = ck.item_lines(root["vehicles"], "vehicles", root.key_lines["vehicles"],
                           "vehicles (- id: ..., start: [...], target: [...])")
@@ -582,12 +320,12 @@ def _check_vehicles(
         vid = ck.string(m, "id", path)
         if not is_valid_id(vid):
             ck.fail(m.key_lines["id"], f"{path}.id",
-                    "must match [A-Za-z0-9_-]{1,64} (it becomes a Zenoh key segment)", _show(vid))
+                    "must match [A-Za-z0-9_-]{1,64} (it becomes a Zenoh key segment)", show(vid))
         if vid in first_use:
             j = first_use[vid]
             ck.fail(m.key_lines["id"], f"{path}.id",
                     f"duplicate id (first used by vehicles[{j}] on line {lines[j].item})",
-                    _show(vid))
+                    show(vid))
         first_use[vid] = k
         start = ck.vector3(m["start"], f"{path}.start", m.key_lines["start"])
         target: Vec3 | None = None
@@ -623,52 +361,52 @@ def _named_edges(kind: str, n: int) -> set[tuple[int, int]]:
     return {(0, j) for j in range(1, n)}  # star
 
 
-def _check_graph(ck: _Checker, root: _LineDict, ids: Sequence[str]) -> tuple[tuple[int, int], ...]:
+def _check_graph(ck: Checker, root: LineDict, ids: Sequence[str]) -> tuple[tuple[int, int], ...]:
     value, line = root["graph"], root.key_lines["graph"]
     if isinstance(value, str):
         if value not in GRAPH_KINDS:
             close = difflib.get_close_matches(value, GRAPH_KINDS, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             ck.fail(line, "graph", "must be one of " + ", ".join(GRAPH_KINDS)
-                    + ", or a list of [id, id] pairs", _show(value) + hint)
+                    + ", or a list of [id, id] pairs", show(value) + hint)
         return tuple(sorted(_named_edges(value, len(ids))))
-    if not isinstance(value, _LineList):
+    if not isinstance(value, LineList):
         ck.fail(line, "graph", "must be one of " + ", ".join(GRAPH_KINDS)
-                + ", or a list of [id, id] pairs", _show(value))
+                + ", or a list of [id, id] pairs", show(value))
     if not value:
         ck.fail(line, "graph", "must list at least one [id, id] edge", "[]")
     index = {vid: i for i, vid in enumerate(ids)}
     seen: dict[tuple[int, int], int] = {}
     for k, pair in enumerate(value):
         path, pair_line = f"graph[{k}]", value.item_lines[k]
-        if not isinstance(pair, _LineList) or len(pair) != 2:
-            ck.fail(pair_line, path, "must be a pair of vehicle ids [id, id]", _show(pair))
+        if not isinstance(pair, LineList) or len(pair) != 2:
+            ck.fail(pair_line, path, "must be a pair of vehicle ids [id, id]", show(pair))
         ends: list[int] = []
         for j, vid in enumerate(pair):
             if not isinstance(vid, str):
                 ck.fail(pair.item_lines[j], f"{path}[{j}]",
                         "must be a vehicle id (a string; quote ids that look like numbers)",
-                        _show(vid))
+                        show(vid))
             if vid not in index:
                 close = difflib.get_close_matches(vid, ids, n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 ck.fail(pair.item_lines[j], f"{path}[{j}]",
                         f"unknown vehicle id{hint} (vehicles are {_abbreviate(ids)})",
-                        _show(vid))
+                        show(vid))
             ends.append(index[vid])
         if ends[0] == ends[1]:
             ck.fail(pair_line, path, "self-loop; an edge must join two different vehicles",
-                    _show(pair))
+                    show(pair))
         edge = (min(ends), max(ends))
         if edge in seen:
             ck.fail(pair_line, path,
                     f"duplicate edge (same vehicles as graph[{seen[edge]}] on line "
-                    f"{value.item_lines[seen[edge]]}); list each edge once", _show(pair))
+                    f"{value.item_lines[seen[edge]]}); list each edge once", show(pair))
         seen[edge] = k
     return tuple(sorted(seen))
 
 
-def _check_obstacles(ck: _Checker, root: _LineDict) -> tuple[list[Obstacle], list[int]]:
+def _check_obstacles(ck: Checker, root: LineDict) -> tuple[list[Obstacle], list[int]]:
     if root.get("obstacles") is None:
         return [], []
     items = ck.item_lines(root["obstacles"], "obstacles", root.key_lines["obstacles"],
@@ -684,7 +422,7 @@ def _check_obstacles(ck: _Checker, root: _LineDict) -> tuple[list[Obstacle], lis
     return obstacles, list(items.item_lines)
 
 
-def _check_margin_step(ck: _Checker, root: _LineDict, control: ControlConfig,
+def _check_margin_step(ck: Checker, root: LineDict, control: ControlConfig,
                        avoidance: AvoidanceConfig, has_obstacles: bool) -> None:
     """Warn when one sampled step can cross the margin (the guard then acts too late)."""
     if not has_obstacles and avoidance.agent_radius_m <= 0:
@@ -693,7 +431,7 @@ def _check_margin_step(ck: _Checker, root: _LineDict, control: ControlConfig,
     if avoidance.margin_m > step:
         return
     section = root.get("avoidance")
-    if isinstance(section, _LineDict) and "margin" in section.key_lines:
+    if isinstance(section, LineDict) and "margin" in section.key_lines:
         line = section.key_lines["margin"]
     else:
         line = root.key_lines.get("avoidance", root.key_lines.get("control", 1))
@@ -703,7 +441,7 @@ def _check_margin_step(ck: _Checker, root: _LineDict, control: ControlConfig,
             f"obstacle before the guard acts; raise margin above {step:.3g} m or rate_hz")
 
 
-def _check_avoidance(ck: _Checker, root: _LineDict) -> AvoidanceConfig:
+def _check_avoidance(ck: Checker, root: LineDict) -> AvoidanceConfig:
     m = ck.optional_mapping(root, "avoidance", _AVOIDANCE_KEYS)
     if m is None:
         return AvoidanceConfig()
@@ -718,7 +456,7 @@ def _check_avoidance(ck: _Checker, root: _LineDict) -> AvoidanceConfig:
     )
 
 
-def _check_convergence(ck: _Checker, root: _LineDict) -> ConvergenceConfig:
+def _check_convergence(ck: Checker, root: LineDict) -> ConvergenceConfig:
     m = ck.optional_mapping(root, "convergence", _CONVERGENCE_KEYS)
     if m is None:
         return ConvergenceConfig()
@@ -744,7 +482,7 @@ def _count(k: int, noun: str) -> str:
 
 
 def _check_formation(
-    ck: _Checker, root: _LineDict, control: ControlConfig, specs: Sequence[VehicleSpec],
+    ck: Checker, root: LineDict, control: ControlConfig, specs: Sequence[VehicleSpec],
     lines: Sequence[_VehicleLines], edges: tuple[tuple[int, int], ...],
     obstacles: Sequence[Obstacle], obstacle_lines: Sequence[int], avoidance: AvoidanceConfig,
 ) -> bool:
@@ -776,7 +514,7 @@ def _check_formation(
                 ck.fail(lines[j].target, f"vehicles[{j}].target",
                         f"coincides with the target of vehicles[{i}] ({ids[i]}), and the graph "
                         f"joins them; a {task} formation needs distinct targets for neighbours",
-                        _show_vec(pos[j]))
+                        show_vec(pos[j]))
         d = 2 if planar else 3
         flat = pos[:, :d]
         if task == "distance" and not is_distance_rigid(flat, edge_array):
@@ -805,13 +543,13 @@ def _check_formation(
             obstacle = obstacles[o]
             ck.fail((lines[k].start, lines[k].target)[which], f"vehicles[{k}].{what}",
                     f"is inside obstacles[{o}] (line {obstacle_lines[o]}: centre "
-                    f"{_show_vec(obstacle.center_ned_m)}, radius {obstacle.radius_m:g} m "
+                    f"{show_vec(obstacle.center_ned_m)}, radius {obstacle.radius_m:g} m "
                     f"+ avoidance.margin {avoidance.margin_m:g} m = {keep_out[o]:g} m); move it out",
                     f"{gaps[k, which, o]:.3g} m from the centre")
 
     lam = hessian_max_eigenvalue(task, pos, edge_array, planar)
     loop = control.gain * lam / control.rate_hz
-    cm: _LineDict = root["control"]
+    cm: LineDict = root["control"]
     gain_line = cm.key_lines.get("gain", root.key_lines["control"])
     said = (f"gain*lambda_max/rate_hz = {control.gain:g}*{lam:.4g}/{control.rate_hz:g} "
             f"= {loop:.3g}")
@@ -866,10 +604,10 @@ def parse_mission(text: str, source: str) -> Mission:
     Raises:
         MissionError: the first problem, as ``SOURCE:LINE: field.path: rule; got VALUE``.
     """
-    data = _load_yaml(text, source)
-    ck = _Checker(source)
-    if not isinstance(data, _LineDict):
-        got = "an empty file" if data is None else _show(data)
+    data = load_yaml(text, source)
+    ck = Checker(source)
+    if not isinstance(data, LineDict):
+        got = "an empty file" if data is None else show(data)
         ck.fail(getattr(data, "line", 1), "mission",
                 f"must be a mapping that starts with 'swarmlink: {SCHEMA_VERSION}'", got)
     version = _check_version(ck, data)
@@ -877,7 +615,7 @@ def parse_mission(text: str, source: str) -> Mission:
     name = ck.string(root, "name", "")
     if not _NAME_RE.fullmatch(name):
         ck.fail(root.key_lines["name"], "name", "must match [a-z0-9-]+ (lowercase letters, "
-                "digits and '-'; it names the swarm on the network)", _show(name))
+                "digits and '-'; it names the swarm on the network)", show(name))
     origin = _check_origin(ck, root)
     control = _check_control(ck, root)
     specs, lines = _check_vehicles(ck, root, control.task)
@@ -959,7 +697,7 @@ def summarize_mission(m: Mission) -> list[str]:
     if not m.obstacles:
         obstacles = "obstacles: none"
     else:
-        shown = "; ".join(f"radius {o.radius_m:g} m at {_show_vec(o.center_ned_m)}"
+        shown = "; ".join(f"radius {o.radius_m:g} m at {show_vec(o.center_ned_m)}"
                           for o in m.obstacles[:3])
         more = f"; ... ({len(m.obstacles) - 3} more)" if len(m.obstacles) > 3 else ""
         obstacles = f"obstacles: {len(m.obstacles)} ({shown}{more})"

@@ -1,0 +1,128 @@
+"""YAML that remembers lines: a ``yaml.SafeLoader`` whose mappings and sequences know where they
+started, so that every later check can blame ``FILE:LINE``.
+
+This module owns layer 1 of mission loading (see ``swarmlink.mission``): YAML syntax, and the
+bookkeeping the validator needs (the start line of every mapping, key, value and list item, and
+every duplicate key, which YAML would otherwise drop in favour of the last one). It knows nothing
+of the mission schema: it must not check fields, apply defaults, log, print or touch files; its
+only error is a ``MissionError`` for text that is not YAML, shaped ``SOURCE:LINE: yaml: problem``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from typing import Any
+
+import yaml
+
+from swarmlink.errors import MissionError
+
+__all__ = ["LineDict", "LineList", "LineLoader", "load_yaml"]
+
+
+
+class LineDict(dict[Any, Any]):
+    """A YAML mapping that remembers where it, each key and each value started (1-based)."""
+
+    def __init__(self, line: int) -> None:
+        super().__init__()
+        self.line = line
+        self.key_lines: dict[Any, int] = {}
+        self.value_lines: dict[Any, int] = {}
+        self.duplicates: list[tuple[Any, int, int]] = []  # (key, line, line of first use)
+
+
+class LineList(list[Any]):
+    """A YAML sequence that remembers where it and each item started (1-based)."""
+
+    def __init__(self, line: int) -> None:
+        super().__init__()
+        self.line = line
+        self.item_lines: list[int] = []
+
+
+class LineLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` whose mappings and sequences carry their node start lines."""
+
+
+def _construct_mapping(loader: LineLoader, node: yaml.MappingNode) -> Iterator[LineDict]:
+    data = LineDict(node.start_mark.line + 1)
+    yield data  # the two-step form lets anchors and aliases refer to a mapping being built
+    first_lines: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue  # '<<: *anchor' keys may be overridden by explicit ones, as YAML says
+        key = loader.construct_object(key_node, deep=True)
+        try:
+            hash(key)
+        except TypeError as exc:
+            raise yaml.constructor.ConstructorError(
+                "while constructing a mapping", node.start_mark,
+                "found unhashable key", key_node.start_mark,
+            ) from exc
+        line = key_node.start_mark.line + 1
+        if key in first_lines:
+            # Not raised here: the validator knows the field path and reports it in order.
+            data.duplicates.append((key, line, first_lines[key]))
+        else:
+            first_lines[key] = line
+    loader.flatten_mapping(node)
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        data[key] = loader.construct_object(value_node, deep=False)
+        data.key_lines[key] = key_node.start_mark.line + 1
+        data.value_lines[key] = value_node.start_mark.line + 1
+
+
+def _construct_sequence(loader: LineLoader, node: yaml.SequenceNode) -> Iterator[LineList]:
+    data = LineList(node.start_mark.line + 1)
+    yield data
+    for item_node in node.value:
+        data.append(loader.construct_object(item_node, deep=False))
+        data.item_lines.append(item_node.start_mark.line + 1)
+
+
+# YAML 1.1 (PyYAML) reads a plain 1e3 or 1e-06 as text; YAML 1.2 and every user read it as a
+# number. A quoted '1e3' stays text.
+LineLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+LineLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
+LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)
+
+
+def load_yaml(text: str, source: str) -> Any:
+    """Parse one YAML document into ``LineDict``/``LineList`` containers and plain scalars.
+
+    Raises:
+        MissionError: the text is not one valid YAML document, as ``SOURCE:LINE: yaml: ...``.
+    """
+    loader: LineLoader | None = None
+    try:
+        loader = LineLoader(text)  # the reader already refuses unprintable characters here
+        return loader.get_single_data()
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark is not None else 1
+        problem = exc.problem or exc.context or "invalid YAML"
+        if exc.context and exc.problem and exc.context_mark is not None:
+            at = exc.context_mark.line + 1
+            if exc.problem.startswith("but "):  # "expected a single document..., but found..."
+                problem = f"{exc.context} (line {at}), {exc.problem}"
+            else:
+                problem += f" ({exc.context} on line {at})"
+        raise MissionError(f"{source}:{line}: yaml: {problem}") from exc
+    except yaml.reader.ReaderError as exc:
+        line = text[: exc.position].count("\n") + 1
+        char = exc.character
+        shown = f"#x{char:04x}" if isinstance(char, int) else repr(char)
+        raise MissionError(
+            f"{source}:{line}: yaml: unacceptable character {shown}: {exc.reason}") from exc
+    except yaml.YAMLError as exc:
+        raise MissionError(f"{source}:1: yaml: {exc}") from exc
+    finally:
+        if loader is not None:
+            loader.dispose()
