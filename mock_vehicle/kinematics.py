@@ -239,6 +239,7 @@ def _integrate(w: Any, new_vel: Vec3, dt: float) -> None:
         d = 0.0
         new_vel = (new_vel[0], new_vel[1], min(new_vel[2], 0.0))
     w.pos_ned_m = (n, e, d)
+    w.acc_ned_m_s2 = ((new_vel[0] - vn) / dt, (new_vel[1] - ve) / dt, (new_vel[2] - vd) / dt)
     w.vel_ned_m_s = new_vel
     if not w.armed:
         w.contact_s = (w.contact_s + dt) if d >= -1e-6 else 0.0

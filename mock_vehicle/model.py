@@ -96,6 +96,8 @@ class VehicleState:
     """Heading [rad, -pi..pi, 0 = north]."""
     yaw_rate_rad_s: float = 0.0
     """Heading rate [rad/s]."""
+    acc_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    """Acceleration of the last step [m/s^2; local NED] (the tilt shown in ATTITUDE)."""
     armed: bool = False
     landed: bool = True
     """Land-detector output."""

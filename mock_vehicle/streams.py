@@ -115,6 +115,7 @@ _STANDARD_MODES = {
 }
 
 _UINT16_MAX = 0xFFFF
+_GRAVITY_M_S2 = 9.81
 _INT16_MAX = 0x7FFF
 _NAN = float("nan")
 _NAN21 = [_NAN] * 21
@@ -156,6 +157,26 @@ def _u16(x: float) -> int:
         return 0
     v = int(round(x))
     return 0 if v < 0 else 0xFFFE if v > 0xFFFE else v
+
+
+def _tilt(snap: Snapshot) -> tuple[float, float]:
+    """(roll, pitch) [rad] a multicopter needs for its current horizontal acceleration."""
+    s = snap.state
+    if not s.armed or s.landed:
+        return 0.0, 0.0
+    an, ae, _ = s.acc_ned_m_s2
+    c, si = math.cos(snap.yaw_rad), math.sin(snap.yaw_rad)
+    forward, right = c * an + si * ae, -si * an + c * ae
+    return math.atan2(right, _GRAVITY_M_S2), -math.atan2(forward, _GRAVITY_M_S2)
+
+
+def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the ZYX Euler angles (yaw, then pitch, then roll)."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 @dataclass
@@ -284,15 +305,16 @@ class TelemetryBuilder:
         )
 
     def _attitude(self, snap: Snapshot) -> object:
+        roll, pitch = _tilt(snap)
         return M.MAVLink_attitude_message(
-            snap.time_boot_ms, 0.0, 0.0, snap.yaw_rad, 0.0, 0.0, snap.state.yaw_rate_rad_s
+            snap.time_boot_ms, roll, pitch, snap.yaw_rad, 0.0, 0.0, snap.state.yaw_rate_rad_s
         )
 
     def _attitude_quaternion(self, snap: Snapshot) -> object:
-        h = 0.5 * snap.yaw_rad
+        roll, pitch = _tilt(snap)
+        w, x, y, z = _quaternion(roll, pitch, snap.yaw_rad)
         return M.MAVLink_attitude_quaternion_message(
-            snap.time_boot_ms, math.cos(h), 0.0, 0.0, math.sin(h), 0.0, 0.0,
-            snap.state.yaw_rate_rad_s, [0.0, 0.0, 0.0, 0.0],
+            snap.time_boot_ms, w, x, y, z, 0.0, 0.0, snap.state.yaw_rate_rad_s, [0.0, 0.0, 0.0, 0.0],
         )
 
     def _home_position(self, snap: Snapshot) -> object:
@@ -374,10 +396,10 @@ class TelemetryBuilder:
         x, y, z = snap.pos_ned_m
         vn, ve, vd = snap.vel_ned_m_s
         c, s = math.cos(snap.yaw_rad), math.sin(snap.yaw_rad)
-        h = 0.5 * snap.yaw_rad
+        roll, pitch = _tilt(snap)
         return M.MAVLink_odometry_message(
             snap.time_boot_ms * 1000, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, x, y, z,
-            [math.cos(h), 0.0, 0.0, math.sin(h)], c * vn + s * ve, -s * vn + c * ve, vd,
+            list(_quaternion(roll, pitch, snap.yaw_rad)), c * vn + s * ve, -s * vn + c * ve, vd,
             0.0, 0.0, snap.state.yaw_rate_rad_s, _NAN21, _NAN21, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
         )
 

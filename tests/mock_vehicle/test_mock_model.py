@@ -607,3 +607,21 @@ def test_set_home_moves_the_rtl_destination():
             break
     assert not s.armed and abs(s.pos_ned_m[0] - 6.0) < 0.3
     assert step(initial_state(), model.SetHome(None), 0, params(COM_HOME_EN=0)).result is Result.DENIED
+
+
+def test_attitude_shows_the_tilt_of_the_acceleration():
+    import dataclasses
+
+    from pymavlink.dialects.v20 import development as M
+
+    from mock_vehicle.streams import Snapshot, TelemetryBuilder
+
+    origin = GeoOrigin(47.0, 8.0, 500.0)
+    s = dataclasses.replace(initial_state(), armed=True, landed=False, acc_ned_m_s2=(3.0, 0.0, 0.0),
+                            yaw_rad=math.pi / 2)
+    snap = Snapshot(s, params(), origin, 0, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), math.pi / 2)
+    att = TelemetryBuilder(1, origin).build(M.MAVLINK_MSG_ID_ATTITUDE, snap)
+    # heading east and accelerating north: the acceleration points left, so it rolls left
+    assert att.roll == pytest.approx(-math.atan2(3.0, 9.81)) and att.pitch == pytest.approx(0.0, abs=1e-12)
+    q = TelemetryBuilder(1, origin).build(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, snap)
+    assert q.q1**2 + q.q2**2 + q.q3**2 + q.q4**2 == pytest.approx(1.0)
