@@ -31,7 +31,7 @@ import math
 import os
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +57,8 @@ __all__ = [
     "TASKS",
     "KINEMATICS",
     "GRAPH_KINDS",
+    "ON_CONVERGED",
+    "OFFBOARD_LOSS",
     "Vec3",
     "Origin",
     "ControlConfig",
@@ -64,6 +66,8 @@ __all__ = [
     "Obstacle",
     "AvoidanceConfig",
     "ConvergenceConfig",
+    "NetworkConfig",
+    "FailsafeConfig",
     "Mission",
     "load_mission",
     "parse_mission",
@@ -82,6 +86,12 @@ KINEMATICS = ("single_integrator", "unicycle")
 GRAPH_KINDS = ("complete", "ring", "path", "star")
 """Named interaction graphs; an explicit ``[[id, id], ...]`` list is the other choice."""
 
+ON_CONVERGED = ("land", "hold")
+"""What the swarm does once it has held the converged formation for ``convergence.hold_s``."""
+
+OFFBOARD_LOSS = ("hold", "land", "rtl")
+"""What PX4 does when an agent's setpoint stream stops (the agent sets COM_OBL_RC_ACT from it)."""
+
 Vec3 = tuple[float, float, float]
 _FloatArray = npt.NDArray[np.float64]
 _IntArray = npt.NDArray[np.int64]
@@ -91,6 +101,16 @@ _PLANAR_TOL_M = 1e-9  # "share one down value", allowing for decimal round-off o
 _COINCIDENT_TOL_M = 1e-6
 _MIN_START_SPACING_M = 0.5
 _MAX_LISTED = 5  # close-start pairs listed one by one before they are counted
+_STALE_MIN_PERIODS = 2  # below this, a single late message makes a neighbour stale
+_STALE_MAX_S = 5.0  # above this, a dead neighbour goes unnoticed for long
+_FAILSAFE_WORDS = {"hold": "hold", "land": "land", "rtl": "rtl (return to launch)"}
+_MAVSDK_GCS_SYSID = 245  # MAVSDK's own (GroundStation) system id
+# The UDP endpoint forms of MAVSDK (``udpin://``) and pymavlink (``udpin:``); serial links are not
+# accepted yet. Parsed here, not by swarmlink.transport: mission.py must not import the transports.
+_MAVLINK_URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "udp://HOST:PORT",
+                      "udpin:HOST:PORT", "udpout:HOST:PORT")
+_MAVLINK_URL_RE = re.compile(
+    r"(?:(?:udpin|udpout|udp)://|(?:udpin|udpout):)(\[[0-9A-Fa-f:.]+\]|[^:/\s\[\]]+):([0-9]+)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -139,6 +159,12 @@ class VehicleSpec:
     """Place in the desired formation [m; mission-frame NED]; None for consensus."""
     heading_rad: float
     """Start heading [rad from north, clockwise seen from above]; used by unicycles."""
+    mavlink_url: str | None = None
+    """The agent's MAVLink endpoint to this vehicle, as written: ``udpin://HOST:PORT``,
+    ``udpout://HOST:PORT``, ``udp://HOST:PORT``, ``udpin:HOST:PORT`` or ``udpout:HOST:PORT``
+    (port 1..65535); None leaves the choice to the launcher."""
+    sysid: int | None = None
+    """The vehicle's MAVLink system id, 1..254, unique in the mission; None when not given."""
 
 
 @dataclass(frozen=True)
@@ -173,6 +199,26 @@ class ConvergenceConfig:
     """Converged when the Lyapunov function V < tolerance (units of V), > 0."""
     timeout_s: float = 120.0
     """Give up when not converged after this long [s], > 0."""
+    hold_s: float = 2.0
+    """How long the swarm holds the converged formation before ``Mission.on_converged`` acts [s],
+    >= 0."""
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """How agents judge what they hear from their neighbours."""
+
+    stale_after_s: float = 0.5
+    """A neighbour whose last state is older than this is stale [s], > 0."""
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """What each vehicle's autopilot does on its own when its agent fails."""
+
+    offboard_loss: str = "hold"
+    """One of ``OFFBOARD_LOSS``: hold, land or rtl (return to launch); what PX4 does when the
+    agent's setpoint stream stops (the agent sets PX4's COM_OBL_RC_ACT from it)."""
 
 
 @dataclass(frozen=True)
@@ -196,7 +242,13 @@ class Mission:
     avoidance: AvoidanceConfig
     """Obstacle-avoidance parameters."""
     convergence: ConvergenceConfig
-    """Convergence criterion."""
+    """Convergence criterion, and how long to hold the formation once converged."""
+    on_converged: str = field(default="land", kw_only=True)
+    """One of ``ON_CONVERGED``: land or hold, once the formation was held ``convergence.hold_s``."""
+    network: NetworkConfig = field(default=NetworkConfig(), kw_only=True)
+    """Neighbour staleness."""
+    failsafe: FailsafeConfig = field(default=FailsafeConfig(), kw_only=True)
+    """Autopilot failsafe settings the agents apply."""
     planar: bool
     """True when all targets (for consensus: all starts) share one down value."""
     source: str
@@ -251,11 +303,13 @@ class _VehicleLines:
 
 
 _TOP_KEYS = ("swarmlink", "name", "origin", "control", "graph", "vehicles", "obstacles",
-             "avoidance", "convergence")
+             "avoidance", "convergence", "on_converged", "network", "failsafe")
 _CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rate_hz")
-_VEHICLE_KEYS = ("id", "start", "target", "heading")
+_VEHICLE_KEYS = ("id", "start", "target", "heading", "mavlink", "sysid")
 _AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius")
-_CONVERGENCE_KEYS = ("tolerance", "timeout_s")
+_CONVERGENCE_KEYS = ("tolerance", "timeout_s", "hold_s")
+_NETWORK_KEYS = ("stale_after_s",)
+_FAILSAFE_KEYS = ("offboard_loss",)
 
 
 def _check_version(ck: Checker, root: LineDict) -> int:
@@ -313,6 +367,7 @@ def _check_vehicles(
     specs: list[VehicleSpec] = []
     lines: list[_VehicleLines] = []
     first_use: dict[str, int] = {}
+    sysid_use: dict[int, tuple[int, int]] = {}  # sysid -> (vehicle index, line)
     ignored_targets: list[int] = []
     for k, item in enumerate(items):
         path = f"vehicles[{k}]"
@@ -339,8 +394,17 @@ def _check_vehicles(
             ck.warn(m.key_lines["heading"], f"{path}.heading",
                     f"{heading:g} rad is more than a full turn; headings are in radians, "
                     "not degrees")
+        mavlink_url = _check_mavlink_url(ck, m, path)
+        sysid = _check_sysid(ck, m, path)
+        if sysid is not None:
+            if sysid in sysid_use:
+                j, first_line = sysid_use[sysid]
+                ck.fail(m.key_lines["sysid"], f"{path}.sysid",
+                        f"duplicate sysid (first used by vehicles[{j}] ({specs[j].id}) on line "
+                        f"{first_line}); each vehicle needs its own MAVLink system id", show(sysid))
+            sysid_use[sysid] = (k, m.key_lines["sysid"])
         specs.append(VehicleSpec(id=vid, start_ned_m=start, target_ned_m=target,
-                                 heading_rad=heading))
+                                 heading_rad=heading, mavlink_url=mavlink_url, sysid=sysid))
         lines.append(_VehicleLines(item=items.item_lines[k], start=m.key_lines["start"],
                                    target=m.key_lines.get("target", m.line)))
     if ignored_targets:
@@ -349,6 +413,43 @@ def _check_vehicles(
                 f"ignored: task consensus steers the vehicles to agree, not to targets "
                 f"({len(ignored_targets)} of {len(items)} vehicles give one)")
     return specs, lines
+
+
+def _check_mavlink_url(ck: Checker, m: LineDict, path: str) -> str | None:
+    """``vehicles[k].mavlink``: one of the UDP endpoint forms, port 1..65535; None if absent."""
+    if m.get("mavlink") is None:
+        return None
+    url = ck.string(m, "mavlink", path)
+    line, where = m.key_lines["mavlink"], f"{path}.mavlink"
+    match = _MAVLINK_URL_RE.fullmatch(url)
+    if match is None:
+        hint = " (serial links are not supported yet)" if url.startswith("serial") else ""
+        ck.fail(line, where, "must be a UDP MAVLink endpoint: " + ", ".join(_MAVLINK_URL_FORMS)
+                + hint, show(url))
+    port = int(match.group(2))
+    if not 1 <= port <= 65535:
+        ck.fail(line, where, "port must be in 1..65535", f"{port} in {show(url)}")
+    return url
+
+
+def _check_sysid(ck: Checker, m: LineDict, path: str) -> int | None:
+    """``vehicles[k].sysid``: an integer 1..254 (warned at 245); None if absent."""
+    if m.get("sysid") is None:
+        return None
+    value, line, where = m["sysid"], m.key_lines["sysid"], f"{path}.sysid"
+    rule = "must be an integer MAVLink system id in 1..254"
+    if isinstance(value, bool) or not isinstance(value, int):
+        ck.fail(line, where, rule, show(value))
+    if value == 0:
+        ck.fail(line, where, rule + " (0 addresses every system, and MAVSDK drops it)", "0")
+    if value == 255:
+        ck.fail(line, where, rule + " (255 is the ground stations' id by convention)", "255")
+    if not 1 <= value <= 254:
+        ck.fail(line, where, rule, show(value))
+    if value == _MAVSDK_GCS_SYSID:
+        ck.warn(line, where, f"sysid {value} is MAVSDK's own (ground station) system id, so a "
+                "MAVSDK link would take this vehicle's messages for its own; choose another id")
+    return value
 
 
 def _named_edges(kind: str, n: int) -> set[tuple[int, int]]:
@@ -464,7 +565,45 @@ def _check_convergence(ck: Checker, root: LineDict) -> ConvergenceConfig:
     return ConvergenceConfig(
         tolerance=ck.number(m, "tolerance", "convergence", d.tolerance, positive=True),
         timeout_s=ck.number(m, "timeout_s", "convergence", d.timeout_s, positive=True),
+        hold_s=ck.number(m, "hold_s", "convergence", d.hold_s, nonneg=True),
     )
+
+
+def _check_network(ck: Checker, root: LineDict, control: ControlConfig) -> NetworkConfig:
+    m = ck.optional_mapping(root, "network", _NETWORK_KEYS)
+    d = NetworkConfig()
+    if m is None or "stale_after_s" not in m:
+        network = d
+    else:
+        network = NetworkConfig(stale_after_s=ck.number(m, "stale_after_s", "network",
+                                                        positive=True))
+    stale = network.stale_after_s
+    if m is not None and "stale_after_s" in m:
+        line, given = m.key_lines["stale_after_s"], f"{stale:g} s"
+    else:  # the default, judged against the rate the file sets
+        cm: LineDict = root["control"]
+        line = cm.key_lines.get("rate_hz", root.key_lines["control"])
+        given = f"{stale:g} s (the default)"
+    periods = _STALE_MIN_PERIODS / control.rate_hz
+    if stale < periods:
+        ck.warn(line, "network.stale_after_s",
+                f"{given} is less than {_STALE_MIN_PERIODS} control periods "
+                f"({_STALE_MIN_PERIODS}/rate_hz = {periods:.3g} s), so a single late message "
+                f"would make a neighbour stale; raise it to at least {periods:.3g} s")
+    if stale > _STALE_MAX_S:
+        ck.warn(line, "network.stale_after_s",
+                f"{given} is more than {_STALE_MAX_S:g} s, so a dead neighbour would go "
+                "unnoticed for long; lower it")
+    return network
+
+
+def _check_failsafe(ck: Checker, root: LineDict) -> FailsafeConfig:
+    m = ck.optional_mapping(root, "failsafe", _FAILSAFE_KEYS)
+    if m is None:
+        return FailsafeConfig()
+    d = FailsafeConfig()
+    return FailsafeConfig(
+        offboard_loss=ck.choice(m, "offboard_loss", "failsafe", OFFBOARD_LOSS, d.offboard_loss))
 
 
 # --------------------------------------------------------------------------------------------
@@ -623,13 +762,17 @@ def parse_mission(text: str, source: str) -> Mission:
     obstacles, obstacle_lines = _check_obstacles(ck, root)
     avoidance = _check_avoidance(ck, root)
     convergence = _check_convergence(ck, root)
+    on_converged = ck.choice(root, "on_converged", "", ON_CONVERGED, "land")
+    network = _check_network(ck, root, control)
+    failsafe = _check_failsafe(ck, root)
     planar = _check_formation(ck, root, control, specs, lines, edges, obstacles, obstacle_lines,
                               avoidance)
     _check_margin_step(ck, root, control, avoidance, bool(obstacles))
     return Mission(
         schema_version=version, name=name, origin=origin, control=control, edges=edges,
         vehicles=tuple(specs), obstacles=tuple(obstacles), avoidance=avoidance,
-        convergence=convergence, planar=planar, source=source, warnings=tuple(ck.warnings),
+        convergence=convergence, on_converged=on_converged, network=network, failsafe=failsafe,
+        planar=planar, source=source, warnings=tuple(ck.warnings),
     )
 
 
@@ -673,8 +816,9 @@ def summarize_mission(m: Mission) -> list[str]:
 
     Returns:
         Lines without newlines: name, vehicles, task and kinematics, graph, frame, origin,
-        limits, obstacles, avoidance, convergence, the sampled-loop number, then every warning
-        prefixed ``warning:``.
+        limits, obstacles, avoidance, convergence, what happens once converged, network
+        staleness, the offboard-loss failsafe, MAVLink endpoints, the sampled-loop number, then
+        every warning prefixed ``warning:``.
     """
     c, a, v = m.control, m.avoidance, m.convergence
     n = len(m.vehicles)
@@ -701,6 +845,16 @@ def summarize_mission(m: Mission) -> list[str]:
                           for o in m.obstacles[:3])
         more = f"; ... ({len(m.obstacles) - 3} more)" if len(m.obstacles) > 3 else ""
         obstacles = f"obstacles: {len(m.obstacles)} ({shown}{more})"
+    then = "land" if m.on_converged == "land" else "hold until stopped"
+    stale = m.network.stale_after_s
+    linked = [x for x in m.vehicles if x.mavlink_url is not None or x.sysid is not None]
+    if not linked:
+        mavlink = "mavlink: no vehicle sets mavlink or sysid (the launcher's defaults)"
+    else:
+        shown = "; ".join(f"{x.id} {x.mavlink_url or 'default endpoint'}"
+                          + ("" if x.sysid is None else f" sysid {x.sysid}") for x in linked[:3])
+        more = f"; ... ({len(linked) - 3} more)" if len(linked) > 3 else ""
+        mavlink = f"mavlink: {len(linked)} of {n} vehicles set ({shown}{more})"
     lam = hessian_max_eigenvalue(c.task, pos, m.edge_array(), m.planar)
     loop = c.gain * lam / c.rate_hz
     verdict = "diverges" if loop >= 2 else "overshoots" if loop >= 1 else "stable"
@@ -716,6 +870,12 @@ def summarize_mission(m: Mission) -> list[str]:
         f"avoidance: trigger distance {a.trigger_distance_m:g} m, blend rate "
         f"{a.blend_rate_per_s:g} /s, margin {a.margin_m:g} m, agent radius {a.agent_radius_m:g} m",
         f"convergence: V < {v.tolerance:g} within {v.timeout_s:g} s",
+        f"on converged: hold the formation {v.hold_s:g} s, then {then}",
+        f"network: a neighbour is stale after {stale:g} s "
+        f"({stale * c.rate_hz:.3g} control periods)",
+        f"failsafe: on offboard loss PX4 does {_FAILSAFE_WORDS[m.failsafe.offboard_loss]} "
+        "(COM_OBL_RC_ACT)",
+        mavlink,
         f"sampled loop: gain*lambda_max/rate_hz = {loop:.3g} ({verdict}; lambda_max "
         f"{lam:.4g}; oscillates from 1, diverges from 2)",
         *(f"warning: {w}" for w in m.warnings),

@@ -618,6 +618,10 @@ def test_summary_states_the_key_facts() -> None:
         "obstacles: 1 (radius 1.2 m at [-4.5, 0.5, -5])",
         "avoidance: trigger distance 2.5 m, blend rate 4 /s, margin 0.25 m, agent radius 0.1 m",
         "convergence: V < 0.001 within 60 s",
+        "on converged: hold the formation 2 s, then land",
+        "network: a neighbour is stale after 0.5 s (25 control periods)",
+        "failsafe: on offboard loss PX4 does hold (COM_OBL_RC_ACT)",
+        "mavlink: no vehicle sets mavlink or sysid (the launcher's defaults)",
         "sampled loop: gain*lambda_max/rate_hz = 0.09 (stable; lambda_max 3; oscillates from 1, "
         "diverges from 2)",
     ]
