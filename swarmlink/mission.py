@@ -589,7 +589,8 @@ def _check_network(ck: Checker, root: LineDict, control: ControlConfig) -> Netwo
         ck.warn(line, "network.stale_after_s",
                 f"{given} is less than {_STALE_MIN_PERIODS} control periods "
                 f"({_STALE_MIN_PERIODS}/rate_hz = {periods:.3g} s), so a single late message "
-                f"would make a neighbour stale; raise it to at least {periods:.3g} s")
+                f"would make a neighbour stale; raise it to at least {periods:.3g} s "
+                "(or raise control.rate_hz)")
     if stale > _STALE_MAX_S:
         ck.warn(line, "network.stale_after_s",
                 f"{given} is more than {_STALE_MAX_S:g} s, so a dead neighbour would go "

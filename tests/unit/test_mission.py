@@ -15,8 +15,12 @@ from swarmlink.errors import MissionError
 from swarmlink.mission import (
     AvoidanceConfig,
     ControlConfig,
+    OFFBOARD_LOSS,
+    ON_CONVERGED,
     ConvergenceConfig,
+    FailsafeConfig,
     Mission,
+    NetworkConfig,
     Obstacle,
     Origin,
     VehicleSpec,
@@ -684,3 +688,227 @@ def test_a_margin_thinner_than_one_control_step_is_warned() -> None:
     assert any("avoidance.margin: 0.1 m is not more than one control step (max_speed/rate_hz = 0.2 m)"
                in w for w in mission.warnings)
     assert not any("avoidance.margin" in w for w in parse(BASE).warnings)
+
+
+# --- issue 4: hold, on_converged, network, failsafe, per-vehicle MAVLink ------------------------
+
+R1_TARGET = "    target: [0.0, -4.0, -5.0]"  # vehicles[0]'s last line (line 10 of BASE)
+
+
+def with_r1(*lines: str) -> str:
+    """BASE with ``lines`` added to vehicles[0] (from line 11 on)."""
+    return edit(BASE, R1_TARGET, "\n".join([R1_TARGET, *(f"    {x}" for x in lines)]))
+
+
+def test_new_fields_default_when_left_out() -> None:
+    m = parse(BASE)
+    assert m.convergence.hold_s == 2.0
+    assert m.on_converged == "land"
+    assert m.network == NetworkConfig(stale_after_s=0.5)
+    assert m.failsafe == FailsafeConfig(offboard_loss="hold")
+    assert all(v.mavlink_url is None and v.sysid is None for v in m.vehicles)
+    assert VehicleSpec("r1", (0.0, 0.0, 0.0), None, 0.0) == VehicleSpec(
+        "r1", (0.0, 0.0, 0.0), None, 0.0, mavlink_url=None, sysid=None)
+
+
+def test_new_fields_are_read_into_the_dataclasses() -> None:
+    text = (with_r1("mavlink: udpin://0.0.0.0:14540", "sysid: 1")
+            + "convergence: {hold_s: 0}\non_converged: hold\nnetwork: {stale_after_s: 1.5}\n"
+            "failsafe: {offboard_loss: rtl}\n")
+    m = parse(text)
+    assert m.convergence == ConvergenceConfig(tolerance=0.01, timeout_s=120.0, hold_s=0.0)
+    assert m.on_converged == "hold"
+    assert m.network == NetworkConfig(1.5)
+    assert m.failsafe == FailsafeConfig("rtl")
+    assert m.vehicles[0].mavlink_url == "udpin://0.0.0.0:14540" and m.vehicles[0].sysid == 1
+    assert m.vehicles[1].mavlink_url is None and m.vehicles[1].sysid is None
+    assert m.warnings == ()
+    assert isinstance(m.network.stale_after_s, float) and isinstance(m.convergence.hold_s, float)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.vehicles[0].sysid = 2  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.network.stale_after_s = 1.0  # type: ignore[misc]
+
+
+def test_new_sections_can_be_empty() -> None:
+    m = parse(BASE + "network:\nfailsafe:\nconvergence: {timeout_s: 30}\n")
+    assert m.network == NetworkConfig() and m.failsafe == FailsafeConfig()
+    assert m.convergence.hold_s == 2.0
+
+
+def test_choice_constants_match_what_the_agents_accept() -> None:
+    # The vehicle link maps failsafe.offboard_loss to PX4's COM_OBL_RC_ACT.
+    from swarmlink.transport.vehicle_link import OFFBOARD_LOSS_ACTIONS
+
+    assert set(OFFBOARD_LOSS) == set(OFFBOARD_LOSS_ACTIONS)
+    assert ON_CONVERGED == ("land", "hold")
+
+
+@pytest.mark.parametrize("value, rest", [
+    ("-1", r"must be >= 0; got -1"),
+    ("-0.5", r"must be >= 0; got -0\.5"),
+    (".inf", r"must be a finite number; got inf"),
+    (".nan", r"must be a finite number; got nan"),
+    ("yes", r"must be a number; got true \(YAML reads yes/no/on/off/true/false as booleans\)"),
+    ("'2 s'", r"must be a number; got '2 s'"),
+])
+def test_hold_s_must_be_a_finite_non_negative_number(value: str, rest: str) -> None:
+    with raises_at(17, "convergence.hold_s", rest):
+        parse(BASE + f"convergence: {{hold_s: {value}}}\n")
+
+
+def test_on_converged_must_be_land_or_hold() -> None:
+    with raises_at(17, "on_converged", r"must be one of land, hold; got 'lnad' "
+                                       r"\(did you mean 'land'\?\)"):
+        parse(BASE + "on_converged: lnad\n")
+    with raises_at(17, "on_converged", r"must be one of land, hold; got 'fly'"):
+        parse(BASE + "on_converged: fly\n")
+    with raises_at(17, "on_converged", r"must be a string; got 3"):
+        parse(BASE + "on_converged: 3\n")
+
+
+def test_offboard_loss_must_be_hold_land_or_rtl() -> None:
+    with raises_at(18, "failsafe.offboard_loss", r"must be one of hold, land, rtl; got 'rtn' "
+                                                 r"\(did you mean 'rtl'\?\)"):
+        parse(BASE + "failsafe:\n  offboard_loss: rtn\n")
+    with raises_at(17, "failsafe.offboard_loss", r"must be one of hold, land, rtl; got 'RTL'"):
+        parse(BASE + "failsafe: {offboard_loss: RTL}\n")
+    with raises_at(17, "failsafe", r"unknown key 'offboard_lost'; did you mean 'offboard_loss'\?"):
+        parse(BASE + "failsafe: {offboard_lost: rtl}\n")
+    with raises_at(17, "failsafe", r"must be a mapping with keys offboard_loss; got 'land'"):
+        parse(BASE + "failsafe: land\n")
+
+
+def test_new_top_level_keys_are_suggested_when_misspelt() -> None:
+    with raises_at(17, "mission", r"unknown key 'on_convergd'; did you mean 'on_converged'\?"):
+        parse(BASE + "on_convergd: land\n")
+    with raises_at(17, "mission", r"unknown key 'netwrk'; did you mean 'network'\?"):
+        parse(BASE + "netwrk: {stale_after_s: 1}\n")
+    with raises_at(17, "convergence", r"unknown key 'hold'; did you mean 'hold_s'\?"):
+        parse(BASE + "convergence: {hold: 1}\n")
+
+
+@pytest.mark.parametrize("value, rest", [
+    ("0", r"must be > 0; got 0"),
+    ("-1", r"must be > 0; got -1"),
+    (".inf", r"must be a finite number; got inf"),
+    ("off", r"must be a number; got false \(YAML reads yes/no/on/off/true/false as booleans\)"),
+])
+def test_stale_after_s_must_be_a_positive_finite_number(value: str, rest: str) -> None:
+    with raises_at(18, "network.stale_after_s", rest):
+        parse(BASE + f"network:\n  stale_after_s: {value}\n")
+
+
+def test_stale_after_s_below_two_control_periods_is_warned() -> None:
+    m = parse(BASE + "network: {stale_after_s: 0.05}\n")  # rate_hz 20: 2 periods = 0.1 s
+    assert m.warnings == (
+        "m.yaml:17: network.stale_after_s: 0.05 s is less than 2 control periods "
+        "(2/rate_hz = 0.1 s), so a single late message would make a neighbour stale; raise it "
+        "to at least 0.1 s (or raise control.rate_hz)",)
+    assert parse(BASE + "network: {stale_after_s: 0.1}\n").warnings == ()  # exactly 2 periods
+
+
+def test_the_default_stale_after_s_is_judged_against_a_slow_control_rate() -> None:
+    text = edit(BASE, "  max_speed: 1.0", "  max_speed: 1.0\n  rate_hz: 2\n  gain: 0.5")
+    m = parse(text)  # 2 periods = 1 s > the default 0.5 s; blamed on control.rate_hz (line 6)
+    assert m.warnings == (
+        "m.yaml:6: network.stale_after_s: 0.5 s (the default) is less than 2 control periods "
+        "(2/rate_hz = 1 s), so a single late message would make a neighbour stale; raise it to "
+        "at least 1 s (or raise control.rate_hz)",)
+    assert parse(text + "network: {stale_after_s: 1.0}\n").warnings == ()
+
+
+def test_stale_after_s_above_five_seconds_is_warned() -> None:
+    m = parse(BASE + "network:\n  stale_after_s: 6\n")
+    assert m.warnings == ("m.yaml:18: network.stale_after_s: 6 s is more than 5 s, so a dead "
+                          "neighbour would go unnoticed for long; lower it",)
+    assert parse(BASE + "network: {stale_after_s: 5}\n").warnings == ()
+
+
+@pytest.mark.parametrize("url", [
+    "udpin://0.0.0.0:14540",
+    "udpout://127.0.0.1:14580",
+    "udp://0.0.0.0:14541",
+    "udpin:0.0.0.0:14540",
+    "udpout:vehicle-3.local:1",
+    "udpin://[::1]:65535",
+])
+def test_mavlink_accepts_the_udp_forms(url: str) -> None:
+    from swarmlink.transport.vehicle_link import parse_mavlink_url
+
+    assert parse(with_r1(f"mavlink: '{url}'")).vehicles[0].mavlink_url == url
+    parse_mavlink_url(url)  # and the vehicle link reads every URL the mission accepts
+
+
+FORMS = ("udpin://HOST:PORT, udpout://HOST:PORT, udp://HOST:PORT, udpin:HOST:PORT, "
+         "udpout:HOST:PORT")
+
+
+@pytest.mark.parametrize("url, rest", [
+    ("serial:///dev/ttyS0:57600", rf"must be a UDP MAVLink endpoint: {re.escape(FORMS)} "
+                                  r"\(serial links are not supported yet\); got 'serial:///dev/ttyS0:57600'"),
+    ("tcp://127.0.0.1:5760", rf"must be a UDP MAVLink endpoint: {re.escape(FORMS)}; "
+                             r"got 'tcp://127.0.0.1:5760'"),
+    ("udp:0.0.0.0:14540", rf"must be a UDP MAVLink endpoint: {re.escape(FORMS)}; got 'udp:0.0.0.0:14540'"),
+    ("udpin://0.0.0.0", rf"must be a UDP MAVLink endpoint: {re.escape(FORMS)}; got 'udpin://0.0.0.0'"),
+    ("udpin://:14540", rf"must be a UDP MAVLink endpoint: {re.escape(FORMS)}; got 'udpin://:14540'"),
+    ("udpin://0.0.0.0:port", rf"must be a UDP MAVLink endpoint: {re.escape(FORMS)}; "
+                             r"got 'udpin://0.0.0.0:port'"),
+    ("udpin://0.0.0.0:0", r"port must be in 1\.\.65535; got 0 in 'udpin://0.0.0.0:0'"),
+    ("udpout://127.0.0.1:65536", r"port must be in 1\.\.65535; got 65536 in 'udpout://127.0.0.1:65536'"),
+])
+def test_mavlink_refuses_other_forms_and_ports(url: str, rest: str) -> None:
+    with raises_at(11, "vehicles[0].mavlink", rest):
+        parse(with_r1(f"mavlink: '{url}'"))
+
+
+def test_mavlink_must_be_a_string() -> None:
+    with raises_at(11, "vehicles[0].mavlink", r"must be a string; got 14540"):
+        parse(with_r1("mavlink: 14540"))
+
+
+@pytest.mark.parametrize("value, rest", [
+    ("0", r"must be an integer MAVLink system id in 1\.\.254 \(0 addresses every system, and "
+          r"MAVSDK drops it\); got 0"),
+    ("255", r"must be an integer MAVLink system id in 1\.\.254 \(255 is the ground stations' id "
+            r"by convention\); got 255"),
+    ("256", r"must be an integer MAVLink system id in 1\.\.254; got 256"),
+    ("-3", r"must be an integer MAVLink system id in 1\.\.254; got -3"),
+    ("2.0", r"must be an integer MAVLink system id in 1\.\.254; got 2\.0"),
+    ("'2'", r"must be an integer MAVLink system id in 1\.\.254; got '2'"),
+    ("true", r"must be an integer MAVLink system id in 1\.\.254; got true"),
+])
+def test_sysid_must_be_an_integer_from_1_to_254(value: str, rest: str) -> None:
+    with raises_at(11, "vehicles[0].sysid", rest):
+        parse(with_r1(f"sysid: {value}"))
+
+
+def test_sysid_must_be_unique_across_vehicles() -> None:
+    text = edit(with_r1("sysid: 3"), "    target: [0.0, 4.0, -5.0]",
+                "    target: [0.0, 4.0, -5.0]\n    sysid: 3")
+    with raises_at(18, "vehicles[2].sysid", r"duplicate sysid \(first used by vehicles\[0\] \(r1\) "
+                                            r"on line 11\); each vehicle needs its own MAVLink "
+                                            r"system id; got 3"):
+        parse(text)
+    assert parse(text.replace("sysid: 3\n", "sysid: 4\n", 1)).warnings == ()
+
+
+def test_sysid_245_is_warned_as_mavsdk_own_id() -> None:
+    m = parse(with_r1("sysid: 245"))
+    assert m.vehicles[0].sysid == 245
+    assert m.warnings == ("m.yaml:11: vehicles[0].sysid: sysid 245 is MAVSDK's own (ground "
+                          "station) system id, so a MAVSDK link would take this vehicle's messages "
+                          "for its own; choose another id",)
+
+
+def test_summary_states_the_new_fields() -> None:
+    text = (with_r1("mavlink: udpout://127.0.0.1:14580", "sysid: 7")
+            + "convergence: {hold_s: 0.5}\non_converged: hold\nnetwork: {stale_after_s: 1}\n"
+            "failsafe: {offboard_loss: rtl}\n")
+    lines = summarize_mission(parse(text))
+    assert "on converged: hold the formation 0.5 s, then hold until stopped" in lines
+    assert "network: a neighbour is stale after 1 s (20 control periods)" in lines
+    assert "failsafe: on offboard loss PX4 does rtl (return to launch) (COM_OBL_RC_ACT)" in lines
+    assert "mavlink: 1 of 3 vehicles set (r1 udpout://127.0.0.1:14580 sysid 7)" in lines
+    only_sysid = summarize_mission(parse(with_r1("sysid: 9")))
+    assert "mavlink: 1 of 3 vehicles set (r1 default endpoint sysid 9)" in only_sysid
