@@ -69,7 +69,53 @@ def build_parser() -> argparse.ArgumentParser:
     p_sim.add_argument("--plot", metavar="FILE.png",
                        help="write a PNG: top-view trajectories, V(t), speed(t)")
     _add_common(p_sim)
+    _add_run_parser(sub)
     return parser
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a port number 1..65535; got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number 1..65535; got {value}")
+    return value
+
+
+def _add_run_parser(sub: Any) -> None:
+    p_run = sub.add_parser(
+        "run", help="fly a mission with one agent process per vehicle (mock fleet or real)",
+        description="Start an embedded Zenoh router, a mock-vehicle process hosting every "
+        "vehicle (unless --no-mock) and one agent per vehicle; watch the swarm until every "
+        "agent landed and exited. Exit 0 converged and landed, 1 otherwise, 2 invalid mission.")
+    p_run.add_argument("mission", metavar="MISSION", help="mission YAML file")
+    p_run.add_argument("--json", action="store_true",
+                       help="print exactly one JSON summary object on stdout, nothing else")
+    p_run.add_argument("--trace", metavar="FILE.csv",
+                       help="write t,id,north,east,down,v_north,v_east,v_down,V per vehicle "
+                       "per monitor sample (10 Hz, the positions the vehicles reported)")
+    p_run.add_argument("--plot", metavar="FILE.png",
+                       help="write a PNG: top-view trajectories, V(t), speed(t)")
+    p_run.add_argument("--backend", choices=("pymavlink", "mavsdk"),
+                       help="the agents' MAVLink backend (default: the agent's)")
+    p_run.add_argument("--no-mock", action="store_true",
+                       help="fly real vehicles (or PX4 SITL): each vehicle's mavlink/sysid from "
+                       "the mission, else udpin://0.0.0.0:(14540+k) and sysid k+1")
+    p_run.add_argument("--mavlink-port-base", type=_port, default=14540, metavar="ONBOARD",
+                       help="vehicle k's onboard link sends to ONBOARD+k (default 14540, PX4 SITL)")
+    p_run.add_argument("--mock-bind-port-base", type=_port, default=14580, metavar="BIND",
+                       help="the mock's vehicle k listens on BIND+k (default 14580, PX4 SITL)")
+    p_run.add_argument("--gcs-port", type=_port, metavar="PORT",
+                       help="the mock's GCS links send to PORT (QGroundControl: 14550); "
+                       "default: no GCS links")
+    p_run.add_argument("--mock-param", nargs="+", action="extend", default=[],
+                       metavar="NAME=VALUE", help="set a parameter on every mock vehicle")
+    p_run.add_argument("--truth", metavar="FILE.jsonl",
+                       help="the mock's ground truth (default: truth.jsonl in the run folder)")
+    p_run.add_argument("--run-dir", metavar="DIR",
+                       help="folder for the logs and pids.json (default: a new temporary one)")
+    _add_common(p_run)
 
 
 class _JsonFormatter(logging.Formatter):
@@ -199,7 +245,120 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK if result.converged else EXIT_FAILURE
 
 
-_COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim}
+class _RunView:
+    """The live view of ``swarmlink run`` on stderr: a block redrawn in place on a terminal,
+    a plain block every few seconds otherwise (logs, CI); nothing when disabled."""
+
+    def __init__(self, stream: IO[str], enabled: bool) -> None:
+        self.stream = stream
+        self.enabled = enabled
+        self.tty = enabled and stream.isatty()
+        self.drawn = 0
+        self.last_wall = -math.inf
+
+    def _lines(self, status: Any) -> list[str]:
+        v_text = "-" if status.lyapunov is None else f"{status.lyapunov:.4g}"
+        lines = [f"run t={status.elapsed_s:6.1f} s  V={v_text}"]
+        for v in status.vehicles:
+            pos = ("-" if v.pos_ned_m is None
+                   else "[" + ", ".join(f"{x:6.2f}" for x in v.pos_ned_m) + "]")
+            speed = "-" if v.speed_m_s is None else f"{v.speed_m_s:4.2f} m/s"
+            lines.append(f"  {v.id:<10} {v.phase:<14} {v.mode:<18} {pos}  {speed:>9}  "
+                         f"nbrs {v.fresh_neighbours}/{v.neighbours}"
+                         + ("  DEGRADED" if v.degraded else ""))
+        return lines
+
+    def status(self, status: Any) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self.last_wall < (0.2 if self.tty else 5.0):
+            return
+        self.last_wall = now
+        lines = self._lines(status)
+        if self.tty:
+            if self.drawn:
+                self.stream.write(f"\x1b[{self.drawn}F")
+            self.stream.write("".join(line + "\x1b[K\n" for line in lines))
+            self.drawn = len(lines)
+        else:
+            self.stream.write("\n".join(lines) + "\n")
+        self.stream.flush()
+
+    def event(self, text: str) -> None:
+        if not self.enabled:
+            return
+        self.stream.write(f"run: {text}\n")
+        self.stream.flush()
+        self.drawn = 0  # the block continues below the event line
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .launcher import RunOptions, run_mission
+    from .report import write_plot, write_trace
+
+    mission: Mission = load_mission(args.mission)
+    trace_file = _open_output(args.trace, "trace") if args.trace else None
+    if args.plot:
+        _open_output(args.plot, "plot", binary=True).close()
+    agent_args = ["-v"] if args.verbose else []
+    options = RunOptions(
+        mock=not args.no_mock, backend=args.backend,
+        onboard_port_base=args.mavlink_port_base, mock_bind_port_base=args.mock_bind_port_base,
+        gcs_port=args.gcs_port, mock_params=tuple(args.mock_param), truth_path=args.truth,
+        run_dir=args.run_dir, record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
+    )
+    view = _RunView(sys.stderr, enabled=not args.json and not args.quiet)
+    try:
+        result = run_mission(mission, options, view=view)
+        if trace_file is not None and result.trajectory is not None:
+            write_trace(trace_file, result.trajectory)
+    finally:
+        if trace_file is not None:
+            trace_file.close()
+    summary: dict[str, Any] = result.summary
+    if args.plot and result.trajectory is not None and result.trajectory.times_s:
+        state = "converged" if summary["converged"] else "did not converge"
+        write_plot(args.plot, mission, result.trajectory,
+                   f"{mission.name}: {mission.control.task}, {len(mission.vehicles)} vehicles, "
+                   f"{state} in {float(summary['time_s']):.1f} s (flown, reported positions)")
+    next_step = (f"next: read the logs in {result.run_dir} (agent-ID.log, mock.log); "
+                 "'swarmlink sim' flies the same mission offline")
+    if args.json:
+        print(json.dumps(summary))
+        if not result.ok:
+            print(f"error: {result.failure}\n{next_step}", file=sys.stderr)
+        return EXIT_OK if result.ok else EXIT_FAILURE
+    verdict = "converged and landed" if result.ok else f"FAILED: {result.failure}"
+    print(f"{mission.name}: {verdict}")
+    print(f"  converged            {summary['converged']} at t = {float(summary['time_s']):.2f} s "
+          f"of formation flight (V = {summary['final_V']}, tolerance "
+          f"{mission.convergence.tolerance:g})")
+    print(f"  max speed            {_format_float(summary['max_speed'], 'm/s')} "
+          f"(limit {mission.control.max_speed_m_s:g})")
+    print(f"  obstacle clearance   {_format_float(summary['min_obstacle_clearance'], 'm')}")
+    distance = summary["min_inter_agent_distance"]
+    print(f"  closest two vehicles {_format_float(distance, 'm') if distance is not None else 'n/a'}")
+    phases = summary["phases"]
+    print("  phases (s from launch, last vehicle) "
+          + ", ".join(f"{p} {t:.1f}" for p, t in phases.items()))
+    dropped = summary["dropped"]
+    lost = {k: v for k, v in dropped.items() if v}
+    print(f"  dropped messages     {lost if lost else 'none'}")
+    vehicles = summary["vehicles"]
+    for vid, info in vehicles.items():
+        print(f"  {vid:<20} exit {info['exit_code']}, final phase {info['final_phase']}")
+    print(f"  run folder           {result.run_dir}")
+    if args.trace:
+        print(f"  trace                {args.trace}")
+    if args.plot:
+        print(f"  plot                 {args.plot}")
+    if not result.ok:
+        print(f"  {next_step}")
+    return EXIT_OK if result.ok else EXIT_FAILURE
+
+
+_COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim, "run": _cmd_run}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,803 @@
+"""``swarmlink run``: one machine flies a whole mission with real processes.
+
+Owns the processes of a run and the monitor that watches them. In order: an embedded Zenoh
+router on a free loopback port; one ``mock-vehicle`` process hosting every vehicle (unless
+``mock=False``: real vehicles or PX4 SITL); one ``swarmlink agent`` process per vehicle; and a
+monitor session on the router that records what the agents report, at ``MONITOR_RATE_HZ``.
+It must not print (``cli.py`` does, through a ``RunView``), fly anything itself, or talk
+MAVLink beyond spotting the mock's first HEARTBEAT on each onboard port.
+
+Ports follow PX4 SITL multi-vehicle: instance k's onboard (API) link sends to
+``onboard_port_base + k`` (14540 + k) and, in the mock, listens on ``bind_port_base + k``
+(14580 + k); vehicle k has system id k + 1. Agents get ``--mavlink udpin://127.0.0.1:(14540+k)
+--sysid (k+1)``; with real vehicles, the mission's per-vehicle ``mavlink``/``sysid`` or the same
+SITL defaults on ``0.0.0.0``.
+
+Process hygiene. Every child runs in its own session (``start_new_session=True``), so a Ctrl-C
+in the terminal reaches only the launcher, which then asks the agents to land (SIGINT), waits a
+bounded time, and kills whatever is left by process group; the mock is stopped last, since the
+agents land on it. SIGTERM is handled like Ctrl-C, a second one kills at once. The children's
+PIDs are kept in ``pids.json`` of the run folder, next to their logs (``mock.log``,
+``agent-ID.log`` with stderr, ``agent-ID.out`` with the agent's JSON exit line).
+
+What the summary measures (the reported positions, not ground truth):
+
+- ``converged``: V (the sum of every agent's latest ``v_share``) fell below the tolerance while
+  every agent was in ``formation`` or ``converged``, or every agent reported ``converged``.
+- ``time_s``: from the first monitor tick with every agent in formation to the first V below the
+  tolerance (else to the end of formation flight), comparable with ``swarmlink sim``.
+- ``final_V``, ``final_positions``, ``max_speed``: over formation flight only (take-off and
+  landing speeds are the autopilot's, not the law's); the last sample before landing.
+- ``min_obstacle_clearance``, ``min_inter_agent_distance``: over the whole recorded flight.
+- ``phases``: per phase, when the last agent entered it [s from launch], from the agents' exit
+  lines (or, for an agent that died, from what the monitor saw).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any, Final, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from .clock import MonotonicClock, RateLoop
+from .errors import SwarmlinkError
+from .mission import Mission
+from .sim import Trajectory
+from .transport.zenoh_bus import PeerBus, Router, zenoh_config
+
+__all__ = [
+    "PX4_SITL_HOME",
+    "ONBOARD_PORT_BASE",
+    "MOCK_BIND_PORT_BASE",
+    "MONITOR_RATE_HZ",
+    "LaunchError",
+    "RunOptions",
+    "VehicleStatus",
+    "SwarmStatus",
+    "RunView",
+    "RunResult",
+    "vehicle_endpoints",
+    "run_mission",
+]
+
+PX4_SITL_HOME: Final = (47.397742, 8.545594, 488.0)
+"""PX4 SITL's default home (lat deg, lon deg, alt m AMSL), used when a mission has no origin."""
+ONBOARD_PORT_BASE: Final = 14540
+"""PX4 SITL instance k's onboard link sends to this + k (MAVSDK ``udpin://:14540``)."""
+MOCK_BIND_PORT_BASE: Final = 14580
+"""PX4 SITL instance k's onboard link listens on this + k."""
+MONITOR_RATE_HZ: Final = 10.0
+"""How often the monitor samples the swarm (live view, trace, metrics)."""
+
+FORMATION_PHASES: Final = frozenset({"formation", "converged"})
+_MAVLINK2_MAGIC: Final = 0xFD
+_MAX_PORT: Final = 65535
+_MOCK_READY_TIMEOUT_S: Final = 15.0
+_STOP_CHILD_S: Final = 5.0  # the mock, after the agents are gone
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class LaunchError(SwarmlinkError):
+    """The run could not be set up: a port in use, the mock did not come up, no router."""
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How ``run_mission`` flies a mission (the ``swarmlink run`` flags)."""
+
+    mock: bool = True
+    """Start a ``mock-vehicle`` process hosting every vehicle; False flies real vehicles."""
+    backend: str | None = None
+    """``--backend`` for the agents (``pymavlink`` or ``mavsdk``); None: the agent's default."""
+    onboard_port_base: int = ONBOARD_PORT_BASE
+    """Vehicle k's onboard link sends to this + k (the agent's udpin port)."""
+    mock_bind_port_base: int = MOCK_BIND_PORT_BASE
+    """The mock's vehicle k listens on this + k."""
+    gcs_port: int | None = None
+    """The mock's GCS links send here (QGroundControl); None: ``--no-gcs``."""
+    mock_params: tuple[str, ...] = ()
+    """``NAME=VALUE`` parameters set on every mock vehicle."""
+    truth_path: str | None = None
+    """Where the mock writes its ground truth (JSON lines); None: ``truth.jsonl`` in the run folder."""
+    run_dir: str | None = None
+    """The run folder (logs, ``pids.json``); None: a fresh temporary folder, kept afterwards."""
+    record: bool = False
+    """Keep the sampled trajectory (for ``--trace`` / ``--plot``)."""
+    startup_allowance_s: float = 60.0
+    """Time allowed for connecting, arming and take-off, on top of the mission's timeout [s]."""
+    landing_allowance_s: float = 60.0
+    """Time allowed for holding, landing and disarming after the timeout [s]."""
+    stop_grace_s: float = 40.0
+    """After SIGINT, how long agents may take to land and exit before they are killed [s]."""
+    agent_args: tuple[str, ...] = ()
+    """Extra arguments for every agent (e.g. ``-v``)."""
+    python: str = sys.executable
+    """The interpreter that runs ``-m swarmlink agent`` and ``-m mock_vehicle``."""
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """One vehicle in the live view."""
+
+    id: str
+    phase: str
+    """The phase it last reported, ``-`` before its first state, or ``exited N``."""
+    mode: str
+    """The autopilot's flight mode from the mock's ground truth, ``-`` when unknown."""
+    pos_ned_m: tuple[float, float, float] | None
+    """The position it last reported [m; mission frame NED]."""
+    speed_m_s: float | None
+    fresh_neighbours: int
+    """Graph neighbours whose states the monitor holds fresh."""
+    neighbours: int
+    degraded: bool
+
+
+@dataclass(frozen=True)
+class SwarmStatus:
+    """What the monitor knows at one tick, for the live view."""
+
+    elapsed_s: float
+    """Since launch [s]."""
+    lyapunov: float | None
+    """The swarm's V (sum of every latest ``v_share``); None until every agent reported."""
+    vehicles: tuple[VehicleStatus, ...]
+
+
+class RunView(Protocol):
+    """Where ``run_mission`` reports progress; ``cli.py`` implements it (it alone prints)."""
+
+    def status(self, status: SwarmStatus) -> None:
+        """Called at every monitor tick."""
+
+    def event(self, text: str) -> None:
+        """A transition worth a line: a process started or exited, a stop and its reason."""
+
+
+@dataclass
+class RunResult:
+    """The outcome of a run; ``summary`` is the JSON contract of ``swarmlink run --json``."""
+
+    summary: dict[str, object]
+    ok: bool
+    """Converged, and every agent landed and exited 0."""
+    failure: str | None
+    """Why the run failed or was stopped (None when it did not)."""
+    run_dir: Path
+    trajectory: Trajectory | None
+    landed: bool
+
+
+def vehicle_endpoints(mission: Mission, options: RunOptions) -> list[tuple[str, int]]:
+    """The ``(--mavlink URL, --sysid N)`` of every agent, in mission order.
+
+    With the mock: ``udpin://127.0.0.1:(onboard_port_base + k)`` and k + 1. With real vehicles:
+    each vehicle's ``mavlink``/``sysid`` from the mission, else the PX4 SITL defaults
+    ``udpin://0.0.0.0:(onboard_port_base + k)`` and k + 1.
+    """
+    result = []
+    for k, vehicle in enumerate(mission.vehicles):
+        host = "127.0.0.1" if options.mock else "0.0.0.0"
+        url = f"udpin://{host}:{options.onboard_port_base + k}"
+        sysid = k + 1
+        if not options.mock:
+            url = vehicle.mavlink_url or url
+            sysid = vehicle.sysid or sysid
+        result.append((url, int(sysid)))
+    return result
+
+
+# --- processes ------------------------------------------------------------------------------
+
+
+@dataclass
+class _Child:
+    name: str
+    popen: subprocess.Popen[bytes]
+    log_path: Path
+    out_path: Path | None
+    started_s: float
+    """Launcher-relative start time [s]."""
+    files: list[IO[bytes]] = field(default_factory=list)
+    exit_code: int | None = None
+    interrupted: bool = False
+    """SIGINT was sent (once only: a second one may mean "abort" to the child)."""
+
+
+class _Processes:
+    """Every child of a run: start in its own session, record PIDs, stop by process group."""
+
+    def __init__(self, run_dir: Path, t0_s: float) -> None:
+        self.run_dir = run_dir
+        self.t0_s = t0_s
+        self.children: dict[str, _Child] = {}
+
+    def start(self, name: str, argv: Sequence[str], *, capture_stdout: bool) -> _Child:
+        log_path = self.run_dir / f"{name}.log"
+        out_path = self.run_dir / f"{name}.out" if capture_stdout else None
+        err = open(log_path, "wb")
+        out = open(out_path, "wb") if out_path is not None else None
+        try:
+            (self.run_dir / f"{name}.cmd").write_text(" ".join(argv) + "\n")
+            popen = subprocess.Popen(
+                list(argv), stdin=subprocess.DEVNULL,
+                stdout=out if out is not None else subprocess.DEVNULL, stderr=err,
+                start_new_session=True,  # Ctrl-C reaches the launcher only; we stop children
+            )
+        except BaseException:
+            err.close()
+            if out is not None:
+                out.close()
+            raise
+        child = _Child(name, popen, log_path, out_path, time.monotonic() - self.t0_s,
+                       [f for f in (err, out) if f is not None])
+        self.children[name] = child
+        self._write_pids()
+        return child
+
+    def _write_pids(self) -> None:
+        data = {"launcher": os.getpid(),
+                "children": {name: c.popen.pid for name, c in self.children.items()}}
+        tmp = self.run_dir / "pids.json.tmp"
+        tmp.write_text(json.dumps(data, indent=1) + "\n")
+        tmp.replace(self.run_dir / "pids.json")
+
+    def poll(self, child: _Child) -> int | None:
+        if child.exit_code is None:
+            code = child.popen.poll()
+            if code is not None:
+                child.exit_code = code
+                for f in child.files:
+                    f.close()
+        return child.exit_code
+
+    def signal(self, child: _Child, signum: int) -> None:
+        if self.poll(child) is not None:
+            return
+        if signum == signal.SIGINT:
+            if child.interrupted:
+                return
+            child.interrupted = True
+        try:
+            os.killpg(child.popen.pid, signum)
+        except ProcessLookupError:
+            pass
+
+    def wait(self, children: Sequence[_Child], timeout_s: float) -> bool:
+        """Wait until all of ``children`` exited or ``timeout_s`` passed; True if all did."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if all(self.poll(c) is not None for c in children):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.05)
+
+    def stop(self, children: Sequence[_Child], grace_s: float) -> None:
+        """SIGINT, wait up to ``grace_s``, then SIGKILL the process groups and reap."""
+        for c in children:
+            self.signal(c, signal.SIGINT)
+        if not self.wait(children, grace_s):
+            for c in children:
+                self.signal(c, signal.SIGKILL)
+        for c in children:
+            # The group may still hold grandchildren even when the leader is gone.
+            try:
+                os.killpg(c.popen.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            try:
+                c.popen.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                pass
+            self.poll(c)
+            for f in c.files:
+                f.close()
+
+
+def _log_tail(path: Path, lines: int = 6) -> str:
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return "\n".join("    " + line for line in text[-lines:])
+
+
+def _wait_for_heartbeats(sockets: dict[int, socket.socket], mock: _Child,
+                         processes: _Processes, timeout_s: float) -> None:
+    """Block until every sysid's HEARTBEAT arrived on its onboard port (MAVLink 2 header only)."""
+    waiting = dict(sockets)
+    deadline = time.monotonic() + timeout_s
+    for sock in waiting.values():
+        sock.settimeout(0.0)
+    while waiting:
+        if processes.poll(mock) is not None:
+            raise LaunchError(
+                f"the mock vehicle exited with {mock.exit_code} before it was ready; "
+                f"its log {mock.log_path}:\n{_log_tail(mock.log_path)}")
+        if time.monotonic() > deadline:
+            raise LaunchError(
+                f"no HEARTBEAT from sysid {', '.join(map(str, sorted(waiting)))} within "
+                f"{timeout_s:g} s; see {mock.log_path}")
+        for sysid, sock in list(waiting.items()):
+            try:
+                while True:
+                    data = sock.recv(2048)
+                    # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid, msgid[3].
+                    if (len(data) >= 10 and data[0] == _MAVLINK2_MAGIC and data[5] == sysid
+                            and data[7] == data[8] == data[9] == 0):
+                        waiting.pop(sysid)
+                        break
+            except BlockingIOError:
+                pass
+        time.sleep(0.02)
+
+
+# --- the monitor ------------------------------------------------------------------------------
+
+
+class _TruthTail:
+    """Reads new lines of the mock's truth file: the latest mode per sysid (for display only)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 0
+        self.pending = b""
+        self.modes: dict[int, str] = {}
+
+    def update(self) -> None:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                data = f.read()
+        except OSError:
+            return
+        self.offset += len(data)
+        lines = (self.pending + data).split(b"\n")
+        self.pending = lines.pop()
+        for line in lines[-400:]:
+            try:
+                entry = json.loads(line)
+                mode = entry["mode"]
+                if not entry.get("armed", True):
+                    mode += " disarmed"
+                self.modes[int(entry["sysid"])] = str(mode)
+            except (ValueError, KeyError, TypeError):
+                continue
+
+
+@dataclass
+class _Metrics:
+    """What the monitor accumulates from the reported states."""
+
+    n: int
+    tolerance: float
+    record: bool
+    trajectory: Trajectory
+    centers: FloatArray
+    radii: FloatArray
+    formation_start_s: float | None = None
+    formation_last_s: float | None = None
+    converged_at_s: float | None = None
+    final_v: float = math.inf
+    final_pos: FloatArray | None = None
+    max_speed: float = 0.0
+    clearance: float | None = None
+    min_pair: float = math.inf
+
+    def sample(self, t_s: float, pos: FloatArray, vel: FloatArray, lyap: float,
+               phases: Sequence[str]) -> None:
+        if self.record:
+            self.trajectory.times_s.append(t_s)
+            self.trajectory.pos_ned_m.append(pos)
+            self.trajectory.vel_ned_m_s.append(vel)
+            self.trajectory.lyapunov.append(lyap)
+        if len(self.radii):
+            d = np.linalg.norm(pos[:, None, :] - self.centers[None, :, :], axis=2) - self.radii
+            self.clearance = min(self.clearance if self.clearance is not None else math.inf,
+                                 float(d.min()))
+        if self.n > 1:
+            d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+            d[np.arange(self.n), np.arange(self.n)] = np.inf
+            self.min_pair = min(self.min_pair, float(d.min()))
+        if all(p in FORMATION_PHASES for p in phases):
+            if self.formation_start_s is None:
+                self.formation_start_s = t_s
+            self.formation_last_s = t_s
+            self.final_v = lyap
+            self.final_pos = pos
+            self.max_speed = max(self.max_speed, float(np.linalg.norm(vel, axis=1).max()))
+            if self.converged_at_s is None and lyap < self.tolerance:
+                self.converged_at_s = t_s
+
+
+@dataclass
+class _Stop:
+    """Why and since when the run is stopping."""
+
+    reason: str | None = None
+    since_s: float | None = None
+    failed: bool = False
+    signals: int = 0
+
+
+def _agent_exit_line(path: Path | None) -> dict[str, Any] | None:
+    """The agent's JSON exit line (the last JSON object on its stdout), if it printed one."""
+    if path is None:
+        return None
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        try:
+            value = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(value, dict):
+            return value
+    return None
+
+
+def _neighbour_lists(mission: Mission) -> list[list[int]]:
+    nbrs: list[list[int]] = [[] for _ in mission.vehicles]
+    for i, j in mission.edges:
+        nbrs[i].append(j)
+        nbrs[j].append(i)
+    return nbrs
+
+
+def _overall_timeout_s(mission: Mission, options: RunOptions) -> float:
+    return (options.startup_allowance_s + mission.convergence.timeout_s
+            + mission.convergence.hold_s + options.landing_allowance_s)
+
+
+def _agent_argv(mission: Mission, options: RunOptions, vehicle_id: str, url: str, sysid: int,
+                router: str) -> list[str]:
+    argv = [options.python, "-m", "swarmlink", "agent",
+            "--mission", os.path.abspath(mission.source), "--vehicle", vehicle_id,
+            "--mavlink", url, "--sysid", str(sysid),
+            "--zenoh-connect", router, "--zenoh-listen", "tcp/127.0.0.1:0"]
+    if options.backend is not None:
+        argv += ["--backend", options.backend]
+    if mission.origin is None and options.mock:
+        # The mock's home is PX4 SITL's; the agents must share that origin.
+        argv += ["--origin", ",".join(f"{x:.7f}" for x in PX4_SITL_HOME)]
+    return argv + list(options.agent_args)
+
+
+def _mock_argv(mission: Mission, options: RunOptions, truth: Path) -> list[str]:
+    origin = mission.origin
+    home = (origin.lat_deg, origin.lon_deg, origin.alt_m) if origin is not None else PX4_SITL_HOME
+    argv = [options.python, "-m", "mock_vehicle", "--count", str(len(mission.vehicles)),
+            "--sysid", "1", "--home", ",".join(f"{x:.7f}" for x in home),
+            "--spawn", *[f"{v.start_ned_m[0]:.4f},{v.start_ned_m[1]:.4f}" for v in mission.vehicles],
+            "--onboard-port", str(options.onboard_port_base),
+            "--bind-port", str(options.mock_bind_port_base),
+            "--kinematics", mission.control.kinematics, "--truth", str(truth)]
+    argv += ["--gcs-port", str(options.gcs_port)] if options.gcs_port is not None else ["--no-gcs"]
+    if options.mock_params:
+        argv += ["--param", *options.mock_params]
+    return argv
+
+
+def _check_ports(mission: Mission, options: RunOptions) -> None:
+    n = len(mission.vehicles)
+    bases = [("onboard port base", options.onboard_port_base)]
+    if options.mock:
+        bases.append(("mock bind port base", options.mock_bind_port_base))
+    for what, base in bases:
+        if not 1 <= base <= _MAX_PORT - n + 1:
+            raise LaunchError(f"{what} must leave room for {n} ports (1..{_MAX_PORT - n + 1}); "
+                              f"got {base}")
+    if options.mock:
+        a, b = options.onboard_port_base, options.mock_bind_port_base
+        if abs(a - b) < n:
+            raise LaunchError(f"the onboard ports {a}..{a + n - 1} and the mock's bind ports "
+                              f"{b}..{b + n - 1} overlap; choose bases at least {n} apart")
+
+
+class _SignalFlag:
+    """SIGINT / SIGTERM set a flag instead of raising (main thread only); restored on exit."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _SignalFlag:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.count += 1
+
+    def __exit__(self, *exc_info: object) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+class _NullView:
+    def status(self, status: SwarmStatus) -> None:
+        pass
+
+    def event(self, text: str) -> None:
+        pass
+
+
+def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None = None,
+                should_stop: Callable[[], bool] | None = None) -> RunResult:
+    """Fly ``mission`` with one agent process per vehicle and watch it over Zenoh.
+
+    Args:
+        mission: a validated mission.
+        options: ports, backend, mock or real vehicles, allowances.
+        view: receives the live status and events (nothing is printed here).
+        should_stop: polled every tick; True stops the run like Ctrl-C (for embedding).
+
+    Returns:
+        The result; ``ok`` is True only when the swarm converged and every agent landed and
+        exited 0. Every child process has exited when this returns (or raises).
+
+    Raises:
+        LaunchError: the run could not be set up (ports, the mock, the router).
+    """
+    view = view if view is not None else _NullView()
+    _check_ports(mission, options)
+    clock = MonotonicClock()
+    t0 = clock.monotonic_s()
+    if options.run_dir is not None:
+        run_dir = Path(options.run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+    else:
+        run_dir = Path(tempfile.mkdtemp(prefix=f"swarmlink-run-{mission.name}-"))
+    truth = Path(options.truth_path) if options.truth_path else run_dir / "truth.jsonl"
+    processes = _Processes(run_dir, t0)
+    ids = mission.ids
+    with _SignalFlag() as signals:
+        try:
+            with Router("tcp/127.0.0.1:0") as router:
+                endpoint = router.endpoints[0]
+                view.event(f"zenoh router on {endpoint}; run folder {run_dir}")
+                mock = None
+                if options.mock:
+                    mock = _start_mock(mission, options, processes, truth, view)
+                agents: dict[str, _Child] = {}
+                for (url, sysid), vid in zip(vehicle_endpoints(mission, options), ids):
+                    agents[vid] = processes.start(
+                        f"agent-{vid}",
+                        _agent_argv(mission, options, vid, url, sysid, endpoint),
+                        capture_stdout=True)
+                view.event(f"started {len(agents)} agents")
+                monitor_config = zenoh_config([endpoint], ["tcp/127.0.0.1:0"], None)
+                with PeerBus(mission.name, None, config=monitor_config, clock=clock,
+                             peers=ids) as bus:
+                    return _monitor(mission, options, view, bus, processes, agents, mock,
+                                    truth, signals, should_stop, t0, run_dir)
+        finally:
+            _stop_all(processes, options.stop_grace_s)
+
+
+def _start_mock(mission: Mission, options: RunOptions, processes: _Processes, truth: Path,
+                view: RunView) -> _Child:
+    # Listen on the onboard ports first (the mock sends there from its start), so its first
+    # HEARTBEATs prove that it is up; the agents bind the same ports once we let go.
+    sockets: dict[int, socket.socket] = {}
+    try:
+        for k in range(len(mission.vehicles)):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sockets[k + 1] = sock
+            port = options.onboard_port_base + k
+            try:
+                sock.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise LaunchError(
+                    f"cannot bind the onboard port 127.0.0.1:{port} (vehicle {k}): "
+                    f"{exc.strerror}; is another run or a PX4 SITL using it? Choose another "
+                    "--mavlink-port-base") from exc
+        mock = processes.start("mock", _mock_argv(mission, options, truth), capture_stdout=False)
+        _wait_for_heartbeats(sockets, mock, processes, _MOCK_READY_TIMEOUT_S)
+    finally:
+        for sock in sockets.values():
+            sock.close()
+    view.event(f"mock vehicle up: {len(mission.vehicles)} vehicles, sysid 1.."
+               f"{len(mission.vehicles)}, onboard ports {options.onboard_port_base}..")
+    return mock
+
+
+def _stop_all(processes: _Processes, grace_s: float) -> None:
+    """The last line of defence: no child outlives ``run_mission``."""
+    agents = [c for name, c in processes.children.items() if name != "mock"]
+    processes.stop(agents, grace_s)
+    mock = processes.children.get("mock")
+    if mock is not None:
+        processes.stop([mock], _STOP_CHILD_S)
+
+
+def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
+             processes: _Processes, agents: dict[str, _Child], mock: _Child | None,
+             truth: Path, signals: _SignalFlag, should_stop: Callable[[], bool] | None,
+             t0: float, run_dir: Path) -> RunResult:
+    clock = MonotonicClock()
+    ids = mission.ids
+    n = len(ids)
+    index = {vid: i for i, vid in enumerate(ids)}
+    nbrs = _neighbour_lists(mission)
+    stale_after_s = mission.network.stale_after_s
+    metrics = _Metrics(
+        n=n, tolerance=mission.convergence.tolerance, record=options.record,
+        trajectory=Trajectory(ids),
+        centers=np.array([o.center_ned_m for o in mission.obstacles],
+                         dtype=np.float64).reshape(-1, 3),
+        radii=np.array([o.radius_m for o in mission.obstacles], dtype=np.float64),
+    )
+    seen_phases: dict[str, dict[str, float]] = {vid: {} for vid in ids}
+    tail = _TruthTail(truth) if mock is not None else None
+    sysid_of = {vid: sysid for vid, (_, sysid) in zip(ids, vehicle_endpoints(mission, options))}
+    deadline_s = _overall_timeout_s(mission, options)
+    stop = _Stop()
+    kill_now = False
+    loop = RateLoop(MONITOR_RATE_HZ, clock)
+
+    def converged_yet() -> bool:
+        return metrics.converged_at_s is not None or all(
+            "converged" in seen_phases[vid] for vid in ids)
+
+    def begin_stop(reason: str, failed: bool, now_s: float) -> None:
+        if stop.reason is None:
+            stop.reason, stop.failed, stop.since_s = reason, failed, now_s
+            view.event(f"stopping: {reason}; asking the agents to land")
+            for child in agents.values():
+                processes.signal(child, signal.SIGINT)
+
+    while True:
+        tick_s = loop.wait_next()
+        now_s = tick_s - t0
+        snap = bus.snapshot()
+        mono = clock.monotonic_s()
+        for vid, got in snap.items():
+            seen_phases[vid].setdefault(got.state.phase, now_s)
+        if len(snap) == n:
+            states = [snap[vid].state for vid in ids]
+            pos = np.array([s.pos_ned_m for s in states], dtype=np.float64)
+            vel = np.array([s.vel_ned_m_s for s in states], dtype=np.float64)
+            v_sum = float(sum(s.v_share for s in states))
+            metrics.sample(now_s, pos, vel, v_sum, [s.phase for s in states])
+            lyap: float | None = v_sum
+        else:
+            lyap = None
+        if tail is not None:
+            tail.update()
+        vehicles = []
+        for vid in ids:
+            received = snap.get(vid)
+            child = agents[vid]
+            code = processes.poll(child)
+            fresh = sum(1 for j in nbrs[index[vid]]
+                        if bus.is_fresh(ids[j], mono, stale_after_s))
+            phase = received.state.phase if received is not None else "-"
+            if code is not None:
+                phase = f"{phase} (exited {code})"
+            vehicles.append(VehicleStatus(
+                id=vid, phase=phase,
+                mode=tail.modes.get(sysid_of[vid], "-") if tail is not None else "-",
+                pos_ned_m=received.state.pos_ned_m if received is not None else None,
+                speed_m_s=(math.hypot(*received.state.vel_ned_m_s)
+                           if received is not None else None),
+                fresh_neighbours=fresh, neighbours=len(nbrs[index[vid]]),
+                degraded=received.state.degraded if received is not None else False,
+            ))
+        view.status(SwarmStatus(now_s, lyap, tuple(vehicles)))
+
+        # Processes: a crashed agent or mock stops everyone; all agents gone ends the run.
+        for vid, child in agents.items():
+            code = child.exit_code
+            if code is not None and code != 0 and stop.reason is None:
+                begin_stop(f"agent {vid} exited with {code} (log: {child.log_path})", True, now_s)
+        if mock is not None and processes.poll(mock) is not None and stop.reason is None:
+            begin_stop(f"the mock vehicle exited with {mock.exit_code} (log: {mock.log_path})",
+                       True, now_s)
+        if all(c.exit_code is not None for c in agents.values()):
+            break
+        if signals.count > stop.signals or (should_stop is not None and should_stop()):
+            if stop.reason is not None and signals.count > stop.signals and stop.signals > 0:
+                view.event("second interrupt: killing every process now")
+                kill_now = True
+                break
+            stop.signals = signals.count
+            # After convergence, a stop is how a holding swarm is meant to end: not a failure.
+            begin_stop("interrupted", not converged_yet(), now_s)
+        holding = mission.on_converged == "hold" and converged_yet()
+        if now_s > deadline_s and stop.reason is None and not holding:
+            begin_stop(f"timeout after {deadline_s:.0f} s (convergence.timeout_s "
+                       f"{mission.convergence.timeout_s:g} s + start-up and landing allowances)",
+                       True, now_s)
+        if stop.since_s is not None and now_s - stop.since_s > options.stop_grace_s:
+            view.event(f"agents still running {options.stop_grace_s:g} s after the stop: "
+                       "killing them")
+            kill_now = True
+            break
+
+    _stop_all(processes, 0.0 if kill_now else options.stop_grace_s)
+    return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options)
+
+
+def _result(mission: Mission, metrics: _Metrics, agents: dict[str, _Child],
+            seen_phases: dict[str, dict[str, float]], bus: PeerBus, stop: _Stop,
+            run_dir: Path, options: RunOptions) -> RunResult:
+    ids = mission.ids
+    phases: dict[str, float] = {}
+    dropped: dict[str, int] = dict(bus.dropped)
+    vehicles: dict[str, dict[str, object]] = {}
+    all_converged = True
+    landed = True
+    for vid in ids:
+        child = agents[vid]
+        line = _agent_exit_line(child.out_path)
+        entered: dict[str, float] = dict(seen_phases[vid])
+        final_phase = "unknown"
+        if line is not None:
+            started = line.get("phase_started_s")
+            if isinstance(started, dict):
+                entered = {str(p): child.started_s + float(s) for p, s in started.items()
+                           if isinstance(s, (int, float))}
+            for reason, count in (line.get("dropped") or {}).items():
+                if isinstance(count, int):
+                    dropped[str(reason)] = dropped.get(str(reason), 0) + count
+            final_phase = str(line.get("final_phase", final_phase))
+        elif seen_phases[vid]:
+            final_phase = max(seen_phases[vid].items(), key=lambda kv: kv[1])[0]
+        for phase, t_s in entered.items():
+            phases[phase] = max(phases.get(phase, -math.inf), round(t_s, 3))
+        code = child.exit_code if child.exit_code is not None else -1
+        vehicles[vid] = {"exit_code": code, "final_phase": final_phase}
+        all_converged = all_converged and "converged" in entered
+        landed = landed and code == 0 and final_phase == "landed"
+
+    converged = metrics.converged_at_s is not None or all_converged
+    start = metrics.formation_start_s
+    if start is None:
+        time_s = 0.0
+    elif metrics.converged_at_s is not None:
+        time_s = metrics.converged_at_s - start
+    else:
+        time_s = (metrics.formation_last_s or start) - start
+    final_pos = metrics.final_pos
+    summary: dict[str, object] = {
+        "converged": converged,
+        "time_s": round(time_s, 6),
+        "final_V": metrics.final_v if math.isfinite(metrics.final_v) else None,
+        "max_speed": metrics.max_speed,
+        "min_obstacle_clearance": metrics.clearance,
+        "min_inter_agent_distance": (metrics.min_pair if math.isfinite(metrics.min_pair)
+                                     else None),
+        "final_positions": ({vid: [float(x) for x in final_pos[i]] for i, vid in enumerate(ids)}
+                            if final_pos is not None else {}),
+        "phases": dict(sorted(phases.items(), key=lambda kv: kv[1])),
+        "dropped": dropped,
+        "vehicles": vehicles,
+    }
+    ok = converged and landed and not stop.failed
+    failure = stop.reason
+    if failure is None and not ok:
+        failure = ("the swarm did not converge" if not converged
+                   else "not every agent landed and exited 0")
+    return RunResult(summary=summary, ok=ok, failure=failure, run_dir=run_dir,
+                     trajectory=metrics.trajectory if options.record else None, landed=landed)
