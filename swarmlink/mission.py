@@ -11,8 +11,8 @@ Validation runs in three layers, each reporting the path it is checking:
 1. YAML: syntax, and duplicate keys (YAML would silently keep the last one; we refuse). The
    line-keeping loader is ``swarmlink.yaml_lines``.
 2. Schema: unknown keys (with the closest known key suggested), required keys, types (a YAML
-   boolean such as ``yes`` is not a number), vector lengths, finite numbers, signs, names, ids and
-   graph references. The generic checks (mapping, number, vector, choice) are
+   boolean such as ``yes`` is not a number), vector lengths, finite numbers, signs, names, ids,
+   graph references, MAVLink endpoints (UDP forms only) and system ids (1..254, unique). The generic checks (mapping, number, vector, choice) are
    ``swarmlink.checks``; the fields, their rules and defaults are here.
 3. Whole mission: connected graph, distinct neighbouring targets for distance and bearing tasks,
    infinitesimal (distance or bearing) rigidity of the target formation, starts and targets
@@ -21,7 +21,8 @@ Validation runs in three layers, each reporting the path it is checking:
    at 2 and overshoots from 1). The math lives in ``swarmlink.control.rigidity``.
 
 Softer problems (close starts, a unicycle mission that is not planar, ignored consensus targets,
-an overshooting sampled loop) become ``Mission.warnings``, each shaped like an error message.
+an overshooting sampled loop, a neighbour staleness below 2 control periods or above 5 s, sysid
+245) become ``Mission.warnings``, each shaped like an error message.
 """
 
 from __future__ import annotations

@@ -912,3 +912,15 @@ def test_summary_states_the_new_fields() -> None:
     assert "mavlink: 1 of 3 vehicles set (r1 udpout://127.0.0.1:14580 sysid 7)" in lines
     only_sysid = summarize_mission(parse(with_r1("sysid: 9")))
     assert "mavlink: 1 of 3 vehicles set (r1 default endpoint sysid 9)" in only_sysid
+
+
+def test_readme_example_shows_the_issue_4_fields() -> None:
+    readme = (Path(__file__).parents[2] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("<!-- mission-schema:begin -->")[1].split("<!-- mission-schema:end -->")[0]
+    m = parse_mission(section.split("```yaml\n")[1].split("```")[0], "README.md")
+    assert m.convergence.hold_s == 2.0 and m.on_converged == "land"
+    assert m.network == NetworkConfig() and m.failsafe == FailsafeConfig()
+    assert (m.vehicles[0].mavlink_url, m.vehicles[0].sysid) == ("udpin://0.0.0.0:14540", 1)
+    for field in ("convergence.hold_s", "on_converged", "network.stale_after_s",
+                  "failsafe.offboard_loss", "vehicles[k].mavlink", "vehicles[k].sysid"):
+        assert f"| `{field}` |" in section
