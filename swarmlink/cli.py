@@ -70,7 +70,43 @@ def build_parser() -> argparse.ArgumentParser:
                        help="write a PNG: top-view trajectories, V(t), speed(t)")
     _add_common(p_sim)
     _add_run_parser(sub)
+    _add_agent_parser(sub)
     return parser
+
+
+def _origin(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be LAT,LON,ALT in degrees and m AMSL; got {text!r}") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
+        raise argparse.ArgumentTypeError(f"must be LAT,LON,ALT with lat in [-90, 90], lon in "
+                                         f"[-180, 180]; got {text!r}")
+    return lat, lon, alt
+
+
+def _add_agent_parser(sub: Any) -> None:
+    p = sub.add_parser("agent", help="fly one vehicle of a mission (one process per vehicle)",
+                       description="Fly one vehicle: connect, arm, take off to its start, join the "
+                       "swarm over Zenoh, fly the formation, land. Ctrl-C lands it.")
+    p.add_argument("--mission", required=True, metavar="FILE", help="mission YAML file")
+    p.add_argument("--vehicle", required=True, metavar="ID", help="the vehicle id in the mission")
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
+                   help="vehicle link implementation (default: pymavlink)")
+    p.add_argument("--mavlink", metavar="URL",
+                   help="udpin://HOST:PORT or udpout://HOST:PORT (default: the mission's, else "
+                   "PX4 SITL instance k: udpin://0.0.0.0:14540+k)")
+    p.add_argument("--sysid", type=int, metavar="N", help="the vehicle's MAVLink system id "
+                   "(default: the mission's, else k+1)")
+    p.add_argument("--origin", type=_origin, metavar="LAT,LON,ALT",
+                   help="origin of the mission frame (overrides the mission's)")
+    p.add_argument("-e", "--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("-l", "--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (TLS, access control)")
+    _add_common(p)
 
 
 def _port(text: str) -> int:
@@ -358,7 +394,34 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK if result.ok else EXIT_FAILURE
 
 
-_COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim, "run": _cmd_run}
+def _cmd_agent(args: argparse.Namespace) -> int:
+    import signal
+
+    from .agent import AgentOptions, run_agent
+    from .clock import MonotonicClock
+
+    mission = load_mission(args.mission)
+    if args.vehicle not in mission.ids:
+        raise MissionError(f"{args.mission}: --vehicle {args.vehicle}: no such vehicle; the "
+                           f"mission has {', '.join(mission.ids)}")
+    stop: list[str] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.append(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    options = AgentOptions(
+        vehicle_id=args.vehicle, backend=args.backend, mavlink_url=args.mavlink, sysid=args.sysid,
+        origin=args.origin, zenoh_connect=tuple(args.zenoh_connect),
+        zenoh_listen=tuple(args.zenoh_listen), zenoh_config=args.zenoh_config,
+    )
+    agent = run_agent(mission, options, MonotonicClock(), stop_requested=lambda: stop[0] if stop else None)
+    print(json.dumps(agent.summary()), flush=True)
+    return agent.exit_code
+
+
+_COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim, "run": _cmd_run, "agent": _cmd_agent}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import enum
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Literal, Protocol
@@ -213,8 +213,13 @@ class VehicleLink(Protocol):
     calls ``send_velocity_ned`` / ``send_body_velocity`` from a fresh control step.
     """
 
-    setpoints_sent: int
-    drops: object
+    @property
+    def setpoints_sent(self) -> int:
+        """Setpoints sent so far."""
+
+    @property
+    def drops(self) -> Mapping[str, int]:
+        """Input dropped, by reason."""
 
     def poll(self, now_s: float) -> None:
         """Receive what arrived, resolve commands, send what is due (heartbeats, retries)."""

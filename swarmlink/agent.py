@@ -1,0 +1,673 @@
+"""One vehicle's agent: the flight state machine that wires the bus, the vehicle link and the law.
+
+Owns the sequence a vehicle flies (every transition logged and published as the ``phase`` of
+its state messages)::
+
+    connect -> wait_healthy -> arm -> takeoff -> offboard -> barrier -> formation
+            -> converged (hold_s) -> landing -> landed         (on_converged: land)
+                                  -> holding (until stopped) -> landing -> landed
+
+and the reactions to what goes wrong: a stale neighbour (older than ``network.stale_after_s``
+or its liveliness token gone) makes the agent hover (zero velocity) and report ``degraded``
+until the neighbour is fresh again; stale vehicle telemetry makes it stop streaming, so PX4's
+offboard-loss failsafe (COM_OBL_RC_ACT, set before arming) takes over; a stop request
+(Ctrl-C, SIGTERM) in any phase sends zero velocity, then lands; a barrier timeout aborts and
+lands. The agent never leaves its vehicle in OFFBOARD with a stale stream on purpose.
+
+It computes its command with the same control core the simulator uses: ``tasks.py`` on its own
+star of edges (itself and its graph neighbours, index 0 is itself) and ``law.py`` for itself
+alone, with the obstacles of the mission as if sensed and every other vehicle known on the bus
+as a sphere when ``avoidance.agent_radius`` > 0.
+
+Time enters only through the injected ``Clock`` and the ``now_s`` of each ``tick``; the agent
+does no I/O of its own besides its two transports and logging.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from .clock import Clock
+from .control.law import LawParams, compute_command, initial_blend
+from .control.obstacles import (
+    SphereSet,
+    agent_spheres,
+    concat_spheres,
+    empty_spheres,
+    obstacle_spheres,
+    slice_at_altitude,
+)
+from .control.tasks import formation_gradient, prepare_edges
+from .messages import AgentState
+from .mission import Mission
+from .sim import law_params
+from .transport.vehicle_link import CommandHandle, FlightMode, LandedState, VehicleLink
+from .transport.zenoh_bus import PeerBus, ReceivedState
+
+__all__ = [
+    "DEFAULT_ORIGIN",
+    "Agent",
+    "AgentOptions",
+    "AgentTimeouts",
+    "Phase",
+    "mission_origin",
+    "mission_setting",
+    "open_vehicle_link",
+    "resolve_vehicle_endpoint",
+    "run_agent",
+]
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
+"""Mission origin [deg, deg, m AMSL] when a mission names none: PX4 SITL's default home."""
+
+
+class Phase(str, enum.Enum):
+    """The agent's flight phases; the value is what goes on the wire."""
+
+    CONNECT = "connect"
+    WAIT_HEALTHY = "wait_healthy"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    OFFBOARD = "offboard"
+    BARRIER = "barrier"
+    FORMATION = "formation"
+    CONVERGED = "converged"
+    HOLDING = "holding"
+    LANDING = "landing"
+    LANDED = "landed"
+    ABORTED = "aborted"
+
+
+#: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
+_AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
+_AT_START_WIRE = frozenset(p.value for p in _AT_START)
+#: Phases in which the agent streams setpoints itself.
+_STREAMING = frozenset({Phase.OFFBOARD, Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED,
+                        Phase.HOLDING})
+
+
+@dataclass(frozen=True)
+class AgentTimeouts:
+    """How long each phase may take before the agent gives up [s]."""
+
+    connect_s: float = 30.0
+    healthy_s: float = 30.0
+    arm_s: float = 10.0
+    takeoff_s: float = 60.0
+    offboard_s: float = 10.0
+    barrier_s: float = 60.0
+    landing_s: float = 90.0
+    telemetry_stale_s: float = 0.5
+    """Vehicle telemetry older than this stops the setpoint stream (PX4's failsafe acts)."""
+    takeoff_tolerance_m: float = 0.3
+    """How close to the start altitude counts as arrived."""
+
+
+def mission_setting(mission: Mission, path: str, default: object) -> object:
+    """A mission field added after schema v1's first fields (``"convergence.hold_s"``), or default.
+
+    Keeps the agent working with missions parsed before a field existed in this tree.
+    """
+    value: object = mission
+    for part in path.split("."):
+        value = getattr(value, part, None)
+        if value is None:
+            return default
+    return value
+
+
+@dataclass
+class _Local:
+    """The agent's own star of the formation graph, prepared once."""
+
+    neighbours: tuple[str, ...]
+    terms: object
+    dim: int
+
+
+@dataclass
+class _Stats:
+    phase_started_s: dict[str, float] = field(default_factory=dict)
+    ticks: int = 0
+
+
+class Agent:
+    """Flies one vehicle of a mission; call ``tick(now_s)`` at the mission's control rate.
+
+    Args:
+        mission: the validated mission.
+        vehicle_id: which of its vehicles this agent flies.
+        link: the vehicle link (already open; the agent polls it).
+        bus: the peer bus of this agent (already open, publishing as ``vehicle_id``).
+        clock: the clock ``tick`` times come from (wall time stamps the messages).
+        timeouts: per-phase limits.
+    """
+
+    def __init__(
+        self,
+        mission: Mission,
+        vehicle_id: str,
+        link: VehicleLink,
+        bus: PeerBus,
+        clock: Clock,
+        *,
+        timeouts: AgentTimeouts = AgentTimeouts(),
+    ) -> None:
+        self.mission = mission
+        self.vehicle_id = vehicle_id
+        self.index = mission.index_of(vehicle_id)
+        self.spec = mission.vehicles[self.index]
+        self.link = link
+        self.bus = bus
+        self.clock = clock
+        self.timeouts = timeouts
+        self.params: LawParams = law_params(mission)
+        self.dt_s = 1.0 / mission.control.rate_hz
+        self.gain = mission.control.gain
+        self.tolerance = mission.convergence.tolerance
+        self.hold_s = float(mission_setting(mission, "convergence.hold_s", 2.0))  # type: ignore[arg-type]
+        self.on_converged = str(mission_setting(mission, "on_converged", "land"))
+        self.stale_after_s = float(mission_setting(mission, "network.stale_after_s", 0.5))  # type: ignore[arg-type]
+        self.ids = mission.ids
+        self.others = tuple(v for v in self.ids if v != vehicle_id)
+        self.local = self._prepare_local()
+        av = mission.avoidance
+        self.obstacles = obstacle_spheres(
+            1, [o.center_ned_m for o in mission.obstacles], [o.radius_m for o in mission.obstacles],
+            av.margin_m,
+        )
+        self.agent_sphere_radius_m = av.agent_radius_m + av.margin_m if av.agent_radius_m > 0 else 0.0
+        self.agent_reach_m = av.trigger_distance_m + self.agent_sphere_radius_m
+        self.phase = Phase.CONNECT
+        self.phase_since_s = clock.monotonic_s()
+        self.started_s = self.phase_since_s
+        self.blend = initial_blend(1)
+        self.seq = 0
+        self.v_share = 0.0
+        self.degraded = False
+        self.stop_requested: str | None = None
+        self.failure: str | None = None
+        self.converged_since_s: float | None = None
+        self.handle: CommandHandle | None = None
+        self._attempts = 0
+        self._setpoints_in_phase = 0
+        self._requested_streams_s = -math.inf
+        self._telemetry_lost = False
+        self.stats = _Stats()
+        self.stats.phase_started_s[Phase.CONNECT.value] = 0.0
+        self.late_ticks = 0
+        log.info("agent %s: %d neighbours (%s)", vehicle_id,
+                 len(self.local.neighbours), ", ".join(self.local.neighbours) or "none")
+
+    # ------------------------------------------------------------------ set-up
+
+    def _prepare_local(self) -> _Local:
+        edges = self.mission.edge_array()
+        mine = [int(j) if int(i) == self.index else int(i)
+                for i, j in edges.tolist() if self.index in (int(i), int(j))]
+        neighbours = tuple(self.ids[j] for j in mine)
+        dim = 2 if self.mission.planar else 3
+        targets = self.mission.targets_ned_m()[[self.index, *mine]][:, :dim]
+        star = np.array([[0, k] for k in range(1, len(mine) + 1)], dtype=np.int64).reshape(-1, 2)
+        terms = prepare_edges(self.mission.control.task, targets, star)
+        return _Local(neighbours, terms, dim)
+
+    # ------------------------------------------------------------------ public
+
+    @property
+    def done(self) -> bool:
+        """The agent has nothing left to do (landed, or failed on the ground)."""
+        return self.phase in (Phase.LANDED, Phase.ABORTED)
+
+    @property
+    def exit_code(self) -> int:
+        """0 landed after convergence or a requested stop, 1 after any failure."""
+        return 0 if self.phase is Phase.LANDED and self.failure is None else 1
+
+    def request_stop(self, reason: str) -> None:
+        """Stop as soon as safe: zero velocity, then land (Ctrl-C, SIGTERM, the launcher)."""
+        if self.stop_requested is None:
+            self.stop_requested = reason
+            log.warning("agent %s: stop requested (%s) in phase %s", self.vehicle_id, reason,
+                        self.phase.value)
+
+    def summary(self) -> dict[str, object]:
+        """The agent's closing figures (printed as one JSON line by the CLI)."""
+        return {
+            "vehicle": self.vehicle_id,
+            "final_phase": self.phase.value,
+            "failure": self.failure,
+            "phase_started_s": dict(self.stats.phase_started_s),
+            "dropped": dict(self.bus.dropped),
+            "ticks": self.stats.ticks,
+            "late_ticks": self.late_ticks,
+            "setpoints": self.link.setpoints_sent,
+            "exit_code": self.exit_code,
+        }
+
+    def tick(self, now_s: float) -> None:
+        """One control period: read, decide, command, publish."""
+        self.stats.ticks += 1
+        self.link.poll(now_s)
+        peers = self.bus.snapshot()
+        if self.stop_requested is not None and self.phase not in (Phase.LANDING, Phase.LANDED,
+                                                                   Phase.ABORTED):
+            self._stop(now_s)
+        _PHASE_STEPS[self.phase](self, now_s, peers)
+        self._publish(now_s, peers)
+
+    # ------------------------------------------------------------------ helpers
+
+    def _enter(self, phase: Phase, now_s: float, why: str = "") -> None:
+        if phase is self.phase:
+            return
+        log.info("agent %s: %s -> %s%s", self.vehicle_id, self.phase.value, phase.value,
+                 f" ({why})" if why else "")
+        self.phase = phase
+        self.phase_since_s = now_s
+        self.handle = None
+        self._attempts = 0
+        self._setpoints_in_phase = 0
+        self.stats.phase_started_s.setdefault(phase.value, round(now_s - self.started_s, 3))
+
+    def _fail(self, now_s: float, why: str) -> None:
+        """Something went wrong: land if airborne, else give up on the ground."""
+        if self.failure is None:
+            self.failure = why
+            log.error("agent %s: %s", self.vehicle_id, why)
+        t = self.link.telemetry
+        if t.armed and t.landed_state is not LandedState.ON_GROUND:
+            self._enter(Phase.LANDING, now_s, why)
+        else:
+            if t.armed:
+                self.link.disarm()
+            self._enter(Phase.ABORTED, now_s, why)
+
+    def _stop(self, now_s: float) -> None:
+        t = self.link.telemetry
+        if self.phase in _STREAMING and self._telemetry_fresh(now_s):
+            self.link.send_velocity_ned(np.zeros(3))  # brake before handing over to AUTO.LAND
+        if t.armed and t.landed_state is not LandedState.ON_GROUND:
+            self._enter(Phase.LANDING, now_s, f"stop: {self.stop_requested}")
+        elif t.armed:
+            self.link.disarm()
+            self._enter(Phase.LANDED, now_s, f"stop: {self.stop_requested}")
+        else:
+            self._enter(Phase.LANDED if self.phase is not Phase.CONNECT else Phase.ABORTED, now_s,
+                        f"stop: {self.stop_requested}")
+
+    def _elapsed(self, now_s: float) -> float:
+        return now_s - self.phase_since_s
+
+    def _telemetry_fresh(self, now_s: float) -> bool:
+        t = self.link.telemetry
+        return now_s - t.position_s < self.timeouts.telemetry_stale_s and bool(
+            np.all(np.isfinite(t.pos_ned_m)))
+
+    def _retry(self, now_s: float, start: Callable[[], CommandHandle], limit_s: float, what: str) -> bool:
+        """Drive one command to ACCEPTED, resending after refusals; True once accepted."""
+        if self.handle is None:
+            self.handle = start()
+            self._attempts += 1
+        assert self.handle is not None
+        if self.handle.ok:
+            return True
+        if self.handle.done:
+            log.warning("agent %s: %s: %s (attempt %d)", self.vehicle_id, what,
+                        self.handle.result.value, self._attempts)
+            self.handle = None
+        if self._elapsed(now_s) > limit_s:
+            self._fail(now_s, f"{what} not accepted within {limit_s:g} s")
+        return False
+
+    def _start_down_m(self) -> float:
+        return float(self.spec.start_ned_m[2])
+
+    def _takeoff_amsl_m(self, origin_alt_m: float) -> float:
+        return origin_alt_m - self._start_down_m()
+
+    # ------------------------------------------------------------------ phases
+
+    def _step_connect(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        t = self.link.telemetry
+        heard = t.heartbeat_s > -math.inf
+        if heard and now_s - self._requested_streams_s >= 1.0 and not t.origin_known:
+            self.link.request_message_intervals()
+            self._requested_streams_s = now_s
+        if heard and t.origin_known and self._telemetry_fresh(now_s):
+            self._enter(Phase.WAIT_HEALTHY, now_s)
+        elif self._elapsed(now_s) > self.timeouts.connect_s:
+            what = "HEARTBEAT" if not heard else "position and origin"
+            self._fail(now_s, f"no {what} from the vehicle within {self.timeouts.connect_s:g} s")
+
+    def _step_wait_healthy(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        t = self.link.telemetry
+        if t.armed and t.landed_state is LandedState.IN_AIR:
+            # Already flying (an agent restarted over a hovering vehicle): take it from here.
+            self._enter(Phase.OFFBOARD, now_s, "vehicle already airborne")
+        elif t.system_status == 3 and t.landed_state is LandedState.ON_GROUND:  # MAV_STATE_STANDBY
+            self._enter(Phase.ARM, now_s)
+        elif self._elapsed(now_s) > self.timeouts.healthy_s:
+            self._fail(now_s, f"vehicle not ready to arm within {self.timeouts.healthy_s:g} s "
+                              f"(mode {t.mode.value}, system_status {t.system_status})")
+
+    def _step_arm(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        if self.link.telemetry.mode is not FlightMode.HOLD and self.handle is None and self._attempts == 0:
+            # PX4 refuses to arm in modes that cannot run (notes §14 "Trap"); Hold can.
+            self.link.hold()
+        if self._retry(now_s, self.link.arm, self.timeouts.arm_s, "arming") and self.link.telemetry.armed:
+            origin = self.link_origin_alt_m()
+            self.handle = None
+            self._enter(Phase.TAKEOFF, now_s)
+            self.handle = self.link.takeoff(self._takeoff_amsl_m(origin))
+
+    def link_origin_alt_m(self) -> float:
+        """The mission origin's altitude [m AMSL], the reference of every down coordinate."""
+        origin = getattr(self.link, "mission_origin", None)
+        alt = getattr(origin, "alt_m", None)
+        if alt is None:
+            return DEFAULT_ORIGIN[2] if self.mission.origin is None else self.mission.origin.alt_m
+        return float(alt)
+
+    def _step_takeoff(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        t = self.link.telemetry
+        if self.handle is not None and self.handle.done and not self.handle.ok:
+            self.handle = None
+        if self.handle is None and t.mode is not FlightMode.TAKEOFF and t.landed_state is not LandedState.IN_AIR:
+            self.handle = self.link.takeoff(self._takeoff_amsl_m(self.link_origin_alt_m()))
+        reached = abs(float(t.pos_ned_m[2]) - self._start_down_m()) < self.timeouts.takeoff_tolerance_m
+        if t.landed_state is LandedState.IN_AIR and (reached or t.mode is FlightMode.HOLD):
+            self._enter(Phase.OFFBOARD, now_s, f"at {-float(t.pos_ned_m[2]):.1f} m up")
+        elif not t.armed and self._elapsed(now_s) > 2.0:
+            self._fail(now_s, "vehicle disarmed during take-off")
+        elif self._elapsed(now_s) > self.timeouts.takeoff_s:
+            self._fail(now_s, f"take-off not done within {self.timeouts.takeoff_s:g} s")
+
+    def _step_offboard(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        if not self._send_hover(now_s):
+            return
+        self._setpoints_in_phase += 1
+        if self._setpoints_in_phase < 2:
+            return  # PX4 wants a setpoint stream already running (notes §6)
+        if self.link.telemetry.mode is FlightMode.OFFBOARD:
+            self._enter(Phase.BARRIER, now_s)
+            return
+        if self.handle is None or (self.handle.done and self._elapsed(now_s) % 1.0 < self.dt_s):
+            self.handle = self.link.start_offboard(now_s)
+        if self._elapsed(now_s) > self.timeouts.offboard_s:
+            self._fail(now_s, f"OFFBOARD not entered within {self.timeouts.offboard_s:g} s")
+
+    def _step_barrier(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        self._send_hover(now_s)
+        ready = [vid for vid in self.others if vid in peers and peers[vid].state.phase in _AT_START_WIRE
+                 and self.bus.is_fresh(vid, now_s, self.stale_after_s)]
+        if len(ready) == len(self.others):
+            self._enter(Phase.FORMATION, now_s, "the whole swarm is at the start")
+        elif self._elapsed(now_s) > self.timeouts.barrier_s:
+            missing = sorted(set(self.others) - set(ready))
+            self._fail(now_s, f"barrier: {', '.join(missing)} not at the start within "
+                              f"{self.timeouts.barrier_s:g} s")
+
+    def _step_formation(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        self._fly_formation(now_s, peers)
+        swarm_v = self._swarm_lyapunov(now_s, peers)
+        if swarm_v is not None and swarm_v < self.tolerance:
+            self.converged_since_s = now_s
+            self._enter(Phase.CONVERGED, now_s, f"V = {swarm_v:.4g} < {self.tolerance:g}")
+
+    def _step_converged(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        self._fly_formation(now_s, peers)
+        swarm_v = self._swarm_lyapunov(now_s, peers)
+        if swarm_v is None or swarm_v >= self.tolerance:
+            self._enter(Phase.FORMATION, now_s, "V rose above the tolerance")
+        elif self._elapsed(now_s) >= self.hold_s:
+            if self.on_converged == "hold":
+                self._enter(Phase.HOLDING, now_s, f"held {self.hold_s:g} s; holding until stopped")
+            else:
+                self._enter(Phase.LANDING, now_s, f"held {self.hold_s:g} s")
+
+    def _step_holding(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        self._fly_formation(now_s, peers)
+
+    def _step_landing(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        t = self.link.telemetry
+        if not t.armed and t.landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED):
+            self._enter(Phase.LANDED, now_s, "disarmed on the ground")
+            return
+        if t.mode is not FlightMode.LAND and (self.handle is None or self.handle.done):
+            if self.handle is None or self._elapsed(now_s) % 1.0 < self.dt_s:
+                self.handle = self.link.land()
+        if self._elapsed(now_s) > self.timeouts.landing_s:
+            self.failure = self.failure or f"not landed within {self.timeouts.landing_s:g} s"
+            self._enter(Phase.ABORTED, now_s, self.failure)
+
+    def _step_done(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        pass
+
+    # ------------------------------------------------------------------ control
+
+    def _send_hover(self, now_s: float) -> bool:
+        """Zero velocity, but only on fresh telemetry (else let PX4's failsafe act)."""
+        if not self._telemetry_fresh(now_s):
+            self._note_telemetry(lost=True)
+            return False
+        self._note_telemetry(lost=False)
+        if self.params.unicycle:
+            return self.link.send_body_velocity(0.0, 0.0, 0.0)
+        return self.link.send_velocity_ned(np.zeros(3))
+
+    def _note_telemetry(self, *, lost: bool) -> None:
+        if lost != self._telemetry_lost:
+            self._telemetry_lost = lost
+            if lost:
+                log.error("agent %s: vehicle telemetry stale; setpoint stream stopped so the "
+                          "autopilot's offboard-loss failsafe acts", self.vehicle_id)
+            else:
+                log.warning("agent %s: vehicle telemetry back; streaming again", self.vehicle_id)
+
+    def _own_position(self) -> FloatArray:
+        return np.asarray(self.link.telemetry.pos_ned_m, dtype=np.float64)
+
+    def _fly_formation(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        if not self._telemetry_fresh(now_s):
+            self._note_telemetry(lost=True)
+            return
+        self._note_telemetry(lost=False)
+        stale = [vid for vid in self.local.neighbours
+                 if vid not in peers or not self.bus.is_fresh(vid, now_s, self.stale_after_s)]
+        if stale:
+            if not self.degraded:
+                log.warning("agent %s: neighbours stale (%s): hovering", self.vehicle_id, ", ".join(stale))
+            self.degraded = True
+            self._send_hover(now_s)
+            return
+        if self.degraded:
+            log.warning("agent %s: neighbours fresh again: resuming the formation", self.vehicle_id)
+        self.degraded = False
+        own = self._own_position()
+        local_pos = np.vstack([own, *(np.asarray(peers[v].state.pos_ned_m) for v in self.local.neighbours)])
+        flow, share = formation_gradient(self.local.terms, local_pos[:, : self.local.dim], self.gain)  # type: ignore[arg-type]
+        self.v_share = float(share[0])
+        flow3 = np.zeros((1, 3))
+        flow3[0, : self.local.dim] = flow[0]
+        spheres = self._spheres(own, peers)
+        yaw = self.link.telemetry.yaw_rad
+        cmd = compute_command(flow3, own[None, :], np.array([yaw if math.isfinite(yaw) else 0.0]),
+                              self.blend, spheres, self.params, self.dt_s)
+        self.blend = cmd.blend
+        if self.params.unicycle:
+            self.link.send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
+                                         float(cmd.yaw_rate_rad_s[0]))
+        else:
+            self.link.send_velocity_ned(cmd.vel_ned_m_s[0])
+
+    def _spheres(self, own: FloatArray, peers: Mapping[str, ReceivedState]) -> SphereSet:
+        pos = own[None, :]
+        others = empty_spheres()
+        if self.agent_sphere_radius_m > 0:
+            known = [np.asarray(peers[v].state.pos_ned_m) for v in self.others if v in peers]
+            if known:
+                other_pos = np.vstack(known)
+                near = np.flatnonzero(np.linalg.norm(other_pos - own, axis=1) < self.agent_reach_m)
+                others = agent_spheres(np.zeros(near.size, np.int64), other_pos, near,
+                                       self.agent_sphere_radius_m,
+                                       query_down_m=pos[:, 2] if self.mission.planar else None)
+        spheres = concat_spheres(self.obstacles, others)
+        return slice_at_altitude(spheres, pos) if self.mission.planar else spheres
+
+    def _local_share(self, peers: Mapping[str, ReceivedState]) -> float:
+        """This agent's share of V from the latest known positions (also outside formation)."""
+        own = self._own_position()
+        if not np.all(np.isfinite(own)) or any(v not in peers for v in self.local.neighbours):
+            return self.v_share
+        local_pos = np.vstack([own, *(np.asarray(peers[v].state.pos_ned_m) for v in self.local.neighbours)])
+        _, share = formation_gradient(self.local.terms, local_pos[:, : self.local.dim], self.gain)  # type: ignore[arg-type]
+        return float(share[0])
+
+    def _swarm_lyapunov(self, now_s: float, peers: Mapping[str, ReceivedState]) -> float | None:
+        """V of the whole swarm: the sum of every agent's latest share; None if any is stale."""
+        total = self.v_share
+        for vid in self.others:
+            if vid not in peers or not self.bus.is_fresh(vid, now_s, self.stale_after_s):
+                return None
+            total += peers[vid].state.v_share
+        return total
+
+    def _publish(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        t = self.link.telemetry
+        pos = np.asarray(t.pos_ned_m, dtype=np.float64)
+        vel = np.asarray(t.vel_ned_m_s, dtype=np.float64)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            return  # nothing true to say yet
+        if self.phase not in (Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING):
+            self.v_share = self._local_share(peers)
+        yaw = t.yaw_rad if math.isfinite(t.yaw_rad) else 0.0
+        self.seq += 1
+        self.bus.publish(AgentState(
+            sender=self.vehicle_id, seq=self.seq, stamp_s=self.clock.wall_s(), phase=self.phase.value,
+            pos_ned_m=(float(pos[0]), float(pos[1]), float(pos[2])),
+            vel_ned_m_s=(float(vel[0]), float(vel[1]), float(vel[2])), yaw_rad=float(yaw),
+            v_share=max(self.v_share, 0.0), degraded=self.degraded,
+        ))
+
+
+_PHASE_STEPS = {
+    Phase.CONNECT: Agent._step_connect,
+    Phase.WAIT_HEALTHY: Agent._step_wait_healthy,
+    Phase.ARM: Agent._step_arm,
+    Phase.TAKEOFF: Agent._step_takeoff,
+    Phase.OFFBOARD: Agent._step_offboard,
+    Phase.BARRIER: Agent._step_barrier,
+    Phase.FORMATION: Agent._step_formation,
+    Phase.CONVERGED: Agent._step_converged,
+    Phase.HOLDING: Agent._step_holding,
+    Phase.LANDING: Agent._step_landing,
+    Phase.LANDED: Agent._step_done,
+    Phase.ABORTED: Agent._step_done,
+}
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """How ``run_agent`` connects: the command line of ``swarmlink agent``."""
+
+    vehicle_id: str
+    backend: str = "pymavlink"
+    """``pymavlink`` (default) or ``mavsdk``."""
+    mavlink_url: str | None = None
+    """None: the mission's ``mavlink`` for the vehicle, else PX4 SITL instance k's default."""
+    sysid: int | None = None
+    """None: the mission's ``sysid`` for the vehicle, else k + 1 (PX4 SITL)."""
+    origin: tuple[float, float, float] | None = None
+    """Overrides the mission origin (the launcher passes the mock's home)."""
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_config: str | None = None
+    timeouts: AgentTimeouts = AgentTimeouts()
+
+
+def resolve_vehicle_endpoint(mission: Mission, options: AgentOptions) -> tuple[str, int]:
+    """The MAVLink URL and system id the agent uses: flag, else mission, else PX4 SITL default."""
+    index = mission.index_of(options.vehicle_id)
+    spec = mission.vehicles[index]
+    url = options.mavlink_url or mission_setting(mission, f"vehicles.{index}.mavlink_url", None)
+    url = url if isinstance(url, str) else getattr(spec, "mavlink_url", None)
+    sysid = options.sysid if options.sysid is not None else getattr(spec, "sysid", None)
+    if url is None:
+        url = f"udpin://0.0.0.0:{14540 + index}"
+    return str(url), int(sysid) if sysid is not None else index + 1
+
+
+def mission_origin(mission: Mission, options: AgentOptions) -> tuple[float, float, float]:
+    """The origin of the mission frame: the flag, the mission's, or PX4 SITL's default home."""
+    if options.origin is not None:
+        return options.origin
+    if mission.origin is not None:
+        return (mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    return DEFAULT_ORIGIN
+
+
+def open_vehicle_link(mission: Mission, options: AgentOptions, clock: Clock) -> VehicleLink:
+    """The vehicle link of the chosen backend (both import lazily: mavsdk is heavy)."""
+    from .transport.vehicle_link import parse_mavlink_url
+
+    url, sysid = resolve_vehicle_endpoint(mission, options)
+    endpoint = parse_mavlink_url(url)
+    origin = mission_origin(mission, options)
+    offboard_loss = str(mission_setting(mission, "failsafe.offboard_loss", "hold"))
+    if options.backend == "mavsdk":
+        from .transport.mavsdk_link import MavsdkVehicleLink
+
+        return MavsdkVehicleLink(endpoint, sysid, mission_origin=origin,  # type: ignore[no-any-return]
+                                 clock=clock.monotonic_s, offboard_loss=offboard_loss)
+    from .transport.mavlink_link import MavlinkVehicleLink
+
+    return MavlinkVehicleLink(endpoint, sysid, mission_origin=origin, clock=clock.monotonic_s,
+                              offboard_loss=offboard_loss)
+
+
+def run_agent(
+    mission: Mission,
+    options: AgentOptions,
+    clock: Clock,
+    *,
+    stop_requested: Callable[[], str | None],
+) -> Agent:
+    """Fly one vehicle until it has landed (or failed); returns the finished ``Agent``.
+
+    Args:
+        stop_requested: polled every tick; a non-None reason starts the safe stop (zero
+            velocity, land). The CLI wires SIGINT and SIGTERM to it.
+
+    Raises:
+        VehicleLinkError: the vehicle link could not be opened.
+        BusConfigError: the Zenoh configuration is invalid.
+    """
+    from .clock import RateLoop
+    from .transport.zenoh_bus import zenoh_config
+
+    config = zenoh_config(list(options.zenoh_connect), list(options.zenoh_listen), options.zenoh_config)
+    with open_vehicle_link(mission, options, clock) as link, \
+            PeerBus(mission.name, options.vehicle_id, config=config, clock=clock,
+                    peers=mission.ids) as bus:
+        agent = Agent(mission, options.vehicle_id, link, bus, clock, timeouts=options.timeouts)
+        loop = RateLoop(mission.control.rate_hz, clock)
+        while not agent.done:
+            loop.wait_next()
+            reason = stop_requested()
+            if reason is not None:
+                agent.request_stop(reason)
+            agent.tick(clock.monotonic_s())
+        agent.late_ticks = loop.late_ticks
+        return agent
