@@ -27,6 +27,11 @@ an overshooting sampled loop, a neighbour staleness below 2 control periods or a
 
 from __future__ import annotations
 
+# Still longer than the ~600-line guideline of STYLE.md §2: the schema, its checks and the
+# dataclasses they build change together, one schema version at a time. The parts that stand on
+# their own already moved out (swarmlink.yaml_lines, swarmlink.checks); the next cut, if it
+# grows again, is layer 3 (the whole-mission checks) into a module of its own.
+
 import difflib
 import math
 import os
