@@ -1,0 +1,158 @@
+"""``swarmlink run`` end to end: a mock fleet, one agent process per vehicle, Zenoh on loopback.
+
+The flight is judged on the mock's ground truth (``--truth``), not on what the agents say, and
+its final shape against ``swarmlink sim`` of the same mission. Every test picks its own free
+ports and never binds PX4's defaults.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarmlink.mission import load_mission
+from swarmlink.sim import simulate
+
+from _e2e_harness import REPO, pid_alive, recorded_pids, wait_until
+
+pytestmark = pytest.mark.e2e
+
+SUMMARY_KEYS = {"converged", "time_s", "final_V", "max_speed", "min_obstacle_clearance",
+                "min_inter_agent_distance", "final_positions", "phases", "dropped", "vehicles"}
+# Faster landing and disarm than PX4's defaults keep the test short; speeds stay within
+# max_speed + 0.5 m/s (take-off climbs at MPC_TKO_SPEED 1.5 m/s).
+FAST_LANDING = ["MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
+RUN_TIMEOUT_S = 150.0
+
+
+def reduced_fig3(tmp_path: Path) -> Path:
+    """missions/paper-fig3.yaml with a short hold and a timeout that fails fast."""
+    text = (REPO / "missions" / "paper-fig3.yaml").read_text()
+    old = "convergence: {tolerance: 0.01, timeout_s: 120}"
+    assert old in text, "paper-fig3.yaml changed its convergence line; update this test"
+    path = tmp_path / "fig3-short.yaml"
+    path.write_text(text.replace(old, "convergence: {tolerance: 0.01, timeout_s: 60, hold_s: 0.5}"))
+    return path
+
+
+def run_args(mission: Path, run_dir: Path, bases: tuple[int, int], *extra: str) -> list[str]:
+    return ["run", str(mission), "--json", "--run-dir", str(run_dir),
+            "--mavlink-port-base", str(bases[0]), "--mock-bind-port-base", str(bases[1]),
+            "--mock-param", *FAST_LANDING, *extra]
+
+
+def read_truth(path: Path) -> dict[int, list[dict[str, object]]]:
+    by_sysid: dict[int, list[dict[str, object]]] = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            entry = json.loads(line)
+            by_sysid.setdefault(int(entry["sysid"]), []).append(entry)
+    return by_sysid
+
+
+def assert_no_process_left(run_dir: Path) -> None:
+    pids = recorded_pids(run_dir)
+    assert pids, f"the launcher recorded no children in {run_dir / 'pids.json'}"
+    alive = {name: pid for name, pid in pids.items() if pid_alive(pid)}
+    assert not alive, f"processes left behind: {alive}"
+
+
+def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_bases):
+    mission_path = reduced_fig3(tmp_path)
+    mission = load_mission(mission_path)
+    run_dir = tmp_path / "run"
+    truth_path = tmp_path / "truth.jsonl"
+    bases = port_bases(len(mission.vehicles))
+    proc = launch(run_args(mission_path, run_dir, bases, "--truth", str(truth_path)), run_dir)
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    lines = out.strip().splitlines()
+    assert len(lines) == 1, f"--json must print exactly one line; got {out!r}"
+    summary = json.loads(lines[0])
+    assert set(summary) == SUMMARY_KEYS
+    assert summary["converged"] is True
+    assert summary["final_V"] < mission.convergence.tolerance
+    assert summary["max_speed"] <= mission.control.max_speed_m_s + 1e-6
+    assert summary["min_obstacle_clearance"] > 0.0
+    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
+                                   for vid in mission.ids}
+    phases = summary["phases"]
+    for phase in ("takeoff", "formation", "converged", "landing", "landed"):
+        assert phase in phases, f"phase {phase!r} missing from {phases}"
+    assert phases["takeoff"] < phases["formation"] < phases["converged"] < phases["landed"]
+    assert all(isinstance(n, int) and n >= 0 for n in summary["dropped"].values())
+    assert_no_process_left(run_dir)
+
+    # Ground truth (the mock's home is the mission origin, so its NED is the mission frame).
+    truth = read_truth(truth_path)
+    assert sorted(truth) == list(range(1, len(mission.vehicles) + 1))
+    centers = np.array([o.center_ned_m for o in mission.obstacles]).reshape(-1, 3)
+    radii = np.array([o.radius_m for o in mission.obstacles])
+    speed_limit = mission.control.max_speed_m_s + 0.5
+    last_offboard: dict[int, np.ndarray] = {}
+    for sysid, entries in truth.items():
+        assert entries[-1]["landed"] is True and entries[-1]["armed"] is False, (
+            f"sysid {sysid} did not end landed and disarmed: {entries[-1]}")
+        assert any(e["armed"] and not e["landed"] for e in entries), f"sysid {sysid} never flew"
+        for e in entries:
+            p = np.array([e["north"], e["east"], e["down"]], dtype=float)
+            speed = math.sqrt(e["v_north"] ** 2 + e["v_east"] ** 2 + e["v_down"] ** 2)
+            assert speed <= speed_limit + 1e-3, f"sysid {sysid} at {speed:.3f} m/s: {e}"
+            inside = np.linalg.norm(centers - p, axis=1) < radii
+            assert not inside.any(), f"sysid {sysid} entered an obstacle: {e}"
+            if e["mode"] == "OFFBOARD" and e["armed"] and not e["landed"]:
+                last_offboard[sysid] = p
+
+    # The shape the swarm held before landing is the one the simulator flies to.
+    sim = simulate(mission)
+    assert sim.converged
+    flown = np.array([last_offboard[k + 1] for k in range(len(mission.vehicles))])
+    simulated = np.array([sim.final_positions_ned_m[vid] for vid in mission.ids])
+    np.testing.assert_allclose(flown - flown.mean(axis=0), simulated - simulated.mean(axis=0),
+                               atol=0.5)
+
+
+def test_run_refuses_an_invalid_mission_before_starting_anything(tmp_path, launch, port_bases):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((REPO / "missions" / "paper-fig3.yaml").read_text()
+                   .replace("max_speed: 1.0", "max_speed: -1.0"))
+    run_dir = tmp_path / "run"
+    proc = launch(run_args(bad, run_dir, port_bases(3)), run_dir)
+    code, out, err = proc.finish(30)
+    assert code == 2
+    assert out == ""
+    assert "error:" in err and "control.max_speed" in err, err
+    assert not (run_dir / "pids.json").exists(), "processes were started for an invalid mission"
+
+
+def test_run_stops_everyone_and_fails_when_an_agent_crashes(tmp_path, launch, port_bases):
+    mission_path = reduced_fig3(tmp_path)
+    run_dir = tmp_path / "run"
+    truth_path = tmp_path / "truth.jsonl"
+    proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path)),
+                  run_dir)
+
+    def some_vehicle_airborne() -> bool:
+        try:
+            return '"landed": false' in truth_path.read_text()
+        except OSError:
+            return False
+
+    wait_until(some_vehicle_airborne, 60, "a vehicle took off")
+    victim = recorded_pids(run_dir)["agent-r2"]
+    os.kill(victim, signal.SIGKILL)
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+
+    assert code == 1, f"exit {code}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["converged"] is False
+    assert summary["vehicles"]["r2"]["exit_code"] == -signal.SIGKILL
+    assert "agent r2 exited" in err and str(run_dir) in err, err
+    assert_no_process_left(run_dir)
