@@ -514,7 +514,7 @@ class MavsdkVehicleLink:
         log.log(logging.WARNING if severity <= 4 else logging.INFO, "sysid %d says: %s", self.target_sysid, text)
 
     def _on_heartbeat(self, message: Any, _ud: Any = None) -> None:
-        if message.component_id != _AUTOPILOT_COMPID:
+        if message.system_id != self.target_sysid or message.component_id != _AUTOPILOT_COMPID:
             return
         try:
             status = int(json.loads(message.fields_json)["system_status"])
@@ -526,7 +526,7 @@ class MavsdkVehicleLink:
             self._state.system_status = status
 
     def _on_command_ack(self, message: Any, _ud: Any = None) -> None:
-        if message.component_id != _AUTOPILOT_COMPID:
+        if message.system_id != self.target_sysid or message.component_id != _AUTOPILOT_COMPID:
             return
         try:
             ack = json.loads(message.fields_json)

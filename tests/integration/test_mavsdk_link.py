@@ -73,6 +73,7 @@ class Mock:
     onboard_port: int
     truth_path: Path
     stderr_path: Path
+    sysid: int
 
     def last_truth(self) -> dict[str, object]:
         records = []
@@ -81,9 +82,9 @@ class Mock:
                 rec = json.loads(line)
             except json.JSONDecodeError:
                 continue  # the writer may be mid-line
-            if rec.get("sysid") == SYSID:
+            if rec.get("sysid") == self.sysid:
                 records.append(rec)
-        assert records, f"no truth for sysid {SYSID} in {self.truth_path}"
+        assert records, f"no truth for sysid {self.sysid} in {self.truth_path}"
         return records[-1]
 
     @property
@@ -95,42 +96,66 @@ class Mock:
         return f"udpout://127.0.0.1:{self.bind_port}"
 
 
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+
+
 @pytest.fixture
-def mock(tmp_path: Path) -> Iterator[Mock]:
-    """One mock vehicle, sysid 4, spawned at SPAWN_NE from home; SIGINT/SIGKILL at teardown."""
-    truth = tmp_path / "truth.jsonl"
-    stderr_path = tmp_path / "mock_stderr.txt"
-    for _attempt in range(3):
-        # Probed ports may be taken before the mock binds them: a mock that exits at start is
-        # retried on fresh ports.
-        onboard = _free_port()
-        bind = _free_port(avoid=(onboard,))
-        argv = [sys.executable, "-m", "mock_vehicle", "--count", "1", "--sysid", str(SYSID),
-                "--bind-port", str(bind), "--onboard-port", str(onboard), "--no-gcs",
-                "--home", ",".join(map(str, HOME)), "--spawn", ",".join(map(str, SPAWN_NE)),
-                "--truth", str(truth), "--param", "MIS_TAKEOFF_ALT=1.5", "MPC_TKO_SPEED=2.5",
-                "MPC_LAND_SPEED=1.5", "--log-level", "INFO"]
-        with open(stderr_path, "wb") as err:
-            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
-                                    start_new_session=True, cwd=REPO)
-        wait_until(lambda: proc.poll() is not None or "serving" in stderr_path.read_text(errors="replace"),
-                   15.0, "mock vehicle serving (or exited)")
-        if proc.poll() is None:
-            break
-    else:
-        pytest.fail(f"mock vehicle did not start: {stderr_path.read_text()[-2000:]}")
-    m = Mock(proc, bind, onboard, truth, stderr_path)
+def mocks(tmp_path: Path) -> Iterator[Callable[..., Mock]]:
+    """Factory of mock vehicle processes (one vehicle each); SIGINT, then SIGKILL, at teardown.
+
+    ``onboard_port`` lets a second vehicle send to the same link port as the first.
+    """
+    started: list[Mock] = []
+
+    def start(sysid: int = SYSID, spawn_ne: tuple[float, float] = SPAWN_NE,
+              onboard_port: int | None = None) -> Mock:
+        run = tmp_path / f"mock{len(started)}"
+        run.mkdir()
+        truth, stderr_path = run / "truth.jsonl", run / "stderr.txt"
+        taken = [p for m in started for p in (m.bind_port, m.onboard_port)]
+        for _attempt in range(3):
+            # Probed ports may be taken before the mock binds them: a mock that exits at start
+            # is retried on fresh ports.
+            onboard = onboard_port if onboard_port is not None else _free_port(avoid=taken)
+            bind = _free_port(avoid=(onboard, *taken))
+            argv = [sys.executable, "-m", "mock_vehicle", "--count", "1", "--sysid", str(sysid),
+                    "--bind-port", str(bind), "--onboard-port", str(onboard), "--no-gcs",
+                    "--home", ",".join(map(str, HOME)), "--spawn", ",".join(map(str, spawn_ne)),
+                    "--truth", str(truth), "--param", "MIS_TAKEOFF_ALT=1.5", "MPC_TKO_SPEED=2.5",
+                    "MPC_LAND_SPEED=1.5", "--log-level", "INFO"]
+            with open(stderr_path, "wb") as err:
+                proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                                        start_new_session=True, cwd=REPO)
+            wait_until(lambda: proc.poll() is not None or "serving" in stderr_path.read_text(errors="replace"),
+                       15.0, "mock vehicle serving (or exited)")
+            if proc.poll() is None:
+                break
+        else:
+            pytest.fail(f"mock vehicle did not start: {stderr_path.read_text()[-2000:]}")
+        m = Mock(proc, bind, onboard, truth, stderr_path, sysid)
+        started.append(m)
+        return m
+
     try:
-        yield m
+        yield start
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=5)
-    assert proc.returncode in (0, -signal.SIGINT), stderr_path.read_text()[-2000:]
+        for m in started:
+            _stop(m.proc)
+    for m in started:
+        assert m.proc.returncode in (0, -signal.SIGINT), m.stderr_path.read_text()[-2000:]
+
+
+@pytest.fixture
+def mock(mocks: Callable[..., Mock]) -> Mock:
+    """One mock vehicle, sysid 4, spawned at SPAWN_NE from home."""
+    return mocks()
 
 
 @pytest.fixture
@@ -160,8 +185,9 @@ def finished(link: MavsdkVehicleLink, handle, timeout_s: float = 5.0) -> Command
 class ControlLoop:
     """The agent's fixed-rate loop: poll every pass, a fresh setpoint when the 20 Hz tick is due."""
 
-    def __init__(self, link: MavsdkVehicleLink) -> None:
+    def __init__(self, link: MavsdkVehicleLink, send: Callable[[], bool] | None = None) -> None:
         self.link = link
+        self.send = send or (lambda: link.send_velocity_ned(self.vel))
         self.vel = np.zeros(3)
         self.streaming = True
         self.next_s = time.monotonic()
@@ -170,7 +196,7 @@ class ControlLoop:
         now = time.monotonic()
         self.link.poll(now)
         if self.streaming and now >= self.next_s:
-            assert self.link.send_velocity_ned(self.vel)
+            assert self.send()
             self.next_s = max(self.next_s + CONTROL_PERIOD_S, now)
 
 
@@ -268,6 +294,12 @@ def test_a_flight_arm_takeoff_offboard_leg_failsafe_land_disarm(mock, links):
     np.testing.assert_allclose(truth_moved[:2], moved[:2], atol=0.25 + np.linalg.norm(truth_moved) * SPHERE_VS_WGS84)
     assert abs(truth_moved[2]) < 0.05 and end_truth["mode"] == "OFFBOARD"
 
+    # unicycle-style body command: forward 1 m/s, yaw rate 0.6 rad/s (MAV_FRAME_BODY_NED)
+    yaw0 = link.telemetry.yaw_rad
+    body_loop = ControlLoop(link, send=lambda: link.send_body_velocity(1.0, 0.0, 0.6))
+    wait_until(lambda: math.remainder(link.telemetry.yaw_rad - yaw0, 2 * math.pi) > 0.4, 3.0,
+               "heading turns right under a positive yaw rate", body_loop)
+
     # We own the stream: when the control steps stop, nothing re-sends the last setpoint, so
     # PX4's offboard-loss failsafe (COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 5 set before arming) holds.
     loop.vel = np.zeros(3)
@@ -301,6 +333,20 @@ def test_leaving_the_context_sends_one_zero_setpoint_and_px4_then_holds(mock, li
     assert mock.last_truth()["armed"] is True and mock.last_truth()["landed"] is False
     with pytest.raises(Exception, match="closed"):
         link.poll(time.monotonic())
+
+
+def test_of_two_vehicles_on_one_port_the_link_uses_only_its_sysid(mocks, links):
+    # Two PX4s send to one link port, so MAVSDK discovers two systems on one connection.
+    other = mocks(SYSID)
+    mine = mocks(SYSID + 1, spawn_ne=(-6.0, 2.0), onboard_port=other.onboard_port)
+    link = links(mine.udpin, SYSID + 1)
+    link.wait_connected(10.0)
+    wait_until(lambda: np.isfinite(link.telemetry.pos_ned_m).all(), 5.0, "a position", pump(link))
+    np.testing.assert_allclose(link.telemetry.pos_ned_m, [-6.0, 2.0, 0.0], atol=6.0 * SPHERE_VS_WGS84 + 0.02)
+    assert finished(link, link.arm()) is CommandResult.ACCEPTED
+    wait_until(lambda: link.telemetry.armed and mine.last_truth()["armed"] is True, 3.0, "armed", pump(link))
+    assert other.last_truth()["armed"] is False  # the command was addressed to sysid 5 only
+    np.testing.assert_allclose(link.telemetry.pos_ned_m, [-6.0, 2.0, 0.0], atol=6.0 * SPHERE_VS_WGS84 + 0.02)
 
 
 def test_wait_connected_times_out_with_a_message_naming_sysid_and_endpoint(links):
