@@ -58,7 +58,6 @@ __all__ = [
     "AgentTimeouts",
     "Phase",
     "mission_origin",
-    "mission_setting",
     "open_vehicle_link",
     "resolve_vehicle_endpoint",
     "run_agent",
@@ -114,19 +113,6 @@ class AgentTimeouts:
     """How close to the start altitude counts as arrived."""
 
 
-def mission_setting(mission: Mission, path: str, default: object) -> object:
-    """A mission field added after schema v1's first fields (``"convergence.hold_s"``), or default.
-
-    Keeps the agent working with missions parsed before a field existed in this tree.
-    """
-    value: object = mission
-    for part in path.split("."):
-        value = getattr(value, part, None)
-        if value is None:
-            return default
-    return value
-
-
 @dataclass
 class _Local:
     """The agent's own star of the formation graph, prepared once."""
@@ -151,6 +137,7 @@ class Agent:
         link: the vehicle link (already open; the agent polls it).
         bus: the peer bus of this agent (already open, publishing as ``vehicle_id``).
         clock: the clock ``tick`` times come from (wall time stamps the messages).
+        origin_alt_m: altitude of the mission origin [m AMSL]: starts' down values are about it.
         timeouts: per-phase limits.
     """
 
@@ -162,9 +149,11 @@ class Agent:
         bus: PeerBus,
         clock: Clock,
         *,
+        origin_alt_m: float,
         timeouts: AgentTimeouts = AgentTimeouts(),
     ) -> None:
         self.mission = mission
+        self.origin_alt_m = origin_alt_m
         self.vehicle_id = vehicle_id
         self.index = mission.index_of(vehicle_id)
         self.spec = mission.vehicles[self.index]
@@ -176,9 +165,9 @@ class Agent:
         self.dt_s = 1.0 / mission.control.rate_hz
         self.gain = mission.control.gain
         self.tolerance = mission.convergence.tolerance
-        self.hold_s = float(mission_setting(mission, "convergence.hold_s", 2.0))  # type: ignore[arg-type]
-        self.on_converged = str(mission_setting(mission, "on_converged", "land"))
-        self.stale_after_s = float(mission_setting(mission, "network.stale_after_s", 0.5))  # type: ignore[arg-type]
+        self.hold_s = mission.convergence.hold_s
+        self.on_converged = mission.on_converged
+        self.stale_after_s = mission.network.stale_after_s
         self.ids = mission.ids
         self.others = tuple(v for v in self.ids if v != vehicle_id)
         self.local = self._prepare_local()
@@ -334,8 +323,9 @@ class Agent:
     def _start_down_m(self) -> float:
         return float(self.spec.start_ned_m[2])
 
-    def _takeoff_amsl_m(self, origin_alt_m: float) -> float:
-        return origin_alt_m - self._start_down_m()
+    def _takeoff_amsl_m(self) -> float:
+        """The start altitude [m AMSL]: the mission's down is about the origin's altitude."""
+        return self.origin_alt_m - self._start_down_m()
 
     # ------------------------------------------------------------------ phases
 
@@ -367,25 +357,15 @@ class Agent:
             # PX4 refuses to arm in modes that cannot run (notes §14 "Trap"); Hold can.
             self.link.hold()
         if self._retry(now_s, self.link.arm, self.timeouts.arm_s, "arming") and self.link.telemetry.armed:
-            origin = self.link_origin_alt_m()
-            self.handle = None
             self._enter(Phase.TAKEOFF, now_s)
-            self.handle = self.link.takeoff(self._takeoff_amsl_m(origin))
-
-    def link_origin_alt_m(self) -> float:
-        """The mission origin's altitude [m AMSL], the reference of every down coordinate."""
-        origin = getattr(self.link, "mission_origin", None)
-        alt = getattr(origin, "alt_m", None)
-        if alt is None:
-            return DEFAULT_ORIGIN[2] if self.mission.origin is None else self.mission.origin.alt_m
-        return float(alt)
+            self.handle = self.link.takeoff(self._takeoff_amsl_m())
 
     def _step_takeoff(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         t = self.link.telemetry
         if self.handle is not None and self.handle.done and not self.handle.ok:
             self.handle = None
         if self.handle is None and t.mode is not FlightMode.TAKEOFF and t.landed_state is not LandedState.IN_AIR:
-            self.handle = self.link.takeoff(self._takeoff_amsl_m(self.link_origin_alt_m()))
+            self.handle = self.link.takeoff(self._takeoff_amsl_m())
         reached = abs(float(t.pos_ned_m[2]) - self._start_down_m()) < self.timeouts.takeoff_tolerance_m
         if t.landed_state is LandedState.IN_AIR and (reached or t.mode is FlightMode.HOLD):
             self._enter(Phase.OFFBOARD, now_s, f"at {-float(t.pos_ned_m[2]):.1f} m up")
@@ -601,12 +581,9 @@ def resolve_vehicle_endpoint(mission: Mission, options: AgentOptions) -> tuple[s
     """The MAVLink URL and system id the agent uses: flag, else mission, else PX4 SITL default."""
     index = mission.index_of(options.vehicle_id)
     spec = mission.vehicles[index]
-    url = options.mavlink_url or mission_setting(mission, f"vehicles.{index}.mavlink_url", None)
-    url = url if isinstance(url, str) else getattr(spec, "mavlink_url", None)
-    sysid = options.sysid if options.sysid is not None else getattr(spec, "sysid", None)
-    if url is None:
-        url = f"udpin://0.0.0.0:{14540 + index}"
-    return str(url), int(sysid) if sysid is not None else index + 1
+    url = options.mavlink_url or spec.mavlink_url or f"udpin://0.0.0.0:{14540 + index}"
+    sysid = options.sysid if options.sysid is not None else spec.sysid
+    return url, sysid if sysid is not None else index + 1
 
 
 def mission_origin(mission: Mission, options: AgentOptions) -> tuple[float, float, float]:
@@ -625,11 +602,11 @@ def open_vehicle_link(mission: Mission, options: AgentOptions, clock: Clock) -> 
     url, sysid = resolve_vehicle_endpoint(mission, options)
     endpoint = parse_mavlink_url(url)
     origin = mission_origin(mission, options)
-    offboard_loss = str(mission_setting(mission, "failsafe.offboard_loss", "hold"))
+    offboard_loss = mission.failsafe.offboard_loss
     if options.backend == "mavsdk":
         from .transport.mavsdk_link import MavsdkVehicleLink
 
-        return MavsdkVehicleLink(endpoint, sysid, mission_origin=origin,  # type: ignore[no-any-return]
+        return MavsdkVehicleLink(endpoint, sysid, mission_origin=origin,
                                  clock=clock.monotonic_s, offboard_loss=offboard_loss)
     from .transport.mavlink_link import MavlinkVehicleLink
 
@@ -661,7 +638,8 @@ def run_agent(
     with open_vehicle_link(mission, options, clock) as link, \
             PeerBus(mission.name, options.vehicle_id, config=config, clock=clock,
                     peers=mission.ids) as bus:
-        agent = Agent(mission, options.vehicle_id, link, bus, clock, timeouts=options.timeouts)
+        agent = Agent(mission, options.vehicle_id, link, bus, clock,
+                      origin_alt_m=mission_origin(mission, options)[2], timeouts=options.timeouts)
         loop = RateLoop(mission.control.rate_hz, clock)
         while not agent.done:
             loop.wait_next()
