@@ -11,7 +11,11 @@ Rules:
    finishes it, on the caller's thread, once MAVSDK has answered. MAVSDK does its own I/O on
    its own threads and calls back on its callback thread; the link adds one thread of its own
    (started in the constructor, stopped in ``close``) for the few calls the binding only offers
-   as blocking ones (the Param plugin, system discovery).
+   as blocking ones (the Param plugin, system discovery). No asyncio: ``mavsdk.asyncio`` in
+   4.x is ``loop.run_in_executor(None, <blocking ctypes call>)`` over this same API, so an
+   event loop would bring an executor's threads along and still block one per call, while
+   the binding's ``*_async(callback)`` calls never block (STYLE §1: asyncio not mixed with
+   threads).
 2. We own the setpoint stream. MAVSDK's Offboard plugin is not used, because it re-sends the
    last setpoint every 50 ms from a timer of its own (``offboard_impl.cpp``: every ``set_*``
    does ``add_call_every(..., SEND_INTERVAL_S)``; only ``stop()`` or 3 s of non-OFFBOARD
@@ -56,6 +60,7 @@ from typing import Any
 
 import numpy as np
 from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.exceptions import ConnectionError as MavsdkConnectionError  # not the builtin one
 from mavsdk.plugins.action import Action, ActionResult
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectResult, MavlinkMessage
 from mavsdk.plugins.param import Param, ParamError, ParamResult
@@ -247,6 +252,7 @@ class MavsdkVehicleLink:
         self._state = _State()
         self.drops: Counter[str] = Counter()
         """Input that could not be used, or setpoints not sent, by reason."""
+        self._drops_lock = threading.Lock()
         self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=50)
         """Recent STATUSTEXTs: (clock time [s], MAV_SEVERITY, text)."""
         self.params: dict[str, float] = {}
@@ -269,7 +275,7 @@ class MavsdkVehicleLink:
         self._sdk = Mavsdk(self._configuration)
         try:
             self._sdk.add_any_connection_with_handle(mavsdk_url(endpoint))
-        except ConnectionError as exc:
+        except MavsdkConnectionError as exc:
             self._sdk.destroy()
             self._configuration.destroy()
             raise VehicleLinkError(f"cannot open {endpoint} for sysid {target_sysid}: {exc}") from exc
@@ -453,6 +459,10 @@ class MavsdkVehicleLink:
 
     # ---- MAVSDK callbacks (MAVSDK's callback thread: no MAVSDK calls, no raising)
 
+    def _drop(self, reason: str) -> None:
+        with self._drops_lock:  # counted from the callback thread and the caller's
+            self.drops[reason] += 1
+
     def _touch(self) -> float:
         now = self._clock()
         self._state.updated_s = now
@@ -463,7 +473,7 @@ class MavsdkVehicleLink:
             pos = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m], dtype=np.float64)
             vel = np.array([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s], dtype=np.float64)
         except (AttributeError, TypeError, ValueError):
-            self.drops["bad_values"] += 1
+            self._drop("bad_values")
             return
         with self._lock:
             self._state.position_s = self._touch()
@@ -473,7 +483,7 @@ class MavsdkVehicleLink:
         try:
             yaw = math.remainder(math.radians(float(att.yaw_deg)), 2.0 * math.pi)
         except (AttributeError, TypeError, ValueError):
-            self.drops["bad_values"] += 1
+            self._drop("bad_values")
             return
         with self._lock:
             self._touch()
@@ -497,7 +507,7 @@ class MavsdkVehicleLink:
         try:
             state = LandedState(int(landed))  # MAVSDK's values are MAV_LANDED_STATE's
         except (TypeError, ValueError):
-            self.drops["bad_values"] += 1
+            self._drop("bad_values")
             return
         with self._lock:
             self._touch()
@@ -508,7 +518,7 @@ class MavsdkVehicleLink:
             severity = 7 - int(status.type)  # MAVSDK counts DEBUG 0 .. EMERGENCY 7, MAV_SEVERITY the reverse
             text = str(status.text).rstrip()
         except (AttributeError, TypeError, ValueError):
-            self.drops["bad_values"] += 1
+            self._drop("bad_values")
             return
         self.status_texts.append((self._clock(), severity, text))
         log.log(logging.WARNING if severity <= 4 else logging.INFO, "sysid %d says: %s", self.target_sysid, text)
@@ -519,7 +529,7 @@ class MavsdkVehicleLink:
         try:
             status = int(json.loads(message.fields_json)["system_status"])
         except (KeyError, TypeError, ValueError):
-            self.drops["bad_values"] += 1
+            self._drop("bad_values")
             return
         with self._lock:
             self._state.heartbeat_s = self._touch()
@@ -533,10 +543,10 @@ class MavsdkVehicleLink:
             target = (int(ack.get("target_system", 0)), int(ack.get("target_component", 0)))
             entry = (int(ack["command"]), int(ack["result"]))
         except (KeyError, TypeError, ValueError):
-            self.drops["bad_values"] += 1
+            self._drop("bad_values")
             return
         if target[0] not in (0, self.source_sysid) or target[1] not in (0, self.source_compid):
-            self.drops["ack_not_for_us"] += 1
+            self._drop("ack_not_for_us")
             return
         with self._lock:
             self._state.acks.append((self._clock(), *entry))
@@ -549,7 +559,7 @@ class MavsdkVehicleLink:
         try:
             point = GeodeticPoint(float(origin.latitude_deg), float(origin.longitude_deg), float(origin.altitude_m))
         except (AttributeError, TypeError, ValueError):
-            self.drops["bad_values"] += 1
+            self._drop("bad_values")
             return CommandResult.FAILED
         frame_map = LocalFrameMap(point, self.mission_origin)
         with self._lock:
@@ -625,7 +635,7 @@ class MavsdkVehicleLink:
             try:
                 return (_MAV_RESULTS.get(int(json.loads(ack.fields_json)["result"]), CommandResult.FAILED), None)
             except (KeyError, TypeError, ValueError):
-                self.drops["bad_values"] += 1
+                self._drop("bad_values")
                 return (CommandResult.FAILED, None)
 
         def start(done: Callable[[_Outcome], None]) -> None:
@@ -795,7 +805,7 @@ class MavsdkVehicleLink:
 
     def _send_setpoint(self, frame: int, type_mask: int, v: Vec3, yaw_rate: float) -> bool:
         if self._closed or not self._attached.is_set():
-            self.drops["setpoint_unsent"] += 1
+            self._drop("setpoint_unsent")
             return False
         now = self._clock()
         fields = {"time_boot_ms": int((now - self._boot_s) * 1000.0) & 0xFFFFFFFF,
@@ -808,7 +818,7 @@ class MavsdkVehicleLink:
         try:
             self._direct.send_message(message)
         except Exception:  # noqa: BLE001 - MavlinkDirectError or a destroyed plugin: count, don't raise
-            self.drops["setpoint_unsent"] += 1
+            self._drop("setpoint_unsent")
             return False
         self.setpoints_sent += 1
         self.last_setpoint_s = now

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarmlink.errors import VehicleTimeoutError
+from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.transport.mavsdk_link import MavsdkVehicleLink
 from swarmlink.transport.vehicle_link import CommandResult, FlightMode, LandedState, parse_mavlink_url
 
@@ -355,3 +355,11 @@ def test_wait_connected_times_out_with_a_message_naming_sysid_and_endpoint(links
     with pytest.raises(VehicleTimeoutError, match=rf"no HEARTBEAT from sysid 3 on udpin:127\.0\.0\.1:{port} within 0\.3 s"):
         link.wait_connected(0.3)
     assert link.send_velocity_ned(np.zeros(3)) is False and link.drops["setpoint_unsent"] == 1
+
+
+def test_a_taken_port_is_a_vehicle_link_error_naming_the_endpoint():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as squatter:
+        squatter.bind(("127.0.0.1", 0))
+        port = squatter.getsockname()[1]
+        with pytest.raises(VehicleLinkError, match=rf"cannot open udpin:127\.0\.0\.1:{port} for sysid 3: .*BIND_ERROR"):
+            MavsdkVehicleLink(parse_mavlink_url(f"udpin://127.0.0.1:{port}"), 3, mission_origin=HOME)
