@@ -40,16 +40,15 @@ import math
 import os
 import signal
 import socket
-import subprocess
 import sys
 import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import IO, Any, Final, Protocol
+from typing import Any, Final, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +56,7 @@ import numpy.typing as npt
 from .clock import MonotonicClock, RateLoop
 from .errors import SwarmlinkError
 from .mission import Mission
+from .processes import ChildProcess, ProcessRegistry, log_tail
 from .sim import Trajectory
 from .transport.zenoh_bus import PeerBus, Router, zenoh_config
 
@@ -203,134 +203,24 @@ def vehicle_endpoints(mission: Mission, options: RunOptions) -> list[tuple[str, 
     return result
 
 
-# --- processes ------------------------------------------------------------------------------
+# --- start-up ------------------------------------------------------------------------------
 
 
-@dataclass
-class _Child:
-    name: str
-    popen: subprocess.Popen[bytes]
-    log_path: Path
-    out_path: Path | None
-    started_s: float
-    """Launcher-relative start time [s]."""
-    files: list[IO[bytes]] = field(default_factory=list)
-    exit_code: int | None = None
-    interrupted: bool = False
-    """SIGINT was sent (once only: a second one may mean "abort" to the child)."""
-
-
-class _Processes:
-    """Every child of a run: start in its own session, record PIDs, stop by process group."""
-
-    def __init__(self, run_dir: Path, t0_s: float) -> None:
-        self.run_dir = run_dir
-        self.t0_s = t0_s
-        self.children: dict[str, _Child] = {}
-
-    def start(self, name: str, argv: Sequence[str], *, capture_stdout: bool) -> _Child:
-        log_path = self.run_dir / f"{name}.log"
-        out_path = self.run_dir / f"{name}.out" if capture_stdout else None
-        err = open(log_path, "wb")
-        out = open(out_path, "wb") if out_path is not None else None
-        try:
-            (self.run_dir / f"{name}.cmd").write_text(" ".join(argv) + "\n")
-            popen = subprocess.Popen(
-                list(argv), stdin=subprocess.DEVNULL,
-                stdout=out if out is not None else subprocess.DEVNULL, stderr=err,
-                start_new_session=True,  # Ctrl-C reaches the launcher only; we stop children
-            )
-        except BaseException:
-            err.close()
-            if out is not None:
-                out.close()
-            raise
-        child = _Child(name, popen, log_path, out_path, time.monotonic() - self.t0_s,
-                       [f for f in (err, out) if f is not None])
-        self.children[name] = child
-        self._write_pids()
-        return child
-
-    def _write_pids(self) -> None:
-        data = {"launcher": os.getpid(),
-                "children": {name: c.popen.pid for name, c in self.children.items()}}
-        tmp = self.run_dir / "pids.json.tmp"
-        tmp.write_text(json.dumps(data, indent=1) + "\n")
-        tmp.replace(self.run_dir / "pids.json")
-
-    def poll(self, child: _Child) -> int | None:
-        if child.exit_code is None:
-            code = child.popen.poll()
-            if code is not None:
-                child.exit_code = code
-                for f in child.files:
-                    f.close()
-        return child.exit_code
-
-    def signal(self, child: _Child, signum: int) -> None:
-        if self.poll(child) is not None:
-            return
-        if signum == signal.SIGINT:
-            if child.interrupted:
-                return
-            child.interrupted = True
-        try:
-            os.killpg(child.popen.pid, signum)
-        except ProcessLookupError:
-            pass
-
-    def wait(self, children: Sequence[_Child], timeout_s: float) -> bool:
-        """Wait until all of ``children`` exited or ``timeout_s`` passed; True if all did."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            if all(self.poll(c) is not None for c in children):
-                return True
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.05)
-
-    def stop(self, children: Sequence[_Child], grace_s: float) -> None:
-        """SIGINT, wait up to ``grace_s``, then SIGKILL the process groups and reap."""
-        for c in children:
-            self.signal(c, signal.SIGINT)
-        if not self.wait(children, grace_s):
-            for c in children:
-                self.signal(c, signal.SIGKILL)
-        for c in children:
-            # The group may still hold grandchildren even when the leader is gone.
-            try:
-                os.killpg(c.popen.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-            try:
-                c.popen.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                pass
-            self.poll(c)
-            for f in c.files:
-                f.close()
-
-
-def _log_tail(path: Path, lines: int = 6) -> str:
-    try:
-        text = path.read_text(errors="replace").strip().splitlines()
-    except OSError:
-        return ""
-    return "\n".join("    " + line for line in text[-lines:])
-
-
-def _wait_for_heartbeats(sockets: dict[int, socket.socket], mock: _Child,
-                         processes: _Processes, timeout_s: float) -> None:
+def _wait_for_heartbeats(sockets: dict[int, socket.socket], mock: ChildProcess,
+                         processes: ProcessRegistry, timeout_s: float,
+                         cancelled: Callable[[], bool]) -> None:
     """Block until every sysid's HEARTBEAT arrived on its onboard port (MAVLink 2 header only)."""
     waiting = dict(sockets)
     deadline = time.monotonic() + timeout_s
     for sock in waiting.values():
         sock.settimeout(0.0)
     while waiting:
+        if cancelled():
+            raise LaunchError("interrupted while waiting for the mock vehicle to come up")
         if processes.poll(mock) is not None:
             raise LaunchError(
                 f"the mock vehicle exited with {mock.exit_code} before it was ready; "
-                f"its log {mock.log_path}:\n{_log_tail(mock.log_path)}")
+                f"its log {mock.log_path}:\n{log_tail(mock.log_path)}")
         if time.monotonic() > deadline:
             raise LaunchError(
                 f"no HEARTBEAT from sysid {', '.join(map(str, sorted(waiting)))} within "
@@ -569,7 +459,7 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
     else:
         run_dir = Path(tempfile.mkdtemp(prefix=f"swarmlink-run-{mission.name}-"))
     truth = Path(options.truth_path) if options.truth_path else run_dir / "truth.jsonl"
-    processes = _Processes(run_dir, t0)
+    processes = ProcessRegistry(run_dir, t0)
     ids = mission.ids
     with _SignalFlag() as signals:
         try:
@@ -578,8 +468,9 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                 view.event(f"zenoh router on {endpoint}; run folder {run_dir}")
                 mock = None
                 if options.mock:
-                    mock = _start_mock(mission, options, processes, truth, view)
-                agents: dict[str, _Child] = {}
+                    mock = _start_mock(mission, options, processes, truth, view,
+                                       lambda: signals.count > 0)
+                agents: dict[str, ChildProcess] = {}
                 for (url, sysid), vid in zip(vehicle_endpoints(mission, options), ids):
                     agents[vid] = processes.start(
                         f"agent-{vid}",
@@ -595,8 +486,8 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
             _stop_all(processes, options.stop_grace_s)
 
 
-def _start_mock(mission: Mission, options: RunOptions, processes: _Processes, truth: Path,
-                view: RunView) -> _Child:
+def _start_mock(mission: Mission, options: RunOptions, processes: ProcessRegistry, truth: Path,
+                view: RunView, cancelled: Callable[[], bool]) -> ChildProcess:
     # Listen on the onboard ports first (the mock sends there from its start), so its first
     # HEARTBEATs prove that it is up; the agents bind the same ports once we let go.
     sockets: dict[int, socket.socket] = {}
@@ -613,7 +504,7 @@ def _start_mock(mission: Mission, options: RunOptions, processes: _Processes, tr
                     f"{exc.strerror}; is another run or a PX4 SITL using it? Choose another "
                     "--mavlink-port-base") from exc
         mock = processes.start("mock", _mock_argv(mission, options, truth), capture_stdout=False)
-        _wait_for_heartbeats(sockets, mock, processes, _MOCK_READY_TIMEOUT_S)
+        _wait_for_heartbeats(sockets, mock, processes, _MOCK_READY_TIMEOUT_S, cancelled)
     finally:
         for sock in sockets.values():
             sock.close()
@@ -622,7 +513,7 @@ def _start_mock(mission: Mission, options: RunOptions, processes: _Processes, tr
     return mock
 
 
-def _stop_all(processes: _Processes, grace_s: float) -> None:
+def _stop_all(processes: ProcessRegistry, grace_s: float) -> None:
     """The last line of defence: no child outlives ``run_mission``."""
     agents = [c for name, c in processes.children.items() if name != "mock"]
     processes.stop(agents, grace_s)
@@ -632,7 +523,7 @@ def _stop_all(processes: _Processes, grace_s: float) -> None:
 
 
 def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
-             processes: _Processes, agents: dict[str, _Child], mock: _Child | None,
+             processes: ProcessRegistry, agents: dict[str, ChildProcess], mock: ChildProcess | None,
              truth: Path, signals: _SignalFlag, should_stop: Callable[[], bool] | None,
              t0: float, run_dir: Path) -> RunResult:
     clock = MonotonicClock()
@@ -739,7 +630,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
     return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options)
 
 
-def _result(mission: Mission, metrics: _Metrics, agents: dict[str, _Child],
+def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess],
             seen_phases: dict[str, dict[str, float]], bus: PeerBus, stop: _Stop,
             run_dir: Path, options: RunOptions) -> RunResult:
     ids = mission.ids

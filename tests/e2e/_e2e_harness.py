@@ -113,12 +113,13 @@ class Launched:
 
 @pytest.fixture
 def launch() -> Iterator[Callable[..., Launched]]:
-    """Factory: ``launch(argv, run_dir=None)`` starts ``python -m swarmlink *argv``."""
+    """Factory: ``launch(argv, run_dir=None, module="swarmlink")`` starts ``python -m MODULE *argv``
+    (``module="mock_vehicle"`` for a stand-alone fleet)."""
     started: list[Launched] = []
 
-    def start(argv: list[str], run_dir: Path | None = None) -> Launched:
+    def start(argv: list[str], run_dir: Path | None = None, module: str = "swarmlink") -> Launched:
         popen = subprocess.Popen(
-            [sys.executable, "-m", "swarmlink", *argv], cwd=REPO, text=True,
+            [sys.executable, "-m", module, *argv], cwd=REPO, text=True,
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             start_new_session=True,
         )

@@ -11,7 +11,10 @@ import json
 import math
 import os
 import signal
+import socket
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -156,3 +159,122 @@ def test_run_stops_everyone_and_fails_when_an_agent_crashes(tmp_path, launch, po
     assert summary["vehicles"]["r2"]["exit_code"] == -signal.SIGKILL
     assert "agent r2 exited" in err and str(run_dir) in err, err
     assert_no_process_left(run_dir)
+
+
+PAIR_MISSION = """\
+swarmlink: 1
+name: e2e-pair
+origin: {{lat: 47.397742, lon: 8.545594, alt: 488.0}}
+control: {{task: relative_position, max_speed: 1.0, rate_hz: 20}}
+graph: complete
+vehicles:
+  - {{id: a, start: [0.0, 0.0, -2.5], target: [0.0, 0.0, -2.5]{a_link}}}
+  - {{id: b, start: [0.0, 4.0, -2.5], target: [0.0, 2.0, -2.5]{b_link}}}
+convergence: {{tolerance: 0.01, timeout_s: 30, hold_s: 0.5}}
+"""
+
+
+def pair_mission(tmp_path: Path, links: tuple[str, str] = ("", "")) -> Path:
+    """Two vehicles 4 m apart closing to 2 m at 2.5 m altitude: a short flight."""
+    path = tmp_path / "pair.yaml"
+    path.write_text(PAIR_MISSION.format(a_link=links[0], b_link=links[1]))
+    return path
+
+
+def assert_all_landed_and_disarmed(truth_path: Path, count: int) -> None:
+    truth = read_truth(truth_path)
+    assert len(truth) == count, f"truth has sysids {sorted(truth)}"
+    for sysid, entries in truth.items():
+        assert entries[-1]["landed"] is True and entries[-1]["armed"] is False, (
+            f"sysid {sysid} did not end landed and disarmed: {entries[-1]}")
+
+
+def _sigterm_run(tmp_path: Path, launch: Any, port_bases: Any, mission_path: Path,
+                 ready: Callable[[dict[int, list[dict[str, Any]]]], bool], what: str) -> None:
+    """Start a run, SIGTERM the launcher once ``ready(truth)``, check that everyone landed."""
+    mission = load_mission(mission_path)
+    run_dir = tmp_path / "run"
+    truth_path = tmp_path / "truth.jsonl"
+    proc = launch(run_args(mission_path, run_dir, port_bases(len(mission.vehicles)),
+                           "--truth", str(truth_path)), run_dir)
+
+    def truth_ready() -> bool:
+        try:
+            truth = read_truth(truth_path)
+        except (OSError, ValueError):  # a line may be half written
+            return False
+        return len(truth) == len(mission.vehicles) and ready(truth)
+
+    wait_until(truth_ready, 60, what)
+    proc.popen.send_signal(signal.SIGTERM)  # the launcher only, as a service manager would
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+
+    assert code == 1, f"exit {code}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["converged"] is False
+    # The agents were asked to stop (SIGINT), not killed: they landed and exited 0.
+    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
+                                   for vid in mission.ids}
+    assert "interrupted" in err, err
+    assert_all_landed_and_disarmed(truth_path, len(mission.vehicles))
+    assert_no_process_left(run_dir)
+
+
+def test_run_lands_everyone_and_fails_on_sigterm_in_formation_flight(tmp_path, launch,
+                                                                    port_bases):
+    _sigterm_run(tmp_path, launch, port_bases, reduced_fig3(tmp_path),
+                 lambda truth: all(entries[-1]["mode"] == "OFFBOARD" for entries in truth.values()),
+                 "every vehicle in OFFBOARD")
+
+
+@pytest.mark.xfail(reason="agent bug: a stop (SIGINT) in phase takeoff can go takeoff -> landed "
+                   "and exit 0 while the vehicle completes its takeoff and holds in the air, "
+                   "armed", strict=False)
+def test_run_lands_everyone_on_sigterm_during_takeoff(tmp_path, launch, port_bases):
+    _sigterm_run(tmp_path, launch, port_bases, pair_mission(tmp_path),
+                 lambda truth: all(not entries[-1]["landed"] for entries in truth.values()),
+                 "every vehicle off the ground")
+
+
+def test_run_no_mock_flies_the_vehicles_named_in_the_mission(tmp_path, launch, port_bases):
+    onboard, bind = port_bases(2)
+    links = (f", mavlink: 'udpin://127.0.0.1:{onboard}', sysid: 7",
+             f", mavlink: 'udpin://127.0.0.1:{onboard + 1}', sysid: 8")
+    mission_path = pair_mission(tmp_path, links)
+    truth_path = tmp_path / "truth.jsonl"
+    # The "real" vehicles: a fleet the launcher knows nothing about, on sysids 7 and 8.
+    fleet = launch(["--count", "2", "--sysid", "7", "--home", "47.397742,8.545594,488",
+                    "--spawn", "0,0", "0,4", "--onboard-port", str(onboard),
+                    "--bind-port", str(bind), "--no-gcs", "--truth", str(truth_path),
+                    "--param", *FAST_LANDING], module="mock_vehicle")
+    run_dir = tmp_path / "run"
+    # The onboard ports are the mission's; point the SITL defaults somewhere unused anyway.
+    proc = launch(["run", str(mission_path), "--json", "--no-mock", "--run-dir", str(run_dir),
+                   "--mavlink-port-base", str(bind + 10)], run_dir)
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["converged"] is True
+    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
+                                   for vid in ("a", "b")}
+    assert "mock" not in recorded_pids(run_dir)
+    assert_no_process_left(run_dir)
+    fleet.popen.send_signal(signal.SIGINT)
+    assert fleet.finish(30)[0] == 0
+    assert_all_landed_and_disarmed(truth_path, 2)
+    assert sorted(read_truth(truth_path)) == [7, 8]
+
+
+def test_run_says_which_port_is_taken_and_starts_no_vehicle(tmp_path, launch, port_bases):
+    onboard, bind = port_bases(3)
+    mission_path = reduced_fig3(tmp_path)
+    run_dir = tmp_path / "run"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as squatter:
+        squatter.bind(("127.0.0.1", onboard + 1))
+        code, out, err = launch(run_args(mission_path, run_dir, (onboard, bind)),
+                                run_dir).finish(30)
+    assert code == 1
+    assert out == ""
+    assert f"127.0.0.1:{onboard + 1}" in err and "--mavlink-port-base" in err, err
+    assert "mock" not in recorded_pids(run_dir)
