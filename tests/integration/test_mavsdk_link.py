@@ -200,10 +200,10 @@ class ControlLoop:
             self.next_s = max(self.next_s + CONTROL_PERIOD_S, now)
 
 
-def fly_up(link: MavsdkVehicleLink) -> None:
-    """Arm and take off to MIS_TAKEOFF_ALT (1.5 m); wait for Hold in the air."""
+def fly_up(link: MavsdkVehicleLink, alt_amsl_m: float | None = None) -> None:
+    """Arm and take off (None: MIS_TAKEOFF_ALT, 1.5 m); wait for Hold in the air."""
     assert finished(link, link.arm()) is CommandResult.ACCEPTED
-    assert finished(link, link.takeoff()) is CommandResult.ACCEPTED
+    assert finished(link, link.takeoff(alt_amsl_m)) is CommandResult.ACCEPTED
     wait_until(lambda: link.telemetry.armed and link.telemetry.mode is FlightMode.HOLD
                and link.telemetry.landed_state is LandedState.IN_AIR, 10.0, "takeoff done (HOLD, IN_AIR)",
                pump(link))
@@ -320,7 +320,8 @@ def test_a_flight_arm_takeoff_offboard_leg_failsafe_land_disarm(mock, links):
 def test_leaving_the_context_sends_one_zero_setpoint_and_px4_then_holds(mock, links):
     with MavsdkVehicleLink(parse_mavlink_url(mock.udpin), SYSID, mission_origin=HOME) as link:
         link.wait_connected(10.0)
-        fly_up(link)
+        fly_up(link, alt_amsl_m=HOME[2] + 2.0)  # the agent's way: NAV_TAKEOFF to an AMSL altitude
+        assert -link.telemetry.pos_ned_m[2] == pytest.approx(2.0, abs=0.3)
         loop = ControlLoop(link)
         loop.vel = np.array([0.0, 1.5, 0.0])
         enter_offboard(link, loop)
