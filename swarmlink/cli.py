@@ -299,9 +299,10 @@ class _RunView:
             pos = ("-" if v.pos_ned_m is None
                    else "[" + ", ".join(f"{x:6.2f}" for x in v.pos_ned_m) + "]")
             speed = "-" if v.speed_m_s is None else f"{v.speed_m_s:4.2f} m/s"
-            lines.append(f"  {v.id:<10} {v.phase:<14} {v.mode:<18} {pos}  {speed:>9}  "
+            lines.append(f"  {v.id:<10} {v.phase:<12} {v.mode:<18} {pos}  {speed:>9}  "
                          f"nbrs {v.fresh_neighbours}/{v.neighbours}"
-                         + ("  DEGRADED" if v.degraded else ""))
+                         + ("  degraded" if v.degraded else "")
+                         + (f"  exited {v.exit_code}" if v.exit_code is not None else ""))
         return lines
 
     def status(self, status: Any) -> None:
@@ -337,7 +338,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     trace_file = _open_output(args.trace, "trace") if args.trace else None
     if args.plot:
         _open_output(args.plot, "plot", binary=True).close()
-    agent_args = ["-v"] if args.verbose else []
+    # The agents log to files in the run folder, in the format asked for here.
+    agent_args = ["--log-format", args.log_format] + (["-v"] if args.verbose else [])
+    if not args.verbose:
+        # The monitor's neighbour joined/left lines would tear the live view; the agents log them.
+        logging.getLogger("swarmlink.transport.zenoh_bus").setLevel(logging.WARNING)
     options = RunOptions(
         mock=not args.no_mock, backend=args.backend,
         onboard_port_base=args.mavlink_port_base, mock_bind_port_base=args.mock_bind_port_base,
@@ -367,8 +372,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_OK if result.ok else EXIT_FAILURE
     verdict = "converged and landed" if result.ok else f"FAILED: {result.failure}"
     print(f"{mission.name}: {verdict}")
-    print(f"  converged            {summary['converged']} at t = {float(summary['time_s']):.2f} s "
-          f"of formation flight (V = {summary['final_V']}, tolerance "
+    final_v = summary["final_V"]
+    print(f"  converged            {'yes' if summary['converged'] else 'no'} at t = "
+          f"{float(summary['time_s']):.2f} s of formation flight (V = "
+          f"{'n/a' if final_v is None else format(final_v, '.4g')}, tolerance "
           f"{mission.convergence.tolerance:g})")
     print(f"  max speed            {_format_float(summary['max_speed'], 'm/s')} "
           f"(limit {mission.control.max_speed_m_s:g})")

@@ -137,7 +137,7 @@ class VehicleStatus:
 
     id: str
     phase: str
-    """The phase it last reported, ``-`` before its first state, or ``exited N``."""
+    """The phase it last reported, ``-`` before its first state."""
     mode: str
     """The autopilot's flight mode from the mock's ground truth, ``-`` when unknown."""
     pos_ned_m: tuple[float, float, float] | None
@@ -147,6 +147,8 @@ class VehicleStatus:
     """Graph neighbours whose states the monitor holds fresh."""
     neighbours: int
     degraded: bool
+    exit_code: int | None
+    """The agent process's exit code once it exited (negative: killed by that signal)."""
 
 
 @dataclass(frozen=True)
@@ -584,8 +586,6 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             fresh = sum(1 for j in nbrs[index[vid]]
                         if bus.is_fresh(ids[j], mono, stale_after_s))
             phase = received.state.phase if received is not None else "-"
-            if code is not None:
-                phase = f"{phase} (exited {code})"
             vehicles.append(VehicleStatus(
                 id=vid, phase=phase,
                 mode=tail.modes.get(sysid_of[vid], "-") if tail is not None else "-",
@@ -594,6 +594,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
                            if received is not None else None),
                 fresh_neighbours=fresh, neighbours=len(nbrs[index[vid]]),
                 degraded=received.state.degraded if received is not None else False,
+                exit_code=code,
             ))
         view.status(SwarmStatus(now_s, lyap, tuple(vehicles)))
 
