@@ -286,12 +286,11 @@ class Agent:
     def _stop(self, now_s: float) -> None:
         t = self.link.telemetry
         if self.phase in _STREAMING and self._telemetry_fresh(now_s):
-            self.link.send_velocity_ned(np.zeros(3))  # brake before handing over to AUTO.LAND
-        if t.armed and t.landed_state is not LandedState.ON_GROUND:
+            self._send_hover(now_s)  # brake before handing over to AUTO.LAND
+        if t.armed or self.phase is Phase.TAKEOFF:
+            # Armed, even still on the ground (a take-off may be about to lift it): the landing
+            # phase lands it, or disarms it once it is down, and only then reports landed.
             self._enter(Phase.LANDING, now_s, f"stop: {self.stop_requested}")
-        elif t.armed:
-            self.link.disarm()
-            self._enter(Phase.LANDED, now_s, f"stop: {self.stop_requested}")
         else:
             self._enter(Phase.LANDED if self.phase is not Phase.CONNECT else Phase.ABORTED, now_s,
                         f"stop: {self.stop_requested}")
@@ -425,9 +424,12 @@ class Agent:
         if not t.armed and t.landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED):
             self._enter(Phase.LANDED, now_s, "disarmed on the ground")
             return
-        if t.mode is not FlightMode.LAND and (self.handle is None or self.handle.done):
-            if self.handle is None or self._elapsed(now_s) % 1.0 < self.dt_s:
-                self.handle = self.link.land()
+        due = self.handle is None or (self.handle.done and self._elapsed(now_s) % 1.0 < self.dt_s)
+        if due and t.mode is not FlightMode.LAND:
+            self.handle = self.link.land()
+        elif due and t.landed_state is LandedState.ON_GROUND and self._elapsed(now_s) > 3.0:
+            # Down but still armed (it never took off, so PX4's landing disarm may not come).
+            self.handle = self.link.disarm()
         if self._elapsed(now_s) > self.timeouts.landing_s:
             self.failure = self.failure or f"not landed within {self.timeouts.landing_s:g} s"
             self._enter(Phase.ABORTED, now_s, self.failure)

@@ -227,9 +227,6 @@ def test_run_lands_everyone_and_fails_on_sigterm_in_formation_flight(tmp_path, l
                  "every vehicle in OFFBOARD")
 
 
-@pytest.mark.xfail(reason="agent bug: a stop (SIGINT) in phase takeoff can go takeoff -> landed "
-                   "and exit 0 while the vehicle completes its takeoff and holds in the air, "
-                   "armed", strict=False)
 def test_run_lands_everyone_on_sigterm_during_takeoff(tmp_path, launch, port_bases):
     _sigterm_run(tmp_path, launch, port_bases, pair_mission(tmp_path),
                  lambda truth: all(not entries[-1]["landed"] for entries in truth.values()),
