@@ -275,3 +275,18 @@ def test_run_says_which_port_is_taken_and_starts_no_vehicle(tmp_path, launch, po
     assert out == ""
     assert f"127.0.0.1:{onboard + 1}" in err and "--mavlink-port-base" in err, err
     assert "mock" not in recorded_pids(run_dir)
+
+
+def test_run_passes_the_backend_to_the_agents(tmp_path, launch, port_bases):
+    mission_path = pair_mission(tmp_path)
+    run_dir = tmp_path / "run"
+    truth_path = tmp_path / "truth.jsonl"
+    code, out, err = launch(run_args(mission_path, run_dir, port_bases(2), "--truth",
+                                     str(truth_path), "--backend", "mavsdk"),
+                            run_dir).finish(RUN_TIMEOUT_S)
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["converged"] is True
+    assert "--backend mavsdk" in (run_dir / "agent-a.cmd").read_text()
+    assert_all_landed_and_disarmed(truth_path, 2)
+    assert_no_process_left(run_dir)
