@@ -89,6 +89,7 @@ _MAVLINK2_MAGIC: Final = 0xFD
 _MAX_PORT: Final = 65535
 _MOCK_READY_TIMEOUT_S: Final = 15.0
 _STOP_CHILD_S: Final = 5.0  # the mock, after the agents are gone
+_LANDED_EXIT_S: Final = 20.0  # every agent reports landed: the processes should be gone by then
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -288,6 +289,8 @@ class _Metrics:
     formation_last_s: float | None = None
     converged_at_s: float | None = None
     final_v: float = math.inf
+    last_v: float = math.inf
+    """The latest V sampled in any phase (the summary's fallback when formation never began)."""
     final_pos: FloatArray | None = None
     max_speed: float = 0.0
     clearance: float | None = None
@@ -295,6 +298,7 @@ class _Metrics:
 
     def sample(self, t_s: float, pos: FloatArray, vel: FloatArray, lyap: float,
                phases: Sequence[str]) -> None:
+        self.last_v = lyap
         if self.record:
             self.trajectory.times_s.append(t_s)
             self.trajectory.pos_ned_m.append(pos)
@@ -547,6 +551,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
     deadline_s = _overall_timeout_s(mission, options)
     stop = _Stop()
     kill_now = False
+    landed_since_s: float | None = None
     loop = RateLoop(MONITOR_RATE_HZ, clock)
 
     def converged_yet() -> bool:
@@ -608,6 +613,15 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
                        True, now_s)
         if all(c.exit_code is not None for c in agents.values()):
             break
+        running_landed = [vid for vid, c in agents.items() if c.exit_code is None
+                          and vid in snap and snap[vid].state.phase == "landed"]
+        if len(snap) == n and all(r.state.phase == "landed" for r in snap.values()):
+            landed_since_s = now_s if landed_since_s is None else landed_since_s
+            if now_s - landed_since_s > _LANDED_EXIT_S and stop.reason is None:
+                begin_stop(f"agents {', '.join(running_landed)} landed but did not exit within "
+                           f"{_LANDED_EXIT_S:g} s", False, now_s)
+        else:
+            landed_since_s = None
         if signals.count > stop.signals or (should_stop is not None and should_stop()):
             if stop.reason is not None and signals.count > stop.signals and stop.signals > 0:
                 view.event("second interrupt: killing every process now")
@@ -659,6 +673,11 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         for phase, t_s in entered.items():
             phases[phase] = max(phases.get(phase, -math.inf), round(t_s, 3))
         code = child.exit_code if child.exit_code is not None else -1
+        if (line is not None and child.interrupted and code == -signal.SIGINT
+                and isinstance(line.get("exit_code"), int)):
+            # Our SIGINT reached an agent that had already finished and printed its verdict
+            # (it was exiting on its own when the stop began): its own exit code is the truth.
+            code = int(line["exit_code"])
         vehicles[vid] = {"exit_code": code, "final_phase": final_phase}
         all_converged = all_converged and "converged" in entered
         landed = landed and code == 0 and final_phase == "landed"
@@ -675,7 +694,7 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
     summary: dict[str, object] = {
         "converged": converged,
         "time_s": round(time_s, 6),
-        "final_V": metrics.final_v if math.isfinite(metrics.final_v) else None,
+        "final_V": next((v for v in (metrics.final_v, metrics.last_v) if math.isfinite(v)), None),
         "max_speed": metrics.max_speed,
         "min_obstacle_clearance": metrics.clearance,
         "min_inter_agent_distance": (metrics.min_pair if math.isfinite(metrics.min_pair)
