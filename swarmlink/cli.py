@@ -331,10 +331,18 @@ class _RunView:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .launcher import RunOptions, run_mission
+    from .launcher import RunOptions, RunOptionsError, check_options, run_mission
     from .report import write_plot, write_trace
 
     mission: Mission = load_mission(args.mission)
+    if args.run_dir:
+        try:
+            os.makedirs(args.run_dir, exist_ok=True)
+        except OSError as exc:
+            raise MissionError(f"{args.run_dir}: cannot create the run folder: {exc.strerror}; "
+                               "check the path and its permissions") from exc
+    if args.truth:
+        _open_output(args.truth, "truth file").close()
     trace_file = _open_output(args.trace, "trace") if args.trace else None
     if args.plot:
         _open_output(args.plot, "plot", binary=True).close()
@@ -349,6 +357,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         gcs_port=args.gcs_port, mock_params=tuple(args.mock_param), truth_path=args.truth,
         run_dir=args.run_dir, record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
     )
+    try:
+        check_options(mission, options)
+    except RunOptionsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     view = _RunView(sys.stderr, enabled=not args.json and not args.quiet)
     try:
         result = run_mission(mission, options, view=view)

@@ -66,12 +66,14 @@ __all__ = [
     "MOCK_BIND_PORT_BASE",
     "MONITOR_RATE_HZ",
     "LaunchError",
+    "RunOptionsError",
     "RunOptions",
     "VehicleStatus",
     "SwarmStatus",
     "RunView",
     "RunResult",
     "vehicle_endpoints",
+    "check_options",
     "run_mission",
 ]
 
@@ -96,6 +98,10 @@ FloatArray = npt.NDArray[np.float64]
 
 class LaunchError(SwarmlinkError):
     """The run could not be set up: a port in use, the mock did not come up, no router."""
+
+
+class RunOptionsError(SwarmlinkError, ValueError):
+    """The run's options cannot work for this mission (port ranges); a usage error."""
 
 
 @dataclass(frozen=True)
@@ -393,19 +399,24 @@ def _mock_argv(mission: Mission, options: RunOptions, truth: Path) -> list[str]:
     return argv
 
 
-def _check_ports(mission: Mission, options: RunOptions) -> None:
+def check_options(mission: Mission, options: RunOptions) -> None:
+    """Refuse options that cannot work for ``mission`` before anything starts.
+
+    Raises:
+        RunOptionsError: a port range runs past 65535, or the onboard and bind ranges overlap.
+    """
     n = len(mission.vehicles)
     bases = [("onboard port base", options.onboard_port_base)]
     if options.mock:
         bases.append(("mock bind port base", options.mock_bind_port_base))
     for what, base in bases:
         if not 1 <= base <= _MAX_PORT - n + 1:
-            raise LaunchError(f"{what} must leave room for {n} ports (1..{_MAX_PORT - n + 1}); "
+            raise RunOptionsError(f"{what} must leave room for {n} ports (1..{_MAX_PORT - n + 1}); "
                               f"got {base}")
     if options.mock:
         a, b = options.onboard_port_base, options.mock_bind_port_base
         if abs(a - b) < n:
-            raise LaunchError(f"the onboard ports {a}..{a + n - 1} and the mock's bind ports "
+            raise RunOptionsError(f"the onboard ports {a}..{a + n - 1} and the mock's bind ports "
                               f"{b}..{b + n - 1} overlap; choose bases at least {n} apart")
 
 
@@ -453,10 +464,11 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
         exited 0. Every child process has exited when this returns (or raises).
 
     Raises:
+        RunOptionsError: the options cannot work for this mission (see ``check_options``).
         LaunchError: the run could not be set up (ports, the mock, the router).
     """
     view = view if view is not None else _NullView()
-    _check_ports(mission, options)
+    check_options(mission, options)
     clock = MonotonicClock()
     t0 = clock.monotonic_s()
     if options.run_dir is not None:
