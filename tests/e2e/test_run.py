@@ -290,3 +290,29 @@ def test_run_passes_the_backend_to_the_agents(tmp_path, launch, port_bases):
     assert "--backend mavsdk" in (run_dir / "agent-a.cmd").read_text()
     assert_all_landed_and_disarmed(truth_path, 2)
     assert_no_process_left(run_dir)
+
+
+def test_run_ends_a_holding_swarm_on_ctrl_c_as_a_success(tmp_path, launch, port_bases):
+    mission_path = pair_mission(tmp_path)
+    mission_path.write_text(mission_path.read_text() + "on_converged: hold\n")
+    run_dir = tmp_path / "run"
+    truth_path = tmp_path / "truth.jsonl"
+    proc = launch(run_args(mission_path, run_dir, port_bases(2), "--truth", str(truth_path)),
+                  run_dir)
+
+    def holding() -> bool:
+        logs = [run_dir / f"agent-{vid}.log" for vid in ("a", "b")]
+        return all(p.exists() and "-> holding" in p.read_text() for p in logs)
+
+    wait_until(holding, 60, "both agents holding the converged formation")
+    proc.popen.send_signal(signal.SIGINT)  # Ctrl-C: the children are in sessions of their own
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["converged"] is True
+    assert "holding" in summary["phases"]
+    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
+                                   for vid in ("a", "b")}
+    assert_all_landed_and_disarmed(truth_path, 2)
+    assert_no_process_left(run_dir)
