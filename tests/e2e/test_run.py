@@ -233,7 +233,7 @@ def test_run_lands_everyone_on_sigterm_during_takeoff(tmp_path, launch, port_bas
                  "every vehicle off the ground")
 
 
-def test_run_no_mock_flies_the_vehicles_named_in_the_mission(tmp_path, launch, port_bases):
+def test_run_no_mock_flies_the_vehicles_named_in_the_mission_with_mavsdk(tmp_path, launch, port_bases):
     onboard, bind = port_bases(2)
     links = (f", mavlink: 'udpin://127.0.0.1:{onboard}', sysid: 7",
              f", mavlink: 'udpin://127.0.0.1:{onboard + 1}', sysid: 8")
@@ -246,8 +246,9 @@ def test_run_no_mock_flies_the_vehicles_named_in_the_mission(tmp_path, launch, p
                     "--param", *FAST_LANDING], module="mock_vehicle")
     run_dir = tmp_path / "run"
     # The onboard ports are the mission's; point the SITL defaults somewhere unused anyway.
+    # MAVSDK here (pymavlink flies the other tests): --backend reaches the agents.
     proc = launch(["run", str(mission_path), "--json", "--no-mock", "--run-dir", str(run_dir),
-                   "--mavlink-port-base", str(bind + 10)], run_dir)
+                   "--mavlink-port-base", str(bind + 10), "--backend", "mavsdk"], run_dir)
     code, out, err = proc.finish(RUN_TIMEOUT_S)
 
     assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
@@ -256,6 +257,7 @@ def test_run_no_mock_flies_the_vehicles_named_in_the_mission(tmp_path, launch, p
     assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
                                    for vid in ("a", "b")}
     assert "mock" not in recorded_pids(run_dir)
+    assert "--backend mavsdk" in (run_dir / "agent-a.cmd").read_text()
     assert_no_process_left(run_dir)
     fleet.popen.send_signal(signal.SIGINT)
     assert fleet.finish(30)[0] == 0
@@ -275,21 +277,7 @@ def test_run_says_which_port_is_taken_and_starts_no_vehicle(tmp_path, launch, po
     assert out == ""
     assert f"127.0.0.1:{onboard + 1}" in err and "--mavlink-port-base" in err, err
     assert "mock" not in recorded_pids(run_dir)
-
-
-def test_run_passes_the_backend_to_the_agents(tmp_path, launch, port_bases):
-    mission_path = pair_mission(tmp_path)
-    run_dir = tmp_path / "run"
-    truth_path = tmp_path / "truth.jsonl"
-    code, out, err = launch(run_args(mission_path, run_dir, port_bases(2), "--truth",
-                                     str(truth_path), "--backend", "mavsdk"),
-                            run_dir).finish(RUN_TIMEOUT_S)
-    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
-    summary = json.loads(out)
-    assert summary["converged"] is True
     assert "--backend mavsdk" in (run_dir / "agent-a.cmd").read_text()
-    assert_all_landed_and_disarmed(truth_path, 2)
-    assert_no_process_left(run_dir)
 
 
 def test_run_ends_a_holding_swarm_on_ctrl_c_as_a_success(tmp_path, launch, port_bases):
