@@ -1,0 +1,114 @@
+"""Every kind of shipped mission flown through ``swarmlink run`` against mock vehicles.
+
+One test flies them all at once (each on its own ports, swarm name and mock fleet), so the
+suite pays for the longest flight, not the sum: one mission per task in 3-D, the crossing with
+obstacles and vehicle avoidance, and the paper's Fig. 5 unicycles. Each flight is judged on the
+mock's ground truth, and its held formation against ``swarmlink sim`` of the same mission.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarmlink.mission import Mission, load_mission
+from swarmlink.sim import simulate
+
+from _e2e_harness import REPO
+from test_run import FAST_LANDING, RUN_TIMEOUT_S, assert_no_process_left, read_truth
+
+pytestmark = pytest.mark.e2e
+
+MISSIONS = ["consensus-3d", "distance-3d", "bearing-3d", "crossing-3d", "paper-fig5"]
+#: The mock tracks velocity under PX4's acceleration limits: allow its transient over max_speed.
+TRACKING_SLACK_M_S = 0.2
+
+
+def short(tmp_path: Path, name: str) -> Path:
+    """The shipped mission with a short hold (the formation is judged before landing anyway)."""
+    text = (REPO / "missions" / f"{name}.yaml").read_text()
+    path = tmp_path / f"{name}.yaml"
+    if "hold_s" not in text:
+        text = text.replace("convergence: {", "convergence: {hold_s: 0.5, ", 1)
+    path.write_text(text)
+    return path
+
+
+def held_formation(truth: dict[int, list[dict[str, object]]], n: int) -> np.ndarray:
+    """Each vehicle's last position while flying in OFFBOARD: the formation it held."""
+    held = {}
+    for sysid, entries in truth.items():
+        for e in entries:
+            if e["mode"] == "OFFBOARD" and e["armed"] and not e["landed"]:
+                held[sysid] = [float(e["north"]), float(e["east"]), float(e["down"])]
+    return np.array([held[k + 1] for k in range(n)])
+
+
+def assert_same_formation(mission: Mission, flown: np.ndarray) -> None:
+    """The shape the swarm held is the simulator's (up to what the task leaves free)."""
+    sim = simulate(mission)
+    assert sim.converged
+    simulated = np.array([sim.final_positions_ned_m[v] for v in mission.ids])
+    edges = mission.edge_array()
+    task = mission.control.task
+    if task == "distance":
+        # Only lengths are prescribed, and unicycles end elsewhere than the simulator's
+        # ideal vehicles: compare the edge lengths with the targets'.
+        targets = mission.targets_ned_m()
+        length = np.linalg.norm(flown[edges[:, 0]] - flown[edges[:, 1]], axis=1)
+        want = np.linalg.norm(targets[edges[:, 0]] - targets[edges[:, 1]], axis=1)
+        np.testing.assert_allclose(length, want, atol=0.15)
+    elif task == "consensus":
+        assert np.ptp(flown, axis=0).max() < 0.5
+        np.testing.assert_allclose(flown.mean(axis=0), simulated.mean(axis=0), atol=0.5)
+    else:
+        np.testing.assert_allclose(flown - flown.mean(axis=0),
+                                   simulated - simulated.mean(axis=0), atol=0.5)
+
+
+def test_every_mission_kind_flies_to_the_simulated_formation_and_lands(tmp_path, launch, port_bases):
+    runs = {}
+    for name in MISSIONS:
+        path = short(tmp_path, name)
+        mission = load_mission(path)
+        run_dir = tmp_path / f"run-{name}"
+        truth = tmp_path / f"truth-{name}.jsonl"
+        onboard, bind = port_bases(len(mission.vehicles))
+        proc = launch(["run", str(path), "--json", "--run-dir", str(run_dir),
+                       "--mavlink-port-base", str(onboard), "--mock-bind-port-base", str(bind),
+                       "--truth", str(truth), "--mock-param", *FAST_LANDING], run_dir)
+        runs[name] = (mission, proc, run_dir, truth)
+
+    failures = []
+    for name, (mission, proc, run_dir, truth_path) in runs.items():
+        code, out, err = proc.finish(RUN_TIMEOUT_S + 60)
+        if code != 0:
+            failures.append(f"{name}: exit {code}\n{err[-3000:]}")
+            continue
+        assert_no_process_left(run_dir)
+        truth = read_truth(truth_path)
+        n = len(mission.vehicles)
+        assert sorted(truth) == list(range(1, n + 1)), name
+        centers = np.array([o.center_ned_m for o in mission.obstacles]).reshape(-1, 3)
+        radii = np.array([o.radius_m for o in mission.obstacles])
+        for sysid, entries in truth.items():
+            assert entries[-1]["landed"] is True and entries[-1]["armed"] is False, (name, sysid)
+            for e in entries:
+                p = np.array([e["north"], e["east"], e["down"]], dtype=float)
+                assert not (np.linalg.norm(centers - p, axis=1) < radii).any(), (name, e)
+                if e["mode"] == "OFFBOARD":
+                    speed = math.sqrt(e["v_north"] ** 2 + e["v_east"] ** 2 + e["v_down"] ** 2)
+                    assert speed <= mission.control.max_speed_m_s + TRACKING_SLACK_M_S, (name, e)
+        if mission.avoidance.agent_radius_m > 0:
+            ticks: dict[float, list[tuple[float, float, float]]] = {}
+            for entries in truth.values():
+                for e in entries:
+                    if not e["landed"]:
+                        ticks.setdefault(round(float(e["t"]), 1), []).append((e["north"], e["east"], e["down"]))
+            gaps = [math.dist(a, b) for ps in ticks.values() for i, a in enumerate(ps) for b in ps[i + 1:]]
+            assert min(gaps) >= mission.avoidance.agent_radius_m, (name, min(gaps))
+        assert_same_formation(mission, held_formation(truth, n))
+    assert not failures, "\n\n".join(failures)
