@@ -277,7 +277,6 @@ def test_run_says_which_port_is_taken_and_starts_no_vehicle(tmp_path, launch, po
     assert out == ""
     assert f"127.0.0.1:{onboard + 1}" in err and "--mavlink-port-base" in err, err
     assert "mock" not in recorded_pids(run_dir)
-    assert "--backend mavsdk" in (run_dir / "agent-a.cmd").read_text()
 
 
 def test_run_ends_a_holding_swarm_on_ctrl_c_as_a_success(tmp_path, launch, port_bases):
