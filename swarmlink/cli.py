@@ -403,7 +403,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"  dropped messages     {lost if lost else 'none'}")
     vehicles = summary["vehicles"]
     for vid, info in vehicles.items():
-        print(f"  {vid:<20} exit {info['exit_code']}, final phase {info['final_phase']}")
+        why = result.agent_failures.get(vid)
+        print(f"  {vid:<20} exit {info['exit_code']}, final phase {info['final_phase']}"
+              + (f" ({why})" if why else ""))
     print(f"  run folder           {result.run_dir}")
     if args.trace:
         print(f"  trace                {args.trace}")

@@ -45,7 +45,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Any, Final, Protocol
@@ -191,6 +191,8 @@ class RunResult:
     run_dir: Path
     trajectory: Trajectory | None
     landed: bool
+    agent_failures: dict[str, str] = field(default_factory=dict)
+    """Per agent, the ``failure`` text of its exit line, when it gave one."""
 
 
 def vehicle_endpoints(mission: Mission, options: RunOptions) -> list[tuple[str, int]]:
@@ -619,7 +621,10 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
         for vid, child in agents.items():
             code = child.exit_code
             if code is not None and code != 0 and stop.reason is None:
-                begin_stop(f"agent {vid} exited with {code} (log: {child.log_path})", True, now_s)
+                line = _agent_exit_line(child.out_path)
+                why = f": {line['failure']}" if line and line.get("failure") else ""
+                begin_stop(f"agent {vid} exited with {code}{why} (log: {child.log_path})",
+                           True, now_s)
         if mock is not None and processes.poll(mock) is not None and stop.reason is None:
             begin_stop(f"the mock vehicle exited with {mock.exit_code} (log: {mock.log_path})",
                        True, now_s)
@@ -666,6 +671,7 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
     vehicles: dict[str, dict[str, object]] = {}
     all_converged = True
     landed = True
+    failures: dict[str, str] = {}
     for vid in ids:
         child = agents[vid]
         line = _agent_exit_line(child.out_path)
@@ -680,6 +686,8 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
                 if isinstance(count, int):
                     dropped[str(reason)] = dropped.get(str(reason), 0) + count
             final_phase = str(line.get("final_phase", final_phase))
+            if line.get("failure"):
+                failures[vid] = str(line["failure"])
         elif seen_phases[vid]:
             final_phase = max(seen_phases[vid].items(), key=lambda kv: kv[1])[0]
         for phase, t_s in entered.items():
@@ -723,4 +731,5 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         failure = ("the swarm did not converge" if not converged
                    else "not every agent landed and exited 0")
     return RunResult(summary=summary, ok=ok, failure=failure, run_dir=run_dir,
-                     trajectory=metrics.trajectory if options.record else None, landed=landed)
+                     trajectory=metrics.trajectory if options.record else None, landed=landed,
+                     agent_failures=failures)
