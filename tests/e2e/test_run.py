@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from swarmlink.launcher import RunOptions, run_mission
 from swarmlink.mission import load_mission
 from swarmlink.sim import simulate
 
@@ -302,4 +303,42 @@ def test_run_ends_a_holding_swarm_on_ctrl_c_as_a_success(tmp_path, launch, port_
     assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
                                    for vid in ("a", "b")}
     assert_all_landed_and_disarmed(truth_path, 2)
+    assert_no_process_left(run_dir)
+
+
+class RecordingView:
+    """A RunView that keeps what the launcher reported (the CLI's view prints the same)."""
+
+    def __init__(self) -> None:
+        self.events: list[str] = []
+        self.statuses = 0
+
+    def status(self, status: Any) -> None:
+        self.statuses += 1
+
+    def event(self, text: str) -> None:
+        self.events.append(text)
+
+
+def test_run_mission_times_out_lands_everyone_and_leaves_nothing(tmp_path, port_bases,
+                                                                 monkeypatch):
+    # In-process, to shrink the start-up and landing allowances the CLI keeps at 60 s.
+    monkeypatch.chdir(REPO)
+    mission_path = pair_mission(tmp_path)
+    mission_path.write_text(mission_path.read_text().replace("timeout_s: 30", "timeout_s: 0.5"))
+    mission = load_mission(mission_path)
+    onboard, bind = port_bases(2)
+    run_dir = tmp_path / "run"
+    view = RecordingView()
+    result = run_mission(mission, RunOptions(
+        onboard_port_base=onboard, mock_bind_port_base=bind, run_dir=str(run_dir),
+        mock_params=tuple(FAST_LANDING), startup_allowance_s=2.0, landing_allowance_s=0.0),
+        view=view)
+
+    assert not result.ok
+    assert result.failure is not None and result.failure.startswith("timeout"), result.failure
+    assert any(e.startswith("stopping: timeout") for e in view.events), view.events
+    assert view.statuses > 10
+    assert result.summary["converged"] is False
+    assert_all_landed_and_disarmed(run_dir / "truth.jsonl", 2)
     assert_no_process_left(run_dir)
