@@ -18,7 +18,8 @@ in the terminal reaches only the launcher, which then asks the agents to land (S
 bounded time, and kills whatever is left by process group; the mock is stopped last, since the
 agents land on it. SIGTERM is handled like Ctrl-C, a second one kills at once. The children's
 PIDs are kept in ``pids.json`` of the run folder, next to their logs (``mock.log``,
-``agent-ID.log`` with stderr, ``agent-ID.out`` with the agent's JSON exit line).
+``agent-ID.log`` with stderr, ``agent-ID.out`` with the agent's JSON exit line); the registry
+that does this is ``processes.py``.
 
 What the summary measures (the reported positions, not ground truth):
 
