@@ -32,7 +32,7 @@ import struct
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
@@ -44,6 +44,7 @@ from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3, px4_local_to_geode
 from swarmlink.transport.vehicle_link import (
     OFFBOARD_LOSS_ACTIONS,
     CommandHandle,
+    TelemetryState,
     CommandResult,
     FlightMode,
     LandedState,
@@ -174,16 +175,6 @@ _MAV_RESULTS = {
 }
 
 
-def _nan3() -> Vec3:
-    return np.full(3, math.nan, dtype=np.float64)
-
-
-def _frozen(v: Vec3) -> Vec3:
-    out = np.array(v, dtype=np.float64)
-    out.setflags(write=False)
-    return out
-
-
 # ---------------------------------------------------------------------------- the link
 
 
@@ -202,18 +193,7 @@ class _Outgoing:
 
 
 @dataclass
-class _State:
-    updated_s: float = -math.inf
-    heartbeat_s: float = -math.inf
-    position_s: float = -math.inf
-    local_pos: Vec3 = field(default_factory=_nan3)
-    vel: Vec3 = field(default_factory=_nan3)
-    yaw_rad: float = math.nan
-    mode: FlightMode = FlightMode.UNKNOWN
-    armed: bool = False
-    landed: LandedState = LandedState.UNDEFINED
-    system_status: int = -1
-    frame_map: LocalFrameMap | None = None
+class _State(TelemetryState):
     origin_from_gps: bool = False
 
 
@@ -339,17 +319,7 @@ class MavlinkVehicleLink:
 
     @property
     def telemetry(self) -> VehicleTelemetry:
-        s = self._state
-        if s.frame_map is not None and np.all(np.isfinite(s.local_pos)):
-            pos = s.frame_map.to_mission(s.local_pos)
-        else:
-            pos = _nan3()
-        return VehicleTelemetry(
-            updated_s=s.updated_s, pos_ned_m=_frozen(pos), vel_ned_m_s=_frozen(s.vel),
-            local_pos_ned_m=_frozen(s.local_pos), position_s=s.position_s, yaw_rad=s.yaw_rad,
-            mode=s.mode, armed=s.armed, landed_state=s.landed, system_status=s.system_status,
-            origin_known=s.frame_map is not None, heartbeat_s=s.heartbeat_s,
-        )
+        return self._state.snapshot()
 
     @property
     def frame_map(self) -> LocalFrameMap | None:

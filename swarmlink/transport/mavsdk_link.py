@@ -77,6 +77,7 @@ from swarmlink.transport.vehicle_link import (
     FlightMode,
     LandedState,
     MavlinkEndpoint,
+    TelemetryState,
     VehicleTelemetry,
 )
 
@@ -155,16 +156,6 @@ def _param_result(result: Any) -> CommandResult:
     return CommandResult.FAILED
 
 
-def _nan3() -> Vec3:
-    return np.full(3, math.nan, dtype=np.float64)
-
-
-def _frozen(v: Vec3) -> Vec3:
-    out = np.array(v, dtype=np.float64)
-    out.setflags(write=False)
-    return out
-
-
 #: What a finished operation carries from MAVSDK's threads to ``poll``: result and a value.
 _Outcome = tuple[CommandResult, float | None]
 
@@ -182,20 +173,9 @@ class _Pending:
 
 
 @dataclass
-class _State:
+class _State(TelemetryState):
     """What MAVSDK's callbacks wrote; read and written only under ``MavsdkVehicleLink._lock``."""
 
-    updated_s: float = -math.inf
-    heartbeat_s: float = -math.inf
-    position_s: float = -math.inf
-    local_pos: Vec3 = field(default_factory=_nan3)
-    vel: Vec3 = field(default_factory=_nan3)
-    yaw_rad: float = math.nan
-    mode: FlightMode = FlightMode.UNKNOWN
-    armed: bool = False
-    landed: LandedState = LandedState.UNDEFINED
-    system_status: int = -1
-    frame_map: LocalFrameMap | None = None
     acks: deque[tuple[float, int, int]] = field(default_factory=lambda: deque(maxlen=64))
     """Recent COMMAND_ACKs for us: (clock time, command, MAV_RESULT)."""
 
@@ -345,16 +325,7 @@ class MavsdkVehicleLink:
     def telemetry(self) -> VehicleTelemetry:
         with self._lock:
             s = _State(**vars(self._state))  # a shallow copy; the arrays are replaced, never mutated
-        if s.frame_map is not None and np.all(np.isfinite(s.local_pos)):
-            pos = s.frame_map.to_mission(s.local_pos)
-        else:
-            pos = _nan3()
-        return VehicleTelemetry(
-            updated_s=s.updated_s, pos_ned_m=_frozen(pos), vel_ned_m_s=_frozen(s.vel),
-            local_pos_ned_m=_frozen(s.local_pos), position_s=s.position_s, yaw_rad=s.yaw_rad,
-            mode=s.mode, armed=s.armed, landed_state=s.landed, system_status=s.system_status,
-            origin_known=s.frame_map is not None, heartbeat_s=s.heartbeat_s,
-        )
+        return s.snapshot()
 
     @property
     def frame_map(self) -> LocalFrameMap | None:

@@ -11,15 +11,19 @@ from __future__ import annotations
 
 import enum
 import re
+import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Literal, Protocol
 
-from swarmlink.geo import Vec3
+import numpy as np
+
+from swarmlink.geo import LocalFrameMap, Vec3
 
 __all__ = [
     "OFFBOARD_LOSS_ACTIONS",
+    "TelemetryState",
     "CommandHandle",
     "CommandResult",
     "FlightMode",
@@ -204,6 +208,52 @@ class VehicleTelemetry:
     """The vehicle's GPS_GLOBAL_ORIGIN (or HOME_POSITION) is known, so pos_ned_m is valid."""
     heartbeat_s: float
     """Clock time of the last HEARTBEAT from the autopilot [s]; -inf before any."""
+
+
+def nan3() -> Vec3:
+    """A (3,) vector of NaN: "not known yet"."""
+    return np.full(3, math.nan, dtype=np.float64)
+
+
+def _frozen(v: Vec3) -> Vec3:
+    out = np.array(v, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass
+class TelemetryState:
+    """What a backend has heard of its vehicle, in the vehicle's own local frame (mutable).
+
+    Both backends keep one and hand out ``snapshot()``s; arrays are replaced, never mutated, so
+    a shallow copy is a consistent snapshot.
+    """
+
+    updated_s: float = -math.inf
+    heartbeat_s: float = -math.inf
+    position_s: float = -math.inf
+    local_pos: Vec3 = field(default_factory=nan3)
+    vel: Vec3 = field(default_factory=nan3)
+    yaw_rad: float = math.nan
+    mode: FlightMode = FlightMode.UNKNOWN
+    armed: bool = False
+    landed: LandedState = LandedState.UNDEFINED
+    system_status: int = -1
+    frame_map: LocalFrameMap | None = None
+
+    def snapshot(self) -> VehicleTelemetry:
+        """The ``VehicleTelemetry`` of this state, positions mapped into the mission frame."""
+        if self.frame_map is not None and np.all(np.isfinite(self.local_pos)):
+            pos = self.frame_map.to_mission(self.local_pos)
+        else:
+            pos = nan3()
+        return VehicleTelemetry(
+            updated_s=self.updated_s, pos_ned_m=_frozen(pos), vel_ned_m_s=_frozen(self.vel),
+            local_pos_ned_m=_frozen(self.local_pos), position_s=self.position_s,
+            yaw_rad=self.yaw_rad, mode=self.mode, armed=self.armed, landed_state=self.landed,
+            system_status=self.system_status, origin_known=self.frame_map is not None,
+            heartbeat_s=self.heartbeat_s,
+        )
 
 
 class VehicleLink(Protocol):
