@@ -45,6 +45,7 @@ from swarmlink.transport.vehicle_link import (
     OFFBOARD_LOSS_ACTIONS,
     CommandHandle,
     TelemetryState,
+    poll_until_done,
     CommandResult,
     FlightMode,
     LandedState,
@@ -761,20 +762,9 @@ class MavlinkVehicleLink:
         """Poll until ``handle`` is done; returns its result (TIMEOUT/FAILED are results).
 
         Raises:
-            VehicleTimeoutError: the handle is still PENDING after ``timeout_s`` (a bug, since
-                every request times out on its own after 2 s of retries).
+            VehicleTimeoutError: the handle is still PENDING after ``timeout_s``.
         """
-        deadline = self._clock() + timeout_s
-        while not handle.done:
-            now = self._clock()
-            self.poll(now)
-            if handle.done:
-                break
-            if now >= deadline:
-                raise VehicleTimeoutError(f"{handle.description} to sysid {self.target_sysid} still pending "
-                                          f"after {timeout_s:.1f} s")
-            time.sleep(0.005)
-        return handle.result
+        return poll_until_done(self.poll, self._clock, handle, timeout_s, f"sysid {self.target_sysid}")
 
     # ---- input accounting
 

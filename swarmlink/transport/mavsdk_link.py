@@ -78,6 +78,7 @@ from swarmlink.transport.vehicle_link import (
     LandedState,
     MavlinkEndpoint,
     TelemetryState,
+    poll_until_done,
     VehicleTelemetry,
 )
 
@@ -832,17 +833,7 @@ class MavsdkVehicleLink:
         Raises:
             VehicleTimeoutError: the handle is still PENDING after ``timeout_s``.
         """
-        deadline = self._clock() + timeout_s
-        while not handle.done:
-            now = self._clock()
-            self.poll(now)
-            if handle.done:
-                break
-            if now >= deadline:
-                raise VehicleTimeoutError(f"{handle.description} to sysid {self.target_sysid} still pending "
-                                          f"after {timeout_s:.1f} s")
-            time.sleep(0.005)
-        return handle.result
+        return poll_until_done(self.poll, self._clock, handle, timeout_s, f"sysid {self.target_sysid}")
 
 
 def _finite3(v: Vec3 | Sequence[float], what: str) -> Vec3:

@@ -12,7 +12,8 @@ from __future__ import annotations
 import enum
 import re
 import math
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Literal, Protocol
@@ -24,6 +25,7 @@ from swarmlink.geo import LocalFrameMap, Vec3
 __all__ = [
     "OFFBOARD_LOSS_ACTIONS",
     "TelemetryState",
+    "poll_until_done",
     "CommandHandle",
     "CommandResult",
     "FlightMode",
@@ -254,6 +256,33 @@ class TelemetryState:
             system_status=self.system_status, origin_known=self.frame_map is not None,
             heartbeat_s=self.heartbeat_s,
         )
+
+
+def poll_until_done(
+    poll: Callable[[float], None],
+    clock: Callable[[], float],
+    handle: CommandHandle,
+    timeout_s: float,
+    who: str,
+) -> CommandResult:
+    """Poll a link until ``handle`` is done (start-up and tests; the agent never blocks).
+
+    Raises:
+        VehicleTimeoutError: still PENDING after ``timeout_s`` (a bug: every request times out
+            on its own after its retries).
+    """
+    from swarmlink.errors import VehicleTimeoutError
+
+    deadline = clock() + timeout_s
+    while not handle.done:
+        now = clock()
+        poll(now)
+        if handle.done:
+            break
+        if now >= deadline:
+            raise VehicleTimeoutError(f"{handle.description} to {who} still pending after {timeout_s:.1f} s")
+        time.sleep(0.005)
+    return handle.result
 
 
 class VehicleLink(Protocol):
