@@ -198,7 +198,7 @@ class SwarmModel:
             others = agent_spheres(ia[close], pos, ib[close], self.agent_sphere_radius_m,
                                    query_down_m=pos[:, 2] if self.planar else None)
         obstacles = self._obstacle_rows
-        if self.planar:
+        if self.planar and len(obstacles):
             obstacles = slice_at_altitude(obstacles, pos)
         return concat_spheres(obstacles, others)
 
@@ -335,7 +335,7 @@ def simulate(
             break
         if tick >= max_ticks:
             break
-        speed = float(np.sqrt(np.einsum("ij,ij->i", cmd.vel_ned_m_s, cmd.vel_ned_m_s)).max())
+        speed = math.sqrt(float(np.einsum("ij,ij->i", cmd.vel_ned_m_s, cmd.vel_ned_m_s).max()))
         max_speed = max(max_speed, speed)
         if trajectory is not None:
             trajectory.times_s.append(t)

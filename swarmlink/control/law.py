@@ -83,6 +83,7 @@ ALTITUDE_HOLD_GAIN_PER_S = 1.0
 """Proportional gain [1/s] of the planar altitude hold (vertical error in m -> m/s)."""
 
 _UNICYCLE_AIM_WIDE = 1.15
+_CAP_SHAVE = 1.0 - 1e-12
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,9 @@ def _enforce_shells(
     # 1(b) needs strictly less): stand still. Residuals are checked against every sphere the
     # agent is inside, since a projection may break another one.
     residual = np.einsum("ij,ij->i", np.take(out, all_agents, axis=0), all_u_hat) > 1e-12
-    moved = np.unique(agents)
+    touched = np.zeros(len(vel), dtype=bool)
+    touched[agents] = True
+    moved = np.flatnonzero(touched)
     out_m = np.take(out, moved, axis=0)
     flow_m = np.take(flow, moved, axis=0)
     power = np.einsum("ij,ij->i", out_m, flow_m)
@@ -270,8 +273,11 @@ def compute_command(
         f_hat, f_norm = _unit(f)
         h, new_blend, ahead, hits = _blended_direction(f_hat, pos, blend, spheres, params, dt_s)
         along = np.maximum(np.einsum("ij,ij->i", h, f), 0.0)
-        vel = h * np.minimum(along, vmax)[:, None]
-        if planar:
+        # |h| is 1 only to a few ulps; the cap is shaved by 1e-12 relative so that |p'| <=
+        # nu_max holds exactly in floating point, as a user reading the figures expects.
+        vel = h * np.minimum(along, vmax * _CAP_SHAVE)[:, None]
+        if planar and vertical.any():
+            # (at the plane's altitude the flow is horizontal and already within the budget)
             horizontal, vz = _vertical_and_budget(vel[:, :2], vertical, vmax)
             vel = np.column_stack([horizontal, vz])
         vel = _enforce_shells(vel, f, pos, spheres, hits)
