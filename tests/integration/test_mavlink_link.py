@@ -37,6 +37,7 @@ from swarmlink.transport.mavlink_link import (
     decode_param_int32,
     parse_mavlink_url,
 )
+from waiting import wait_until  # tests/ is on sys.path (tests/conftest.py)
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (47.397742, 8.545594, 488.0)
@@ -46,21 +47,6 @@ SPAWNS = ((0.0, 0.0), (0.0, 10.0))
 #: mission frame is WGS-84. At 47 deg N an eastward metre differs by 0.28 %, so compare
 #: distances with that relative slack plus 2 cm of GPS_GLOBAL_ORIGIN degE7 rounding.
 SPHERE_VS_WGS84 = 3.5e-3
-
-
-def wait_until(predicate: Callable[[], object], timeout_s: float, what: str,
-               pump: Callable[[], None] | None = None, poll_s: float = 0.01) -> object:
-    """Poll ``predicate`` (calling ``pump`` first each time) until truthy or the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if pump is not None:
-            pump()
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout_s:.1f} s waiting for: {what}")
-        time.sleep(poll_s)
 
 
 def _free_block(count: int, avoid: Sequence[int] = ()) -> int:

@@ -27,6 +27,7 @@ import pytest
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.transport.mavsdk_link import MavsdkVehicleLink
 from swarmlink.transport.vehicle_link import CommandResult, FlightMode, LandedState, parse_mavlink_url
+from waiting import wait_until  # tests/ is on sys.path (tests/conftest.py)
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (47.397742, 8.545594, 488.0)
@@ -38,21 +39,6 @@ FORBIDDEN_PORTS = frozenset({14540, 14550, 14580, 18570})
 #: plus 2 cm of GPS_GLOBAL_ORIGIN degE7 rounding.
 SPHERE_VS_WGS84 = 3.5e-3
 CONTROL_PERIOD_S = 0.05  # the agent's 20 Hz control step
-
-
-def wait_until(predicate: Callable[[], object], timeout_s: float, what: str,
-               pump: Callable[[], None] | None = None, poll_s: float = 0.01) -> object:
-    """Poll ``predicate`` (calling ``pump`` first each time) until truthy or the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if pump is not None:
-            pump()
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout_s:.1f} s waiting for: {what}")
-        time.sleep(poll_s)
 
 
 def _free_port(avoid: Sequence[int] = ()) -> int:

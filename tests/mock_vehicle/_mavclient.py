@@ -18,27 +18,13 @@ from typing import Any
 from pymavlink.dialects.v20 import development as mavlink
 
 from mock_vehicle.server import MockServer, ServerConfig
+from waiting import wait_until  # tests/ is on sys.path (tests/conftest.py)
 
 __all__ = ["MavClient", "ServerThread", "wait_until", "NAN"]
 
 M = mavlink
 NAN = float("nan")
 NO_PARAMS = (NAN,) * 7
-
-
-def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str,
-               poll: Callable[[], None] | None = None, poll_s: float = 0.01) -> Any:
-    """Poll ``predicate`` until truthy; raise AssertionError naming ``what`` at the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if poll is not None:
-            poll()
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout_s:.1f} s waiting for: {what}")
-        time.sleep(poll_s)
 
 
 @dataclass
@@ -150,7 +136,7 @@ class MavClient:
                 if pred is None or pred(m):
                     return m
             return None
-        return wait_until(found, timeout_s, what or f"{mtype} (since #{since})", poll=poll)
+        return wait_until(found, timeout_s, what or f"{mtype} (since #{since})", pump=poll)
 
     def ack(self, command: int, since: int, timeout_s: float = 2.0, sysid: int | None = None) -> Any:
         return self.wait_for("COMMAND_ACK", timeout_s, since, lambda m: m.command == command, sysid,

@@ -204,7 +204,7 @@ def test_unicycle_vehicle_flies_along_its_heading_via_cli(spawn, tmp_path):
         c.command_long(M.MAV_CMD_DO_SET_MODE, (1, 6, 0))
         c.wait_for("CURRENT_MODE", 2.0, mark, lambda m: m.custom_mode == 0x00060000, poll=body)
         wait_until(lambda: (c.latest("LOCAL_POSITION_NED").x ** 2 + c.latest("LOCAL_POSITION_NED").y ** 2) > 1.0,
-                   5.0, "moved 1 m", poll=body)
+                   5.0, "moved 1 m", pump=body)
         for line in truth.read_text().splitlines()[-5:]:
             r = json.loads(line)
             speed = math.hypot(r["v_north"], r["v_east"])

@@ -31,7 +31,7 @@ def test_offboard_flight_and_loss_failsafe_timing(mock_env):
     while time.monotonic() < t_end:  # 20 Hz, like MAVSDK
         c.velocity_ned(1.0, 0.0, 0.0)
         last_sent = time.monotonic()
-        wait_until(lambda: time.monotonic() - last_sent >= 0.05, 0.2, "50 ms", poll=c.pump)
+        wait_until(lambda: time.monotonic() - last_sent >= 0.05, 0.2, "50 ms", pump=c.pump)
     lpn = c.latest("LOCAL_POSITION_NED")
     assert lpn.vx == pytest.approx(1.0, abs=0.05) and lpn.x > 0.5
     hb = c.wait_for("HEARTBEAT", 1.5, c.mark(), poll=lambda: c.velocity_ned(1.0, 0.0, 0.0))

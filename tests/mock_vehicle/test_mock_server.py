@@ -32,7 +32,7 @@ def test_heartbeat_is_px4_and_streams_keep_their_rates(mock_env):
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
     mark = c.mark()
     t0 = time.monotonic()
-    wait_until(lambda: time.monotonic() - t0 >= 3.0, 4.0, "3 s of telemetry", poll=c.pump)
+    wait_until(lambda: time.monotonic() - t0 >= 3.0, 4.0, "3 s of telemetry", pump=c.pump)
     rates = {name: len(c.messages(name, mark)) / 3.0 for name in
              ("HEARTBEAT", "LOCAL_POSITION_NED", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE",
               "GLOBAL_POSITION_INT", "GPS_RAW_INT", "ALTITUDE")}
@@ -104,7 +104,7 @@ def test_set_message_interval_changes_rates_and_refuses_what_px4_refuses(mock_en
         assert c.ack(interval, mark).result == result, params
     mark = c.mark()
     t0 = time.monotonic()
-    wait_until(lambda: time.monotonic() - t0 >= 1.5, 2.0, "1.5 s", poll=c.pump)
+    wait_until(lambda: time.monotonic() - t0 >= 1.5, 2.0, "1.5 s", pump=c.pump)
     assert not c.messages("ATTITUDE", mark)  # stopped
     assert abs(len(c.messages("VFR_HUD", mark)) / 1.5 - 10.0) <= 1.5  # enabled at 10 Hz
     c.command_long(interval, (M.MAVLINK_MSG_ID_ATTITUDE, 0))  # back to the default 20 Hz
@@ -316,7 +316,7 @@ def test_rtl_and_reposition_commands(mock_env):
     assert c.ack(reposition, mark).result == 0
     wait_until(lambda: abs(c.latest("LOCAL_POSITION_NED").x - 10.0) < 0.2
                and abs(c.latest("LOCAL_POSITION_NED").z + 3.0) < 0.2, 8.0, "reposition reached",
-               poll=c.pump)
+               pump=c.pump)
     mark = c.mark()
     c.command_long(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
     assert c.ack(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, mark).result == 0
