@@ -19,6 +19,14 @@ star of edges (itself and its graph neighbours, index 0 is itself) and ``law.py`
 alone, with the obstacles of the mission as if sensed and every other vehicle known on the bus
 as a sphere when ``avoidance.agent_radius`` > 0.
 
+When it steps. ``tick`` runs at the mission's ``rate_hz``: it reads the vehicle, runs the phase,
+sends a setpoint and publishes our state. Between ticks, ``react`` steps the law the moment a
+graph neighbour's new state arrives (the bus sets ``wake``), so a neighbour's move reaches our
+vehicle within a millisecond instead of up to one period later; it sends a setpoint and nothing
+else (states are still published once per tick). Every setpoint therefore comes from a fresh
+control step on the newest data, and in formation flight the stream runs at up to
+(1 + neighbours) x ``rate_hz``, which PX4 takes in its stride (it needs > 2 Hz).
+
 Time enters only through the injected ``Clock`` and the ``now_s`` of each ``tick``; the agent
 does no I/O of its own besides its two transports and logging.
 """
@@ -28,13 +36,15 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import resource
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
-from .clock import Clock
+from .clock import Clock, RateLoop
 from .control.law import LawParams, compute_command, initial_blend
 from .control.obstacles import (
     SphereSet,
@@ -58,6 +68,7 @@ __all__ = [
     "AgentTimeouts",
     "Phase",
     "mission_origin",
+    "fly",
     "open_vehicle_link",
     "resolve_vehicle_endpoint",
     "run_agent",
@@ -125,7 +136,13 @@ class _Local:
 @dataclass
 class _Stats:
     phase_started_s: dict[str, float] = field(default_factory=dict)
+    phase_cpu_s: dict[str, float] = field(default_factory=dict)
     ticks: int = 0
+    reactions: int = 0
+    late_ticks: int = 0
+    """Ticks whose work ended after the next tick was due (a missed deadline)."""
+    worst_tick_ms: float = 0.0
+    """The latest any tick's work ended after its scheduled time [ms]."""
 
 
 class Agent:
@@ -195,7 +212,11 @@ class Agent:
         self._telemetry_lost = False
         self.stats = _Stats()
         self.stats.phase_started_s[Phase.CONNECT.value] = 0.0
-        self.late_ticks = 0
+        self._phase_cpu_since_s = time.process_time()
+        self.tel = link.telemetry
+        """The vehicle's telemetry as of the current step (one snapshot per tick or reaction)."""
+        self._last_step_s: float | None = None
+        bus.wake_on(self.local.neighbours)
         log.info("agent %s: %d neighbours (%s)", vehicle_id,
                  len(self.local.neighbours), ", ".join(self.local.neighbours) or "none")
 
@@ -240,21 +261,56 @@ class Agent:
             "phase_started_s": dict(self.stats.phase_started_s),
             "dropped": dict(self.bus.dropped),
             "ticks": self.stats.ticks,
-            "late_ticks": self.late_ticks,
+            "late_ticks": self.stats.late_ticks,
+            "worst_tick_ms": round(self.stats.worst_tick_ms, 3),
+            "reactions": self.stats.reactions,
             "setpoints": self.link.setpoints_sent,
+            "cpu_s": round(time.process_time(), 3),
+            "phase_cpu_s": self._phase_cpu(),
+            "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
             "exit_code": self.exit_code,
         }
+
+    def _phase_cpu(self) -> dict[str, float]:
+        """CPU seconds of this process (all threads, Zenoh's included) per phase, so far."""
+        cpu = dict(self.stats.phase_cpu_s)
+        current = cpu.get(self.phase.value, 0.0) + time.process_time() - self._phase_cpu_since_s
+        cpu[self.phase.value] = round(current, 3)
+        return cpu
 
     def tick(self, now_s: float) -> None:
         """One control period: read, decide, command, publish."""
         self.stats.ticks += 1
         self.link.poll(now_s)
+        self.tel = self.link.telemetry
         peers = self.bus.snapshot()
         if self.stop_requested is not None and self.phase not in (Phase.LANDING, Phase.LANDED,
                                                                    Phase.ABORTED):
             self._stop(now_s)
         _PHASE_STEPS[self.phase](self, now_s, peers)
+        if self.bus.wake.is_set() and self.phase in _FLYING_FORMATION:
+            # A neighbour's news arrived while this tick ran: act on it before publishing
+            # rather than after, which would add this tick's remaining work to its latency.
+            self.bus.wake.clear()
+            self.stats.reactions += 1
+            peers = self.bus.snapshot()
+            self._fly_formation(self.clock.monotonic_s(), peers)
         self._publish(now_s, peers)
+
+    def react(self, now_s: float) -> None:
+        """A graph neighbour's news arrived between ticks: step the law on it at once.
+
+        Only where neighbours steer the setpoint (formation, converged, holding); elsewhere, and
+        while a stop is pending, the next tick acts. Sends one setpoint; publishes nothing.
+        The vehicle is read after the setpoint has gone (off the reaction's critical path), so
+        the step uses our own position as of the previous step, at most one period old.
+        """
+        if self.phase not in _FLYING_FORMATION or self.stop_requested is not None:
+            return
+        self.stats.reactions += 1
+        self._fly_formation(now_s, self.bus.snapshot())
+        self.link.poll(now_s)
+        self.tel = self.link.telemetry
 
     # ------------------------------------------------------------------ helpers
 
@@ -263,6 +319,10 @@ class Agent:
             return
         log.info("agent %s: %s -> %s%s", self.vehicle_id, self.phase.value, phase.value,
                  f" ({why})" if why else "")
+        cpu_s = time.process_time()
+        spent = self.stats.phase_cpu_s.get(self.phase.value, 0.0) + cpu_s - self._phase_cpu_since_s
+        self.stats.phase_cpu_s[self.phase.value] = round(spent, 3)
+        self._phase_cpu_since_s = cpu_s
         self.phase = phase
         self.phase_since_s = now_s
         self.handle = None
@@ -275,7 +335,7 @@ class Agent:
         if self.failure is None:
             self.failure = why
             log.error("agent %s: %s", self.vehicle_id, why)
-        t = self.link.telemetry
+        t = self.tel
         if t.armed and t.landed_state is not LandedState.ON_GROUND:
             self._enter(Phase.LANDING, now_s, why)
         else:
@@ -284,7 +344,7 @@ class Agent:
             self._enter(Phase.ABORTED, now_s, why)
 
     def _stop(self, now_s: float) -> None:
-        t = self.link.telemetry
+        t = self.tel
         if self.phase in _STREAMING and self._telemetry_fresh(now_s):
             self._send_hover(now_s)  # brake before handing over to AUTO.LAND
         if t.armed or self.phase is Phase.TAKEOFF:
@@ -299,7 +359,7 @@ class Agent:
         return now_s - self.phase_since_s
 
     def _telemetry_fresh(self, now_s: float) -> bool:
-        t = self.link.telemetry
+        t = self.tel
         return now_s - t.position_s < self.timeouts.telemetry_stale_s and bool(
             np.all(np.isfinite(t.pos_ned_m)))
 
@@ -329,7 +389,7 @@ class Agent:
     # ------------------------------------------------------------------ phases
 
     def _step_connect(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        t = self.link.telemetry
+        t = self.tel
         heard = t.heartbeat_s > -math.inf
         if heard and now_s - self._requested_streams_s >= 1.0 and not t.origin_known:
             self.link.request_message_intervals()
@@ -341,7 +401,7 @@ class Agent:
             self._fail(now_s, f"no {what} from the vehicle within {self.timeouts.connect_s:g} s")
 
     def _step_wait_healthy(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        t = self.link.telemetry
+        t = self.tel
         if t.armed and t.landed_state is LandedState.IN_AIR:
             # Already flying (an agent restarted over a hovering vehicle): take it from here.
             self._enter(Phase.OFFBOARD, now_s, "vehicle already airborne")
@@ -352,15 +412,15 @@ class Agent:
                               f"(mode {t.mode.value}, system_status {t.system_status})")
 
     def _step_arm(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        if self.link.telemetry.mode is not FlightMode.HOLD and self.handle is None and self._attempts == 0:
+        if self.tel.mode is not FlightMode.HOLD and self.handle is None and self._attempts == 0:
             # PX4 refuses to arm in modes that cannot run (notes §14 "Trap"); Hold can.
             self.link.hold()
-        if self._retry(now_s, self.link.arm, self.timeouts.arm_s, "arming") and self.link.telemetry.armed:
+        if self._retry(now_s, self.link.arm, self.timeouts.arm_s, "arming") and self.tel.armed:
             self._enter(Phase.TAKEOFF, now_s)
             self.handle = self.link.takeoff(self._takeoff_amsl_m())
 
     def _step_takeoff(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        t = self.link.telemetry
+        t = self.tel
         if self.handle is not None and self.handle.done and not self.handle.ok:
             self.handle = None
         if self.handle is None and t.mode is not FlightMode.TAKEOFF and t.landed_state is not LandedState.IN_AIR:
@@ -379,7 +439,7 @@ class Agent:
         self._setpoints_in_phase += 1
         if self._setpoints_in_phase < 2:
             return  # PX4 wants a setpoint stream already running (notes §6)
-        if self.link.telemetry.mode is FlightMode.OFFBOARD:
+        if self.tel.mode is FlightMode.OFFBOARD:
             self._enter(Phase.BARRIER, now_s)
             return
         if self.handle is None or (self.handle.done and self._elapsed(now_s) % 1.0 < self.dt_s):
@@ -420,7 +480,7 @@ class Agent:
         self._fly_formation(now_s, peers)
 
     def _step_landing(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        t = self.link.telemetry
+        t = self.tel
         if not t.armed and t.landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED):
             self._enter(Phase.LANDED, now_s, "disarmed on the ground")
             return
@@ -459,15 +519,17 @@ class Agent:
                 log.warning("agent %s: vehicle telemetry back; streaming again", self.vehicle_id)
 
     def _own_position(self) -> FloatArray:
-        return np.asarray(self.link.telemetry.pos_ned_m, dtype=np.float64)
+        return np.asarray(self.tel.pos_ned_m, dtype=np.float64)
 
     def _fly_formation(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         if not self._telemetry_fresh(now_s):
             self._note_telemetry(lost=True)
             return
         self._note_telemetry(lost=False)
+        alive = self.bus.alive_ids()
         stale = [vid for vid in self.local.neighbours
-                 if vid not in peers or not self.bus.is_fresh(vid, now_s, self.stale_after_s)]
+                 if vid not in peers or vid not in alive
+                 or now_s - peers[vid].received_monotonic_s > self.stale_after_s]
         if stale:
             if not self.degraded:
                 log.warning("agent %s: neighbours stale (%s): hovering", self.vehicle_id, ", ".join(stale))
@@ -484,9 +546,13 @@ class Agent:
         flow3 = np.zeros((1, 3))
         flow3[0, : self.local.dim] = flow[0]
         spheres = self._spheres(own, peers)
-        yaw = self.link.telemetry.yaw_rad
+        yaw = self.tel.yaw_rad
+        # c_i (eq. 6) decays over the time the previous command was actually held: one period
+        # between ticks, less when a neighbour's news made us step in between.
+        held_s = self.dt_s if self._last_step_s is None else min(max(now_s - self._last_step_s, 1e-4), self.dt_s)
+        self._last_step_s = now_s
         cmd = compute_command(flow3, own[None, :], np.array([yaw if math.isfinite(yaw) else 0.0]),
-                              self.blend, spheres, self.params, self.dt_s)
+                              self.blend, spheres, self.params, held_s)
         self.blend = cmd.blend
         if self.params.unicycle:
             self.link.send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
@@ -495,6 +561,8 @@ class Agent:
             self.link.send_velocity_ned(cmd.vel_ned_m_s[0])
 
     def _spheres(self, own: FloatArray, peers: Mapping[str, ReceivedState]) -> SphereSet:
+        if self.agent_sphere_radius_m == 0 and not len(self.obstacles):
+            return self.obstacles  # nothing to avoid (and nothing to slice)
         pos = own[None, :]
         others = empty_spheres()
         if self.agent_sphere_radius_m > 0:
@@ -527,7 +595,7 @@ class Agent:
         return total
 
     def _publish(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        t = self.link.telemetry
+        t = self.tel
         pos = np.asarray(t.pos_ned_m, dtype=np.float64)
         vel = np.asarray(t.vel_ned_m_s, dtype=np.float64)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
@@ -543,6 +611,8 @@ class Agent:
             v_share=max(self.v_share, 0.0), degraded=self.degraded,
         ))
 
+
+_FLYING_FORMATION = frozenset({Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
 
 _PHASE_STEPS = {
     Phase.CONNECT: Agent._step_connect,
@@ -633,7 +703,6 @@ def run_agent(
         VehicleLinkError: the vehicle link could not be opened.
         BusConfigError: the Zenoh configuration is invalid.
     """
-    from .clock import RateLoop
     from .transport.zenoh_bus import zenoh_config
 
     config = zenoh_config(list(options.zenoh_connect), list(options.zenoh_listen), options.zenoh_config)
@@ -642,12 +711,28 @@ def run_agent(
                     peers=mission.ids) as bus:
         agent = Agent(mission, options.vehicle_id, link, bus, clock,
                       origin_alt_m=mission_origin(mission, options)[2], timeouts=options.timeouts)
-        loop = RateLoop(mission.control.rate_hz, clock)
-        while not agent.done:
-            loop.wait_next()
-            reason = stop_requested()
-            if reason is not None:
-                agent.request_stop(reason)
-            agent.tick(clock.monotonic_s())
-        agent.late_ticks = loop.late_ticks
+        fly(agent, clock, stop_requested=stop_requested)
         return agent
+
+
+def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None]) -> None:
+    """The agent's loop until it is done: a tick at ``rate_hz``, a reaction on a neighbour's news.
+
+    A tick whose work ends after the next one was due counts in ``stats.late_ticks``.
+    """
+    loop = RateLoop(agent.mission.control.rate_hz, clock)
+    wake = agent.bus.wake
+    while not agent.done:
+        due_s = loop.wait_next_or(wake)
+        if due_s is None:
+            agent.react(clock.monotonic_s())
+            continue
+        reason = stop_requested()
+        if reason is not None:
+            agent.request_stop(reason)
+        agent.tick(clock.monotonic_s())
+        behind_s = clock.monotonic_s() - due_s
+        agent.stats.worst_tick_ms = max(agent.stats.worst_tick_ms, behind_s * 1e3)
+        if behind_s > loop.period_s:
+            agent.stats.late_ticks += 1
+    agent.stats.late_ticks += loop.skipped_ticks  # ticks never run are late too

@@ -21,6 +21,7 @@ deadline already passed and counts one late tick.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from typing import Protocol
 
@@ -46,6 +47,14 @@ class Clock(Protocol):
         """Block for ``duration_s`` seconds of this clock's monotonic time (0 returns at once)."""
         ...
 
+    def wait_event_s(self, event: threading.Event, timeout_s: float) -> bool:
+        """Block until ``event`` is set or ``timeout_s`` of this clock's time passed.
+
+        Returns:
+            True if the event was set (it is left set; the caller clears it).
+        """
+        ...
+
 
 class MonotonicClock:
     """The real clock: ``time.monotonic``, ``time.time`` and ``time.sleep``."""
@@ -62,6 +71,10 @@ class MonotonicClock:
         """Sleep for ``duration_s`` real seconds; negative durations return at once."""
         if duration_s > 0.0:
             time.sleep(duration_s)
+
+    def wait_event_s(self, event: threading.Event, timeout_s: float) -> bool:
+        """``event.wait(timeout_s)``; a negative timeout only looks."""
+        return event.wait(max(timeout_s, 0.0))
 
 
 class ManualClock:
@@ -99,6 +112,16 @@ class ManualClock:
         if duration_s > 0.0:
             self._monotonic_s += duration_s
             self.slept_s += duration_s
+
+    def wait_event_s(self, event: threading.Event, timeout_s: float) -> bool:
+        """True at once if ``event`` is set; otherwise sleep the whole timeout and say False.
+
+        (Nothing can set the event while a single-threaded test waits, so this is exact.)
+        """
+        if event.is_set():
+            return True
+        self.sleep_s(timeout_s)
+        return event.is_set()
 
     def advance(self, dt_s: float) -> None:
         """Move time forward by ``dt_s`` >= 0 seconds, as work done between ticks would.
@@ -195,6 +218,26 @@ class RateLoop:
         self._index = index
         self.ticks += 1
         return deadline_s
+
+    def wait_next_or(self, wake: threading.Event) -> float | None:
+        """Like ``wait_next``, but return None early when ``wake`` is set (clearing it).
+
+        A due tick always wins over the event, so a flood of wake-ups cannot starve the fixed-rate
+        ticks; the event stays set for the next call then.
+
+        Returns:
+            The scheduled time of the tick that is due, or None: woken before it.
+        """
+        if self._t0_s is None:
+            return self.wait_next()
+        deadline_s = self._t0_s + (self._index + 1) * self.period_s
+        now_s = self._clock.monotonic_s()
+        while now_s < deadline_s:
+            if self._clock.wait_event_s(wake, deadline_s - now_s):
+                wake.clear()
+                return None
+            now_s = self._clock.monotonic_s()
+        return self.wait_next()
 
 
 def _check_finite(name: str, value: float) -> None:

@@ -268,6 +268,7 @@ class MavlinkVehicleLink:
             raise VehicleLinkError(f"cannot open {endpoint} for sysid {target_sysid}: {exc.strerror or exc}") from exc
         self._sock.setblocking(False)
         self._state = _State()
+        self._snapshot: VehicleTelemetry | None = None
         self._queues: dict[tuple[str, int | str], deque[_Outgoing]] = {}
         self._set_mode_followup: tuple[CommandHandle, float] | None = None
         self._failsafe: CommandHandle | None = None
@@ -320,7 +321,11 @@ class MavlinkVehicleLink:
 
     @property
     def telemetry(self) -> VehicleTelemetry:
-        return self._state.snapshot()
+        # Built once per change: the agent reads it every step, and a snapshot maps the
+        # position through latitude/longitude.
+        if self._snapshot is None:
+            self._snapshot = self._state.snapshot()
+        return self._snapshot
 
     @property
     def frame_map(self) -> LocalFrameMap | None:
@@ -399,6 +404,7 @@ class MavlinkVehicleLink:
 
     def _handle(self, msg: Any, now_s: float) -> None:
         s = self._state
+        self._snapshot = None
         mid = msg.get_msgId()
         s.updated_s = now_s
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
@@ -439,6 +445,7 @@ class MavlinkVehicleLink:
 
     def _set_origin(self, origin: GeodeticPoint, *, from_gps: bool) -> None:
         s = self._state
+        self._snapshot = None
         old = s.frame_map
         if old is not None and old.vehicle_origin == origin:
             s.origin_from_gps = s.origin_from_gps or from_gps

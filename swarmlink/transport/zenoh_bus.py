@@ -346,6 +346,9 @@ class PeerBus:
         self._drop_logs: dict[str, _DropLog] = {}
         self._senders_by_key: dict[str, str | None] = {}
         self._peers = frozenset(peers) if peers is not None else None
+        self._wake_on: frozenset[str] = frozenset()
+        self.wake = threading.Event()
+        """Set from Zenoh's thread on news from a ``wake_on`` sender; the reader clears it."""
         self._closed = False
         self._log = logging.LoggerAdapter(log, {"agent": agent_id or "monitor"})
 
@@ -444,6 +447,11 @@ class PeerBus:
                 f"state.sender must be this bus's agent id {self.agent_id!r}; got {state.sender!r}"
             )
         self._publisher.put(encode_state(state))
+
+    def wake_on(self, senders: Collection[str]) -> None:
+        """Set ``wake`` on news from these senders: a newer state kept, or their token coming or
+        going. An agent names its graph neighbours, so it can step the moment they move."""
+        self._wake_on = frozenset(senders)
 
     # -- reading --
 
@@ -544,6 +552,8 @@ class PeerBus:
                 if verdict != "stale":
                     self._states[sender] = ReceivedState(state, now_s)
                     self._received += 1
+            if verdict != "stale" and sender in self._wake_on:
+                self.wake.set()
             if verdict == "stale":
                 assert kept is not None
                 self._drop(
@@ -571,6 +581,8 @@ class PeerBus:
                     self._alive.add(agent)
                 else:
                     self._alive.discard(agent)
+            if changed and agent in self._wake_on:
+                self.wake.set()
             if changed and agent != self.agent_id:
                 self._log.info("neighbour %r %s", agent, "joined" if joined else "left")
         except Exception:  # noqa: BLE001  # a callback that raises is lost inside Zenoh
