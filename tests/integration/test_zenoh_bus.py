@@ -380,3 +380,116 @@ def test_liveliness_keys_of_other_swarms_and_tokens_by_raw_sessions_are_tracked_
     token.undeclare()
     other.undeclare()
     wait_until(lambda: "x" not in a.alive_ids(), what="x's token gone after undeclare")
+
+
+# -- wake: an agent steps the moment a graph neighbour has news, not at its next tick --
+
+
+def joined_and_woken(bus: PeerBus, sender: str) -> None:
+    """Wait until ``bus`` tracks ``sender``'s token and its join set ``wake``; then clear it."""
+    wait_until(lambda: sender in bus.alive_ids() and bus.wake.is_set(),
+               what=f"{sender}'s token seen and wake set by its arrival")
+    bus.wake.clear()
+
+
+def latest_state_arrived(bus: PeerBus, send: Sender) -> AgentState:
+    """Publish one state at a time until ``bus`` keeps the one just sent, so no state of that
+    sender is still in flight (Zenoh keeps one link's order), and return it."""
+    sender = send.bus.agent_id or ""
+
+    def arrived() -> bool:
+        state = send()
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            received = bus.snapshot().get(sender)
+            if received is not None and received.state == state:
+                return True
+            time.sleep(0.005)
+        return False  # lost under the DROP policy: send the next one
+
+    wait_until(arrived, what=f"{bus.agent_id} keeps {sender}'s latest state")
+    return send.sent[send.seq]
+
+
+def test_wake_is_set_by_a_wake_on_neighbours_token_and_each_new_state(net: Net):
+    a = net.hub("a")
+    a.wake_on({"b"})
+    assert not a.wake.is_set()
+    b = net.bus("b", subscribe=False)
+    joined_and_woken(a, "b")  # the token coming is news too
+
+    send_b = Sender(b)
+    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set by b's state")
+    # The state is stored before wake is set, so a reader woken by it finds the state.
+    first = a.snapshot()["b"].state.seq
+    assert first in send_b.sent
+    a.wake.clear()
+    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set again by b's next state")
+    assert a.snapshot()["b"].state.seq > first
+
+
+def test_wake_is_not_set_by_a_sender_outside_wake_on(net: Net):
+    a = net.hub("a")
+    a.wake_on({"b"})
+    b = net.bus("b", subscribe=False)
+    joined_and_woken(a, "b")
+    c = net.bus("c", subscribe=False)
+    send_c = Sender(c)
+    wait_until(lambda: send_c() and "c" in a.snapshot() and "c" in a.alive_ids()
+               and a.snapshot()["c"].state.seq >= 5, what="a has several of c's states and its token")
+    assert not a.wake.is_set(), "c is not a graph neighbour of a: its news must not wake a"
+    c.close()
+    wait_until(lambda: "c" not in a.alive_ids(), what="c's token gone")
+    assert not a.wake.is_set(), "nor must c leaving"
+
+    send_b = Sender(b)  # the control: the same bus does wake on b
+    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set by b's state")
+
+
+def test_wake_is_not_set_by_rejected_or_stale_messages_from_a_wake_on_sender(net: Net):
+    a = net.hub("a")
+    a.wake_on({"b"})
+    b = net.bus("b", subscribe=False)
+    joined_and_woken(a, "b")
+    send_b = Sender(b)
+    send_b.seq = 10
+    kept = latest_state_arrived(a, send_b)
+    a.wake.clear()
+
+    attacker = net.raw_session()
+    on_b = attacker.declare_publisher(state_key(SWARM, "b"),
+                                      congestion_control=zenoh.CongestionControl.BLOCK)
+    wait_until(lambda: on_b.matching_status, what="the attacker's publisher reaches a")
+    valid = json.loads(encode_state(state_of("b", 10**6)))
+    hostile = {
+        "decode": [b"\xff\xfe", b"{not json"],
+        "version": [json.dumps({**valid, "v": 2}).encode()],
+        "nonfinite": [json.dumps({**valid, "p": [0.0, math.inf, 0.0]}).encode()],
+        "schema": [json.dumps({**valid, "p": [1.0, 2.0]}).encode()],
+        "spoofed": [encode_state(state_of("c", 10**6))],  # c's message on b's key
+        # An old replay (lower seq, older stamp) and a duplicate of the state a kept.
+        "stale_seq": [encode_state(state_of("b", 1, stamp_s=0.0)), encode_state(kept)],
+    }
+    for payloads in hostile.values():
+        for payload in payloads:
+            on_b.put(payload)
+    expected = {reason: len(payloads) for reason, payloads in hostile.items()}
+    # The wake decision for a message is made before it is counted as dropped.
+    wait_until(lambda: all(a.dropped[r] >= n for r, n in expected.items()),
+               what=f"drop counters reach {expected}; now {a.dropped}")
+    assert {r: a.dropped[r] for r in expected} == expected
+    assert not a.wake.is_set(), f"a rejected or stale message is no news; kept {a.snapshot()['b'].state}"
+    assert a.snapshot()["b"].state == kept
+
+    wait_until(lambda: send_b() and a.wake.wait(0.05), what="b's real next state still wakes a")
+    assert a.snapshot()["b"].state.seq > kept.seq
+
+
+def test_wake_is_set_when_a_wake_on_neighbours_bus_closes(net: Net):
+    a = net.hub("a")
+    a.wake_on({"b"})
+    b = net.bus("b", subscribe=False)
+    joined_and_woken(a, "b")
+    b.close()
+    wait_until(lambda: a.wake.is_set(), what="wake set by b's token going away")
+    assert "b" not in a.alive_ids()

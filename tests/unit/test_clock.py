@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import pytest
@@ -130,3 +131,132 @@ def test_rate_loop_on_the_real_clock_never_returns_early_and_stays_on_its_grid()
     # A loaded machine may make the loop skip ticks, but every tick stays on the 10 ms grid.
     ticks_since_start = loop.ticks - 1 + loop.skipped_ticks
     assert tick_s == pytest.approx(start_s + ticks_since_start * 0.01, abs=1e-9)
+
+
+# -- waiting for a tick or an event (an agent reacting to a neighbour between ticks) --
+
+
+def test_manual_clock_wait_event_is_true_at_once_if_set_else_sleeps_the_whole_timeout():
+    clock = ManualClock(start_monotonic_s=10.0)
+    event = threading.Event()
+    assert clock.wait_event_s(event, 0.25) is False
+    assert (clock.monotonic_s(), clock.slept_s) == (10.25, 0.25)
+    event.set()
+    assert clock.wait_event_s(event, 5.0) is True
+    assert (clock.monotonic_s(), clock.slept_s) == (10.25, 0.25)  # no time passed
+    assert event.is_set(), "the clock leaves the event set; the caller clears it"
+
+
+def test_wait_next_or_returns_none_at_once_when_the_event_is_already_set_and_clears_it():
+    clock = ManualClock(start_monotonic_s=0.0)
+    loop = RateLoop(10.0, clock)
+    loop.wait_next()
+    clock.advance(0.03)
+    wake = threading.Event()
+    wake.set()
+    assert loop.wait_next_or(wake) is None
+    assert not wake.is_set()
+    assert clock.monotonic_s() == 0.03 and clock.slept_s == 0.0, "a wake-up does not wait"
+    assert (loop.ticks, loop.late_ticks, loop.skipped_ticks) == (1, 0, 0)  # no tick consumed
+
+
+def test_wait_next_or_without_the_event_waits_for_the_tick_and_returns_its_time():
+    clock = ManualClock(start_monotonic_s=0.0)
+    loop = RateLoop(10.0, clock)
+    loop.wait_next()
+    clock.advance(0.04)
+    wake = threading.Event()
+    assert loop.wait_next_or(wake) == pytest.approx(0.1)
+    assert clock.monotonic_s() == pytest.approx(0.1)  # slept exactly up to the deadline
+    assert clock.slept_s == pytest.approx(0.06)
+    assert loop.ticks == 2
+    assert not wake.is_set()
+
+
+def test_a_wake_up_does_not_shift_the_tick_grid():
+    clock = ManualClock(start_monotonic_s=0.0)
+    loop = RateLoop(10.0, clock)
+    wake = threading.Event()
+    assert loop.wait_next_or(wake) == 0.0
+    for k in range(1, 51):
+        clock.advance(0.01)
+        wake.set()  # a neighbour's news mid-period: react, then keep waiting for the tick
+        assert loop.wait_next_or(wake) is None
+        clock.advance(0.02)  # the reaction's work
+        assert loop.wait_next_or(wake) == pytest.approx(k * 0.1, abs=1e-9)
+    assert (loop.ticks, loop.late_ticks, loop.skipped_ticks) == (51, 0, 0)
+
+
+@pytest.mark.parametrize(("late_s", "expected_tick_s"), [(0.0, 0.1), (0.05, 0.1), (0.25, 0.3)])
+def test_a_due_tick_wins_over_a_set_event_which_stays_set_for_the_next_call(late_s, expected_tick_s):
+    clock = ManualClock(start_monotonic_s=0.0)
+    loop = RateLoop(10.0, clock)
+    loop.wait_next()
+    clock.advance(0.1 + late_s)  # the tick at 0.1 is due (exactly, late, or more than a period)
+    wake = threading.Event()
+    wake.set()
+    tick_s = loop.wait_next_or(wake)
+    assert tick_s is not None, "a flood of wake-ups must not starve the fixed-rate ticks"
+    assert tick_s == pytest.approx(expected_tick_s)  # more than a period late: skips like wait_next
+    assert wake.is_set(), "the event is kept for the next call"
+    assert loop.ticks == 2
+    assert loop.wait_next_or(wake) is None  # ...which reacts to it at once
+    assert not wake.is_set()
+    assert clock.slept_s == 0.0
+
+
+def test_the_first_wait_next_or_anchors_the_schedule_like_wait_next_even_with_the_event_set():
+    clock = ManualClock(start_monotonic_s=100.0)
+    loop = RateLoop(10.0, clock)
+    clock.advance(3.0)
+    wake = threading.Event()
+    wake.set()
+    assert loop.wait_next_or(wake) == 103.0  # tick 0 at once, not a wake-up
+    assert (loop.ticks, loop.late_ticks, clock.slept_s) == (1, 0, 0.0)
+    assert loop.deadline_s(1) == pytest.approx(103.1)
+    assert wake.is_set()
+    assert loop.wait_next_or(wake) is None
+    assert loop.wait_next_or(wake) == pytest.approx(103.1)
+
+
+def test_monotonic_clock_wait_event_returns_promptly_when_another_thread_sets_it():
+    clock = MonotonicClock()
+    event = threading.Event()
+    setter = threading.Timer(0.05, event.set)
+    start = time.monotonic()
+    setter.start()
+    try:
+        assert clock.wait_event_s(event, 2.0) is True
+    finally:
+        setter.cancel()
+        setter.join(2.0)
+    assert time.monotonic() - start < 1.5, "woke on the event, not at the timeout"
+
+
+def test_monotonic_clock_wait_event_times_out_false_and_a_negative_timeout_only_looks():
+    clock = MonotonicClock()
+    event = threading.Event()
+    start = time.monotonic()
+    assert clock.wait_event_s(event, 0.02) is False
+    assert time.monotonic() - start >= 0.02
+    start = time.monotonic()
+    assert clock.wait_event_s(event, -1.0) is False
+    assert time.monotonic() - start < 0.5
+    event.set()
+    assert clock.wait_event_s(event, -1.0) is True
+
+
+def test_wait_next_or_on_the_real_clock_wakes_before_the_tick_when_another_thread_sets_it():
+    loop = RateLoop(0.5, MonotonicClock())  # next tick 2 s away: only the event can end the wait
+    wake = threading.Event()
+    first_s = loop.wait_next_or(wake)
+    setter = threading.Timer(0.05, wake.set)
+    setter.start()
+    try:
+        assert loop.wait_next_or(wake) is None
+    finally:
+        setter.cancel()
+        setter.join(2.0)
+    assert time.monotonic() - first_s < 1.5
+    assert not wake.is_set()
+    assert loop.ticks == 1
