@@ -27,6 +27,13 @@ else (states are still published once per tick). Every setpoint therefore comes 
 control step on the newest data, and in formation flight the stream runs at up to
 (1 + neighbours) x ``rate_hz``, which PX4 takes in its stride (it needs > 2 Hz).
 
+What it hears. Its graph neighbours' states at the full rate; everyone else's only as digests
+(the same message every few ticks, ``DIGEST_RATE_HZ``): the barrier, the swarm's V and agent
+avoidance need no more, and it keeps each agent's load independent of the swarm's size but for
+the digests. A non-neighbour counts as fresh for ``other_stale_after_s`` (three digest periods,
+at least ``network.stale_after_s``), and for avoidance its position is carried forward by its
+velocity over the age of its digest.
+
 Time enters only through the injected ``Clock`` and the ``now_s`` of each ``tick``; the agent
 does no I/O of its own besides its two transports and logging.
 """
@@ -69,6 +76,7 @@ __all__ = [
     "Phase",
     "mission_origin",
     "fly",
+    "graph_neighbours",
     "open_vehicle_link",
     "resolve_vehicle_endpoint",
     "run_agent",
@@ -77,6 +85,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
+
+DIGEST_RATE_HZ = 4.0
+"""How often an agent also publishes its state as a digest, for the agents not its neighbours."""
 
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 """Mission origin [deg, deg, m AMSL] when a mission names none: PX4 SITL's default home."""
@@ -185,6 +196,9 @@ class Agent:
         self.hold_s = mission.convergence.hold_s
         self.on_converged = mission.on_converged
         self.stale_after_s = mission.network.stale_after_s
+        self.digest_every = max(1, round(mission.control.rate_hz / DIGEST_RATE_HZ))
+        digest_period_s = self.digest_every / mission.control.rate_hz
+        self.other_stale_after_s = max(self.stale_after_s, 3.0 * digest_period_s)
         self.ids = mission.ids
         self.others = tuple(v for v in self.ids if v != vehicle_id)
         self.local = self._prepare_local()
@@ -215,7 +229,10 @@ class Agent:
         self._phase_cpu_since_s = time.process_time()
         self.tel = link.telemetry
         """The vehicle's telemetry as of the current step (one snapshot per tick or reaction)."""
+        self._tel_known = False
         self._last_step_s: float | None = None
+        self._publishes = 0
+        self._neighbour_set = frozenset(self.local.neighbours)
         bus.wake_on(self.local.neighbours)
         log.info("agent %s: %d neighbours (%s)", vehicle_id,
                  len(self.local.neighbours), ", ".join(self.local.neighbours) or "none")
@@ -223,10 +240,8 @@ class Agent:
     # ------------------------------------------------------------------ set-up
 
     def _prepare_local(self) -> _Local:
-        edges = self.mission.edge_array()
-        mine = [int(j) if int(i) == self.index else int(i)
-                for i, j in edges.tolist() if self.index in (int(i), int(j))]
-        neighbours = tuple(self.ids[j] for j in mine)
+        neighbours = graph_neighbours(self.mission, self.vehicle_id)
+        mine = [self.mission.index_of(v) for v in neighbours]
         dim = 2 if self.mission.planar else 3
         targets = self.mission.targets_ned_m()[[self.index, *mine]][:, :dim]
         star = np.array([[0, k] for k in range(1, len(mine) + 1)], dtype=np.int64).reshape(-1, 2)
@@ -282,7 +297,7 @@ class Agent:
         """One control period: read, decide, command, publish."""
         self.stats.ticks += 1
         self.link.poll(now_s)
-        self.tel = self.link.telemetry
+        self._read_vehicle()
         peers = self.bus.snapshot()
         if self.stop_requested is not None and self.phase not in (Phase.LANDING, Phase.LANDED,
                                                                    Phase.ABORTED):
@@ -310,7 +325,7 @@ class Agent:
         self.stats.reactions += 1
         self._fly_formation(now_s, self.bus.snapshot())
         self.link.poll(now_s)
-        self.tel = self.link.telemetry
+        self._read_vehicle()
 
     # ------------------------------------------------------------------ helpers
 
@@ -358,10 +373,14 @@ class Agent:
     def _elapsed(self, now_s: float) -> float:
         return now_s - self.phase_since_s
 
+    def _read_vehicle(self) -> None:
+        """Take the link's telemetry for this step (numpy's checks are slow on 3-vectors)."""
+        t = self.tel = self.link.telemetry
+        self._tel_known = all(map(math.isfinite, t.pos_ned_m.tolist())) and all(
+            map(math.isfinite, t.vel_ned_m_s.tolist()))
+
     def _telemetry_fresh(self, now_s: float) -> bool:
-        t = self.tel
-        return now_s - t.position_s < self.timeouts.telemetry_stale_s and bool(
-            np.all(np.isfinite(t.pos_ned_m)))
+        return self._tel_known and now_s - self.tel.position_s < self.timeouts.telemetry_stale_s
 
     def _retry(self, now_s: float, start: Callable[[], CommandHandle], limit_s: float, what: str) -> bool:
         """Drive one command to ACCEPTED, resending after refusals; True once accepted."""
@@ -378,6 +397,10 @@ class Agent:
         if self._elapsed(now_s) > limit_s:
             self._fail(now_s, f"{what} not accepted within {limit_s:g} s")
         return False
+
+    def _stale_after_s(self, vid: str) -> float:
+        """How old a state from ``vid`` may be: a neighbour's per the mission, others' per digest."""
+        return self.stale_after_s if vid in self._neighbour_set else self.other_stale_after_s
 
     def _start_down_m(self) -> float:
         return float(self.spec.start_ned_m[2])
@@ -450,7 +473,7 @@ class Agent:
     def _step_barrier(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         self._send_hover(now_s)
         ready = [vid for vid in self.others if vid in peers and peers[vid].state.phase in _AT_START_WIRE
-                 and self.bus.is_fresh(vid, now_s, self.stale_after_s)]
+                 and self.bus.is_fresh(vid, now_s, self._stale_after_s(vid))]
         if len(ready) == len(self.others):
             self._enter(Phase.FORMATION, now_s, "the whole swarm is at the start")
         elif self._elapsed(now_s) > self.timeouts.barrier_s:
@@ -459,14 +482,14 @@ class Agent:
                               f"{self.timeouts.barrier_s:g} s")
 
     def _step_formation(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        self._fly_formation(now_s, peers)
+        self._fly_formation_if_due(now_s, peers)
         swarm_v = self._swarm_lyapunov(now_s, peers)
         if swarm_v is not None and swarm_v < self.tolerance:
             self.converged_since_s = now_s
             self._enter(Phase.CONVERGED, now_s, f"V = {swarm_v:.4g} < {self.tolerance:g}")
 
     def _step_converged(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        self._fly_formation(now_s, peers)
+        self._fly_formation_if_due(now_s, peers)
         swarm_v = self._swarm_lyapunov(now_s, peers)
         if swarm_v is None or swarm_v >= self.tolerance:
             self._enter(Phase.FORMATION, now_s, "V rose above the tolerance")
@@ -477,7 +500,7 @@ class Agent:
                 self._enter(Phase.LANDING, now_s, f"held {self.hold_s:g} s")
 
     def _step_holding(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        self._fly_formation(now_s, peers)
+        self._fly_formation_if_due(now_s, peers)
 
     def _step_landing(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         t = self.tel
@@ -521,6 +544,14 @@ class Agent:
     def _own_position(self) -> FloatArray:
         return np.asarray(self.tel.pos_ned_m, dtype=np.float64)
 
+    def _fly_formation_if_due(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        """The tick's step, unless a neighbour's news made us step less than half a period ago:
+        that setpoint is as fresh as this one would be, and skipping it spares the CPU a
+        large swarm needs (the stream still never pauses longer than 1.5 periods)."""
+        if self._last_step_s is not None and now_s - self._last_step_s < 0.5 * self.dt_s:
+            return
+        self._fly_formation(now_s, peers)
+
     def _fly_formation(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         if not self._telemetry_fresh(now_s):
             self._note_telemetry(lost=True)
@@ -545,7 +576,7 @@ class Agent:
         self.v_share = float(share[0])
         flow3 = np.zeros((1, 3))
         flow3[0, : self.local.dim] = flow[0]
-        spheres = self._spheres(own, peers)
+        spheres = self._spheres(now_s, own, peers)
         yaw = self.tel.yaw_rad
         # c_i (eq. 6) decays over the time the previous command was actually held: one period
         # between ticks, less when a neighbour's news made us step in between.
@@ -560,15 +591,19 @@ class Agent:
         else:
             self.link.send_velocity_ned(cmd.vel_ned_m_s[0])
 
-    def _spheres(self, own: FloatArray, peers: Mapping[str, ReceivedState]) -> SphereSet:
+    def _spheres(self, now_s: float, own: FloatArray, peers: Mapping[str, ReceivedState]) -> SphereSet:
         if self.agent_sphere_radius_m == 0 and not len(self.obstacles):
             return self.obstacles  # nothing to avoid (and nothing to slice)
         pos = own[None, :]
         others = empty_spheres()
         if self.agent_sphere_radius_m > 0:
-            known = [np.asarray(peers[v].state.pos_ned_m) for v in self.others if v in peers]
+            known = [peers[v] for v in self.others if v in peers]
             if known:
-                other_pos = np.vstack(known)
+                # Carried forward to now by each one's velocity: a digest may be 0.25 s old.
+                ages_s = np.array([min(max(now_s - r.received_monotonic_s, 0.0), self.other_stale_after_s)
+                                   for r in known])
+                other_pos = (np.array([r.state.pos_ned_m for r in known], dtype=np.float64)
+                             + np.array([r.state.vel_ned_m_s for r in known], dtype=np.float64) * ages_s[:, None])
                 near = np.flatnonzero(np.linalg.norm(other_pos - own, axis=1) < self.agent_reach_m)
                 others = agent_spheres(np.zeros(near.size, np.int64), other_pos, near,
                                        self.agent_sphere_radius_m,
@@ -589,27 +624,28 @@ class Agent:
         """V of the whole swarm: the sum of every agent's latest share; None if any is stale."""
         total = self.v_share
         for vid in self.others:
-            if vid not in peers or not self.bus.is_fresh(vid, now_s, self.stale_after_s):
+            if vid not in peers or not self.bus.is_fresh(vid, now_s, self._stale_after_s(vid)):
                 return None
             total += peers[vid].state.v_share
         return total
 
     def _publish(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         t = self.tel
-        pos = np.asarray(t.pos_ned_m, dtype=np.float64)
-        vel = np.asarray(t.vel_ned_m_s, dtype=np.float64)
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        if not self._tel_known:
             return  # nothing true to say yet
+        pos = t.pos_ned_m.tolist()
+        vel = t.vel_ned_m_s.tolist()
         if self.phase not in (Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING):
             self.v_share = self._local_share(peers)
         yaw = t.yaw_rad if math.isfinite(t.yaw_rad) else 0.0
         self.seq += 1
+        self._publishes += 1
         self.bus.publish(AgentState(
             sender=self.vehicle_id, seq=self.seq, stamp_s=self.clock.wall_s(), phase=self.phase.value,
             pos_ned_m=(float(pos[0]), float(pos[1]), float(pos[2])),
             vel_ned_m_s=(float(vel[0]), float(vel[1]), float(vel[2])), yaw_rad=float(yaw),
             v_share=max(self.v_share, 0.0), degraded=self.degraded,
-        ))
+        ), digest=self._publishes % self.digest_every == 1 or self.digest_every == 1)
 
 
 _FLYING_FORMATION = frozenset({Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
@@ -647,6 +683,13 @@ class AgentOptions:
     zenoh_listen: tuple[str, ...] = ()
     zenoh_config: str | None = None
     timeouts: AgentTimeouts = AgentTimeouts()
+
+
+def graph_neighbours(mission: Mission, vehicle_id: str) -> tuple[str, ...]:
+    """The ids of ``vehicle_id``'s neighbours in the mission's graph, in edge order."""
+    index = mission.index_of(vehicle_id)
+    return tuple(mission.ids[int(j) if int(i) == index else int(i)]
+                 for i, j in mission.edge_array().tolist() if index in (int(i), int(j)))
 
 
 def resolve_vehicle_endpoint(mission: Mission, options: AgentOptions) -> tuple[str, int]:
@@ -708,7 +751,7 @@ def run_agent(
     config = zenoh_config(list(options.zenoh_connect), list(options.zenoh_listen), options.zenoh_config)
     with open_vehicle_link(mission, options, clock) as link, \
             PeerBus(mission.name, options.vehicle_id, config=config, clock=clock,
-                    peers=mission.ids) as bus:
+                    peers=mission.ids, watch=graph_neighbours(mission, options.vehicle_id)) as bus:
         agent = Agent(mission, options.vehicle_id, link, bus, clock,
                       origin_alt_m=mission_origin(mission, options)[2], timeouts=options.timeouts)
         fly(agent, clock, stop_requested=stop_requested)

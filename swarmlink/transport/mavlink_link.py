@@ -799,6 +799,6 @@ def _check_param_name(name: str) -> None:
 
 def _finite3(v: Vec3 | Sequence[float], what: str) -> Vec3:
     arr = np.asarray(v, dtype=np.float64)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+    if arr.shape != (3,) or not all(map(math.isfinite, arr.tolist())):
         raise ValueError(f"{what} must be 3 finite numbers (north, east, down) [m/s]; got {v!r}")
     return arr

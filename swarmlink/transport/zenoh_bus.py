@@ -9,7 +9,17 @@ an injected ``Clock``.
 Key expressions (STYLE.md §2)::
 
     swarmlink/{swarm}/agent/{agent_id}/state    one AgentState per tick (messages.py format)
+    swarmlink/{swarm}/agent/{agent_id}/digest   the same AgentState at a few Hz (see below)
     swarmlink/{swarm}/alive/{agent_id}          liveliness token, held while the agent runs
+
+Who hears what. An agent needs its graph neighbours' states at the full rate; of everyone else
+it needs only the phase (the start barrier), the share of V (convergence) and, with agent
+avoidance, where they are, all of which a few Hz serve. So an agent bus (``watch=`` its
+neighbours) subscribes to the neighbours' exact ``state`` keys and to every ``digest``, which
+agents publish every few ticks; a monitor (``watch=None``) takes every ``state``. Each agent then
+decodes (degree x rate + N x digest rate) messages a second instead of N x rate, which is what
+lets one machine fly a large swarm (bench/bench_swarm.py). A digest from a watched sender is a
+copy of a state already received and is ignored without counting.
 
 Receive path. Zenoh calls ``PeerBus._on_state`` on its own thread for every sample; the callback
 decodes, checks the sender against the key, and stores the newest state per sender in a dict
@@ -78,6 +88,8 @@ __all__ = [
     "zenoh_config",
     "state_key",
     "state_selector",
+    "digest_key",
+    "digest_selector",
     "alive_key",
     "alive_selector",
     "sender_from_state_key",
@@ -147,6 +159,16 @@ def state_selector(swarm: str) -> str:
     return f"{_ROOT}/{_segment('swarm', swarm)}/agent/*/state"
 
 
+def digest_key(swarm: str, agent_id: str) -> str:
+    """``swarmlink/{swarm}/agent/{agent_id}/digest``: one agent's state at the digest rate."""
+    return f"{_ROOT}/{_segment('swarm', swarm)}/agent/{_agent_segment(agent_id)}/digest"
+
+
+def digest_selector(swarm: str) -> str:
+    """``swarmlink/{swarm}/agent/*/digest``: every agent's digest in one swarm."""
+    return f"{_ROOT}/{_segment('swarm', swarm)}/agent/*/digest"
+
+
 def alive_key(swarm: str, agent_id: str) -> str:
     """``swarmlink/{swarm}/alive/{agent_id}``: one agent's liveliness token."""
     return f"{_ROOT}/{_segment('swarm', swarm)}/alive/{_agent_segment(agent_id)}"
@@ -160,8 +182,12 @@ def alive_selector(swarm: str) -> str:
 def sender_from_state_key(key: str) -> str | None:
     """The agent id in a state key, or None if ``key`` is not ``swarmlink/*/agent/<id>/state``
     with a valid wire id (see ``messages.is_valid_id``)."""
+    return _sender_from_agent_key(key, "state")
+
+
+def _sender_from_agent_key(key: str, leaf: str) -> str | None:
     parts = key.split("/")
-    if len(parts) != 5 or parts[0] != _ROOT or parts[2] != "agent" or parts[4] != "state":
+    if len(parts) != 5 or parts[0] != _ROOT or parts[2] != "agent" or parts[4] != leaf:
         return None
     return parts[3] if is_valid_id(parts[3]) else None
 
@@ -318,6 +344,9 @@ class PeerBus:
         peers: if given, the only agent ids whose states and tokens are kept (the mission's
             vehicles); others are dropped as ``unknown_sender`` (tokens: ignored). Without it a
             peer inventing ids could grow the state table without bound.
+        watch: None (a monitor): every agent's full-rate states. Given (an agent): the
+            full-rate states of these agents only (its graph neighbours), and every agent's
+            digest.
 
     Raises:
         BusConfigError: a bad swarm name or agent id, or the session could not be opened.
@@ -332,6 +361,7 @@ class PeerBus:
         clock: Clock,
         subscribe: bool = True,
         peers: Collection[str] | None = None,
+        watch: Collection[str] | None = None,
     ) -> None:
         self.swarm = swarm
         """The swarm name in every key."""
@@ -345,6 +375,8 @@ class PeerBus:
         self._received = 0
         self._drop_logs: dict[str, _DropLog] = {}
         self._senders_by_key: dict[str, str | None] = {}
+        self._digest_senders_by_key: dict[str, str | None] = {}
+        self._watch = frozenset(watch) if watch is not None else None
         self._peers = frozenset(peers) if peers is not None else None
         self._wake_on: frozenset[str] = frozenset()
         self.wake = threading.Event()
@@ -353,26 +385,37 @@ class PeerBus:
         self._log = logging.LoggerAdapter(log, {"agent": agent_id or "monitor"})
 
         # Validate every key before opening anything, so a bad name leaks no session.
-        selector = state_selector(swarm)
+        if watch is None:
+            state_selectors = [state_selector(swarm)]
+        else:
+            state_selectors = [state_key(swarm, vid) for vid in sorted(set(watch))]
         liveliness_selector = alive_selector(swarm)
         own_state_key = state_key(swarm, agent_id) if agent_id is not None else None
+        own_digest_key = digest_key(swarm, agent_id) if agent_id is not None else None
         own_alive_key = alive_key(swarm, agent_id) if agent_id is not None else None
+        watched_digests = digest_selector(swarm) if watch is not None else None
 
         self._session = _open_session(config, f"agent {agent_id!r}" if agent_id else "monitor")
         self._publisher: zenoh.Publisher | None = None
+        self._digest_publisher: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
         self._subscribers: list[zenoh.Subscriber[None]] = []
         try:
             if subscribe:
                 # Remote only: our own publications would otherwise come straight back.
-                self._subscribers.append(self._session.declare_subscriber(
-                    selector, self._on_state, allowed_origin=zenoh.Locality.REMOTE
-                ))
+                for selector in state_selectors:
+                    self._subscribers.append(self._session.declare_subscriber(
+                        selector, self._on_state, allowed_origin=zenoh.Locality.REMOTE
+                    ))
+                if watched_digests is not None:
+                    self._subscribers.append(self._session.declare_subscriber(
+                        watched_digests, self._on_digest, allowed_origin=zenoh.Locality.REMOTE
+                    ))
                 # history=True: tokens declared before we joined are reported as PUTs.
                 self._subscribers.append(self._session.liveliness().declare_subscriber(
                     liveliness_selector, self._on_alive, history=True
                 ))
-            if own_state_key is not None and own_alive_key is not None:
+            if own_state_key is not None and own_digest_key is not None and own_alive_key is not None:
                 # DROP, not BLOCK: a slow link must never stall the control loop, and the next
                 # tick's state supersedes a dropped one anyway. express: no batching delay.
                 self._publisher = self._session.declare_publisher(
@@ -380,6 +423,11 @@ class PeerBus:
                     encoding=zenoh.Encoding.APPLICATION_JSON,
                     congestion_control=zenoh.CongestionControl.DROP,
                     express=True,
+                )
+                self._digest_publisher = self._session.declare_publisher(
+                    own_digest_key,
+                    encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.DROP,
                 )
                 self._token = self._session.liveliness().declare_token(own_alive_key)
         except zenoh.ZError as exc:
@@ -419,19 +467,22 @@ class PeerBus:
                 self._token.undeclare()  # type: ignore[no-untyped-call]
             for subscriber in self._subscribers:
                 subscriber.undeclare()  # type: ignore[no-untyped-call]
-            if self._publisher is not None:
-                self._publisher.undeclare()  # type: ignore[no-untyped-call]
+            for publisher in (self._publisher, self._digest_publisher):
+                if publisher is not None:
+                    publisher.undeclare()  # type: ignore[no-untyped-call]
         finally:
             self._session.close()  # type: ignore[no-untyped-call]
             self._log.debug("peer bus closed")
 
     # -- sending --
 
-    def publish(self, state: AgentState) -> None:
-        """Send our state on ``state_key(swarm, agent_id)``.
+    def publish(self, state: AgentState, *, digest: bool = False) -> None:
+        """Send our state on ``state_key(swarm, agent_id)`` (and ``digest_key`` if ``digest``).
 
         Args:
             state: our state; ``state.sender`` must be our agent id.
+            digest: also send it to those who hear us only at the digest rate (an agent does
+                this every few ticks).
 
         Raises:
             RuntimeError: this bus is a monitor or is closed.
@@ -446,7 +497,10 @@ class PeerBus:
             raise ValueError(
                 f"state.sender must be this bus's agent id {self.agent_id!r}; got {state.sender!r}"
             )
-        self._publisher.put(encode_state(state))
+        payload = encode_state(state)
+        self._publisher.put(payload)
+        if digest and self._digest_publisher is not None:
+            self._digest_publisher.put(payload)
 
     def wake_on(self, senders: Collection[str]) -> None:
         """Set ``wake`` on news from these senders: a newer state kept, or their token coming or
@@ -516,19 +570,27 @@ class PeerBus:
     # -- Zenoh callbacks (Zenoh's threads; must never raise) --
 
     def _on_state(self, sample: zenoh.Sample) -> None:
+        self._on_sample(sample, "state", self._senders_by_key)
+
+    def _on_digest(self, sample: zenoh.Sample) -> None:
+        self._on_sample(sample, "digest", self._digest_senders_by_key)
+
+    def _on_sample(self, sample: zenoh.Sample, leaf: str, senders_by_key: dict[str, str | None]) -> None:
         sender: str | None = None
         try:
             key = str(sample.key_expr)
             # Read and written from Zenoh's threads without the lock: single dict operations
             # are atomic in CPython, and a race can only overshoot the size cap by a few keys.
-            sender = self._senders_by_key.get(key, "")
+            sender = senders_by_key.get(key, "")
             if sender == "":
-                sender = sender_from_state_key(key)
-                if len(self._senders_by_key) < _MAX_KEY_CACHE:
-                    self._senders_by_key[key] = sender
+                sender = _sender_from_agent_key(key, leaf)
+                if len(senders_by_key) < _MAX_KEY_CACHE:
+                    senders_by_key[key] = sender
             if sender is None:
-                self._drop("bad_key", None, f"sample on {key!r}: not a valid agent state key")
+                self._drop("bad_key", None, f"sample on {key!r}: not a valid agent {leaf} key")
                 return
+            if leaf == "digest" and self._watch is not None and sender in self._watch:
+                return  # a copy of a state we take at the full rate
             if sender == self.agent_id:
                 self._drop("own_id", sender, f"another session publishes under our id on {key!r}")
                 return

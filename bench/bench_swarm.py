@@ -1,0 +1,221 @@
+"""Swarm size: how many vehicles one machine flies at 20 Hz with under 1 % of control ticks late.
+
+Run by hand; prints figures, asserts nothing:
+
+    python bench/bench_swarm.py                       # 10, 30 and 50 vehicles
+    python bench/bench_swarm.py --sizes 50,75,100
+    python bench/bench_swarm.py --sizes 50 --no-avoidance
+
+Each size is a real ``swarmlink run`` (one mock-vehicle process hosting every vehicle, one agent
+process per vehicle, the launcher with its Zenoh router and monitor) of a generated mission
+like ``missions/swarm-30.yaml``: N vehicles open from a flat ellipse into a circle, a
+relative-position task over a ring graph at 20 Hz, with vehicle-to-vehicle avoidance unless
+``--no-avoidance``. The circle's radius grows with N so neighbours stay about 4 m apart.
+
+Figures, per size:
+
+* late:     ticks whose work ended after the next tick was due, over every tick of every agent
+            (the agents' exit lines; ticks never run because an agent fell a period behind count
+            too), and the worst lateness of any tick;
+* cpu:      CPU of one agent (all its threads) while it flew the formation, as % of one core
+            (median over agents; from the exit lines' ``phase_cpu_s``), and of the mock process;
+* memory:   an agent's peak RSS (median) and its PSS sampled during the flight (shared pages
+            divided among the processes that map them: what each agent really costs);
+* machine:  busy % of all cores during formation flight (/proc/stat).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+FORMATION_PHASES = ("formation", "converged")
+
+
+def mission_yaml(n: int, avoidance: bool) -> str:
+    radius_m = max(20.0, 4.0 * n / (2.0 * math.pi))
+    lines = [
+        "swarmlink: 1",
+        f"name: bench-swarm-{n}",
+        "control: {task: relative_position, gain: 2.0, max_speed: 2.0, rate_hz: 20}",
+        "graph: ring",
+        "vehicles:",
+    ]
+    for k in range(n):
+        a = 2.0 * math.pi * k / n
+        start = (0.4 * radius_m * math.cos(a), 1.5 * radius_m * math.sin(a))
+        target = (radius_m * math.cos(a), radius_m * math.sin(a))
+        lines.append(f"  - {{id: v{k + 1:03d}, start: [{start[0]:.3f}, {start[1]:.3f}, -10.0], "
+                     f"target: [{target[0]:.3f}, {target[1]:.3f}, -10.0]}}")
+    if avoidance:
+        lines.append("avoidance: {trigger_distance: 2.0, blend_rate: 3.0, margin: 0.5, agent_radius: 0.5}")
+    lines.append("convergence: {tolerance: 0.01, timeout_s: 200}")
+    return "\n".join(lines) + "\n"
+
+
+def free_port_base(count: int) -> int:
+    """A base port with ``count`` consecutive free UDP ports on loopback (away from PX4's)."""
+    for base in range(24000, 60000, 500):
+        socks = []
+        try:
+            for port in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise SystemExit(f"no {count} consecutive free UDP ports")
+
+
+def cpu_ticks(pid: int) -> int | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return int(fields[11]) + int(fields[12])  # utime + stime
+
+
+def pss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def machine_busy() -> tuple[int, int]:
+    fields = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    idle = fields[3] + fields[4]
+    return sum(fields) - idle, sum(fields)
+
+
+def fly(n: int, avoidance: bool, keep: bool) -> dict[str, object]:
+    run_dir = Path(tempfile.mkdtemp(prefix=f"bench-swarm-{n}-"))
+    mission = run_dir / "mission.yaml"
+    mission.write_text(mission_yaml(n, avoidance))
+    onboard = free_port_base(n)
+    bind = free_port_base(n) if False else onboard + n  # the block after the onboard ports
+    argv = [sys.executable, "-m", "swarmlink", "run", str(mission), "--json", "--run-dir", str(run_dir),
+            "--mavlink-port-base", str(onboard), "--mock-bind-port-base", str(bind)]
+    hz = os.sysconf("SC_CLK_TCK")
+    t0 = time.monotonic()
+    proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pss: dict[str, list[float]] = {}
+    mock_cpu: list[tuple[float, int]] = []
+    busy: list[tuple[float, int, int]] = []
+    last_print = 0.0
+    while proc.poll() is None:
+        time.sleep(1.0)
+        now = time.monotonic() - t0
+        busy.append((now, *machine_busy()))
+        try:
+            children = json.loads((run_dir / "pids.json").read_text()).get("children", {})
+        except (OSError, ValueError):
+            children = {}
+        for name, pid in children.items():
+            if name == "mock":
+                ticks = cpu_ticks(pid)
+                if ticks is not None:
+                    mock_cpu.append((now, ticks))
+            elif (m := pss_mb(pid)) is not None:
+                pss.setdefault(name, []).append(m)
+        if now - last_print >= 10.0:
+            last_print = now
+            print(f"  {n} vehicles: {now:5.0f} s", flush=True)
+    out, err = proc.communicate()
+    wall_s = time.monotonic() - t0
+    try:
+        summary = json.loads(out.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        summary = {}
+    lines = []
+    for f in sorted(run_dir.glob("agent-*.out")):
+        text = f.read_text().strip().splitlines()
+        if text:
+            lines.append(json.loads(text[-1]))
+    ticks = sum(int(x.get("ticks", 0)) for x in lines)
+    late = sum(int(x.get("late_ticks", 0)) for x in lines)
+    cpu_pct = []
+    for x in lines:
+        started = x.get("phase_started_s", {})
+        cpu = x.get("phase_cpu_s", {})
+        order = sorted(started.items(), key=lambda kv: kv[1])
+        spent = 0.0
+        for k, (phase, t_s) in enumerate(order):
+            if phase in FORMATION_PHASES and k + 1 < len(order):
+                spent += order[k + 1][1] - t_s
+        used = sum(float(cpu.get(p, 0.0)) for p in FORMATION_PHASES)
+        if spent > 1.0:
+            cpu_pct.append(100.0 * used / spent)
+    phases = summary.get("phases", {}) if isinstance(summary, dict) else {}
+    f0, f1 = phases.get("formation"), phases.get("landing")
+    busy_pct = mock_pct = None
+    if f0 is not None and f1 is not None and busy:
+        window = [b for b in busy if f0 <= b[0] <= f1]
+        if len(window) >= 2:
+            busy_pct = 100.0 * (window[-1][1] - window[0][1]) / max(window[-1][2] - window[0][2], 1)
+        mwin = [c for c in mock_cpu if f0 <= c[0] <= f1]
+        if len(mwin) >= 2:
+            mock_pct = 100.0 * (mwin[-1][1] - mwin[0][1]) / hz / (mwin[-1][0] - mwin[0][0])
+    if not keep:
+        pass  # the run folder stays for inspection either way; its path is printed
+    return {
+        "n": n, "exit": proc.returncode, "wall_s": wall_s, "run_dir": str(run_dir),
+        "converged": summary.get("converged"), "time_s": summary.get("time_s"),
+        "agents_reported": len(lines), "ticks": ticks, "late": late,
+        "late_pct": 100.0 * late / ticks if ticks else math.nan,
+        "worst_tick_ms": max((float(x.get("worst_tick_ms", 0.0)) for x in lines), default=math.nan),
+        "agent_cpu_pct": statistics.median(cpu_pct) if cpu_pct else math.nan,
+        "agent_rss_mb": statistics.median(float(x.get("max_rss_mb", 0.0)) for x in lines) if lines else math.nan,
+        "agent_pss_mb": statistics.median(statistics.median(v) for v in pss.values()) if pss else math.nan,
+        "mock_cpu_pct": mock_pct, "busy_pct": busy_pct,
+        "stderr_tail": err.strip().splitlines()[-3:] if proc.returncode else [],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", default="10,30,50", help="comma-separated swarm sizes")
+    parser.add_argument("--no-avoidance", action="store_true", help="no vehicle-to-vehicle avoidance")
+    args = parser.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    results = []
+    for n in sizes:
+        print(f"flying {n} vehicles ...", flush=True)
+        r = fly(n, not args.no_avoidance, keep=True)
+        results.append(r)
+        if r["exit"] != 0:
+            print(f"  exit {r['exit']}: {' / '.join(r['stderr_tail'])}  (run folder {r['run_dir']})")
+
+    def fmt(v: object, spec: str) -> str:
+        return format(v, spec) if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)) else "-"
+
+    print(f"# swarm size, {os.cpu_count()} cores, python {sys.version.split()[0]}, 20 Hz, ring graph, "
+          f"{'no ' if args.no_avoidance else ''}agent avoidance")
+    print(" vehicles  exit  converged  formation_s  late_ticks        worst_ms  agent_cpu%  mock_cpu%  "
+          "busy%  agent_rss_MB  agent_pss_MB")
+    for r in results:
+        print(f" {r['n']:8d}  {r['exit']:4d}  {str(r['converged']):9s}  {fmt(r['time_s'], '11.1f')}  "
+              f"{r['late']:6d} {fmt(r['late_pct'], '6.2f')}%  {fmt(r['worst_tick_ms'], '9.1f')}  "
+              f"{fmt(r['agent_cpu_pct'], '10.2f')}  {fmt(r['mock_cpu_pct'], '9.1f')}  "
+              f"{fmt(r['busy_pct'], '5.0f')}  {fmt(r['agent_rss_mb'], '12.0f')}  {fmt(r['agent_pss_mb'], '12.0f')}")
+
+
+if __name__ == "__main__":
+    main()
