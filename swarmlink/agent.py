@@ -232,6 +232,8 @@ class Agent:
         self._tel_known = False
         self._last_step_s: float | None = None
         self._publishes = 0
+        self._near: tuple[str, ...] = self.others
+        """Others within avoidance watch (refreshed each tick; see ``_near_others``)."""
         self._neighbour_set = frozenset(self.local.neighbours)
         bus.wake_on(self.local.neighbours)
         log.info("agent %s: %d neighbours (%s)", vehicle_id,
@@ -302,13 +304,15 @@ class Agent:
         if self.stop_requested is not None and self.phase not in (Phase.LANDING, Phase.LANDED,
                                                                    Phase.ABORTED):
             self._stop(now_s)
+        if self.agent_sphere_radius_m > 0:
+            self._near = self._near_others(now_s, peers)
         _PHASE_STEPS[self.phase](self, now_s, peers)
         if self.bus.wake.is_set() and self.phase in _FLYING_FORMATION:
             # A neighbour's news arrived while this tick ran: act on it before publishing
             # rather than after, which would add this tick's remaining work to its latency.
             self.bus.wake.clear()
             self.stats.reactions += 1
-            peers = self.bus.snapshot()
+            peers = {**peers, **self.bus.states(self._react_ids())}
             self._fly_formation(self.clock.monotonic_s(), peers)
         self._publish(now_s, peers)
 
@@ -323,7 +327,7 @@ class Agent:
         if self.phase not in _FLYING_FORMATION or self.stop_requested is not None:
             return
         self.stats.reactions += 1
-        self._fly_formation(now_s, self.bus.snapshot())
+        self._fly_formation(now_s, self.bus.states(self._react_ids()))
         self.link.poll(now_s)
         self._read_vehicle()
 
@@ -591,13 +595,35 @@ class Agent:
         else:
             self.link.send_velocity_ned(cmd.vel_ned_m_s[0])
 
+    def _react_ids(self) -> tuple[str, ...]:
+        """Whose states a step reads: the neighbours, and those within avoidance watch."""
+        return self.local.neighbours + self._near if self.agent_sphere_radius_m > 0 else self.local.neighbours
+
+    def _near_others(self, now_s: float, peers: Mapping[str, ReceivedState]) -> tuple[str, ...]:
+        """The other vehicles that could come within avoidance reach before the next tick.
+
+        Found once per tick over the whole swarm, so that each step (a tick's or a reaction's)
+        looks only at these. Reach plus both vehicles at full speed for as long as a state may
+        be old, plus one period.
+        """
+        own = self.tel.pos_ned_m
+        if not self._tel_known:
+            return self.others
+        watch_m = self.agent_reach_m + 2.0 * self.params.max_speed_m_s * (self.other_stale_after_s + self.dt_s)
+        known = [peers[v] for v in self.others if v in peers]
+        if not known:
+            return ()
+        pos = np.array([r.state.pos_ned_m for r in known], dtype=np.float64)
+        close = np.flatnonzero(np.linalg.norm(pos - own, axis=1) < watch_m)
+        return tuple(known[k].state.sender for k in close.tolist())
+
     def _spheres(self, now_s: float, own: FloatArray, peers: Mapping[str, ReceivedState]) -> SphereSet:
         if self.agent_sphere_radius_m == 0 and not len(self.obstacles):
             return self.obstacles  # nothing to avoid (and nothing to slice)
         pos = own[None, :]
         others = empty_spheres()
         if self.agent_sphere_radius_m > 0:
-            known = [peers[v] for v in self.others if v in peers]
+            known = [peers[v] for v in self._near if v in peers]
             if known:
                 # Carried forward to now by each one's velocity: a digest may be 0.25 s old.
                 ages_s = np.array([min(max(now_s - r.received_monotonic_s, 0.0), self.other_stale_after_s)

@@ -514,6 +514,12 @@ class PeerBus:
         with self._lock:
             return dict(self._states)
 
+    def states(self, senders: Sequence[str]) -> dict[str, ReceivedState]:
+        """The newest state kept of each of ``senders`` that has one (``snapshot``, narrowed)."""
+        with self._lock:
+            states = self._states
+            return {vid: states[vid] for vid in senders if vid in states}
+
     def alive_ids(self) -> frozenset[str]:
         """Agent ids whose liveliness token is present (ours included, once declared)."""
         with self._lock:
