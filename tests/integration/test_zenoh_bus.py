@@ -14,7 +14,7 @@ import logging
 import math
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 
 import pytest
 import zenoh
@@ -27,6 +27,7 @@ from swarmlink.transport.zenoh_bus import (
     PeerBus,
     Router,
     alive_key,
+    digest_key,
     state_key,
     zenoh_config,
 )
@@ -74,12 +75,16 @@ class Sender:
         self.bus = bus
         self.seq = 0
         self.sent: dict[int, AgentState] = {}
+        self.digest_seqs: set[int] = set()
+        """The seqs published with ``digest=True`` (also on the digest key)."""
 
-    def __call__(self, **changes: object) -> AgentState:
+    def __call__(self, *, digest: bool = False, **changes: object) -> AgentState:
         self.seq += 1
         state = state_of(self.bus.agent_id or "", self.seq, **changes)
-        self.bus.publish(state)
+        self.bus.publish(state, digest=digest)
         self.sent[self.seq] = state
+        if digest:
+            self.digest_seqs.add(self.seq)
         return state
 
 
@@ -124,9 +129,10 @@ class Net:
         return router
 
     def _bus(self, agent_id: str | None, config: zenoh.Config, *, clock: Clock | None = None,
-             subscribe: bool = True, peers: set[str] | None = None) -> PeerBus:
+             subscribe: bool = True, peers: set[str] | None = None,
+             watch: Collection[str] | None = None) -> PeerBus:
         bus = PeerBus(SWARM, agent_id, config=config, clock=clock or MonotonicClock(),
-                      subscribe=subscribe, peers=peers)
+                      subscribe=subscribe, peers=peers, watch=watch)
         self.closers.append(bus.close)
         return bus
 
@@ -243,7 +249,7 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
         f"swarmlink/{SWARM}/agent/not.an.id/state", congestion_control=block
     )
     for publisher in (on_b, on_a, on_bad_key):
-        wait_until(lambda: publisher.matching_status, what=f"{publisher.key_expr} reaches a")
+        wait_until(lambda: publisher.matching_status.matching, what=f"{publisher.key_expr} reaches a")
 
     valid = json.loads(encode_state(state_of("b", 1)))
     hostile = {
@@ -392,13 +398,13 @@ def joined_and_woken(bus: PeerBus, sender: str) -> None:
     bus.wake.clear()
 
 
-def latest_state_arrived(bus: PeerBus, send: Sender) -> AgentState:
+def latest_state_arrived(bus: PeerBus, send: Sender, *, digest: bool = False) -> AgentState:
     """Publish one state at a time until ``bus`` keeps the one just sent, so no state of that
     sender is still in flight (Zenoh keeps one link's order), and return it."""
     sender = send.bus.agent_id or ""
 
     def arrived() -> bool:
-        state = send()
+        state = send(digest=digest)
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
             received = bus.snapshot().get(sender)
@@ -459,7 +465,7 @@ def test_wake_is_not_set_by_rejected_or_stale_messages_from_a_wake_on_sender(net
     attacker = net.raw_session()
     on_b = attacker.declare_publisher(state_key(SWARM, "b"),
                                       congestion_control=zenoh.CongestionControl.BLOCK)
-    wait_until(lambda: on_b.matching_status, what="the attacker's publisher reaches a")
+    wait_until(lambda: on_b.matching_status.matching, what="the attacker's publisher reaches a")
     valid = json.loads(encode_state(state_of("b", 10**6)))
     hostile = {
         "decode": [b"\xff\xfe", b"{not json"],
@@ -493,3 +499,197 @@ def test_wake_is_set_when_a_wake_on_neighbours_bus_closes(net: Net):
     b.close()
     wait_until(lambda: a.wake.is_set(), what="wake set by b's token going away")
     assert "b" not in a.alive_ids()
+
+
+# -- watch: an agent hears its graph neighbours at the full rate and everyone else by digest --
+
+
+def no_drops(bus: PeerBus) -> bool:
+    return not any(bus.dropped.values())
+
+
+def test_a_watching_bus_hears_watched_agents_at_full_rate_and_the_others_only_by_digest(net: Net):
+    w = net.hub("w", watch=["b"])
+    b, c = net.bus("b", subscribe=False), net.bus("c", subscribe=False)
+    monitor = net.bus(None)  # the control: it hears c's full-rate states, so they are sent
+    send_b, send_c = Sender(b), Sender(c)
+
+    wait_until(lambda: send_b() and "b" in w.snapshot(), what="w gets b's full-rate states")
+    assert w.snapshot()["b"].state == send_b.sent[w.snapshot()["b"].state.seq]
+    wait_until(lambda: send_c() and "c" in monitor.snapshot()
+               and monitor.snapshot()["c"].state.seq >= 5, what="c's full-rate states flow")
+    assert send_c.digest_seqs == set()
+    assert "c" not in w.snapshot(), "w does not watch c: c's full-rate states are not for it"
+
+    wait_until(lambda: send_c(digest=True) and "c" in w.snapshot(), what="w gets c's digest")
+    kept = w.snapshot()["c"].state
+    assert kept.seq in send_c.digest_seqs
+    assert kept == send_c.sent[kept.seq]
+
+    # Now that c's link to w carries data, full-rate states sent before a digest arrive before
+    # it: had w subscribed to them, it would have kept (and counted) them on the way.
+    latest_state_arrived(w, send_b)
+    latest_state_arrived(w, send_c, digest=True)  # nothing of b's or c's still in flight
+    received_before, digests_before = w.received, len(send_c.digest_seqs)
+    for _ in range(10):
+        send_c()
+    mark = send_c.seq
+    wait_until(lambda: send_c(digest=True) and w.snapshot()["c"].state.seq > mark,
+               what="w gets c's next digest")
+    assert w.snapshot()["c"].state.seq in send_c.digest_seqs
+    assert w.received - received_before <= len(send_c.digest_seqs) - digests_before, (
+        "w kept more of c's states than c sent digests: it heard c's full-rate states"
+    )
+    assert set(w.snapshot()) == {"b", "c"}
+    assert no_drops(w), w.dropped
+
+
+def test_a_watched_agents_digest_copy_is_not_stored_twice_nor_counted_as_dropped(net: Net):
+    w = net.hub("w", watch=["b"])
+    b = net.bus("b", subscribe=False)
+    x = net.bus("x", watch=[])  # the control: hears b only through b's digests
+    send_b = Sender(b)
+    wait_until(lambda: send_b(digest=True) and "b" in w.snapshot() and "b" in x.snapshot(),
+               what="w and x both get b's states")
+    latest_state_arrived(w, send_b, digest=True)  # no state of b's still in flight to w
+
+    received_before, mark = w.received, send_b.seq
+    wait_until(lambda: send_b(digest=True) and w.snapshot()["b"].state.seq > mark
+               and x.snapshot()["b"].state.seq > mark, what="b's copies reach w and x")
+    # A state without a digest after them: on b's link to w every digest copy sent so far has
+    # now been delivered, so an undue stale_seq (the copy of a state w kept) would be counted.
+    last = latest_state_arrived(w, send_b)
+
+    assert w.snapshot()["b"].state == last
+    assert no_drops(w), f"the digest copies of b's states were counted: {w.dropped}"
+    assert w.received - received_before <= send_b.seq - mark, "a state was stored twice"
+    assert x.snapshot()["b"].state.seq in send_b.digest_seqs
+    assert no_drops(x), x.dropped
+
+
+def test_bad_digests_from_unwatched_senders_are_dropped_and_counted_and_the_bus_keeps_working(
+    net: Net,
+):
+    w = net.hub("w", watch=["b"])
+    b, c = net.bus("b", subscribe=False), net.bus("c", subscribe=False)
+    send_b, send_c = Sender(b), Sender(c)
+    wait_until(lambda: send_b() and send_c(digest=True) and set(w.snapshot()) == {"b", "c"},
+               what="w has b's state and c's digest")
+    kept_b, kept_c = latest_state_arrived(w, send_b), latest_state_arrived(w, send_c, digest=True)
+
+    attacker = net.raw_session()
+    block = zenoh.CongestionControl.BLOCK  # every hostile message is counted exactly
+    on_c = attacker.declare_publisher(digest_key(SWARM, "c"), congestion_control=block)
+    on_b = attacker.declare_publisher(digest_key(SWARM, "b"), congestion_control=block)
+    on_w = attacker.declare_publisher(digest_key(SWARM, "w"), congestion_control=block)
+    on_bad_key = attacker.declare_publisher(
+        f"swarmlink/{SWARM}/agent/not.an.id/digest", congestion_control=block
+    )
+    for publisher in (on_c, on_b, on_w, on_bad_key):
+        wait_until(lambda: publisher.matching_status.matching, what=f"{publisher.key_expr} reaches w")
+
+    # On a watched sender's digest key anything is ignored, unread and uncounted: w takes b's
+    # full-rate states, not b's digests (even a newer, valid one).
+    on_b.put(b"\xff\xfe")
+    on_b.put(encode_state(state_of("b", 10**6)))
+    valid = json.loads(encode_state(state_of("c", 10**6)))
+    hostile = {
+        "decode": [b"\xff\xfe", b"{not json", b"[]"],
+        "version": [json.dumps({**valid, "v": 2}).encode()],
+        "nonfinite": [json.dumps({**valid, "p": [0.0, math.nan, 0.0]}).encode()],
+        "schema": [json.dumps({**valid, "p": [1.0, 2.0]}).encode()],
+        "spoofed": [encode_state(state_of("d", 10**6))],  # d's message on c's digest key
+        "stale_seq": [encode_state(state_of("c", 1, stamp_s=0.0)), encode_state(kept_c)],
+    }
+    for payloads in hostile.values():
+        for payload in payloads:
+            on_c.put(payload)
+    on_w.put(encode_state(state_of("w", 10**6)))  # someone else claims to be us
+    on_bad_key.put(encode_state(state_of("c", 10**6)))
+
+    expected = {reason: len(payloads) for reason, payloads in hostile.items()}
+    expected.update(own_id=1, bad_key=1)
+    wait_until(lambda: all(w.dropped[r] >= n for r, n in expected.items()),
+               what=f"drop counters reach {expected}; now {w.dropped}")
+    dropped = w.dropped
+    assert {r: n for r, n in dropped.items() if n} == expected
+    assert w.snapshot()["b"].state == kept_b, "b's digest key is not where w hears b"
+    assert w.snapshot()["c"].state == kept_c, "nothing hostile replaced c's real digest"
+    assert set(w.snapshot()) == {"b", "c"}
+
+    # The bus keeps working: both kinds of news still come in, and nothing more is dropped.
+    wait_until(lambda: send_c(digest=True) and w.snapshot()["c"].state.seq > kept_c.seq,
+               what="c's real digests still arrive")
+    wait_until(lambda: send_b() and w.snapshot()["b"].state.seq > kept_b.seq,
+               what="b's full-rate states still arrive")
+    assert w.dropped == dropped
+
+
+def test_a_digest_from_a_sender_outside_peers_is_dropped_as_unknown_sender(net: Net):
+    w = net.hub("w", watch=["b"], peers={"b", "c"})
+    c, stranger = net.bus("c", subscribe=False), net.bus("zz", subscribe=False)
+    send_c, send_stranger = Sender(c), Sender(stranger)
+    wait_until(lambda: send_c(digest=True) and send_stranger(digest=True) and "c" in w.snapshot()
+               and w.dropped["unknown_sender"] > 0, what="c's digest kept, the stranger's dropped")
+    assert set(w.snapshot()) == {"c"}
+    assert {r for r, n in w.dropped.items() if n} == {"unknown_sender"}
+
+
+def test_a_monitor_takes_every_full_rate_state_and_does_not_subscribe_to_digests(net: Net):
+    monitor = net.hub(None)
+    b, c = net.bus("b", subscribe=False), net.bus("c", subscribe=False)
+    send_b, send_c = Sender(b), Sender(c)
+    wait_until(lambda: send_b() and send_c() and set(monitor.snapshot()) == {"b", "c"},
+               what="the monitor gets b's and c's full-rate states")
+    # Publishing the digest too changes nothing for a monitor: one state, nothing counted.
+    latest_state_arrived(monitor, send_b, digest=True)
+    latest_state_arrived(monitor, send_b)  # every digest copy b sent is past the monitor
+
+    raw = net.raw_session()
+    block = zenoh.CongestionControl.BLOCK
+    on_digest = raw.declare_publisher(digest_key(SWARM, "d"), congestion_control=block)
+    on_state = raw.declare_publisher(state_key(SWARM, "e"), congestion_control=block)
+    wait_until(lambda: on_state.matching_status.matching, what="the raw state publisher reaches the monitor")
+    assert not on_digest.matching_status.matching, "nobody subscribes to digests: the monitor does not"
+
+    x = net.bus("x", watch=[])  # the control: hears the raw digests
+    wait_until(lambda: on_digest.matching_status.matching, what="the raw digest publisher reaches x")
+    seqs = iter(range(1, 10**6))
+    wait_until(lambda: on_digest.put(encode_state(state_of("d", next(seqs)))) or "d" in x.snapshot(),
+               what="x keeps d's digest")
+    on_digest.put(b"{not json")
+    wait_until(lambda: x.dropped["decode"] == 1, what="x counts the garbage digest")
+    # Then a state: on the raw session's link to the monitor, it comes after every digest.
+    wait_until(lambda: on_state.put(encode_state(state_of("e", next(seqs))))
+               or "e" in monitor.snapshot(), what="the monitor keeps e's full-rate state")
+
+    assert set(monitor.snapshot()) == {"b", "c", "e"}, "d sent only digests"
+    assert no_drops(monitor), monitor.dropped
+
+
+def test_states_returns_the_newest_state_of_just_the_requested_senders_that_have_one(net: Net):
+    w = net.hub("w", watch=["b"])
+    b, c = net.bus("b", subscribe=False), net.bus("c", subscribe=False)
+    net.bus("d", subscribe=False)  # alive, but publishes nothing
+    send_b, send_c = Sender(b), Sender(c)
+    wait_until(lambda: send_b() and send_c(digest=True) and set(w.snapshot()) == {"b", "c"}
+               and "d" in w.alive_ids(), what="w has b's and c's states and d's token")
+    last_b = latest_state_arrived(w, send_b)
+    last_c = latest_state_arrived(w, send_c, digest=True)
+
+    got = w.states(["c", "d", "nobody", "b", "w"])
+    assert set(got) == {"b", "c"}
+    assert got["b"].state == last_b and got["c"].state == last_c
+    assert got == w.snapshot()
+    assert w.states(["c"]) == {"c": got["c"]}
+    assert w.states(("c", "c")) == {"c": got["c"]}
+    assert w.states([]) == {}
+    assert w.states(["d", "nobody"]) == {}
+    got.clear()  # a copy: the bus's table is not touched
+    assert set(w.states(["b", "c"])) == {"b", "c"}
+
+
+def test_a_watch_list_with_an_invalid_id_is_refused_before_any_session_opens():
+    config = zenoh_config([], [LOOPBACK_ANY_PORT], None)
+    with pytest.raises(BusConfigError, match=r"agent id must match .*; got 'not an id'"):
+        PeerBus(SWARM, "w", config=config, clock=MonotonicClock(), watch=["b", "not an id"])

@@ -12,6 +12,8 @@ from swarmlink.transport.zenoh_bus import (
     BusConfigError,
     alive_key,
     alive_selector,
+    digest_key,
+    digest_selector,
     sender_from_alive_key,
     sender_from_state_key,
     state_key,
@@ -129,3 +131,34 @@ def test_a_bad_config_file_is_a_bus_config_error_naming_the_file(tmp_path, name,
     message = str(info.value)
     assert message.startswith(f"zenoh config {path}: ")
     assert ".rs:" not in message, "Rust source locations are noise for a user"
+
+
+def test_digest_keys_follow_the_documented_layout():
+    assert digest_key("demo", "uav-1") == "swarmlink/demo/agent/uav-1/digest"
+    assert digest_key("demo", "UAV_2") == "swarmlink/demo/agent/UAV_2/digest"
+    assert digest_key("demo", "x" * 64) == f"swarmlink/demo/agent/{'x' * 64}/digest"
+    assert digest_selector("demo") == "swarmlink/demo/agent/*/digest"
+
+
+def test_the_digest_selector_matches_digests_only_and_the_state_selector_no_digest():
+    digests, states = zenoh.KeyExpr(digest_selector("demo")), zenoh.KeyExpr(state_selector("demo"))
+    assert digests.includes(digest_key("demo", "a"))
+    assert not digests.intersects(state_key("demo", "a"))
+    assert not digests.intersects(digest_key("other", "a"))
+    assert not states.intersects(digest_key("demo", "a")), "a monitor must not take digests"
+    assert not zenoh.KeyExpr(state_key("demo", "a")).intersects(digest_key("demo", "a"))
+    assert sender_from_state_key(digest_key("demo", "a")) is None
+
+
+@pytest.mark.parametrize("swarm", ["", "a/b", "a*", "$x", "a#", "why?"])
+def test_a_swarm_name_that_is_not_one_literal_segment_is_refused_in_digest_keys(swarm):
+    with pytest.raises(BusConfigError, match=r"swarm must be a non-empty Zenoh key segment"):
+        digest_selector(swarm)
+    with pytest.raises(BusConfigError, match=r"swarm must be a non-empty Zenoh key segment"):
+        digest_key(swarm, "a")
+
+
+@pytest.mark.parametrize("agent_id", ["", "a/b", "*", "a b", "a.b", "x" * 65])
+def test_an_agent_id_that_peers_would_refuse_is_refused_in_digest_keys(agent_id):
+    with pytest.raises(BusConfigError, match=r"agent id must match \[A-Za-z0-9_-\]\{1,64\}"):
+        digest_key("demo", agent_id)
