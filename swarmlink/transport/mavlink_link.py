@@ -100,6 +100,47 @@ _PX4_MAIN_OFFBOARD = 6
 _PX4_SUB_LOITER = 3
 _MAV_AUTOPILOT_COMPID = M.MAV_COMP_ID_AUTOPILOT1
 
+_HANDLED_IDS: frozenset[int] = frozenset({
+    M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+    M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_STATUSTEXT,
+    M.MAVLINK_MSG_ID_PARAM_VALUE,
+})
+"""The messages ``_handle`` reads; frames of any other id are skipped before decoding."""
+
+
+def _frames_to_decode(data: bytes) -> bytes | None:
+    """``data`` without the frames we never read, or None when nothing in it is wanted.
+
+    PX4's onboard link streams about twice as many messages as we use (SYS_STATUS,
+    GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, ALTITUDE, ...), and pymavlink's decode is most of
+    an agent's CPU, so whole frames are skipped by their header's message id. Anything that does
+    not split cleanly into MAVLink 1/2 frames is returned unchanged for pymavlink to judge (and
+    us to count).
+    """
+    keep: list[bytes] = []
+    i, n, skipped = 0, len(data), False
+    while i < n:
+        magic = data[i]
+        if magic == 0xFD and i + 10 <= n:
+            end = i + 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        elif magic == 0xFE and i + 6 <= n:
+            end = i + 8 + data[i + 1]
+            msgid = data[i + 5]
+        else:
+            return data
+        if end > n:
+            return data
+        if msgid in _HANDLED_IDS:
+            keep.append(data[i:end])
+        else:
+            skipped = True
+        i = end
+    if not skipped:
+        return data
+    return b"".join(keep) if keep else None
+
 # ---------------------------------------------------------------------------- endpoints
 
 
@@ -368,6 +409,10 @@ class MavlinkVehicleLink:
             # can neither inject telemetry nor hijack the link.
             self._drop("foreign_address", now_s)
             return
+        wanted = _frames_to_decode(data)
+        if wanted is None:
+            return
+        data = wanted
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data) or []

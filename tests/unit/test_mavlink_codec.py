@@ -136,3 +136,61 @@ def test_link_arguments_are_checked_before_any_socket_opens(kwargs, message):
     sysid = args.pop("target_sysid")
     with pytest.raises(ValueError, match=message):
         MavlinkVehicleLink(parse_mavlink_url("udpout://127.0.0.1:9"), sysid, **args)
+
+
+# --- skipping frames we never read, before pymavlink decodes them -------------------------
+
+from swarmlink.transport.mavlink_link import _frames_to_decode  # noqa: E402
+
+
+def _frame(msg, *, v1: bool = False, signed: bool = False) -> bytes:
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    if v1:
+        mav.WIRE_PROTOCOL_VERSION = "1.0"
+        return bytes(msg.pack(mav, force_mavlink1=True))
+    if signed:
+        mav.signing.secret_key = bytes(32)
+        mav.signing.link_id = 1
+        mav.signing.timestamp = 1
+        mav.signing.sign_outgoing = True
+    return bytes(msg.pack(mav))
+
+
+def _decoded_ids(data: bytes) -> list[int]:
+    mav = M.MAVLink(None)
+    mav.robust_parsing = True
+    return [m.get_msgId() for m in mav.parse_buffer(data) or [] if not isinstance(m, M.MAVLink_bad_data)]
+
+
+POSITION = M.MAVLink_local_position_ned_message(1, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3)
+SYS_STATUS = M.MAVLink_sys_status_message(0, 0, 0, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
+HEARTBEAT = M.MAVLink_heartbeat_message(2, 12, 29, 0, 3, 3)
+
+
+def test_a_datagram_of_only_unread_messages_is_not_decoded_at_all():
+    assert _frames_to_decode(_frame(SYS_STATUS)) is None
+
+
+def test_unread_frames_are_cut_out_and_the_rest_decodes_intact():
+    data = _frame(SYS_STATUS) + _frame(POSITION) + _frame(SYS_STATUS) + _frame(HEARTBEAT)
+    kept = _frames_to_decode(data)
+    assert kept is not None
+    assert _decoded_ids(kept) == [M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_HEARTBEAT]
+
+
+def test_signed_and_mavlink1_frames_are_measured_right():
+    skipped = _frame(SYS_STATUS, signed=True)
+    assert skipped[2] & 0x01  # really signed: 13 more bytes than the header says
+    data = skipped + _frame(POSITION, signed=True) + _frame(HEARTBEAT, v1=True)
+    kept = _frames_to_decode(data)
+    assert kept == data[len(skipped):]
+    assert _decoded_ids(kept) == [M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_HEARTBEAT]
+
+
+@pytest.mark.parametrize("data", [
+    b"\x00\xffgarbage",                      # no magic: pymavlink must see it and count it
+    _frame(POSITION)[:-3],                   # truncated
+    _frame(SYS_STATUS) + b"\x01\x02",        # trailing bytes after a frame we would skip
+])
+def test_anything_that_is_not_whole_frames_goes_to_pymavlink_unchanged(data):
+    assert _frames_to_decode(data) == data
