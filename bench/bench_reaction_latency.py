@@ -126,15 +126,16 @@ def main() -> None:
                 agent = Agent(mission, "a", link, bus, clock, origin_alt_m=mission_origin(mission, options)[2])
                 # Measurement hooks: which of b's states each step read, and when its setpoint left.
                 used_seq = [0]
-                original_snapshot = bus.snapshot
 
-                def recording_snapshot():  # type: ignore[no-untyped-def]
-                    snap = original_snapshot()
-                    got = snap.get("b")
-                    used_seq[0] = got.state.seq if got is not None else 0
-                    if got is not None:
-                        received_log.append((got.state.seq, got.received_monotonic_s))
-                    return snap
+                def recording(read):  # type: ignore[no-untyped-def]
+                    def wrapper(*args):  # type: ignore[no-untyped-def]
+                        snap = read(*args)
+                        got = snap.get("b")
+                        used_seq[0] = got.state.seq if got is not None else 0
+                        if got is not None:
+                            received_log.append((got.state.seq, got.received_monotonic_s))
+                        return snap
+                    return wrapper
 
                 sent: list[tuple[float, int]] = []
                 original_send = link.send_velocity_ned
@@ -144,7 +145,8 @@ def main() -> None:
                     sent.append((clock.monotonic_s(), used_seq[0]))
                     return ok
 
-                bus.snapshot = recording_snapshot  # type: ignore[method-assign]
+                bus.snapshot = recording(bus.snapshot)  # type: ignore[method-assign]
+                bus.states = recording(bus.states)  # type: ignore[method-assign]
                 link.send_velocity_ned = timed_send  # type: ignore[method-assign]
                 give_up_s = clock.monotonic_s() + 60.0
 
