@@ -94,6 +94,13 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
     assert all(isinstance(n, int) and n >= 0 for n in summary["dropped"].values())
     assert_no_process_left(run_dir)
 
+    # Each agent stepped on its neighbours' news between ticks, and says what it cost.
+    for vid in mission.ids:
+        line = json.loads((run_dir / f"agent-{vid}.out").read_text().strip().splitlines()[-1])
+        assert line["reactions"] > 0 and line["setpoints"] > 0, line
+        assert line["phase_cpu_s"]["formation"] > 0.0 and line["max_rss_mb"] > 10.0, line
+        assert 0 <= line["late_ticks"] <= line["ticks"], line
+
     # Ground truth (the mock's home is the mission origin, so its NED is the mission frame).
     truth = read_truth(truth_path)
     assert sorted(truth) == list(range(1, len(mission.vehicles) + 1))
