@@ -136,6 +136,11 @@ def launch() -> Iterator[Callable[..., Launched]]:
             except subprocess.TimeoutExpired:
                 os.killpg(item.popen.pid, signal.SIGKILL)
                 item.popen.communicate()
+        # A process that exited but was never finished (its test failed first) still holds its
+        # pipes; left to the garbage collector they fail whichever test runs then.
+        for stream in (item.popen.stdout, item.popen.stderr):
+            if stream is not None and not stream.closed:
+                stream.close()
         # The launcher's children are in sessions of their own: kill any it left behind.
         if item.run_dir is not None:
             for pid in recorded_pids(item.run_dir).values():

@@ -103,12 +103,15 @@ def test_every_mission_kind_flies_to_the_simulated_formation_and_lands(tmp_path,
                     speed = math.sqrt(e["v_north"] ** 2 + e["v_east"] ** 2 + e["v_down"] ** 2)
                     assert speed <= mission.control.max_speed_m_s + TRACKING_SLACK_M_S, (name, e)
         if mission.avoidance.agent_radius_m > 0:
-            ticks: dict[float, list[tuple[float, float, float]]] = {}
-            for entries in truth.values():
+            # Per 0.1 s of truth, the gap between every two different vehicles (the mock may
+            # write a vehicle twice in one bucket, e.g. on a mode change).
+            ticks: dict[float, dict[int, tuple[float, float, float]]] = {}
+            for sysid, entries in truth.items():
                 for e in entries:
                     if not e["landed"]:
-                        ticks.setdefault(round(float(e["t"]), 1), []).append((e["north"], e["east"], e["down"]))
-            gaps = [math.dist(a, b) for ps in ticks.values() for i, a in enumerate(ps) for b in ps[i + 1:]]
+                        ticks.setdefault(round(float(e["t"]), 1), {})[sysid] = (e["north"], e["east"], e["down"])
+            gaps = [math.dist(a, b) for ps in ticks.values() for i, a in enumerate(ps.values())
+                    for b in list(ps.values())[i + 1:]]
             assert min(gaps) >= mission.avoidance.agent_radius_m, (name, min(gaps))
         assert_same_formation(mission, held_formation(truth, n))
     assert not failures, "\n\n".join(failures)
