@@ -105,12 +105,13 @@ def machine_busy() -> tuple[int, int]:
     return sum(fields) - idle, sum(fields)
 
 
-def fly(n: int, avoidance: bool, keep: bool) -> dict[str, object]:
+def fly(n: int, avoidance: bool) -> dict[str, object]:
+    """One ``swarmlink run`` of N vehicles; its run folder is kept for inspection."""
     run_dir = Path(tempfile.mkdtemp(prefix=f"bench-swarm-{n}-"))
     mission = run_dir / "mission.yaml"
     mission.write_text(mission_yaml(n, avoidance))
-    onboard = free_port_base(n)
-    bind = free_port_base(n) if False else onboard + n  # the block after the onboard ports
+    onboard = free_port_base(2 * n)
+    bind = onboard + n  # the mock's ports: the block after the agents' onboard ports
     argv = [sys.executable, "-m", "swarmlink", "run", str(mission), "--json", "--run-dir", str(run_dir),
             "--mavlink-port-base", str(onboard), "--mock-bind-port-base", str(bind)]
     hz = os.sysconf("SC_CLK_TCK")
@@ -173,8 +174,6 @@ def fly(n: int, avoidance: bool, keep: bool) -> dict[str, object]:
         mwin = [c for c in mock_cpu if f0 <= c[0] <= f1]
         if len(mwin) >= 2:
             mock_pct = 100.0 * (mwin[-1][1] - mwin[0][1]) / hz / (mwin[-1][0] - mwin[0][0])
-    if not keep:
-        pass  # the run folder stays for inspection either way; its path is printed
     return {
         "n": n, "exit": proc.returncode, "wall_s": wall_s, "run_dir": str(run_dir),
         "converged": summary.get("converged"), "time_s": summary.get("time_s"),
@@ -198,7 +197,7 @@ def main() -> None:
     results = []
     for n in sizes:
         print(f"flying {n} vehicles ...", flush=True)
-        r = fly(n, not args.no_avoidance, keep=True)
+        r = fly(n, not args.no_avoidance)
         results.append(r)
         if r["exit"] != 0:
             print(f"  exit {r['exit']}: {' / '.join(r['stderr_tail'])}  (run folder {r['run_dir']})")
