@@ -321,15 +321,14 @@ class Agent:
 
         Only where neighbours steer the setpoint (formation, converged, holding); elsewhere, and
         while a stop is pending, the next tick acts. Sends one setpoint; publishes nothing.
-        The vehicle is read after the setpoint has gone (off the reaction's critical path), so
-        the step uses our own position as of the previous step, at most one period old.
+        It does not read the vehicle (the ticks do, at ``rate_hz``): our own position is the
+        last reported one carried forward by the reported velocity, which keeps both the
+        reaction's latency and its CPU down.
         """
         if self.phase not in _FLYING_FORMATION or self.stop_requested is not None:
             return
         self.stats.reactions += 1
         self._fly_formation(now_s, self.bus.states(self._react_ids()))
-        self.link.poll(now_s)
-        self._read_vehicle()
 
     # ------------------------------------------------------------------ helpers
 
@@ -545,8 +544,12 @@ class Agent:
             else:
                 log.warning("agent %s: vehicle telemetry back; streaming again", self.vehicle_id)
 
-    def _own_position(self) -> FloatArray:
-        return np.asarray(self.tel.pos_ned_m, dtype=np.float64)
+    def _own_position(self, now_s: float) -> FloatArray:
+        """Where the vehicle is at ``now_s``: its last reported position carried forward by its
+        velocity (a reaction steps on telemetry up to one period old)."""
+        t = self.tel
+        age_s = min(max(now_s - t.position_s, 0.0), self.dt_s)
+        return np.asarray(t.pos_ned_m, dtype=np.float64) + age_s * np.asarray(t.vel_ned_m_s, dtype=np.float64)
 
     def _fly_formation_if_due(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         """The tick's step, unless a neighbour's news made us step less than half a period ago:
@@ -574,7 +577,7 @@ class Agent:
         if self.degraded:
             log.warning("agent %s: neighbours fresh again: resuming the formation", self.vehicle_id)
         self.degraded = False
-        own = self._own_position()
+        own = self._own_position(now_s)
         local_pos = np.vstack([own, *(np.asarray(peers[v].state.pos_ned_m) for v in self.local.neighbours)])
         flow, share = formation_gradient(self.local.terms, local_pos[:, : self.local.dim], self.gain)  # type: ignore[arg-type]
         self.v_share = float(share[0])
@@ -639,7 +642,7 @@ class Agent:
 
     def _local_share(self, peers: Mapping[str, ReceivedState]) -> float:
         """This agent's share of V from the latest known positions (also outside formation)."""
-        own = self._own_position()
+        own = np.asarray(self.tel.pos_ned_m, dtype=np.float64)
         if not np.all(np.isfinite(own)) or any(v not in peers for v in self.local.neighbours):
             return self.v_share
         local_pos = np.vstack([own, *(np.asarray(peers[v].state.pos_ned_m) for v in self.local.neighbours)])
