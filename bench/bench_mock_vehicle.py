@@ -47,37 +47,15 @@ from pymavlink.dialects.v20 import common as mavlink2
 __all__ = ["main"]
 
 REPO = Path(__file__).resolve().parents[1]
-PX4_DEFAULT_PORTS = {14540, 14550, 14580, 18570}
+sys.path.insert(0, str(REPO / "tests"))
+
+from ports import free_udp_port_block  # noqa: E402  (shared with the tests)
+
 MSG_HEARTBEAT = 0
 MSG_LOCAL_POSITION_NED = 32
 NOMINAL_HEARTBEAT_HZ = 1.0
 NOMINAL_LPN_HZ = 30.0
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def free_port_block(count: int, avoid: range | None = None) -> int:
-    """A base port with base .. base+count-1 free on 127.0.0.1 (probed by binding)."""
-    import random
-
-    rng = random.Random()
-    for _ in range(500):
-        base = rng.randrange(20000, 60000 - count)
-        ports = range(base, base + count)
-        if any(p in PX4_DEFAULT_PORTS or (avoid is not None and p in avoid) for p in ports):
-            continue
-        socks = []
-        try:
-            for p in ports:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-        return base
-    raise RuntimeError(f"no block of {count} free UDP ports")
 
 
 def session_cpu_s(sid: int) -> float:
@@ -294,8 +272,8 @@ class Receiver:
 
 
 def run_one(count: int, args: argparse.Namespace) -> tuple[Result, list[str]]:
-    onboard = free_port_block(count)
-    bind = free_port_block(count, avoid=range(onboard, onboard + count))
+    onboard = free_udp_port_block(count)
+    bind = free_udp_port_block(count, avoid=range(onboard, onboard + count))
     argv = [
         sys.executable,
         "-m",

@@ -30,7 +30,6 @@ import argparse
 import json
 import math
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -39,6 +38,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+
+from ports import free_udp_port_block  # noqa: E402  (shared with the tests)
 FORMATION_PHASES = ("formation", "converged")
 
 
@@ -61,24 +63,6 @@ def mission_yaml(n: int, avoidance: bool) -> str:
         lines.append("avoidance: {trigger_distance: 2.0, blend_rate: 3.0, margin: 0.5, agent_radius: 0.5}")
     lines.append("convergence: {tolerance: 0.01, timeout_s: 200}")
     return "\n".join(lines) + "\n"
-
-
-def free_port_base(count: int) -> int:
-    """A base port with ``count`` consecutive free UDP ports on loopback (away from PX4's)."""
-    for base in range(24000, 60000, 500):
-        socks = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise SystemExit(f"no {count} consecutive free UDP ports")
 
 
 def cpu_ticks(pid: int) -> int | None:
@@ -110,7 +94,7 @@ def fly(n: int, avoidance: bool) -> dict[str, object]:
     run_dir = Path(tempfile.mkdtemp(prefix=f"bench-swarm-{n}-"))
     mission = run_dir / "mission.yaml"
     mission.write_text(mission_yaml(n, avoidance))
-    onboard = free_port_base(2 * n)
+    onboard = free_udp_port_block(2 * n)
     bind = onboard + n  # the mock's ports: the block after the agents' onboard ports
     argv = [sys.executable, "-m", "swarmlink", "run", str(mission), "--json", "--run-dir", str(run_dir),
             "--mavlink-port-base", str(onboard), "--mock-bind-port-base", str(bind)]

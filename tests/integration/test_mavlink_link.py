@@ -19,7 +19,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,39 +38,15 @@ from swarmlink.transport.mavlink_link import (
     parse_mavlink_url,
 )
 from waiting import wait_until  # tests/ is on sys.path (tests/conftest.py)
+from ports import free_udp_port_block  # tests/ is on sys.path (tests/conftest.py)
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (47.397742, 8.545594, 488.0)
-FORBIDDEN_PORTS = frozenset({14540, 14550, 14580, 18570})
 SPAWNS = ((0.0, 0.0), (0.0, 10.0))
 #: PX4's local frames (and the mock's --spawn / --truth metres) live on a 6371 km sphere; the
 #: mission frame is WGS-84. At 47 deg N an eastward metre differs by 0.28 %, so compare
 #: distances with that relative slack plus 2 cm of GPS_GLOBAL_ORIGIN degE7 rounding.
 SPHERE_VS_WGS84 = 3.5e-3
-
-
-def _free_block(count: int, avoid: Sequence[int] = ()) -> int:
-    """A base port with ``count`` consecutive free loopback UDP ports (the OS suggests the base)."""
-    for _ in range(200):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = int(probe.getsockname()[1])
-        block = range(base, base + count)
-        if base + count > 65535 or any(p in FORBIDDEN_PORTS or p in avoid for p in block):
-            continue
-        socks: list[socket.socket] = []
-        try:
-            for port in block:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no block of free UDP ports on 127.0.0.1")
 
 
 @dataclass
@@ -116,8 +92,8 @@ def mock(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Mock]:
     for _attempt in range(3):
         # Ports are probed, then bound by the mock: another process may take one in between,
         # so a mock that exits at start (cannot bind) is retried on a fresh block.
-        onboard = _free_block(2)
-        bind = _free_block(2, avoid=range(onboard, onboard + 2))
+        onboard = free_udp_port_block(2)
+        bind = free_udp_port_block(2, avoid=range(onboard, onboard + 2))
         argv = [sys.executable, "-m", "mock_vehicle", "--count", "2", "--bind-port", str(bind),
                 "--onboard-port", str(onboard), "--no-gcs", "--home", ",".join(map(str, HOME)),
                 "--spawn", *(f"{n},{e}" for n, e in SPAWNS), "--truth", str(truth),
@@ -400,7 +376,7 @@ def test_strangers_spraying_the_link_port_change_nothing(mock, links):
 
 
 def test_wait_connected_times_out_with_a_message_naming_sysid_and_endpoint(links):
-    port = _free_block(1)
+    port = free_udp_port_block(1)
     link = links(f"udpin://127.0.0.1:{port}", 3)
     with pytest.raises(VehicleTimeoutError, match=rf"no HEARTBEAT from sysid 3 on udpin:127\.0\.0\.1:{port} within 0\.3 s"):
         link.wait_connected(0.3)
@@ -453,7 +429,7 @@ class RawAutopilot:
 
 @pytest.fixture
 def raw(links) -> Iterator[tuple[MavlinkVehicleLink, RawAutopilot]]:
-    port = _free_block(1)
+    port = free_udp_port_block(1)
     link = links(f"udpin://127.0.0.1:{port}", 7)
     ap = RawAutopilot(7, port)
     ap.hello()

@@ -15,36 +15,12 @@ from pathlib import Path
 
 import pytest
 from _mavclient import MavClient, wait_until
+from ports import free_udp_port_block
 from pymavlink.dialects.v20 import development as M
 
 from mock_vehicle.__main__ import main
 
 REPO = Path(__file__).resolve().parents[2]
-FORBIDDEN_PORTS = {14540, 14550, 14580, 18570}
-
-
-def free_block(count: int, avoid: set[int] = frozenset()) -> int:
-    """A base port with ``count`` consecutive free loopback UDP ports (probed, OS-suggested)."""
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        block = set(range(base, base + count))
-        if base + count > 65535 or block & (FORBIDDEN_PORTS | set(avoid)):
-            continue
-        socks = []
-        try:
-            for port in block:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port block")
 
 
 @pytest.mark.parametrize(
@@ -129,14 +105,14 @@ def test_two_vehicles_on_px4_style_ports_then_clean_exit(spawn, tmp_path, sig):
     gcs = MavClient()
     try:
         # the clients must sit on onboard-port + k; rebinding them onto a free block
-        onboard = free_block(2)
+        onboard = free_udp_port_block(2)
         for k, c in enumerate(clients):
             c.sock.close()
             c.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             c.sock.bind(("127.0.0.1", onboard + k))
             c.sock.setblocking(False)
-        bind = free_block(2, set(range(onboard, onboard + 2)))
-        gcs_bind = free_block(2, set(range(onboard, onboard + 2)) | set(range(bind, bind + 2)))
+        bind = free_udp_port_block(2, set(range(onboard, onboard + 2)))
+        gcs_bind = free_udp_port_block(2, set(range(onboard, onboard + 2)) | set(range(bind, bind + 2)))
         truth = tmp_path / "truth.jsonl"
         proc = spawn("--count", "2", "--sysid", "21", "--onboard-port", str(onboard), "--bind-port", str(bind),
                      "--gcs-port", str(gcs.port), "--gcs-bind-port", str(gcs_bind), "--spawn", "3,0", "0,-6",
@@ -175,7 +151,7 @@ def test_port_in_use_is_a_runtime_error_exit_1(spawn):
     blocker.bind(("127.0.0.1", 0))
     try:
         port = blocker.getsockname()[1]
-        proc = spawn("--bind-port", str(port), "--onboard-port", str(free_block(1)), "--no-gcs")
+        proc = spawn("--bind-port", str(port), "--onboard-port", str(free_udp_port_block(1)), "--no-gcs")
         assert proc.p.wait(10) == 1
         assert f"cannot bind 127.0.0.1:{port}" in proc.stderr() and "Traceback" not in proc.stderr()
     finally:
@@ -185,7 +161,7 @@ def test_port_in_use_is_a_runtime_error_exit_1(spawn):
 def test_unicycle_vehicle_flies_along_its_heading_via_cli(spawn, tmp_path):
     c = MavClient()
     try:
-        bind = free_block(1, {c.port})
+        bind = free_udp_port_block(1, {c.port})
         truth = tmp_path / "truth.jsonl"
         proc = spawn("--onboard-port", str(c.port), "--bind-port", str(bind), "--no-gcs", "--kinematics",
                      "unicycle", "--truth", str(truth), "--param", "MIS_TAKEOFF_ALT=1", "MPC_TKO_SPEED=3")
@@ -217,7 +193,7 @@ def test_unicycle_vehicle_flies_along_its_heading_via_cli(spawn, tmp_path):
 
 def test_unwritable_truth_file_is_exit_1(spawn, tmp_path):
     bad = tmp_path / "no_such_dir" / "truth.jsonl"
-    proc = spawn("--bind-port", str(free_block(1)), "--onboard-port", str(free_block(1)), "--no-gcs",
+    proc = spawn("--bind-port", str(free_udp_port_block(1)), "--onboard-port", str(free_udp_port_block(1)), "--no-gcs",
                  "--truth", str(bad))
     assert proc.p.wait(10) == 1
     assert "cannot write --truth" in proc.stderr() and "Traceback" not in proc.stderr()
