@@ -62,12 +62,20 @@ def _udp_range_free(base: int, count: int) -> bool:
 def port_bases() -> Callable[[int], tuple[int, int]]:
     """``port_bases(n)`` -> (onboard base, mock bind base), each n consecutive free UDP ports."""
 
+    # Ranges handed out earlier in the same test are not bound yet (their processes start
+    # later), so probing alone could give two runs of one test overlapping ports.
+    taken: set[int] = set()
+
     def pick(count: int) -> tuple[int, int]:
         rng = random.Random()
         for _ in range(200):
             base = rng.randrange(_PORT_LOW, _PORT_HIGH - 2 * count - 10)
             bind = base + count + rng.randrange(1, 8)
+            wanted = set(range(base, base + count)) | set(range(bind, bind + count))
+            if wanted & taken:
+                continue
             if _udp_range_free(base, count) and _udp_range_free(bind, count):
+                taken.update(wanted)
                 return base, bind
         pytest.fail("no free UDP port range found for the onboard and bind ports")
 
