@@ -89,7 +89,7 @@ def machine_busy() -> tuple[int, int]:
     return sum(fields) - idle, sum(fields)
 
 
-def fly(n: int, avoidance: bool) -> dict[str, object]:
+def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
     """One ``swarmlink run`` of N vehicles; its run folder is kept for inspection."""
     run_dir = Path(tempfile.mkdtemp(prefix=f"bench-swarm-{n}-"))
     mission = run_dir / "mission.yaml"
@@ -97,7 +97,8 @@ def fly(n: int, avoidance: bool) -> dict[str, object]:
     onboard = free_udp_port_block(2 * n)
     bind = onboard + n  # the mock's ports: the block after the agents' onboard ports
     argv = [sys.executable, "-m", "swarmlink", "run", str(mission), "--json", "--run-dir", str(run_dir),
-            "--mavlink-port-base", str(onboard), "--mock-bind-port-base", str(bind)]
+            "--mavlink-port-base", str(onboard), "--mock-bind-port-base", str(bind),
+            "--vehicles-per-process", str(per_process)]
     hz = os.sysconf("SC_CLK_TCK")
     t0 = time.monotonic()
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -129,11 +130,10 @@ def fly(n: int, avoidance: bool) -> dict[str, object]:
         summary = json.loads(out.strip().splitlines()[-1])
     except (ValueError, IndexError):
         summary = {}
-    lines = []
-    for f in sorted(run_dir.glob("agent-*.out")):
-        text = f.read_text().strip().splitlines()
-        if text:
-            lines.append(json.loads(text[-1]))
+    lines = []  # every vehicle's exit line, with how many vehicles shared its process
+    for f in sorted(run_dir.glob("agent*.out")):
+        exits = [x for x in map(json.loads, f.read_text().strip().splitlines() or []) if isinstance(x, dict)]
+        lines += [{**x, "sharing": len(exits)} for x in exits]
     ticks = sum(int(x.get("ticks", 0)) for x in lines)
     late = sum(int(x.get("late_ticks", 0)) for x in lines)
     cpu_pct = []
@@ -145,7 +145,7 @@ def fly(n: int, avoidance: bool) -> dict[str, object]:
         for k, (phase, t_s) in enumerate(order):
             if phase in FORMATION_PHASES and k + 1 < len(order):
                 spent += order[k + 1][1] - t_s
-        used = sum(float(cpu.get(p, 0.0)) for p in FORMATION_PHASES)
+        used = sum(float(cpu.get(p, 0.0)) for p in FORMATION_PHASES) / x["sharing"]
         if spent > 1.0:
             cpu_pct.append(100.0 * used / spent)
     phases = summary.get("phases", {}) if isinstance(summary, dict) else {}
@@ -165,8 +165,10 @@ def fly(n: int, avoidance: bool) -> dict[str, object]:
         "late_pct": 100.0 * late / ticks if ticks else math.nan,
         "worst_tick_ms": max((float(x.get("worst_tick_ms", 0.0)) for x in lines), default=math.nan),
         "agent_cpu_pct": statistics.median(cpu_pct) if cpu_pct else math.nan,
-        "agent_rss_mb": statistics.median(float(x.get("max_rss_mb", 0.0)) for x in lines) if lines else math.nan,
-        "agent_pss_mb": statistics.median(statistics.median(v) for v in pss.values()) if pss else math.nan,
+        "agent_rss_mb": statistics.median(float(x.get("max_rss_mb", 0.0)) / x["sharing"] for x in lines)
+        if lines else math.nan,
+        "agent_pss_mb": statistics.median(statistics.median(v) for v in pss.values()) / per_process
+        if pss else math.nan,
         "mock_cpu_pct": mock_pct, "busy_pct": busy_pct,
         "stderr_tail": err.strip().splitlines()[-3:] if proc.returncode else [],
     }
@@ -176,12 +178,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", default="10,30,50", help="comma-separated swarm sizes")
     parser.add_argument("--no-avoidance", action="store_true", help="no vehicle-to-vehicle avoidance")
+    parser.add_argument("--vehicles-per-process", type=int, default=1, metavar="K",
+                        help="vehicles each agent process flies (swarmlink run's flag; default 1)")
     args = parser.parse_args()
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     results = []
     for n in sizes:
         print(f"flying {n} vehicles ...", flush=True)
-        r = fly(n, not args.no_avoidance)
+        r = fly(n, not args.no_avoidance, args.vehicles_per_process)
         results.append(r)
         if r["exit"] != 0:
             print(f"  exit {r['exit']}: {' / '.join(r['stderr_tail'])}  (run folder {r['run_dir']})")
@@ -190,7 +194,7 @@ def main() -> None:
         return format(v, spec) if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)) else "-"
 
     print(f"# swarm size, {os.cpu_count()} cores, python {sys.version.split()[0]}, 20 Hz, ring graph, "
-          f"{'no ' if args.no_avoidance else ''}agent avoidance")
+          f"{'no ' if args.no_avoidance else ''}agent avoidance, {args.vehicles_per_process} vehicle(s) per agent process")
     print(" vehicles  exit  converged  formation_s  late_ticks        worst_ms  agent_cpu%  mock_cpu%  "
           "busy%  agent_rss_MB  agent_pss_MB")
     for r in results:

@@ -44,8 +44,9 @@ import enum
 import logging
 import math
 import resource
+import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -785,6 +786,48 @@ def run_agent(
                       origin_alt_m=mission_origin(mission, options)[2], timeouts=options.timeouts)
         fly(agent, clock, stop_requested=stop_requested)
         return agent
+
+
+def run_agents(
+    mission: Mission,
+    options: Sequence[AgentOptions],
+    clock: Clock,
+    *,
+    stop_requested: Callable[[], str | None],
+) -> list[Agent | Exception]:
+    """Fly several vehicles from this process, each ``run_agent`` in a thread of its own.
+
+    For simulating a large swarm on one machine, where a process per vehicle costs more in
+    wake-ups and Zenoh runtimes than the vehicles' own work (in the field each vehicle's
+    companion computer runs its own agent). The agents share nothing but the process: each
+    has its vehicle link, its Zenoh session and its flight state machine, exactly as it would
+    in a process of its own, and one that cannot start leaves the others flying.
+
+    Must be called from the main thread: it waits in short slices, so that signal handlers
+    (which only run there) can set ``stop_requested`` for every agent.
+
+    Returns:
+        In the order of ``options``: each finished ``Agent``, or the exception that kept it
+        from flying (its link or bus could not be opened).
+    """
+    outcomes: list[Agent | Exception | None] = [None] * len(options)
+
+    def fly_one(k: int) -> None:
+        try:
+            outcomes[k] = run_agent(mission, options[k], clock, stop_requested=stop_requested)
+        except Exception as exc:  # noqa: BLE001 - reported for this vehicle; the others fly on
+            log.error("agent %s: %s: %s", options[k].vehicle_id, type(exc).__name__, exc)
+            outcomes[k] = exc
+
+    threads = [threading.Thread(target=fly_one, args=(k,), name=f"agent-{o.vehicle_id}")
+               for k, o in enumerate(options)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        while thread.is_alive():
+            thread.join(0.1)
+    return [o if o is not None else RuntimeError("agent thread ended without a result")
+            for o in outcomes]
 
 
 def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None]) -> None:

@@ -91,13 +91,16 @@ def _add_agent_parser(sub: Any) -> None:
                        description="Fly one vehicle: connect, arm, take off to its start, join the "
                        "swarm over Zenoh, fly the formation, land. Ctrl-C lands it.")
     p.add_argument("--mission", required=True, metavar="FILE", help="mission YAML file")
-    p.add_argument("--vehicle", required=True, metavar="ID", help="the vehicle id in the mission")
+    p.add_argument("--vehicle", required=True, action="append", metavar="ID",
+                   help="the vehicle id in the mission; repeat it to fly several vehicles from "
+                   "this one process (one thread each, for large simulated swarms on one machine; "
+                   "with --mavlink and --sysid given once per vehicle, in the same order)")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
                    help="vehicle link implementation (default: pymavlink)")
-    p.add_argument("--mavlink", metavar="URL",
+    p.add_argument("--mavlink", action="append", metavar="URL",
                    help="udpin://HOST:PORT or udpout://HOST:PORT (default: the mission's, else "
                    "PX4 SITL instance k: udpin://0.0.0.0:14540+k)")
-    p.add_argument("--sysid", type=int, metavar="N", help="the vehicle's MAVLink system id "
+    p.add_argument("--sysid", action="append", type=int, metavar="N", help="the vehicle's MAVLink system id "
                    "(default: the mission's, else k+1)")
     p.add_argument("--origin", type=_origin, metavar="LAT,LON,ALT",
                    help="origin of the mission frame (overrides the mission's)")
@@ -107,6 +110,16 @@ def _add_agent_parser(sub: Any) -> None:
                    help="Zenoh endpoint to listen on (repeatable)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (TLS, access control)")
     _add_common(p)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1; got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1; got {value}")
+    return value
 
 
 def _port(text: str) -> int:
@@ -149,6 +162,10 @@ def _add_run_parser(sub: Any) -> None:
                        metavar="NAME=VALUE", help="set a parameter on every mock vehicle")
     p_run.add_argument("--truth", metavar="FILE.jsonl",
                        help="the mock's ground truth (default: truth.jsonl in the run folder)")
+    p_run.add_argument("--vehicles-per-process", type=_positive_int, default=1, metavar="K",
+                       help="fly K vehicles from each agent process, one thread each (default 1: "
+                       "one process per vehicle, as in the field); more lets one machine simulate "
+                       "a larger swarm (pymavlink backend only)")
     p_run.add_argument("--run-dir", metavar="DIR",
                        help="folder for the logs and pids.json (default: a new temporary one)")
     _add_common(p_run)
@@ -356,6 +373,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         onboard_port_base=args.mavlink_port_base, mock_bind_port_base=args.mock_bind_port_base,
         gcs_port=args.gcs_port, mock_params=tuple(args.mock_param), truth_path=args.truth,
         run_dir=args.run_dir, record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
+        vehicles_per_process=args.vehicles_per_process,
     )
     try:
         check_options(mission, options)
@@ -419,13 +437,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_agent(args: argparse.Namespace) -> int:
     import signal
 
-    from .agent import AgentOptions, run_agent
+    from .agent import AgentOptions, run_agent, run_agents
     from .clock import MonotonicClock
 
     mission = load_mission(args.mission)
-    if args.vehicle not in mission.ids:
-        raise MissionError(f"{args.mission}: --vehicle {args.vehicle}: no such vehicle; the "
-                           f"mission has {', '.join(mission.ids)}")
+    vehicles: list[str] = args.vehicle
+    for vid in vehicles:
+        if vid not in mission.ids:
+            raise MissionError(f"{args.mission}: --vehicle {vid}: no such vehicle; the "
+                               f"mission has {', '.join(mission.ids)}")
+    if len(set(vehicles)) != len(vehicles):
+        raise MissionError(f"--vehicle: each vehicle may be named once; got {', '.join(vehicles)}")
+    for flag, values in (("--mavlink", args.mavlink), ("--sysid", args.sysid)):
+        if values and len(values) != len(vehicles):
+            raise MissionError(f"{flag}: give it once per --vehicle ({len(vehicles)} times) or not "
+                               f"at all; got {len(values)}")
+    if len(vehicles) > 1 and args.backend == "mavsdk":
+        raise MissionError("--backend mavsdk flies one vehicle per process; name one --vehicle, "
+                           "or use the pymavlink backend to fly several")
     stop: list[str] = []
 
     def on_signal(signum: int, frame: object) -> None:
@@ -433,14 +462,27 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    options = AgentOptions(
-        vehicle_id=args.vehicle, backend=args.backend, mavlink_url=args.mavlink, sysid=args.sysid,
+    options = [AgentOptions(
+        vehicle_id=vid, backend=args.backend,
+        mavlink_url=args.mavlink[k] if args.mavlink else None,
+        sysid=args.sysid[k] if args.sysid else None,
         origin=args.origin, zenoh_connect=tuple(args.zenoh_connect),
         zenoh_listen=tuple(args.zenoh_listen), zenoh_config=args.zenoh_config,
-    )
-    agent = run_agent(mission, options, MonotonicClock(), stop_requested=lambda: stop[0] if stop else None)
-    print(json.dumps(agent.summary()), flush=True)
-    return agent.exit_code
+    ) for k, vid in enumerate(vehicles)]
+    stop_requested = lambda: stop[0] if stop else None  # noqa: E731
+    if len(options) == 1:
+        agent = run_agent(mission, options[0], MonotonicClock(), stop_requested=stop_requested)
+        print(json.dumps(agent.summary()), flush=True)
+        return agent.exit_code
+    code = EXIT_OK
+    for outcome in run_agents(mission, options, MonotonicClock(), stop_requested=stop_requested):
+        if isinstance(outcome, Exception):
+            print(f"error: {type(outcome).__name__}: {outcome}", file=sys.stderr)
+            code = max(code, EXIT_FAILURE)
+        else:
+            print(json.dumps(outcome.summary()), flush=True)
+            code = max(code, outcome.exit_code)
+    return code
 
 
 _COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim, "run": _cmd_run, "agent": _cmd_agent}

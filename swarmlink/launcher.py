@@ -45,6 +45,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -137,6 +138,9 @@ class RunOptions:
     """Extra arguments for every agent (e.g. ``-v``)."""
     python: str = sys.executable
     """The interpreter that runs ``-m swarmlink agent`` and ``-m mock_vehicle``."""
+    vehicles_per_process: int = 1
+    """How many vehicles each agent process flies (one thread each); 1 is one process per
+    vehicle, as in the field. More is cheaper for large simulated swarms on one machine."""
 
 
 @dataclass(frozen=True)
@@ -342,8 +346,9 @@ class _Stop:
     signals: int = 0
 
 
-def _agent_exit_line(path: Path | None) -> dict[str, Any] | None:
-    """The agent's JSON exit line (the last JSON object on its stdout), if it printed one."""
+def _agent_exit_line(path: Path | None, vehicle_id: str) -> dict[str, Any] | None:
+    """The agent's JSON exit line for ``vehicle_id`` (the last JSON object on its process's
+    stdout naming that ``vehicle``), if it printed one."""
     if path is None:
         return None
     try:
@@ -355,7 +360,7 @@ def _agent_exit_line(path: Path | None) -> dict[str, Any] | None:
             value = json.loads(line)
         except ValueError:
             continue
-        if isinstance(value, dict):
+        if isinstance(value, dict) and value.get("vehicle") == vehicle_id:
             return value
     return None
 
@@ -373,12 +378,25 @@ def _overall_timeout_s(mission: Mission, options: RunOptions) -> float:
             + mission.convergence.hold_s + options.landing_allowance_s)
 
 
-def _agent_argv(mission: Mission, options: RunOptions, vehicle_id: str, url: str, sysid: int,
+def _agent_groups(mission: Mission, options: RunOptions) -> list[list[tuple[str, str, int]]]:
+    """``(vehicle id, --mavlink URL, --sysid N)`` of every agent, in mission order, in groups of
+    ``vehicles_per_process`` (one agent process per group)."""
+    flown = [(vid, url, sysid) for vid, (url, sysid) in zip(mission.ids, vehicle_endpoints(mission, options))]
+    k = options.vehicles_per_process
+    return [flown[i:i + k] for i in range(0, len(flown), k)]
+
+
+def _agent_process_name(group: Sequence[tuple[str, str, int]]) -> str:
+    """``agent-ID`` (its log is ``agent-ID.log``), or ``agents-FIRST..LAST`` for a group."""
+    return f"agent-{group[0][0]}" if len(group) == 1 else f"agents-{group[0][0]}..{group[-1][0]}"
+
+
+def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str, str, int]],
                 router: str) -> list[str]:
-    argv = [options.python, "-m", "swarmlink", "agent",
-            "--mission", os.path.abspath(mission.source), "--vehicle", vehicle_id,
-            "--mavlink", url, "--sysid", str(sysid),
-            "--zenoh-connect", router, "--zenoh-listen", "tcp/127.0.0.1:0"]
+    argv = [options.python, "-m", "swarmlink", "agent", "--mission", os.path.abspath(mission.source)]
+    for vehicle_id, url, sysid in group:
+        argv += ["--vehicle", vehicle_id, "--mavlink", url, "--sysid", str(sysid)]
+    argv += ["--zenoh-connect", router, "--zenoh-listen", "tcp/127.0.0.1:0"]
     if options.backend is not None:
         argv += ["--backend", options.backend]
     if mission.origin is None and options.mock:
@@ -406,9 +424,15 @@ def check_options(mission: Mission, options: RunOptions) -> None:
     """Refuse options that cannot work for ``mission`` before anything starts.
 
     Raises:
-        RunOptionsError: a port range runs past 65535, or the onboard and bind ranges overlap.
+        RunOptionsError: a port range runs past 65535, the onboard and bind ranges overlap, or
+            vehicles_per_process is below 1 or above 1 with the mavsdk backend.
     """
     n = len(mission.vehicles)
+    if options.vehicles_per_process < 1:
+        raise RunOptionsError(f"vehicles per process must be 1 or more; got {options.vehicles_per_process}")
+    if options.vehicles_per_process > 1 and options.backend == "mavsdk":
+        raise RunOptionsError("the mavsdk backend flies one vehicle per process; use the pymavlink "
+                              "backend with --vehicles-per-process, or leave it at 1")
     bases = [("onboard port base", options.onboard_port_base)]
     if options.mock:
         bases.append(("mock bind port base", options.mock_bind_port_base))
@@ -454,7 +478,7 @@ class _NullView:
 
 def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None = None,
                 should_stop: Callable[[], bool] | None = None) -> RunResult:
-    """Fly ``mission`` with one agent process per vehicle and watch it over Zenoh.
+    """Fly ``mission`` with one agent process per vehicle (or per ``vehicles_per_process``) and watch it over Zenoh.
 
     Args:
         mission: a validated mission.
@@ -492,12 +516,14 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                     mock = _start_mock(mission, options, processes, truth, view,
                                        lambda: signals.count > 0)
                 agents: dict[str, ChildProcess] = {}
-                for (url, sysid), vid in zip(vehicle_endpoints(mission, options), ids):
-                    agents[vid] = processes.start(
-                        f"agent-{vid}",
-                        _agent_argv(mission, options, vid, url, sysid, endpoint),
-                        capture_stdout=True)
-                view.event(f"started {len(agents)} agents")
+                groups = _agent_groups(mission, options)
+                for group in groups:
+                    child = processes.start(_agent_process_name(group),
+                                            _agent_argv(mission, options, group, endpoint),
+                                            capture_stdout=True)
+                    agents.update((vid, child) for vid, _, _ in group)
+                view.event(f"started {len(agents)} agents" + (
+                    f" in {len(groups)} processes" if len(groups) != len(agents) else ""))
                 monitor_config = zenoh_config([endpoint], ["tcp/127.0.0.1:0"], None)
                 with PeerBus(mission.name, None, config=monitor_config, clock=clock,
                              peers=ids) as bus:
@@ -577,7 +603,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
         if stop.reason is None:
             stop.reason, stop.failed, stop.since_s = reason, failed, now_s
             view.event(f"stopping: {reason}; asking the agents to land")
-            for child in agents.values():
+            for child in {id(c): c for c in agents.values()}.values():  # once per process
                 processes.signal(child, signal.SIGINT)
 
     while True:
@@ -622,7 +648,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
         for vid, child in agents.items():
             code = child.exit_code
             if code is not None and code != 0 and stop.reason is None:
-                line = _agent_exit_line(child.out_path)
+                line = _agent_exit_line(child.out_path, vid)
                 why = f": {line['failure']}" if line and line.get("failure") else ""
                 begin_stop(f"agent {vid} exited with {code}{why} (log: {child.log_path})",
                            True, now_s)
@@ -673,9 +699,10 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
     all_converged = True
     landed = True
     failures: dict[str, str] = {}
+    agents_in = Counter(id(c) for c in agents.values())
     for vid in ids:
         child = agents[vid]
-        line = _agent_exit_line(child.out_path)
+        line = _agent_exit_line(child.out_path, vid)
         entered: dict[str, float] = dict(seen_phases[vid])
         final_phase = "unknown"
         if line is not None:
@@ -694,7 +721,10 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         for phase, t_s in entered.items():
             phases[phase] = max(phases.get(phase, -math.inf), round(t_s, 3))
         code = child.exit_code if child.exit_code is not None else -1
-        if (line is not None and child.interrupted and code == -signal.SIGINT
+        if line is not None and agents_in[id(child)] > 1 and child.exit_code is not None \
+                and isinstance(line.get("exit_code"), int):
+            code = int(line["exit_code"])  # the process's code is the worst of its vehicles'
+        elif (line is not None and child.interrupted and code == -signal.SIGINT
                 and isinstance(line.get("exit_code"), int)):
             # Our SIGINT reached an agent that had already finished and printed its verdict
             # (it was exiting on its own when the stop began): its own exit code is the truth.

@@ -61,7 +61,7 @@ import json
 import logging
 import re
 import threading
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -120,6 +120,9 @@ _ROOT: Final = "swarmlink"
 _FORBIDDEN_CHARS: Final = frozenset("/*$#?")
 _MAX_LOG_BUCKETS: Final = 256
 _MAX_KEY_CACHE: Final = 1024
+_QUEUE_CAPACITY: Final = 8192
+"""Samples a queued subscription holds between two reads (then the oldest go): 100 agents'
+states at 20 Hz for four seconds."""
 _RUST_LOCATION: Final = re.compile(r"\s+at \S+\.rs:\d+\.?")
 _RUST_MESSAGE: Final = re.compile(
     r'Message \{ msg: "(?P<msg>.*)", location: '
@@ -139,7 +142,8 @@ class ReceivedState:
     state: AgentState
     """The decoded message."""
     received_monotonic_s: float
-    """Our clock's ``monotonic_s()`` when the callback stored it [s]."""
+    """Our clock's ``monotonic_s()`` when we stored it [s]: on arrival for a state that wakes
+    us, else at the first read after it arrived (so up to one read interval late)."""
 
 
 # --- key expressions ------------------------------------------------------------------------
@@ -344,9 +348,10 @@ class PeerBus:
         peers: if given, the only agent ids whose states and tokens are kept (the mission's
             vehicles); others are dropped as ``unknown_sender`` (tokens: ignored). Without it a
             peer inventing ids could grow the state table without bound.
-        watch: None (a monitor): every agent's full-rate states. Given (an agent): the
-            full-rate states of these agents only (its graph neighbours), and every agent's
-            digest.
+        watch: None: every agent's full-rate states. Given (an agent): the full-rate states
+            of these agents only (its graph neighbours), and every agent's digest. A monitor
+            (``agent_id=None``) takes in what arrived at each read rather than on arrival,
+            which is cheaper but cannot ``wake``; so do an agent's digests.
 
     Raises:
         BusConfigError: a bad swarm name or agent id, or the session could not be opened.
@@ -399,18 +404,16 @@ class PeerBus:
         self._publisher: zenoh.Publisher | None = None
         self._digest_publisher: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
-        self._subscribers: list[zenoh.Subscriber[None]] = []
+        self._subscribers: list[zenoh.Subscriber[Any]] = []
+        self._queued: list[tuple[zenoh.Subscriber[Any], Callable[[zenoh.Sample], None]]] = []
         try:
             if subscribe:
-                # Remote only: our own publications would otherwise come straight back.
+                # States that may wake us (an agent's) arrive by callback; the rest (a
+                # monitor's, an agent's digests) wait in a queue for our next read.
                 for selector in state_selectors:
-                    self._subscribers.append(self._session.declare_subscriber(
-                        selector, self._on_state, allowed_origin=zenoh.Locality.REMOTE
-                    ))
+                    self._subscribe(selector, self._on_state, queued=agent_id is None)
                 if watched_digests is not None:
-                    self._subscribers.append(self._session.declare_subscriber(
-                        watched_digests, self._on_digest, allowed_origin=zenoh.Locality.REMOTE
-                    ))
+                    self._subscribe(watched_digests, self._on_digest, queued=True)
                 # history=True: tokens declared before we joined are reported as PUTs.
                 self._subscribers.append(self._session.liveliness().declare_subscriber(
                     liveliness_selector, self._on_alive, history=True
@@ -436,6 +439,37 @@ class PeerBus:
                 f"cannot declare on the zenoh session of swarm {swarm!r}: {_zerror_text(exc)}"
             ) from exc
         self._log.debug("peer bus open: swarm %r, zid %s", swarm, self._session.zid())
+
+    def _subscribe(self, selector: str, handle: Callable[[zenoh.Sample], None], *, queued: bool) -> None:
+        """Declare a subscriber to others' samples (ours would come straight back) that ``handle``s
+        each sample on arrival or, if ``queued``, at the start of our next read.
+
+        Queued samples cost nothing until then: Zenoh keeps them in a ring (the oldest go
+        first if it fills), and one read takes them all in while the reading thread is
+        already awake. A callback per sample instead wakes a Python thread for each, which
+        for every agent's digests is O(swarm) wake-ups a second in every agent.
+        """
+        if queued:
+            subscriber = self._session.declare_subscriber(
+                selector, zenoh.handlers.RingChannel(_QUEUE_CAPACITY), allowed_origin=zenoh.Locality.REMOTE
+            )
+            self._queued.append((subscriber, handle))
+        else:
+            subscriber = self._session.declare_subscriber(
+                selector, handle, allowed_origin=zenoh.Locality.REMOTE
+            )
+        self._subscribers.append(subscriber)
+
+    def _take_queued(self) -> None:
+        """Handle every sample waiting in the queued subscriptions (called by each read)."""
+        if self._closed:
+            return
+        for subscriber, handle in self._queued:
+            for _ in range(_QUEUE_CAPACITY):  # bounded: a flood must not hold the reader
+                sample = subscriber.try_recv()
+                if sample is None:
+                    break
+                handle(sample)
 
     # -- context manager and lifetime --
 
@@ -504,18 +538,26 @@ class PeerBus:
 
     def wake_on(self, senders: Collection[str]) -> None:
         """Set ``wake`` on news from these senders: a newer state kept, or their token coming or
-        going. An agent names its graph neighbours, so it can step the moment they move."""
+        going. An agent names its graph neighbours, so it can step the moment they move.
+
+        Raises:
+            RuntimeError: this bus is a monitor, which takes states in only when read.
+        """
+        if self.agent_id is None:
+            raise RuntimeError("a monitor PeerBus cannot wake on news: it reads states only when asked")
         self._wake_on = frozenset(senders)
 
     # -- reading --
 
     def snapshot(self) -> dict[str, ReceivedState]:
         """A copy of the newest state kept per sender (stale ones included)."""
+        self._take_queued()
         with self._lock:
             return dict(self._states)
 
     def states(self, senders: Sequence[str]) -> dict[str, ReceivedState]:
         """The newest state kept of each of ``senders`` that has one (``snapshot``, narrowed)."""
+        self._take_queued()
         with self._lock:
             states = self._states
             return {vid: states[vid] for vid in senders if vid in states}
@@ -537,6 +579,7 @@ class PeerBus:
             now_s: the current time on this bus's clock (``clock.monotonic_s()``) [s].
             stale_after_s: the mission's ``network.stale_after_s`` [s].
         """
+        self._take_queued()
         with self._lock:
             received = self._states.get(sender)
             return (
@@ -552,6 +595,7 @@ class PeerBus:
             now_s: the current time on this bus's clock [s].
             stale_after_s: the mission's ``network.stale_after_s`` [s].
         """
+        self._take_queued()
         with self._lock:
             return {
                 sender: received.state
@@ -564,16 +608,18 @@ class PeerBus:
     @property
     def dropped(self) -> dict[str, int]:
         """A copy of the drop counters: every key of ``DROP_REASONS``, zero or more."""
+        self._take_queued()
         with self._lock:
             return dict(self._dropped)
 
     @property
     def received(self) -> int:
         """States accepted so far (stored in the snapshot)."""
+        self._take_queued()
         with self._lock:
             return self._received
 
-    # -- Zenoh callbacks (Zenoh's threads; must never raise) --
+    # -- sample handlers (Zenoh's threads, or a reader's for queued samples; must never raise) --
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         self._on_sample(sample, "state", self._senders_by_key)
