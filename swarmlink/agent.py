@@ -87,7 +87,7 @@ log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 
-DIGEST_RATE_HZ = 4.0
+DIGEST_RATE_HZ = 2.0
 """How often an agent also publishes its state as a digest, for the agents not its neighbours."""
 
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
