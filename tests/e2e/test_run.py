@@ -182,6 +182,36 @@ convergence: {{tolerance: 0.01, timeout_s: 30, hold_s: 0.5}}
 """
 
 
+def test_run_with_several_vehicles_per_agent_process_flies_the_same_mission(tmp_path, launch,
+                                                                           port_bases):
+    mission_path = reduced_fig3(tmp_path)
+    mission = load_mission(mission_path)
+    run_dir = tmp_path / "run"
+    truth_path = tmp_path / "truth.jsonl"
+    proc = launch(run_args(mission_path, run_dir, port_bases(len(mission.vehicles)),
+                           "--truth", str(truth_path), "--vehicles-per-process", "2"), run_dir)
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["converged"] is True
+    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
+                                   for vid in mission.ids}
+    assert_no_process_left(run_dir)
+    assert set(recorded_pids(run_dir)) == {"mock", "agents-r1..r2", "agent-r3"}
+    # The shared process prints one exit line per vehicle it flew, each its own.
+    shared = [json.loads(line) for line in (run_dir / "agents-r1..r2.out").read_text().splitlines()]
+    assert [x["vehicle"] for x in shared] == ["r1", "r2"]
+    assert all(x["final_phase"] == "landed" and x["exit_code"] == 0 and x["reactions"] > 0
+               for x in shared), shared
+    assert_all_landed_and_disarmed(truth_path, len(mission.vehicles))
+    final = np.array([summary["final_positions"][vid] for vid in mission.ids])
+    sim = simulate(mission)
+    simulated = np.array([sim.final_positions_ned_m[vid] for vid in mission.ids])
+    np.testing.assert_allclose(final - final.mean(axis=0), simulated - simulated.mean(axis=0),
+                               atol=0.5)
+
+
 def pair_mission(tmp_path: Path, links: tuple[str, str] = ("", "")) -> Path:
     """Two vehicles 4 m apart closing to 2 m at 2.5 m altitude: a short flight."""
     path = tmp_path / "pair.yaml"
@@ -198,13 +228,14 @@ def assert_all_landed_and_disarmed(truth_path: Path, count: int) -> None:
 
 
 def _sigterm_run(tmp_path: Path, launch: Any, port_bases: Any, mission_path: Path,
-                 ready: Callable[[dict[int, list[dict[str, Any]]]], bool], what: str) -> None:
+                 ready: Callable[[dict[int, list[dict[str, Any]]]], bool], what: str,
+                 *extra: str) -> None:
     """Start a run, SIGTERM the launcher once ``ready(truth)``, check that everyone landed."""
     mission = load_mission(mission_path)
     run_dir = tmp_path / "run"
     truth_path = tmp_path / "truth.jsonl"
     proc = launch(run_args(mission_path, run_dir, port_bases(len(mission.vehicles)),
-                           "--truth", str(truth_path)), run_dir)
+                           "--truth", str(truth_path), *extra), run_dir)
 
     def truth_ready() -> bool:
         try:
@@ -233,6 +264,16 @@ def test_run_lands_everyone_and_fails_on_sigterm_in_formation_flight(tmp_path, l
     _sigterm_run(tmp_path, launch, port_bases, reduced_fig3(tmp_path),
                  lambda truth: all(entries[-1]["mode"] == "OFFBOARD" for entries in truth.values()),
                  "every vehicle in OFFBOARD")
+
+
+def test_run_lands_every_vehicle_of_a_shared_agent_process_on_sigterm(tmp_path, launch,
+                                                                     port_bases):
+    # r1 and r2 fly from one process: the signal reaches both of its vehicles.
+    _sigterm_run(tmp_path, launch, port_bases, reduced_fig3(tmp_path),
+                 lambda truth: all(entries[-1]["mode"] == "OFFBOARD" for entries in truth.values()),
+                 "every vehicle in OFFBOARD", "--vehicles-per-process", "2")
+    assert sorted(p.name for p in (tmp_path / "run").glob("agent*.out")) == [
+        "agent-r3.out", "agents-r1..r2.out"]
 
 
 def test_run_lands_everyone_on_sigterm_during_takeoff(tmp_path, launch, port_bases):

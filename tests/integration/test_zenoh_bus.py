@@ -693,3 +693,29 @@ def test_a_watch_list_with_an_invalid_id_is_refused_before_any_session_opens():
     config = zenoh_config([], [LOOPBACK_ANY_PORT], None)
     with pytest.raises(BusConfigError, match=r"agent id must match .*; got 'not an id'"):
         PeerBus(SWARM, "w", config=config, clock=MonotonicClock(), watch=["b", "not an id"])
+
+
+def test_queued_samples_are_taken_in_at_a_read_and_a_monitor_cannot_wake(net: Net):
+    # An agent hears non-neighbours' digests, and a monitor everyone, only when it reads:
+    # a flood of them between two reads costs one pass, the newest state per sender wins.
+    monitor = net.hub(None)
+    with pytest.raises(RuntimeError, match="cannot wake"):
+        monitor.wake_on({"b"})
+    x = net.bus("x", watch=[])
+    b = net.bus("b", subscribe=False)
+    wait_until(lambda: "b" in x.alive_ids() and "b" in monitor.alive_ids(), what="b's token seen")
+    for seq in range(1, 201):
+        b.publish(state_of("b", seq), digest=True)
+    seqs = iter(range(201, 10**6))
+    last = [200]
+
+    def both_hold_the_last() -> bool:
+        got = (monitor.snapshot().get("b"), x.snapshot().get("b"))
+        if all(r is not None and r.state.seq == last[0] for r in got):
+            return True
+        last[0] = next(seqs)  # the publishers may DROP under a burst: send one more
+        b.publish(state_of("b", last[0]), digest=True)
+        return False
+
+    wait_until(both_hold_the_last, what="x and the monitor hold b's last state")
+    assert no_drops(x) and no_drops(monitor), (x.dropped, monitor.dropped)

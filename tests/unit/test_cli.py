@@ -100,3 +100,32 @@ def test_plot_places_a_distance_formation_onto_where_the_swarm_ended():
     final = np.array([result.final_positions_ned_m[v] for v in mission.ids])
     placed = aligned_targets(mission, final)
     assert np.abs(placed - final).max() < 0.05
+
+
+def test_agent_refuses_inconsistent_vehicle_flags_before_connecting_anything(capsys):
+    cases = [
+        (["--vehicle", "r1", "--vehicle", "r1"], "each vehicle may be named once"),
+        (["--vehicle", "r1", "--vehicle", "r2", "--mavlink", "udpin://127.0.0.1:1"],
+         "--mavlink: give it once per --vehicle (2 times) or not at all; got 1"),
+        (["--vehicle", "r1", "--vehicle", "r2", "--sysid", "1", "--sysid", "2", "--sysid", "3"],
+         "--sysid: give it once per --vehicle (2 times) or not at all; got 3"),
+        (["--vehicle", "r1", "--vehicle", "r2", "--backend", "mavsdk"],
+         "--backend mavsdk flies one vehicle per process"),
+        (["--vehicle", "r1", "--vehicle", "uav-9"], "--vehicle uav-9: no such vehicle"),
+    ]
+    for flags, reason in cases:
+        assert main(["agent", "--mission", FIG3, *flags]) == 2, flags
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and reason in err, (flags, err)
+        assert "Traceback" not in err
+
+
+def test_run_refuses_fewer_than_one_vehicle_per_process(capsys):
+    for value in ("0", "-2", "two"):
+        try:
+            main(["run", FIG3, "--vehicles-per-process", value])
+        except SystemExit as exc:
+            assert exc.code == 2
+        else:
+            raise AssertionError(f"--vehicles-per-process {value} was accepted")
+        assert "--vehicles-per-process: must be a whole number >= 1" in capsys.readouterr().err
