@@ -556,8 +556,9 @@ class PeerBus:
             return dict(self._states)
 
     def states(self, senders: Sequence[str]) -> dict[str, ReceivedState]:
-        """The newest state kept of each of ``senders`` that has one (``snapshot``, narrowed)."""
-        self._take_queued()
+        """The newest state kept of each of ``senders`` that has one: ``snapshot``, narrowed, and
+        without taking in queued samples first (a reaction reads this, and must not pay for
+        the digests that arrived since the last tick; the tick's ``snapshot`` does)."""
         with self._lock:
             states = self._states
             return {vid: states[vid] for vid in senders if vid in states}
