@@ -355,6 +355,7 @@ class PeerBus:
 
     Raises:
         BusConfigError: a bad swarm name or agent id, or the session could not be opened.
+        TypeError: ``watch`` or ``peers`` is a string rather than a collection of ids.
     """
 
     def __init__(
@@ -372,6 +373,9 @@ class PeerBus:
         """The swarm name in every key."""
         self.agent_id = agent_id
         """Our agent id, or None for a monitor."""
+        for name, ids in (("watch", watch), ("peers", peers)):
+            if isinstance(ids, str):  # a lone id would be taken for a set of one-letter ids
+                raise TypeError(f"PeerBus {name} must be a collection of agent ids; got the string {ids!r}")
         self._clock = clock
         self._lock = threading.Lock()
         self._states: dict[str, ReceivedState] = {}

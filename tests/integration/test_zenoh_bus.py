@@ -693,6 +693,9 @@ def test_a_watch_list_with_an_invalid_id_is_refused_before_any_session_opens():
     config = zenoh_config([], [LOOPBACK_ANY_PORT], None)
     with pytest.raises(BusConfigError, match=r"agent id must match .*; got 'not an id'"):
         PeerBus(SWARM, "w", config=config, clock=MonotonicClock(), watch=["b", "not an id"])
+    for flag in ("watch", "peers"):
+        with pytest.raises(TypeError, match=f"{flag} must be a collection of agent ids; got the string 'b'"):
+            PeerBus(SWARM, "w", config=config, clock=MonotonicClock(), **{flag: "b"})
 
 
 def test_queued_samples_are_taken_in_at_a_read_and_a_monitor_cannot_wake(net: Net):
