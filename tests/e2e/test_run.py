@@ -190,13 +190,7 @@ def test_run_with_several_vehicles_per_agent_process_flies_the_same_mission(tmp_
     truth_path = tmp_path / "truth.jsonl"
     proc = launch(run_args(mission_path, run_dir, port_bases(len(mission.vehicles)),
                            "--truth", str(truth_path), "--vehicles-per-process", "2"), run_dir)
-    code, out, err = proc.finish(RUN_TIMEOUT_S)
-
-    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
-    summary = json.loads(out)
-    assert summary["converged"] is True
-    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
-                                   for vid in mission.ids}
+    summary, _ = finished_summary(proc, mission.ids, code=0, converged=True)
     assert_no_process_left(run_dir)
     assert set(recorded_pids(run_dir)) == {"mock", "agents-r1..r2", "agent-r3"}
     # The shared process prints one exit line per vehicle it flew, each its own.
@@ -210,6 +204,17 @@ def test_run_with_several_vehicles_per_agent_process_flies_the_same_mission(tmp_
     simulated = np.array([sim.final_positions_ned_m[vid] for vid in mission.ids])
     np.testing.assert_allclose(final - final.mean(axis=0), simulated - simulated.mean(axis=0),
                                atol=0.5)
+
+
+def finished_summary(proc: Any, ids: tuple[str, ...], *, code: int, converged: bool) -> tuple[dict[str, Any], str]:
+    """Wait for a run to end; check its exit code, that it converged or not, and that every
+    agent landed and exited 0. Returns the JSON summary and stderr."""
+    got, out, err = proc.finish(RUN_TIMEOUT_S)
+    assert got == code, f"exit {got}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["converged"] is converged
+    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"} for vid in ids}
+    return summary, err
 
 
 def pair_mission(tmp_path: Path, links: tuple[str, str] = ("", "")) -> Path:
@@ -246,14 +251,8 @@ def _sigterm_run(tmp_path: Path, launch: Any, port_bases: Any, mission_path: Pat
 
     wait_until(truth_ready, 60, what)
     proc.popen.send_signal(signal.SIGTERM)  # the launcher only, as a service manager would
-    code, out, err = proc.finish(RUN_TIMEOUT_S)
-
-    assert code == 1, f"exit {code}; stderr:\n{err[-4000:]}"
-    summary = json.loads(out)
-    assert summary["converged"] is False
     # The agents were asked to stop (SIGINT), not killed: they landed and exited 0.
-    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
-                                   for vid in mission.ids}
+    _, err = finished_summary(proc, mission.ids, code=1, converged=False)
     assert "interrupted" in err, err
     assert_all_landed_and_disarmed(truth_path, len(mission.vehicles))
     assert_no_process_left(run_dir)
