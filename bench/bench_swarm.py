@@ -18,7 +18,8 @@ Figures, per size:
             (the agents' exit lines; ticks never run because an agent fell a period behind count
             too), and the worst lateness of any tick;
 * cpu:      CPU of one agent (all its threads) while it flew the formation, as % of one core
-            (median over agents; from the exit lines' ``phase_cpu_s``), and of the mock process;
+            (median over agents; from the exit lines' ``phase_cpu_s``), and of the mock process
+            and the launcher (its Zenoh router and monitor);
 * memory:   an agent's peak RSS (median) and its PSS sampled during the flight (shared pages
             divided among the processes that map them: what each agent really costs);
 * machine:  busy % of all cores during formation flight (/proc/stat).
@@ -89,6 +90,13 @@ def machine_busy() -> tuple[int, int]:
     return sum(fields) - idle, sum(fields)
 
 
+def window_pct(samples: list[tuple[float, int]], hz: int) -> float | None:
+    """% of one core a process used between the first and last (time, CPU ticks) sample."""
+    if len(samples) < 2 or samples[-1][0] <= samples[0][0]:
+        return None
+    return 100.0 * (samples[-1][1] - samples[0][1]) / hz / (samples[-1][0] - samples[0][0])
+
+
 def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
     """One ``swarmlink run`` of N vehicles; its run folder is kept for inspection."""
     run_dir = Path(tempfile.mkdtemp(prefix=f"bench-swarm-{n}-"))
@@ -104,12 +112,15 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     pss: dict[str, list[float]] = {}
     mock_cpu: list[tuple[float, int]] = []
+    launcher_cpu: list[tuple[float, int]] = []
     busy: list[tuple[float, int, int]] = []
     last_print = 0.0
     while proc.poll() is None:
         time.sleep(1.0)
         now = time.monotonic() - t0
         busy.append((now, *machine_busy()))
+        if (ticks := cpu_ticks(proc.pid)) is not None:
+            launcher_cpu.append((now, ticks))
         try:
             children = json.loads((run_dir / "pids.json").read_text()).get("children", {})
         except (OSError, ValueError):
@@ -150,14 +161,13 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
             cpu_pct.append(100.0 * used / spent)
     phases = summary.get("phases", {}) if isinstance(summary, dict) else {}
     f0, f1 = phases.get("formation"), phases.get("landing")
-    busy_pct = mock_pct = None
+    busy_pct = mock_pct = launcher_pct = None
     if f0 is not None and f1 is not None and busy:
         window = [b for b in busy if f0 <= b[0] <= f1]
         if len(window) >= 2:
             busy_pct = 100.0 * (window[-1][1] - window[0][1]) / max(window[-1][2] - window[0][2], 1)
-        mwin = [c for c in mock_cpu if f0 <= c[0] <= f1]
-        if len(mwin) >= 2:
-            mock_pct = 100.0 * (mwin[-1][1] - mwin[0][1]) / hz / (mwin[-1][0] - mwin[0][0])
+        mock_pct = window_pct([c for c in mock_cpu if f0 <= c[0] <= f1], hz)
+        launcher_pct = window_pct([c for c in launcher_cpu if f0 <= c[0] <= f1], hz)
     return {
         "n": n, "exit": proc.returncode, "wall_s": wall_s, "run_dir": str(run_dir),
         "converged": summary.get("converged"), "time_s": summary.get("time_s"),
@@ -169,7 +179,7 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
         if lines else math.nan,
         "agent_pss_mb": statistics.median(statistics.median(v) for v in pss.values()) / per_process
         if pss else math.nan,
-        "mock_cpu_pct": mock_pct, "busy_pct": busy_pct,
+        "mock_cpu_pct": mock_pct, "launcher_cpu_pct": launcher_pct, "busy_pct": busy_pct,
         "stderr_tail": err.strip().splitlines()[-3:] if proc.returncode else [],
     }
 
@@ -196,11 +206,12 @@ def main() -> None:
     print(f"# swarm size, {os.cpu_count()} cores, python {sys.version.split()[0]}, 20 Hz, ring graph, "
           f"{'no ' if args.no_avoidance else ''}agent avoidance, {args.vehicles_per_process} vehicle(s) per agent process")
     print(" vehicles  exit  converged  formation_s  late_ticks        worst_ms  agent_cpu%  mock_cpu%  "
-          "busy%  agent_rss_MB  agent_pss_MB")
+          "launcher_cpu%  busy%  agent_rss_MB  agent_pss_MB")
     for r in results:
         print(f" {r['n']:8d}  {r['exit']:4d}  {str(r['converged']):9s}  {fmt(r['time_s'], '11.1f')}  "
               f"{r['late']:6d} {fmt(r['late_pct'], '6.2f')}%  {fmt(r['worst_tick_ms'], '9.1f')}  "
               f"{fmt(r['agent_cpu_pct'], '10.2f')}  {fmt(r['mock_cpu_pct'], '9.1f')}  "
+              f"{fmt(r['launcher_cpu_pct'], '13.1f')}  "
               f"{fmt(r['busy_pct'], '5.0f')}  {fmt(r['agent_rss_mb'], '12.0f')}  {fmt(r['agent_pss_mb'], '12.0f')}")
 
 

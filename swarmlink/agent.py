@@ -67,7 +67,7 @@ from .messages import AgentState
 from .mission import Mission
 from .sim import law_params
 from .transport.vehicle_link import CommandHandle, FlightMode, LandedState, VehicleLink
-from .transport.zenoh_bus import PeerBus, ReceivedState
+from .transport.zenoh_bus import PeerBus, ReceivedState, SharedSession
 
 __all__ = [
     "DEFAULT_ORIGIN",
@@ -765,12 +765,15 @@ def run_agent(
     clock: Clock,
     *,
     stop_requested: Callable[[], str | None],
+    shared: SharedSession | None = None,
 ) -> Agent:
     """Fly one vehicle until it has landed (or failed); returns the finished ``Agent``.
 
     Args:
         stop_requested: polled every tick; a non-None reason starts the safe stop (zero
             velocity, land). The CLI wires SIGINT and SIGTERM to it.
+        shared: the Zenoh session of this process's agents, if they share one; None: a
+            session of our own, configured by ``options``.
 
     Raises:
         VehicleLinkError: the vehicle link could not be opened.
@@ -778,9 +781,10 @@ def run_agent(
     """
     from .transport.zenoh_bus import zenoh_config
 
-    config = zenoh_config(list(options.zenoh_connect), list(options.zenoh_listen), options.zenoh_config)
+    config = None if shared is not None else zenoh_config(
+        list(options.zenoh_connect), list(options.zenoh_listen), options.zenoh_config)
     with open_vehicle_link(mission, options, clock) as link, \
-            PeerBus(mission.name, options.vehicle_id, config=config, clock=clock,
+            PeerBus(mission.name, options.vehicle_id, config=config, shared=shared, clock=clock,
                     peers=mission.ids, watch=graph_neighbours(mission, options.vehicle_id)) as bus:
         agent = Agent(mission, options.vehicle_id, link, bus, clock,
                       origin_alt_m=mission_origin(mission, options)[2], timeouts=options.timeouts)
@@ -799,9 +803,11 @@ def run_agents(
 
     For simulating a large swarm on one machine, where a process per vehicle costs more in
     wake-ups and Zenoh runtimes than the vehicles' own work (in the field each vehicle's
-    companion computer runs its own agent). The agents share nothing but the process: each
-    has its vehicle link, its Zenoh session and its flight state machine, exactly as it would
-    in a process of its own, and one that cannot start leaves the others flying.
+    companion computer runs its own agent). Each agent has its vehicle link, its bus and its
+    flight state machine, exactly as it would in a process of its own, and one that cannot
+    start leaves the others flying. The buses share one Zenoh session (``SharedSession``), so
+    the process is one peer of the swarm rather than one per vehicle, and states between its
+    own vehicles never leave it.
 
     Must be called from the main thread: it waits in short slices, so that signal handlers
     (which only run there) can set ``stop_requested`` for every agent.
@@ -810,11 +816,24 @@ def run_agents(
         In the order of ``options``: each finished ``Agent``, or the exception that kept it
         from flying (its link or bus could not be opened).
     """
+    from .transport.zenoh_bus import zenoh_config
+
     outcomes: list[Agent | Exception | None] = [None] * len(options)
+    shared: SharedSession | None = None
+    settings = {(o.zenoh_connect, o.zenoh_listen, o.zenoh_config) for o in options}
+    if len(options) > 1 and len(settings) == 1:
+        connect, listen, config_file = settings.pop()
+        try:
+            shared = SharedSession(zenoh_config(list(connect), list(listen), config_file),
+                                   who=f"agents {', '.join(o.vehicle_id for o in options)}")
+        except Exception as exc:  # noqa: BLE001 - every vehicle reports it, as one would alone
+            log.error("agents: %s: %s", type(exc).__name__, exc)
+            return [exc for _ in options]
 
     def fly_one(k: int) -> None:
         try:
-            outcomes[k] = run_agent(mission, options[k], clock, stop_requested=stop_requested)
+            outcomes[k] = run_agent(mission, options[k], clock, stop_requested=stop_requested,
+                                    shared=shared)
         except Exception as exc:  # noqa: BLE001 - reported for this vehicle; the others fly on
             log.error("agent %s: %s: %s", options[k].vehicle_id, type(exc).__name__, exc)
             outcomes[k] = exc
@@ -823,9 +842,13 @@ def run_agents(
                for k, o in enumerate(options)]
     for thread in threads:
         thread.start()
-    for thread in threads:
-        while thread.is_alive():
-            thread.join(0.1)
+    try:
+        for thread in threads:
+            while thread.is_alive():
+                thread.join(0.1)
+    finally:
+        if shared is not None:
+            shared.close()
     return [o if o is not None else RuntimeError("agent thread ended without a result")
             for o in outcomes]
 

@@ -84,6 +84,7 @@ __all__ = [
     "BusConfigError",
     "ReceivedState",
     "PeerBus",
+    "SharedSession",
     "Router",
     "zenoh_config",
     "state_key",
@@ -334,14 +335,15 @@ class PeerBus:
             fresh = bus.neighbours(clock.monotonic_s(), stale_after_s=1.0)
 
     Messages from our own session never come back to us (the subscriber takes remote samples
-    only). A lower seq from a sender is accepted only when its ``stamp_s`` is later than the
-    kept one's, which is what a restarted sender looks like; anything else not newer is
-    ``stale_seq``.
+    only); on a ``SharedSession`` the other buses' messages reach us in-process instead. A
+    lower seq from a sender is accepted only when its ``stamp_s`` is later than the kept one's,
+    which is what a restarted sender looks like; anything else not newer is ``stale_seq``.
 
     Args:
         swarm: the swarm (mission) name, a key segment.
         agent_id: our agent id, or None for a monitor.
-        config: the session configuration (see ``zenoh_config``).
+        config: the configuration of a session of our own (see ``zenoh_config``); or
+        shared: a ``SharedSession`` to use instead (exactly one of the two).
         clock: where ``received_monotonic_s`` and the drop-log rate limit read time.
         subscribe: whether to receive states and liveliness (an agent that only publishes, or
             a test sender, may pass False).
@@ -355,7 +357,8 @@ class PeerBus:
 
     Raises:
         BusConfigError: a bad swarm name or agent id, or the session could not be opened.
-        TypeError: ``watch`` or ``peers`` is a string rather than a collection of ids.
+        TypeError: ``watch`` or ``peers`` is a string rather than a collection of ids, or
+            not exactly one of ``config`` and ``shared`` is given.
     """
 
     def __init__(
@@ -363,16 +366,19 @@ class PeerBus:
         swarm: str,
         agent_id: str | None,
         *,
-        config: zenoh.Config,
+        config: zenoh.Config | None = None,
         clock: Clock,
         subscribe: bool = True,
         peers: Collection[str] | None = None,
         watch: Collection[str] | None = None,
+        shared: SharedSession | None = None,
     ) -> None:
         self.swarm = swarm
         """The swarm name in every key."""
         self.agent_id = agent_id
         """Our agent id, or None for a monitor."""
+        if (config is None) == (shared is None):
+            raise TypeError("PeerBus takes exactly one of config= (a session of its own) and shared=")
         for name, ids in (("watch", watch), ("peers", peers)):
             if isinstance(ids, str):  # a lone id would be taken for a set of one-letter ids
                 raise TypeError(f"PeerBus {name} must be a collection of agent ids; got the string {ids!r}")
@@ -404,7 +410,13 @@ class PeerBus:
         own_alive_key = alive_key(swarm, agent_id) if agent_id is not None else None
         watched_digests = digest_selector(swarm) if watch is not None else None
 
-        self._session = _open_session(config, f"agent {agent_id!r}" if agent_id else "monitor")
+        self._shared = shared
+        if shared is not None:
+            self._session = shared.session
+        else:
+            assert config is not None
+            self._session = _open_session(config, f"agent {agent_id!r}" if agent_id else "monitor")
+        self._subscribed = subscribe
         self._publisher: zenoh.Publisher | None = None
         self._digest_publisher: zenoh.Publisher | None = None
         self._token: zenoh.LivelinessToken | None = None
@@ -442,6 +454,8 @@ class PeerBus:
             raise BusConfigError(
                 f"cannot declare on the zenoh session of swarm {swarm!r}: {_zerror_text(exc)}"
             ) from exc
+        if shared is not None:
+            shared._attach(self)
         self._log.debug("peer bus open: swarm %r, zid %s", swarm, self._session.zid())
 
     def _subscribe(self, selector: str, handle: Callable[[zenoh.Sample], None], *, queued: bool) -> None:
@@ -490,7 +504,8 @@ class PeerBus:
 
     @property
     def session(self) -> zenoh.Session:
-        """The underlying session (for diagnostics such as ``session.info``; do not close it)."""
+        """The underlying session, ours or the SharedSession's (for diagnostics such as
+        ``session.info``; do not close it)."""
         return self._session
 
     def close(self) -> None:
@@ -509,7 +524,10 @@ class PeerBus:
                 if publisher is not None:
                     publisher.undeclare()  # type: ignore[no-untyped-call]
         finally:
-            self._session.close()  # type: ignore[no-untyped-call]
+            if self._shared is not None:
+                self._shared._detach(self)  # the session is the SharedSession's to close
+            else:
+                self._session.close()  # type: ignore[no-untyped-call]
             self._log.debug("peer bus closed")
 
     # -- sending --
@@ -539,6 +557,8 @@ class PeerBus:
         self._publisher.put(payload)
         if digest and self._digest_publisher is not None:
             self._digest_publisher.put(payload)
+        if self._shared is not None:
+            self._shared._deliver(self, state, digest)
 
     def wake_on(self, senders: Collection[str]) -> None:
         """Set ``wake`` on news from these senders: a newer state kept, or their token coming or
@@ -659,30 +679,45 @@ class PeerBus:
             except StateMessageError as exc:
                 self._drop(exc.reason, sender, str(exc))
                 return
-            now_s = self._clock.monotonic_s()
-            with self._lock:
-                kept = self._states.get(sender)
-                if kept is None or state.seq > kept.state.seq:
-                    verdict = "newer"
-                elif state.seq < kept.state.seq and state.stamp_s > kept.state.stamp_s:
-                    verdict = "restarted"  # seq went back but the sender's clock went on
-                else:
-                    verdict = "stale"
-                if verdict != "stale":
-                    self._states[sender] = ReceivedState(state, now_s)
-                    self._received += 1
-            if verdict != "stale" and sender in self._wake_on:
-                self.wake.set()
-            if verdict == "stale":
-                assert kept is not None
-                self._drop(
-                    "stale_seq", sender, f"seq {state.seq} is not newer than {kept.state.seq}"
-                )
-            elif verdict == "restarted":
-                self._log.info("neighbour %r restarted (seq went back to %d)", sender, state.seq)
+            self._keep(state)
         except Exception:  # noqa: BLE001  # a callback that raises is lost inside Zenoh
             self._drop("internal", sender, "unexpected error in the state callback")
             self._log.exception("unexpected error handling a state sample from %r", sender)
+
+    def _take_local(self, state: AgentState, leaf: str) -> None:
+        """A state published by a bus of our SharedSession (already valid: it was encoded)."""
+        sender = state.sender
+        if leaf == "digest" and self._watch is not None and sender in self._watch:
+            return
+        if self._peers is not None and sender not in self._peers:
+            self._drop("unknown_sender", sender, f"{sender!r} is not one of this bus's peers")
+            return
+        self._keep(state)
+
+    def _keep(self, state: AgentState) -> None:
+        """Store ``state`` if it is newer than the kept one of its sender; wake if we should."""
+        sender = state.sender
+        now_s = self._clock.monotonic_s()
+        with self._lock:
+            kept = self._states.get(sender)
+            if kept is None or state.seq > kept.state.seq:
+                verdict = "newer"
+            elif state.seq < kept.state.seq and state.stamp_s > kept.state.stamp_s:
+                verdict = "restarted"  # seq went back but the sender's clock went on
+            else:
+                verdict = "stale"
+            if verdict != "stale":
+                self._states[sender] = ReceivedState(state, now_s)
+                self._received += 1
+        if verdict != "stale" and sender in self._wake_on:
+            self.wake.set()
+        if verdict == "stale":
+            assert kept is not None
+            self._drop(
+                "stale_seq", sender, f"seq {state.seq} is not newer than {kept.state.seq}"
+            )
+        elif verdict == "restarted":
+            self._log.info("neighbour %r restarted (seq went back to %d)", sender, state.seq)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -739,6 +774,64 @@ class PeerBus:
             summary,
             detail,
         )
+
+
+class SharedSession:
+    """One Zenoh session for the agent buses of one process: ``PeerBus(..., shared=this)``.
+
+    A process flying several vehicles (``swarmlink agent --vehicle A --vehicle B ...``) would
+    otherwise hold a session per vehicle, each a peer of every other session in the swarm:
+    links, keep-alives and digest deliveries grow with the square of the sessions. Sharing one
+    makes the process a single peer. Between its own buses nothing goes through Zenoh: a bus's
+    ``publish`` hands the state object to each co-located bus that hears that sender (its
+    subscribers take remote samples only), which also spares the encoding round trip and the
+    hop through Zenoh's callback thread. Everyone else gets the sample from Zenoh as before.
+
+    Close it after its buses (``run_agents`` does); a bus never closes it.
+
+    Raises:
+        BusConfigError: the session could not be opened.
+    """
+
+    def __init__(self, config: zenoh.Config, *, who: str = "shared agent session") -> None:
+        self.session = _open_session(config, who)
+        """The one session (do not close it: ``close()`` does)."""
+        self._lock = threading.Lock()
+        self._buses: tuple[PeerBus, ...] = ()  # replaced, never mutated: read without the lock
+        self._closed = False
+
+    def __enter__(self) -> SharedSession:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the session (and with it anything a bus left declared). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._buses = ()
+        self.session.close()  # type: ignore[no-untyped-call]
+
+    def _attach(self, bus: PeerBus) -> None:
+        with self._lock:
+            self._buses = (*self._buses, bus)
+
+    def _detach(self, bus: PeerBus) -> None:
+        with self._lock:
+            self._buses = tuple(b for b in self._buses if b is not bus)
+
+    def _deliver(self, origin: PeerBus, state: AgentState, digest: bool) -> None:
+        """What Zenoh would bring the other buses of this session from ``origin``'s publish."""
+        sender = state.sender
+        for bus in self._buses:
+            if bus is origin or not bus._subscribed:
+                continue
+            if bus._watch is None or sender in bus._watch:
+                bus._take_local(state, "state")
+            elif digest:
+                bus._take_local(state, "digest")
 
 
 # --- the embedded router ------------------------------------------------------------------

@@ -26,6 +26,7 @@ from swarmlink.transport.zenoh_bus import (
     BusConfigError,
     PeerBus,
     Router,
+    SharedSession,
     alive_key,
     digest_key,
     state_key,
@@ -127,6 +128,21 @@ class Net:
         router = Router(LOOPBACK_ANY_PORT)
         self.closers.append(router.close)
         return router
+
+    def shared(self) -> SharedSession:
+        """A session for several buses, joined to the hub (closed after its buses)."""
+        assert self.endpoint, "open the hub first"
+        shared = SharedSession(zenoh_config([self.endpoint], [LOOPBACK_ANY_PORT], None))
+        self.closers.append(shared.close)
+        return shared
+
+    def on(self, shared: SharedSession, agent_id: str | None, *, clock: Clock | None = None,
+           watch: Collection[str] | None = None, peers: set[str] | None = None) -> PeerBus:
+        """A bus on ``shared`` rather than a session of its own."""
+        bus = PeerBus(SWARM, agent_id, shared=shared, clock=clock or MonotonicClock(),
+                      watch=watch, peers=peers)
+        self.closers.append(bus.close)
+        return bus
 
     def _bus(self, agent_id: str | None, config: zenoh.Config, *, clock: Clock | None = None,
              subscribe: bool = True, peers: set[str] | None = None,
@@ -722,3 +738,80 @@ def test_queued_samples_are_taken_in_at_a_read_and_a_monitor_cannot_wake(net: Ne
 
     wait_until(both_hold_the_last, what="x and the monitor hold b's last state")
     assert no_drops(x) and no_drops(monitor), (x.dropped, monitor.dropped)
+
+
+# --- several buses on one SharedSession (an agent process flying several vehicles) ----------
+
+
+def test_buses_on_a_shared_session_hear_each_other_as_separate_sessions_would(net: Net):
+    monitor = net.hub(None)
+    shared = net.shared()
+    a = net.on(shared, "a", watch=["b"])
+    b = net.on(shared, "b", watch=["a"])
+    c = net.on(shared, "c", watch=[])  # hears a and b only by digest
+    b.wake_on(["a"])
+    send_a, send_b = Sender(a), Sender(b)
+
+    b.wake.clear()
+    state = send_a()
+    # In-process: no network in between, so b has it when publish returns, and is woken.
+    assert b.snapshot()["a"].state == state
+    assert b.wake.is_set()
+    assert "a" not in c.snapshot(), "c watches nobody: a's full-rate states are not for it"
+    digest = send_a(digest=True)
+    assert c.snapshot()["a"].state == digest
+    assert b.snapshot()["a"].state == digest, "b takes a's states at the full rate"
+    send_b()
+    assert "b" not in b.snapshot() and "a" not in a.snapshot(), "our own states never come back"
+
+    # The rest of the swarm hears every bus of the process through the one session.
+    wait_until(lambda: send_a() and send_b() and {"a", "b"} <= set(monitor.snapshot()),
+               what="the monitor hears a and b")
+    wait_until(lambda: monitor.alive_ids() >= {"a", "b", "c"}, what="the monitor sees three tokens")
+    wait_until(lambda: a.alive_ids() >= {"a", "b", "c"}, what="a sees its co-located buses' tokens")
+    kept = monitor.snapshot()["a"].state
+    assert kept == send_a.sent[kept.seq]
+    for bus in (a, b, c, monitor):
+        assert no_drops(bus), bus.dropped
+
+
+def test_a_remote_agent_reaches_every_bus_of_a_shared_session_and_hears_them(net: Net):
+    shared_hub = net.hub("r", watch=["a"])  # a remote agent that watches a
+    shared = net.shared()
+    a = net.on(shared, "a", watch=["r"])
+    c = net.on(shared, "c", watch=[])
+    send_r, send_a = Sender(shared_hub), Sender(a)
+    wait_until(lambda: send_r(digest=True) and "r" in a.snapshot() and "r" in c.snapshot(),
+               what="both buses of the shared session get r's states")
+    assert c.snapshot()["r"].state.seq in send_r.digest_seqs
+    wait_until(lambda: send_a() and "a" in shared_hub.snapshot(), what="r gets a's full-rate states")
+    for bus in (a, c, shared_hub):
+        assert no_drops(bus), bus.dropped
+
+
+def test_closing_one_bus_of_a_shared_session_ends_its_token_and_leaves_the_others_working(net: Net):
+    monitor = net.hub(None)
+    shared = net.shared()
+    a = net.on(shared, "a", watch=["b"])
+    b = net.on(shared, "b", watch=["a"])
+    a.wake_on(["b"])
+    wait_until(lambda: monitor.alive_ids() >= {"a", "b"}, what="the monitor sees a and b")
+    a.wake.clear()
+
+    b.close()
+    assert a.wake.is_set(), "a neighbour's token going is news"
+    assert "b" not in a.alive_ids()
+    wait_until(lambda: "b" not in monitor.alive_ids(), what="the monitor sees b leave")
+    send_a = Sender(a)
+    wait_until(lambda: send_a() and "a" in monitor.snapshot(), what="a still publishes")
+    assert not shared.session.is_closed(), "the session is the SharedSession's, not b's, to close"
+
+
+def test_a_bus_takes_exactly_one_of_a_config_and_a_shared_session(net: Net):
+    net.hub(None)
+    shared = net.shared()
+    config = zenoh_config([net.endpoint], [LOOPBACK_ANY_PORT], None)
+    with pytest.raises(TypeError, match="exactly one"):
+        PeerBus(SWARM, "a", config=config, shared=shared, clock=MonotonicClock())
+    with pytest.raises(TypeError, match="exactly one"):
+        PeerBus(SWARM, "a", clock=MonotonicClock())
