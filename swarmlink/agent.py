@@ -825,6 +825,7 @@ def run_agents(
         connect, listen, config_file = settings.pop()
         try:
             shared = SharedSession(zenoh_config(list(connect), list(listen), config_file),
+                                   swarm=mission.name,
                                    who=f"agents {', '.join(o.vehicle_id for o in options)}")
         except Exception as exc:  # noqa: BLE001 - every vehicle reports it, as one would alone
             log.error("agents: %s: %s", type(exc).__name__, exc)

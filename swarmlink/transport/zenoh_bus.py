@@ -190,6 +190,18 @@ def sender_from_state_key(key: str) -> str | None:
     return _sender_from_agent_key(key, "state")
 
 
+def _cached_sender(key: str, leaf: str, senders_by_key: dict[str, str | None]) -> str | None:
+    """``_sender_from_agent_key`` through a bounded cache of the keys seen so far."""
+    # Read and written from Zenoh's threads without a lock: single dict operations are atomic
+    # in CPython, and a race can only overshoot the size cap by a few keys.
+    sender = senders_by_key.get(key, "")
+    if sender == "":
+        sender = _sender_from_agent_key(key, leaf)
+        if len(senders_by_key) < _MAX_KEY_CACHE:
+            senders_by_key[key] = sender
+    return sender
+
+
 def _sender_from_agent_key(key: str, leaf: str) -> str | None:
     parts = key.split("/")
     if len(parts) != 5 or parts[0] != _ROOT or parts[2] != "agent" or parts[4] != leaf:
@@ -408,7 +420,10 @@ class PeerBus:
         own_state_key = state_key(swarm, agent_id) if agent_id is not None else None
         own_digest_key = digest_key(swarm, agent_id) if agent_id is not None else None
         own_alive_key = alive_key(swarm, agent_id) if agent_id is not None else None
-        watched_digests = digest_selector(swarm) if watch is not None else None
+        # On a SharedSession the session takes every agent's digests in once, for all its buses.
+        watched_digests = digest_selector(swarm) if watch is not None and shared is None else None
+        if shared is not None and shared.swarm != swarm:
+            raise BusConfigError(f"PeerBus of swarm {swarm!r} on the SharedSession of swarm {shared.swarm!r}")
 
         self._shared = shared
         if shared is not None:
@@ -482,6 +497,8 @@ class PeerBus:
         """Handle every sample waiting in the queued subscriptions (called by each read)."""
         if self._closed:
             return
+        if self._shared is not None and self._watch is not None and self._subscribed:
+            self._shared._take_digests()
         for subscriber, handle in self._queued:
             for _ in range(_QUEUE_CAPACITY):  # bounded: a flood must not hold the reader
                 sample = subscriber.try_recv()
@@ -656,23 +673,11 @@ class PeerBus:
         sender: str | None = None
         try:
             key = str(sample.key_expr)
-            # Read and written from Zenoh's threads without the lock: single dict operations
-            # are atomic in CPython, and a race can only overshoot the size cap by a few keys.
-            sender = senders_by_key.get(key, "")
-            if sender == "":
-                sender = _sender_from_agent_key(key, leaf)
-                if len(senders_by_key) < _MAX_KEY_CACHE:
-                    senders_by_key[key] = sender
+            sender = _cached_sender(key, leaf, senders_by_key)
             if sender is None:
                 self._drop("bad_key", None, f"sample on {key!r}: not a valid agent {leaf} key")
                 return
-            if leaf == "digest" and self._watch is not None and sender in self._watch:
-                return  # a copy of a state we take at the full rate
-            if sender == self.agent_id:
-                self._drop("own_id", sender, f"another session publishes under our id on {key!r}")
-                return
-            if self._peers is not None and sender not in self._peers:
-                self._drop("unknown_sender", sender, f"{sender!r} is not one of this bus's peers")
+            if not self._admit(sender, leaf, key):
                 return
             try:
                 state = decode_state(sample.payload.to_bytes(), key_sender=sender)
@@ -684,15 +689,23 @@ class PeerBus:
             self._drop("internal", sender, "unexpected error in the state callback")
             self._log.exception("unexpected error handling a state sample from %r", sender)
 
-    def _take_local(self, state: AgentState, leaf: str) -> None:
-        """A state published by a bus of our SharedSession (already valid: it was encoded)."""
-        sender = state.sender
+    def _admit(self, sender: str, leaf: str, key: str) -> bool:
+        """Whether a ``leaf`` sample from ``sender`` is for us (a bad one is counted as dropped)."""
         if leaf == "digest" and self._watch is not None and sender in self._watch:
-            return
+            return False  # a copy of a state we take at the full rate
+        if sender == self.agent_id:
+            self._drop("own_id", sender, f"another session publishes under our id on {key!r}")
+            return False
         if self._peers is not None and sender not in self._peers:
             self._drop("unknown_sender", sender, f"{sender!r} is not one of this bus's peers")
-            return
-        self._keep(state)
+            return False
+        return True
+
+    def _take_local(self, state: AgentState, leaf: str) -> None:
+        """A state from another bus of our SharedSession, handed over in-process (so already
+        valid), or a digest it decoded for all its buses."""
+        if self._admit(state.sender, leaf, digest_key(self.swarm, state.sender)):
+            self._keep(state)
 
     def _keep(self, state: AgentState) -> None:
         """Store ``state`` if it is newer than the kept one of its sender; wake if we should."""
@@ -793,12 +806,24 @@ class SharedSession:
         BusConfigError: the session could not be opened.
     """
 
-    def __init__(self, config: zenoh.Config, *, who: str = "shared agent session") -> None:
+    def __init__(self, config: zenoh.Config, *, swarm: str, who: str = "shared agent session") -> None:
+        selector = digest_selector(swarm)  # validates the name before anything opens
+        self.swarm = swarm
+        """The swarm of every bus on this session."""
         self.session = _open_session(config, who)
         """The one session (do not close it: ``close()`` does)."""
         self._lock = threading.Lock()
+        self._drain_lock = threading.Lock()
         self._buses: tuple[PeerBus, ...] = ()  # replaced, never mutated: read without the lock
+        self._senders_by_key: dict[str, str | None] = {}
         self._closed = False
+        try:
+            self._digests = self.session.declare_subscriber(
+                selector, zenoh.handlers.RingChannel(_QUEUE_CAPACITY), allowed_origin=zenoh.Locality.REMOTE
+            )
+        except zenoh.ZError as exc:
+            self.close()
+            raise BusConfigError(f"cannot subscribe to the digests of swarm {swarm!r}: {_zerror_text(exc)}") from exc
 
     def __enter__(self) -> SharedSession:
         return self
@@ -812,7 +837,8 @@ class SharedSession:
             return
         self._closed = True
         self._buses = ()
-        self.session.close()  # type: ignore[no-untyped-call]
+        with self._drain_lock:
+            self.session.close()  # type: ignore[no-untyped-call]
 
     def _attach(self, bus: PeerBus) -> None:
         with self._lock:
@@ -821,6 +847,47 @@ class SharedSession:
     def _detach(self, bus: PeerBus) -> None:
         with self._lock:
             self._buses = tuple(b for b in self._buses if b is not bus)
+
+    def _take_digests(self) -> None:
+        """Decode the digests that arrived since the last read of any bus, once for all buses.
+
+        Each bus then sees what its own digest subscription would have brought it: states of
+        the agents it does not watch, and drops counted where it would have counted them.
+        """
+        with self._drain_lock:
+            if self._closed:
+                return
+            for _ in range(_QUEUE_CAPACITY):  # bounded: a flood must not hold the reader
+                sample = self._digests.try_recv()
+                if sample is None:
+                    break
+                self._on_digest(sample)
+
+    def _on_digest(self, sample: zenoh.Sample) -> None:
+        buses = [b for b in self._buses if b._subscribed and b._watch is not None]
+        sender: str | None = None
+        try:
+            key = str(sample.key_expr)
+            sender = _cached_sender(key, "digest", self._senders_by_key)
+            if sender is None:
+                for bus in buses:
+                    bus._drop("bad_key", None, f"sample on {key!r}: not a valid agent digest key")
+                return
+            hearing = [b for b in buses if b._admit(sender, "digest", key)]
+            if not hearing:
+                return
+            try:
+                state = decode_state(sample.payload.to_bytes(), key_sender=sender)
+            except StateMessageError as exc:
+                for bus in hearing:
+                    bus._drop(exc.reason, sender, str(exc))
+                return
+            for bus in hearing:
+                bus._keep(state)
+        except Exception:  # noqa: BLE001  # a bad sample must not end the reader's step
+            for bus in buses:
+                bus._drop("internal", sender, "unexpected error in the digest handler")
+            log.exception("unexpected error handling a digest sample from %r", sender)
 
     def _deliver(self, origin: PeerBus, state: AgentState, digest: bool) -> None:
         """What Zenoh would bring the other buses of this session from ``origin``'s publish."""

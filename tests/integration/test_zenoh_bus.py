@@ -132,7 +132,7 @@ class Net:
     def shared(self) -> SharedSession:
         """A session for several buses, joined to the hub (closed after its buses)."""
         assert self.endpoint, "open the hub first"
-        shared = SharedSession(zenoh_config([self.endpoint], [LOOPBACK_ANY_PORT], None))
+        shared = SharedSession(zenoh_config([self.endpoint], [LOOPBACK_ANY_PORT], None), swarm=SWARM)
         self.closers.append(shared.close)
         return shared
 
@@ -583,10 +583,20 @@ def test_a_watched_agents_digest_copy_is_not_stored_twice_nor_counted_as_dropped
     assert no_drops(x), x.dropped
 
 
+@pytest.mark.parametrize("session", ["own", "shared"])
 def test_bad_digests_from_unwatched_senders_are_dropped_and_counted_and_the_bus_keeps_working(
-    net: Net,
+    net: Net, session: str,
 ):
-    w = net.hub("w", watch=["b"])
+    colocated: PeerBus | None = None
+    if session == "own":
+        w = net.hub("w", watch=["b"])
+    else:
+        # A SharedSession decodes each digest once for all its buses: each still counts what
+        # its own subscription would have (the co-located v is not w, so w's id is no spoof to v).
+        net.hub(None, subscribe=False)
+        shared = net.shared()
+        w = net.on(shared, "w", watch=["b"])
+        colocated = net.on(shared, "v", watch=["b"])
     b, c = net.bus("b", subscribe=False), net.bus("c", subscribe=False)
     send_b, send_c = Sender(b), Sender(c)
     wait_until(lambda: send_b() and send_c(digest=True) and set(w.snapshot()) == {"b", "c"},
@@ -629,6 +639,10 @@ def test_bad_digests_from_unwatched_senders_are_dropped_and_counted_and_the_bus_
                what=f"drop counters reach {expected}; now {w.dropped}")
     dropped = w.dropped
     assert {r: n for r, n in dropped.items() if n} == expected
+    if colocated is not None:
+        wait_until(lambda: colocated.dropped["bad_key"] >= 1, what="v takes in the bad key too")
+        assert {r: n for r, n in colocated.dropped.items() if n} == {
+            r: n for r, n in expected.items() if r != "own_id"}
     assert w.snapshot()["b"].state == kept_b, "b's digest key is not where w hears b"
     assert w.snapshot()["c"].state == kept_c, "nothing hostile replaced c's real digest"
     assert set(w.snapshot()) == {"b", "c"}
@@ -799,8 +813,8 @@ def test_closing_one_bus_of_a_shared_session_ends_its_token_and_leaves_the_other
     a.wake.clear()
 
     b.close()
+    wait_until(lambda: "b" not in a.alive_ids(), what="a sees its co-located neighbour leave")
     assert a.wake.is_set(), "a neighbour's token going is news"
-    assert "b" not in a.alive_ids()
     wait_until(lambda: "b" not in monitor.alive_ids(), what="the monitor sees b leave")
     send_a = Sender(a)
     wait_until(lambda: send_a() and "a" in monitor.snapshot(), what="a still publishes")
