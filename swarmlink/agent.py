@@ -41,6 +41,7 @@ does no I/O of its own besides its two transports and logging.
 from __future__ import annotations
 
 import enum
+import gc
 import logging
 import math
 import resource
@@ -58,7 +59,6 @@ from .control.obstacles import (
     SphereSet,
     agent_spheres,
     concat_spheres,
-    empty_spheres,
     obstacle_spheres,
     slice_at_altitude,
 )
@@ -301,6 +301,7 @@ class Agent:
         self.stats.ticks += 1
         self.link.poll(now_s)
         self._read_vehicle()
+        self._react_to_news()
         peers = self.bus.snapshot()
         if self.stop_requested is not None and self.phase not in (Phase.LANDING, Phase.LANDED,
                                                                    Phase.ABORTED):
@@ -308,13 +309,8 @@ class Agent:
         if self.agent_sphere_radius_m > 0:
             self._near = self._near_others(now_s, peers)
         _PHASE_STEPS[self.phase](self, now_s, peers)
-        if self.bus.wake.is_set() and self.phase in _FLYING_FORMATION:
-            # A neighbour's news arrived while this tick ran: act on it before publishing
-            # rather than after, which would add this tick's remaining work to its latency.
-            self.bus.wake.clear()
-            self.stats.reactions += 1
+        if self._react_to_news():
             peers = {**peers, **self.bus.states(self._react_ids())}
-            self._fly_formation(self.clock.monotonic_s(), peers)
         self._publish(now_s, peers)
 
     def react(self, now_s: float) -> None:
@@ -330,6 +326,16 @@ class Agent:
             return
         self.stats.reactions += 1
         self._fly_formation(now_s, self.bus.states(self._react_ids()))
+
+    def _react_to_news(self) -> bool:
+        """Within a tick: if a neighbour's news arrived while it ran, act on it now rather than
+        after the tick's remaining work, which would add that work to its latency. A tick
+        checks between its stages: after reading the vehicle, after its phase step."""
+        if not self.bus.wake.is_set() or self.phase not in _FLYING_FORMATION or self.stop_requested is not None:
+            return False
+        self.bus.wake.clear()
+        self.react(self.clock.monotonic_s())
+        return True
 
     # ------------------------------------------------------------------ helpers
 
@@ -402,9 +408,13 @@ class Agent:
             self._fail(now_s, f"{what} not accepted within {limit_s:g} s")
         return False
 
-    def _stale_after_s(self, vid: str) -> float:
-        """How old a state from ``vid`` may be: a neighbour's per the mission, others' per digest."""
-        return self.stale_after_s if vid in self._neighbour_set else self.other_stale_after_s
+    def _fresh(self, vid: str, now_s: float, peers: Mapping[str, ReceivedState], alive: frozenset[str]) -> bool:
+        """``PeerBus.is_fresh`` on this step's snapshot: a neighbour's state at most the
+        mission's ``stale_after_s`` old, another's at most ``other_stale_after_s`` (digests),
+        and its token present. One snapshot per step rather than a bus read per vehicle."""
+        received = peers.get(vid)
+        limit_s = self.stale_after_s if vid in self._neighbour_set else self.other_stale_after_s
+        return received is not None and vid in alive and now_s - received.received_monotonic_s <= limit_s
 
     def _start_down_m(self) -> float:
         return float(self.spec.start_ned_m[2])
@@ -476,8 +486,9 @@ class Agent:
 
     def _step_barrier(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         self._send_hover(now_s)
+        alive = self.bus.alive_ids()
         ready = [vid for vid in self.others if vid in peers and peers[vid].state.phase in _AT_START_WIRE
-                 and self.bus.is_fresh(vid, now_s, self._stale_after_s(vid))]
+                 and self._fresh(vid, now_s, peers, alive)]
         if len(ready) == len(self.others):
             self._enter(Phase.FORMATION, now_s, "the whole swarm is at the start")
         elif self._elapsed(now_s) > self.timeouts.barrier_s:
@@ -550,7 +561,7 @@ class Agent:
         velocity (a reaction steps on telemetry up to one period old)."""
         t = self.tel
         age_s = min(max(now_s - t.position_s, 0.0), self.dt_s)
-        return np.asarray(t.pos_ned_m, dtype=np.float64) + age_s * np.asarray(t.vel_ned_m_s, dtype=np.float64)
+        return t.pos_ned_m + age_s * t.vel_ned_m_s  # both (3,) float64 (VehicleTelemetry)
 
     def _fly_formation_if_due(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         """The tick's step, unless a neighbour's news made us step less than half a period ago:
@@ -579,11 +590,14 @@ class Agent:
             log.warning("agent %s: neighbours fresh again: resuming the formation", self.vehicle_id)
         self.degraded = False
         own = self._own_position(now_s)
-        local_pos = np.vstack([own, *(np.asarray(peers[v].state.pos_ned_m) for v in self.local.neighbours)])
+        local_pos = np.array([own, *(peers[v].state.pos_ned_m for v in self.local.neighbours)])
         flow, share = formation_gradient(self.local.terms, local_pos[:, : self.local.dim], self.gain)  # type: ignore[arg-type]
         self.v_share = float(share[0])
-        flow3 = np.zeros((1, 3))
-        flow3[0, : self.local.dim] = flow[0]
+        if self.local.dim == 3:
+            flow3 = flow[:1]
+        else:
+            flow3 = np.zeros((1, 3))
+            flow3[0, : self.local.dim] = flow[0]
         spheres = self._spheres(now_s, own, peers)
         yaw = self.tel.yaw_rad
         # c_i (eq. 6) decays over the time the previous command was actually held: one period
@@ -625,20 +639,23 @@ class Agent:
         if self.agent_sphere_radius_m == 0 and not len(self.obstacles):
             return self.obstacles  # nothing to avoid (and nothing to slice)
         pos = own[None, :]
-        others = empty_spheres()
+        spheres = self.obstacles
         if self.agent_sphere_radius_m > 0:
             known = [peers[v] for v in self._near if v in peers]
             if known:
-                # Carried forward to now by each one's velocity: a digest may be 0.25 s old.
+                # Carried forward to now by each one's velocity: a digest may be 0.5 s old.
                 ages_s = np.array([min(max(now_s - r.received_monotonic_s, 0.0), self.other_stale_after_s)
                                    for r in known])
                 other_pos = (np.array([r.state.pos_ned_m for r in known], dtype=np.float64)
                              + np.array([r.state.vel_ned_m_s for r in known], dtype=np.float64) * ages_s[:, None])
-                near = np.flatnonzero(np.linalg.norm(other_pos - own, axis=1) < self.agent_reach_m)
-                others = agent_spheres(np.zeros(near.size, np.int64), other_pos, near,
-                                       self.agent_sphere_radius_m,
-                                       query_down_m=pos[:, 2] if self.mission.planar else None)
-        spheres = concat_spheres(self.obstacles, others)
+                offset = other_pos - own
+                near = np.flatnonzero(np.einsum("ij,ij->i", offset, offset) < self.agent_reach_m ** 2)
+                if near.size:
+                    spheres = concat_spheres(spheres, agent_spheres(
+                        np.zeros(near.size, np.int64), other_pos, near, self.agent_sphere_radius_m,
+                        query_down_m=pos[:, 2] if self.mission.planar else None))
+        if not len(spheres):
+            return spheres  # nothing to avoid (and nothing to slice)
         return slice_at_altitude(spheres, pos) if self.mission.planar else spheres
 
     def _local_share(self, peers: Mapping[str, ReceivedState]) -> float:
@@ -653,8 +670,9 @@ class Agent:
     def _swarm_lyapunov(self, now_s: float, peers: Mapping[str, ReceivedState]) -> float | None:
         """V of the whole swarm: the sum of every agent's latest share; None if any is stale."""
         total = self.v_share
+        alive = self.bus.alive_ids()
         for vid in self.others:
-            if vid not in peers or not self.bus.is_fresh(vid, now_s, self._stale_after_s(vid)):
+            if not self._fresh(vid, now_s, peers, alive):
                 return None
             total += peers[vid].state.v_share
         return total
@@ -859,6 +877,9 @@ def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None])
 
     A tick whose work ends after the next one was due counts in ``stats.late_ticks``.
     """
+    # What exists now (modules, the mission, links) lives as long as the process: keep it out
+    # of the collector's scans, so that an occasional full collection in flight stays short.
+    gc.freeze()
     loop = RateLoop(agent.mission.control.rate_hz, clock)
     wake = agent.bus.wake
     while not agent.done:

@@ -60,6 +60,7 @@ Rules: pure numpy, no I/O, no clock, no logging.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -125,6 +126,12 @@ def initial_blend(n_agents: int) -> FloatArray:
     return np.ones(n_agents)
 
 
+def _clip(x: FloatArray, limit: float) -> FloatArray:
+    """x clipped to [-limit, limit] (np.clip's result; two ufuncs instead of its Python layers,
+    which matters on the agent's per-step path)."""
+    return np.minimum(np.maximum(x, -limit), limit)
+
+
 def _unit(v: FloatArray) -> tuple[FloatArray, FloatArray]:
     norm = np.sqrt(np.einsum("ij,ij->i", v, v))
     safe = np.where(norm > 0.0, norm, 1.0)
@@ -160,7 +167,7 @@ def _blended_direction(
 ) -> tuple[FloatArray, FloatArray, BoolArray, RimHits | None]:
     """h_i of eq. 6 for every agent, the new c_i, which agents have a sphere ahead, the hits."""
     n = len(f_hat)
-    decay = float(np.exp(-params.blend_rate_per_s * dt_s))
+    decay = math.exp(-params.blend_rate_per_s * dt_s)
     if not len(spheres):
         return f_hat, 1.0 - (1.0 - blend) * decay, np.zeros(n, dtype=bool), None
     hits = rim_hits(pos, f_hat, spheres, params.trigger_distance_m)
@@ -225,7 +232,7 @@ def _vertical_and_budget(
     horizontal: FloatArray, vertical: FloatArray, max_speed: float
 ) -> tuple[FloatArray, FloatArray]:
     """Cap the total speed at max_speed: the vertical part first, the horizontal scaled to fit."""
-    vz = np.clip(vertical, -max_speed, max_speed)
+    vz = _clip(vertical, max_speed)
     budget = np.sqrt(np.maximum(max_speed * max_speed - vz * vz, 0.0))
     h_speed = np.sqrt(np.einsum("ij,ij->i", horizontal, horizontal))
     scale = np.where(h_speed > budget, budget / np.where(h_speed > 0, h_speed, 1.0), 1.0)
@@ -262,9 +269,7 @@ def compute_command(
     vmax = params.max_speed_m_s
     planar = params.plane_down_m is not None
     if planar:
-        vertical = np.clip(
-            ALTITUDE_HOLD_GAIN_PER_S * (float(params.plane_down_m) - pos[:, 2]), -vmax, vmax  # type: ignore[arg-type]
-        )
+        vertical = _clip(ALTITUDE_HOLD_GAIN_PER_S * (float(params.plane_down_m) - pos[:, 2]), vmax)  # type: ignore[arg-type]
         f = f.copy()
         f[:, 2] = 0.0
     zeros = np.zeros(n)
@@ -276,7 +281,7 @@ def compute_command(
         # |h| is 1 only to a few ulps; the cap is shaved by 1e-12 relative so that |p'| <=
         # nu_max holds exactly in floating point, as a user reading the figures expects.
         vel = h * np.minimum(along, vmax * _CAP_SHAVE)[:, None]
-        if planar and vertical.any():
+        if planar and np.count_nonzero(vertical):
             # (at the plane's altitude the flow is horizontal and already within the budget)
             horizontal, vz = _vertical_and_budget(vel[:, :2], vertical, vmax)
             vel = np.column_stack([horizontal, vz])
@@ -296,13 +301,9 @@ def compute_command(
     # the heading settles outside the blocking cone instead of creeping toward its edge.
     aim = SphereSet(spheres.agent, spheres.center_ned_m, spheres.radius_m * _UNICYCLE_AIM_WIDE)
     h, new_blend, ahead, _ = _blended_direction(f_hat, pos, blend, aim, params, dt_s)
-    v = np.clip(np.einsum("ij,ij->i", heading, f_h), -vmax, vmax)
+    v = _clip(np.einsum("ij,ij->i", heading, f_h), vmax)
     steer = h * f_norm[:, None]  # equals f_h when nothing is ahead
-    w = np.clip(
-        np.einsum("ij,ij->i", heading_perp, steer),
-        -params.max_yaw_rate_rad_s,
-        params.max_yaw_rate_rad_s,
-    )
+    w = _clip(np.einsum("ij,ij->i", heading_perp, steer), params.max_yaw_rate_rad_s)
     travel_hits = None
     if len(spheres):
         travel = heading * np.sign(v)[:, None]

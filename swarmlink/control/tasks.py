@@ -40,6 +40,12 @@ IntArray = npt.NDArray[np.int64]
 
 TASKS: Final = ("consensus", "relative_position", "distance", "bearing")
 
+DENSE_INCIDENCE_MAX: Final = 1024
+"""Largest n * m for which ``formation_gradient`` uses the incidence matrix: a few matrix
+products instead of a dozen gathers and bincounts. Each numpy call costs an agent, which runs
+the law once per neighbour message with cold caches, several microseconds whatever its size;
+for a whole swarm the dense matrix would cost O(n m) instead of O(m)."""
+
 
 class EdgeTerms:
     """The per-edge constants of a task, precomputed once from the target formation.
@@ -50,9 +56,13 @@ class EdgeTerms:
         offset: (m, d) δ*_k = p*_i - p*_j (relative_position), else empty.
         length_sq: (m,) l_k^2 = |p*_i - p*_j|^2 (distance), else empty.
         projector: (m, d, d) P_g for the target bearing of each edge (bearing), else empty.
+        incidence: (m, n) D with D[k, i] = 1, D[k, j] = -1 for edge k = (i, j), kept only for
+            small problems (n * m <= ``DENSE_INCIDENCE_MAX``, an agent and its neighbours);
+            else None. See ``formation_gradient``.
+        share: (n, m) 1/2 |D|^T (half of each incident edge's V_k per agent), with ``incidence``.
     """
 
-    __slots__ = ("task", "edges", "offset", "length_sq", "projector")
+    __slots__ = ("task", "edges", "offset", "length_sq", "projector", "incidence", "share")
 
     def __init__(
         self,
@@ -61,12 +71,23 @@ class EdgeTerms:
         offset: FloatArray,
         length_sq: FloatArray,
         projector: FloatArray,
+        n_agents: int | None = None,
     ) -> None:
         self.task = task
         self.edges = edges
         self.offset = offset
         self.length_sq = length_sq
         self.projector = projector
+        self.incidence: FloatArray | None = None
+        self.share: FloatArray | None = None
+        m = len(edges)
+        if n_agents is not None and 0 < n_agents * m <= DENSE_INCIDENCE_MAX:
+            incidence = np.zeros((m, n_agents))
+            rows = np.arange(m)
+            incidence[rows, edges[:, 0]] = 1.0
+            incidence[rows, edges[:, 1]] = -1.0
+            self.incidence = incidence
+            self.share = np.ascontiguousarray(0.5 * np.abs(incidence).T)
 
 
 def prepare_edges(task: str, targets: npt.ArrayLike, edges: npt.ArrayLike) -> EdgeTerms:
@@ -101,14 +122,21 @@ def prepare_edges(task: str, targets: npt.ArrayLike, edges: npt.ArrayLike) -> Ed
             raise ValueError(f"bearing edge {tuple(e[k].tolist())} joins coincident targets")
         g = delta_star / norms[:, None]
         projector = np.eye(d)[None, :, :] - g[:, :, None] * g[:, None, :]
-    return EdgeTerms(task, e, offset, length_sq, projector)
+    return EdgeTerms(task, e, offset, length_sq, projector, n_agents=t.shape[0])
+
+
+def _edge_deltas(terms: EdgeTerms, pos: FloatArray) -> FloatArray:
+    """(m, d) δ_k = p_i - p_j per edge k = (i, j)."""
+    if terms.incidence is not None and terms.incidence.shape[1] == len(pos):
+        return terms.incidence @ pos
+    e = terms.edges
+    # np.take on rows is several times faster than fancy indexing (hot path).
+    return np.take(pos, e[:, 0], axis=0) - np.take(pos, e[:, 1], axis=0)
 
 
 def _edge_force_and_energy(terms: EdgeTerms, pos: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Per edge: the term w_k added to f_j (and subtracted from f_i), and V_k."""
-    e = terms.edges
-    # np.take on rows is several times faster than fancy indexing (hot path).
-    delta = np.take(pos, e[:, 0], axis=0) - np.take(pos, e[:, 1], axis=0)
+    delta = _edge_deltas(terms, pos)
     task = terms.task
     if task == "consensus":
         w = delta
@@ -157,6 +185,10 @@ def formation_gradient(
     if len(e) == 0:
         return np.zeros_like(p), np.zeros(n)
     w, energy = _edge_force_and_energy(terms, p)
+    if terms.incidence is not None and terms.share is not None and terms.incidence.shape[1] == n:
+        # f = -D^T w and shares = 1/2 |D|^T V: the same sums as below, as two matrix products.
+        f = (-gain) * (terms.incidence.T @ w)
+        return f, terms.share @ energy
     f = _scatter(n, e, w)
     if gain != 1.0:
         f *= gain

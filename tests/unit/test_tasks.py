@@ -135,3 +135,27 @@ def test_bearing_edge_between_coincident_targets_is_refused():
 def test_unknown_task_is_refused():
     with pytest.raises(ValueError, match="task must be one of"):
         prepare_edges("flocking", np.zeros((2, 3)), [[0, 1]])
+
+
+@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_small_and_large_swarms_get_the_same_flow_and_shares(task, dim):
+    # Small problems (an agent and its neighbours) use the incidence matrix, large ones
+    # gathers and bincounts: the same sums, so the same answer to rounding.
+    n = 40
+    edges = np.array([[k, (k + 1) % n] for k in range(n)] + [[k, (k + 7) % n] for k in range(0, n, 3)])
+    targets = RNG.uniform(-20, 20, (n, dim))
+    pos = RNG.uniform(-20, 20, (n, dim))
+    large = prepare_edges(task, targets, edges)
+    assert large.incidence is None, "this swarm is meant to take the bincount path"
+    f_large, s_large = formation_gradient(large, pos, gain=1.7)
+    for agent in (0, 5, 39):
+        incident = np.flatnonzero((edges == agent).any(axis=1))
+        members = np.unique(np.concatenate([[agent], edges[incident].ravel()]))
+        local = np.searchsorted(members, edges[incident])
+        small = prepare_edges(task, targets[members], local)
+        assert small.incidence is not None
+        f_small, s_small = formation_gradient(small, pos[members], gain=1.7)
+        k = int(np.searchsorted(members, agent))
+        np.testing.assert_allclose(f_small[k], f_large[agent], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(s_small[k], s_large[agent], rtol=1e-12, atol=1e-9)
