@@ -875,6 +875,11 @@ def run_agents(
 def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None]) -> None:
     """The agent's loop until it is done: a tick at ``rate_hz``, a reaction on a neighbour's news.
 
+    A neighbour's state is acted on by the Zenoh callback that brought it, on that thread, when
+    the loop is idle (``PeerBus.act_on_news``): no thread wake-up between the news and its
+    setpoint. A lock keeps that reaction and the loop's own steps from overlapping; when the
+    loop is busy the callback sets ``wake`` instead, and the tick reacts between its stages.
+
     A tick whose work ends after the next one was due counts in ``stats.late_ticks``.
     """
     # What exists now (modules, the mission, links) lives as long as the process: keep it out
@@ -882,17 +887,41 @@ def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None])
     gc.freeze()
     loop = RateLoop(agent.mission.control.rate_hz, clock)
     wake = agent.bus.wake
-    while not agent.done:
-        due_s = loop.wait_next_or(wake)
-        if due_s is None:
-            agent.react(clock.monotonic_s())
-            continue
-        reason = stop_requested()
-        if reason is not None:
-            agent.request_stop(reason)
-        agent.tick(clock.monotonic_s())
-        behind_s = clock.monotonic_s() - due_s
-        agent.stats.worst_tick_ms = max(agent.stats.worst_tick_ms, behind_s * 1e3)
-        if behind_s > loop.period_s:
-            agent.stats.late_ticks += 1
+    stepping = threading.Lock()
+    failures: list[Exception] = []
+
+    def act_on_news() -> bool:
+        if not stepping.acquire(blocking=False):
+            return False  # the loop is stepping: it sees ``wake`` and reacts when it can
+        try:
+            if not failures:
+                agent.react(clock.monotonic_s())
+        except Exception as exc:  # noqa: BLE001 - raised again by the loop, as its own would be
+            failures.append(exc)
+            return False  # wake the loop, which raises it
+        finally:
+            stepping.release()
+        return True
+
+    agent.bus.act_on_news(act_on_news)
+    try:
+        while not agent.done:
+            due_s = loop.wait_next_or(wake)
+            if failures:
+                raise failures[0]
+            if due_s is None:
+                with stepping:
+                    agent.react(clock.monotonic_s())
+                continue
+            reason = stop_requested()
+            if reason is not None:
+                agent.request_stop(reason)
+            with stepping:
+                agent.tick(clock.monotonic_s())
+            behind_s = clock.monotonic_s() - due_s
+            agent.stats.worst_tick_ms = max(agent.stats.worst_tick_ms, behind_s * 1e3)
+            if behind_s > loop.period_s:
+                agent.stats.late_ticks += 1
+    finally:
+        agent.bus.act_on_news(None)
     agent.stats.late_ticks += loop.skipped_ticks  # ticks never run are late too

@@ -406,6 +406,7 @@ class PeerBus:
         self._watch = frozenset(watch) if watch is not None else None
         self._peers = frozenset(peers) if peers is not None else None
         self._wake_on: frozenset[str] = frozenset()
+        self._on_news: Callable[[], bool] | None = None
         self.wake = threading.Event()
         """Set from Zenoh's thread on news from a ``wake_on`` sender; the reader clears it."""
         self._closed = False
@@ -588,6 +589,18 @@ class PeerBus:
             raise RuntimeError("a monitor PeerBus cannot wake on news: it reads states only when asked")
         self._wake_on = frozenset(senders)
 
+    def act_on_news(self, handler: Callable[[], bool] | None) -> None:
+        """Have Zenoh's callback thread call ``handler()`` right after it kept a newer state from
+        a ``wake_on`` sender, instead of setting ``wake`` for another thread to act on it.
+
+        This spares the news a thread wake-up (tens to hundreds of microseconds on a loaded
+        machine). ``handler`` returns False when it cannot act now (the reader is busy): then
+        ``wake`` is set as without a handler. States handed over in-process by a SharedSession
+        only set ``wake``: the publishing agent's thread must not do another agent's work.
+        ``handler`` must not raise; None removes it.
+        """
+        self._on_news = handler
+
     # -- reading --
 
     def snapshot(self) -> dict[str, ReceivedState]:
@@ -664,12 +677,14 @@ class PeerBus:
     # -- sample handlers (Zenoh's threads, or a reader's for queued samples; must never raise) --
 
     def _on_state(self, sample: zenoh.Sample) -> None:
-        self._on_sample(sample, "state", self._senders_by_key)
+        # An agent's states arrive by callback, on Zenoh's thread; a monitor's are queued.
+        self._on_sample(sample, "state", self._senders_by_key, from_zenoh=self.agent_id is not None)
 
     def _on_digest(self, sample: zenoh.Sample) -> None:
         self._on_sample(sample, "digest", self._digest_senders_by_key)
 
-    def _on_sample(self, sample: zenoh.Sample, leaf: str, senders_by_key: dict[str, str | None]) -> None:
+    def _on_sample(self, sample: zenoh.Sample, leaf: str, senders_by_key: dict[str, str | None],
+                   *, from_zenoh: bool = False) -> None:
         sender: str | None = None
         try:
             key = str(sample.key_expr)
@@ -684,7 +699,7 @@ class PeerBus:
             except StateMessageError as exc:
                 self._drop(exc.reason, sender, str(exc))
                 return
-            self._keep(state)
+            self._keep(state, from_zenoh=from_zenoh)
         except Exception:  # noqa: BLE001  # a callback that raises is lost inside Zenoh
             self._drop("internal", sender, "unexpected error in the state callback")
             self._log.exception("unexpected error handling a state sample from %r", sender)
@@ -707,8 +722,9 @@ class PeerBus:
         if self._admit(state.sender, leaf, digest_key(self.swarm, state.sender)):
             self._keep(state)
 
-    def _keep(self, state: AgentState) -> None:
-        """Store ``state`` if it is newer than the kept one of its sender; wake if we should."""
+    def _keep(self, state: AgentState, *, from_zenoh: bool = False) -> None:
+        """Store ``state`` if it is newer than the kept one of its sender; wake if we should
+        (``from_zenoh``: on Zenoh's callback thread, where ``act_on_news`` may act at once)."""
         sender = state.sender
         now_s = self._clock.monotonic_s()
         with self._lock:
@@ -723,7 +739,9 @@ class PeerBus:
                 self._states[sender] = ReceivedState(state, now_s)
                 self._received += 1
         if verdict != "stale" and sender in self._wake_on:
-            self.wake.set()
+            handler = self._on_news
+            if handler is None or not from_zenoh or not handler():
+                self.wake.set()
         if verdict == "stale":
             assert kept is not None
             self._drop(

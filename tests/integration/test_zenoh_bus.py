@@ -13,6 +13,7 @@ import json
 import logging
 import math
 import socket
+import threading
 import time
 from collections.abc import Callable, Collection, Iterator
 
@@ -829,3 +830,46 @@ def test_a_bus_takes_exactly_one_of_a_config_and_a_shared_session(net: Net):
         PeerBus(SWARM, "a", config=config, shared=shared, clock=MonotonicClock())
     with pytest.raises(TypeError, match="exactly one"):
         PeerBus(SWARM, "a", clock=MonotonicClock())
+
+
+# --- acting on news on Zenoh's callback thread (PeerBus.act_on_news) --------------------------
+
+
+def test_act_on_news_runs_on_zenohs_thread_after_the_state_is_kept_and_wake_stays_clear(net: Net):
+    a = net.hub("a", watch=["b"])
+    a.wake_on({"b"})
+    b = net.bus("b", subscribe=False)
+    joined_and_woken(a, "b")
+    seen: list[tuple[int, str]] = []
+
+    def handler() -> bool:
+        seen.append((a.states(["b"])["b"].state.seq, threading.current_thread().name))
+        return True
+
+    a.act_on_news(handler)
+    a.wake.clear()
+    send_b = Sender(b)
+    wait_until(lambda: send_b() and len(seen) >= 3, what="the handler acts on b's states")
+    assert not a.wake.is_set(), "news the handler acted on wakes nobody"
+    assert all(seq in send_b.sent for seq, _ in seen), "each call finds the state it was called for kept"
+    assert [seq for seq, _ in seen] == sorted(seq for seq, _ in seen)
+    assert threading.main_thread().name not in {name for _, name in seen}
+
+    a.act_on_news(lambda: False)  # busy: the news falls back to wake
+    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set when the handler declines")
+    a.act_on_news(None)
+    a.wake.clear()
+    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set again without a handler")
+
+
+def test_act_on_news_is_not_called_for_states_handed_over_in_process(net: Net):
+    net.hub(None, subscribe=False)
+    shared = net.shared()
+    a = net.on(shared, "a", watch=["b"])
+    b = net.on(shared, "b", watch=["a"])
+    a.wake_on({"b"})
+    calls: list[int] = []
+    a.act_on_news(lambda: calls.append(1) is None)
+    a.wake.clear()
+    Sender(b)()
+    assert a.wake.is_set() and not calls, "b's own thread must not run a's reaction"
