@@ -21,9 +21,11 @@ as a sphere when ``avoidance.agent_radius`` > 0.
 
 When it steps. ``tick`` runs at the mission's ``rate_hz``: it reads the vehicle, runs the phase,
 sends a setpoint and publishes our state. Between ticks, ``react`` steps the law the moment a
-graph neighbour's new state arrives (the bus sets ``wake``), so a neighbour's move reaches our
-vehicle within a millisecond instead of up to one period later; it sends a setpoint and nothing
-else (states are still published once per tick). Every setpoint therefore comes from a fresh
+graph neighbour's new state arrives, so a neighbour's move reaches our vehicle within a
+millisecond instead of up to one period later; it sends a setpoint and nothing else (states are
+still published once per tick). ``fly`` has the Zenoh callback that brought the state run the
+reaction on its own thread when the loop is idle (``PeerBus.act_on_news``), else the bus sets
+``wake`` and the loop reacts, a running tick between its stages. Every setpoint therefore comes from a fresh
 control step on the newest data, and in formation flight the stream runs at up to
 (1 + neighbours) x ``rate_hz``, which PX4 takes in its stride (it needs > 2 Hz).
 

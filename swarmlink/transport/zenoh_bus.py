@@ -23,7 +23,9 @@ copy of a state already received and is ignored without counting.
 
 Receive path. Zenoh calls ``PeerBus._on_state`` on its own thread for every sample; the callback
 decodes, checks the sender against the key, and stores the newest state per sender in a dict
-behind a lock. The agent's loop reads copies (``snapshot``, ``neighbours``) when it ticks. The
+behind a lock, then sets ``wake`` or, given ``act_on_news``, lets the agent act on it right
+there. The agent's loop reads copies (``snapshot``, ``neighbours``) when it ticks. Buses on one
+``SharedSession`` (several vehicles in one process) hand their states to each other in-process. The
 callback never raises: a bad message is counted under ``dropped[reason]`` and logged at most
 once per sender every ``DROP_LOG_INTERVAL_S`` (STYLE.md §4: remote errors are counted, not
 raised). Its only allocations beyond the decode are the key string Zenoh hands over and the
