@@ -235,7 +235,10 @@ def _vertical_and_budget(
     vz = _clip(vertical, max_speed)
     budget = np.sqrt(np.maximum(max_speed * max_speed - vz * vz, 0.0))
     h_speed = np.sqrt(np.einsum("ij,ij->i", horizontal, horizontal))
-    scale = np.where(h_speed > budget, budget / np.where(h_speed > 0, h_speed, 1.0), 1.0)
+    over = h_speed > budget
+    if not np.count_nonzero(over):
+        return horizontal, vz  # every scale would be 1 (the usual case: skip the arithmetic)
+    scale = np.where(over, budget / np.where(h_speed > 0, h_speed, 1.0), 1.0)
     return horizontal * scale[:, None], vz
 
 
@@ -284,7 +287,8 @@ def compute_command(
         if planar and np.count_nonzero(vertical):
             # (at the plane's altitude the flow is horizontal and already within the budget)
             horizontal, vz = _vertical_and_budget(vel[:, :2], vertical, vmax)
-            vel = np.column_stack([horizontal, vz])
+            vel[:, :2] = horizontal  # vel is ours (made above): filled in place, not restacked
+            vel[:, 2] = vz
         vel = _enforce_shells(vel, f, pos, spheres, hits)
         speed = np.sqrt(np.einsum("ij,ij->i", vel[:, :2], vel[:, :2]))
         return Command(vel, zeros, speed, new_blend, ahead)
