@@ -5,9 +5,10 @@ Run by hand; prints figures, asserts nothing:
     python bench/bench_swarm.py                       # 10, 30 and 50 vehicles
     python bench/bench_swarm.py --sizes 50,75,100
     python bench/bench_swarm.py --sizes 50 --no-avoidance
+    python bench/bench_swarm.py --sizes 50,55,60 --vehicles-per-process 10
 
 Each size is a real ``swarmlink run`` (one mock-vehicle process hosting every vehicle, one agent
-process per vehicle, the launcher with its Zenoh router and monitor) of a generated mission
+process per vehicle or per K with ``--vehicles-per-process K``, the launcher with its Zenoh router and monitor) of a generated mission
 like ``missions/swarm-30.yaml``: N vehicles open from a flat ellipse into a circle, a
 relative-position task over a ring graph at 20 Hz, with vehicle-to-vehicle avoidance unless
 ``--no-avoidance``. The circle's radius grows with N so neighbours stay about 4 m apart.
