@@ -25,9 +25,9 @@ graph neighbour's new state arrives, so a neighbour's move reaches our vehicle w
 millisecond instead of up to one period later; it sends a setpoint and nothing else (states are
 still published once per tick). ``fly`` has the Zenoh callback that brought the state run the
 reaction on its own thread when the loop is idle (``PeerBus.act_on_news``), else the bus sets
-``wake`` and the loop reacts, a running tick between its stages. Every setpoint therefore comes from a fresh
-control step on the newest data, and in formation flight the stream runs at up to
-(1 + neighbours) x ``rate_hz``, which PX4 takes in its stride (it needs > 2 Hz).
+``wake`` and the loop reacts, a running tick between its stages. Every setpoint therefore
+comes from a fresh control step on the newest data, and in formation flight the stream runs at
+up to (1 + neighbours) x ``rate_hz``, which PX4 takes in its stride (it needs > 2 Hz).
 
 What it hears. Its graph neighbours' states at the full rate; everyone else's only as digests
 (the same message every few ticks, ``DIGEST_RATE_HZ``): the barrier, the swarm's V and agent
@@ -333,7 +333,8 @@ class Agent:
         """Within a tick: if a neighbour's news arrived while it ran, act on it now rather than
         after the tick's remaining work, which would add that work to its latency. A tick
         checks between its stages: after reading the vehicle, after its phase step."""
-        if not self.bus.wake.is_set() or self.phase not in _FLYING_FORMATION or self.stop_requested is not None:
+        if (not self.bus.wake.is_set() or self.phase not in _FLYING_FORMATION
+                or self.stop_requested is not None):
             return False
         self.bus.wake.clear()
         self.react(self.clock.monotonic_s())
@@ -410,7 +411,8 @@ class Agent:
             self._fail(now_s, f"{what} not accepted within {limit_s:g} s")
         return False
 
-    def _fresh(self, vid: str, now_s: float, peers: Mapping[str, ReceivedState], alive: frozenset[str]) -> bool:
+    def _fresh(self, vid: str, now_s: float, peers: Mapping[str, ReceivedState],
+               alive: frozenset[str]) -> bool:
         """``PeerBus.is_fresh`` on this step's snapshot: a neighbour's state at most the
         mission's ``stale_after_s`` old, another's at most ``other_stale_after_s`` (digests),
         and its token present. One snapshot per step rather than a bus read per vehicle."""

@@ -272,7 +272,8 @@ def compute_command(
     vmax = params.max_speed_m_s
     planar = params.plane_down_m is not None
     if planar:
-        vertical = _clip(ALTITUDE_HOLD_GAIN_PER_S * (float(params.plane_down_m) - pos[:, 2]), vmax)  # type: ignore[arg-type]
+        plane_down_m = float(params.plane_down_m)  # type: ignore[arg-type]
+        vertical = _clip(ALTITUDE_HOLD_GAIN_PER_S * (plane_down_m - pos[:, 2]), vmax)
         f = f.copy()
         f[:, 2] = 0.0
     zeros = np.zeros(n)

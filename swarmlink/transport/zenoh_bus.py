@@ -485,6 +485,7 @@ class PeerBus:
         already awake. A callback per sample instead wakes a Python thread for each, which
         for every agent's digests is O(swarm) wake-ups a second in every agent.
         """
+        subscriber: zenoh.Subscriber[Any]
         if queued:
             subscriber = self._session.declare_subscriber(
                 selector, zenoh.handlers.RingChannel(_QUEUE_CAPACITY), allowed_origin=zenoh.Locality.REMOTE
@@ -843,7 +844,9 @@ class SharedSession:
             )
         except zenoh.ZError as exc:
             self.close()
-            raise BusConfigError(f"cannot subscribe to the digests of swarm {swarm!r}: {_zerror_text(exc)}") from exc
+            raise BusConfigError(
+                f"cannot subscribe to the digests of swarm {swarm!r}: {_zerror_text(exc)}"
+            ) from exc
 
     def __enter__(self) -> SharedSession:
         return self
