@@ -25,8 +25,8 @@ Receive path. Zenoh calls ``PeerBus._on_state`` on its own thread for every samp
 decodes, checks the sender against the key, and stores the newest state per sender in a dict
 behind a lock, then sets ``wake`` or, given ``act_on_news``, lets the agent act on it right
 there. The agent's loop reads copies (``snapshot``, ``neighbours``) when it ticks. Buses on one
-``SharedSession`` (several vehicles in one process) hand their states to each other in-process. The
-callback never raises: a bad message is counted under ``dropped[reason]`` and logged at most
+``SharedSession`` (several vehicles in one process) hand their states to each other
+in-process. The callback never raises: a bad message is counted under ``dropped[reason]`` and logged at most
 once per sender every ``DROP_LOG_INTERVAL_S`` (STYLE.md §4: remote errors are counted, not
 raised). Its only allocations beyond the decode are the key string Zenoh hands over and the
 stored ``ReceivedState``, because this path sits inside the reaction latency (a neighbour
@@ -426,7 +426,9 @@ class PeerBus:
         # On a SharedSession the session takes every agent's digests in once, for all its buses.
         watched_digests = digest_selector(swarm) if watch is not None and shared is None else None
         if shared is not None and shared.swarm != swarm:
-            raise BusConfigError(f"PeerBus of swarm {swarm!r} on the SharedSession of swarm {shared.swarm!r}")
+            raise BusConfigError(
+                f"PeerBus of swarm {swarm!r} on the SharedSession of swarm {shared.swarm!r}"
+            )
 
         self._shared = shared
         if shared is not None:
@@ -708,7 +710,8 @@ class PeerBus:
             self._log.exception("unexpected error handling a state sample from %r", sender)
 
     def _admit(self, sender: str, leaf: str, key: str) -> bool:
-        """Whether a ``leaf`` sample from ``sender`` is for us (a bad one is counted as dropped)."""
+        """Whether a ``leaf`` sample from ``sender`` is for us (a bad one is counted as dropped;
+        ``key`` names where it came from, for the log)."""
         if leaf == "digest" and self._watch is not None and sender in self._watch:
             return False  # a copy of a state we take at the full rate
         if sender == self.agent_id:
@@ -721,8 +724,8 @@ class PeerBus:
 
     def _take_local(self, state: AgentState, leaf: str) -> None:
         """A state from another bus of our SharedSession, handed over in-process (so already
-        valid), or a digest it decoded for all its buses."""
-        if self._admit(state.sender, leaf, digest_key(self.swarm, state.sender)):
+        valid, and never under our own id)."""
+        if self._admit(state.sender, leaf, "an in-process hand-over"):
             self._keep(state)
 
     def _keep(self, state: AgentState, *, from_zenoh: bool = False) -> None:
