@@ -135,9 +135,10 @@ def _port(text: str) -> int:
 def _add_run_parser(sub: Any) -> None:
     p_run = sub.add_parser(
         "run", help="fly a mission with one agent process per vehicle (mock fleet or real)",
-        description="Start an embedded Zenoh router, a mock-vehicle process hosting every "
-        "vehicle (unless --no-mock) and one agent per vehicle; watch the swarm until every "
-        "agent landed and exited. Exit 0 converged and landed, 1 otherwise, 2 invalid mission.")
+        description="Start an embedded Zenoh router, the vehicles (a mock-vehicle process hosting "
+        "every vehicle; one real PX4 SITL instance each with --px4-sitl; none with --no-mock) "
+        "and one agent per vehicle; watch the swarm until every agent landed and exited. "
+        "Exit 0 converged and landed, 1 otherwise, 2 invalid mission or usage.")
     p_run.add_argument("mission", metavar="MISSION", help="mission YAML file")
     p_run.add_argument("--json", action="store_true",
                        help="print exactly one JSON summary object on stdout, nothing else")
@@ -148,9 +149,21 @@ def _add_run_parser(sub: Any) -> None:
                        help="write a PNG: top-view trajectories, V(t), speed(t)")
     p_run.add_argument("--backend", choices=("pymavlink", "mavsdk"),
                        help="the agents' MAVLink backend (default: the agent's)")
-    p_run.add_argument("--no-mock", action="store_true",
-                       help="fly real vehicles (or PX4 SITL): each vehicle's mavlink/sysid from "
-                       "the mission, else udpin://0.0.0.0:(14540+k) and sysid k+1")
+    kind = p_run.add_mutually_exclusive_group()
+    kind.add_argument("--no-mock", action="store_true",
+                      help="fly real vehicles (or PX4 SITL you started): each vehicle's "
+                      "mavlink/sysid from the mission, else udpin://0.0.0.0:(14540+k) and sysid k+1")
+    kind.add_argument("--px4-sitl", metavar="DIR",
+                      help="boot one real PX4 SITL SIH quadcopter per vehicle from the PX4 build "
+                      "folder DIR (bin/px4 and etc, e.g. PX4-Autopilot/build/px4_sitl_default); "
+                      "instance k at vehicle k's start, on PX4's ports, sysid k+1")
+    p_run.add_argument("--kinematics", choices=("px4", "ideal"), default="px4",
+                       help="how the mock flies a multicopter: px4 (default) follows setpoints "
+                       "with PX4's velocity control and reports positions with estimator errors; "
+                       "ideal is a perfect single integrator with exact positions, as 'swarmlink "
+                       "sim' assumes")
+    p_run.add_argument("--seed", type=int, default=0, metavar="N",
+                       help="the mock's random seed: its estimator errors (default 0)")
     p_run.add_argument("--mavlink-port-base", type=_port, default=14540, metavar="ONBOARD",
                        help="vehicle k's onboard link sends to ONBOARD+k (default 14540, PX4 SITL)")
     p_run.add_argument("--mock-bind-port-base", type=_port, default=14580, metavar="BIND",
@@ -161,7 +174,8 @@ def _add_run_parser(sub: Any) -> None:
     p_run.add_argument("--mock-param", nargs="+", action="extend", default=[],
                        metavar="NAME=VALUE", help="set a parameter on every mock vehicle")
     p_run.add_argument("--truth", metavar="FILE.jsonl",
-                       help="the mock's ground truth (default: truth.jsonl in the run folder)")
+                       help="the vehicles' ground truth, from the mock or SIH (default: "
+                       "truth.jsonl in the run folder)")
     p_run.add_argument("--vehicles-per-process", type=_positive_int, default=1, metavar="K",
                        help="fly K vehicles from each agent process, one thread each (default 1: "
                        "one process per vehicle, as in the field); more lets one machine simulate "
@@ -349,6 +363,7 @@ class _RunView:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .launcher import RunOptions, RunOptionsError, check_options, run_mission
+    from .px4_sitl import Px4BuildError
     from .report import write_plot, write_trace
 
     mission: Mission = load_mission(args.mission)
@@ -373,11 +388,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         onboard_port_base=args.mavlink_port_base, mock_bind_port_base=args.mock_bind_port_base,
         gcs_port=args.gcs_port, mock_params=tuple(args.mock_param), truth_path=args.truth,
         run_dir=args.run_dir, record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
-        vehicles_per_process=args.vehicles_per_process,
+        vehicles_per_process=args.vehicles_per_process, px4_sitl=args.px4_sitl,
+        kinematics=args.kinematics, seed=args.seed,
     )
     try:
         check_options(mission, options)
-    except RunOptionsError as exc:
+    except (RunOptionsError, Px4BuildError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     view = _RunView(sys.stderr, enabled=not args.json and not args.quiet)
@@ -394,7 +410,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         write_plot(args.plot, mission, result.trajectory,
                    f"{mission.name}: {mission.control.task}, {len(mission.vehicles)} vehicles, "
                    f"{state} in {float(summary['time_s']):.1f} s (flown, reported positions)")
-    next_step = (f"next: read the logs in {result.run_dir} (agent-ID.log, mock.log); "
+    next_step = (f"next: read the logs in {result.run_dir} (agent-ID.log, mock.log or px4-K.out); "
                  "'swarmlink sim' flies the same mission offline")
     if args.json:
         print(json.dumps(summary))
@@ -413,6 +429,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"  obstacle clearance   {_format_float(summary['min_obstacle_clearance'], 'm')}")
     distance = summary["min_inter_agent_distance"]
     print(f"  closest two vehicles {_format_float(distance, 'm') if distance is not None else 'n/a'}")
+    truth = summary["truth"]
+    if truth is None:
+        print("  true clearance, pair n/a: these vehicles give no ground truth (--no-mock)")
+    else:
+        print(f"  true clearance       {_format_float(truth['min_obstacle_clearance'], 'm')}, "
+              f"closest true pair {_format_float(truth['min_inter_agent_distance'], 'm') if truth['min_inter_agent_distance'] is not None else 'n/a'} "
+              f"({truth['samples']} true states)")
     phases = summary["phases"]
     print("  phases (s from launch, last vehicle) "
           + ", ".join(f"{p} {t:.1f}" for p, t in phases.items()))

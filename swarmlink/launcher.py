@@ -1,11 +1,14 @@
 """``swarmlink run``: one machine flies a whole mission with real processes.
 
 Owns the processes of a run and the monitor that watches them. In order: an embedded Zenoh
-router on a free loopback port; one ``mock-vehicle`` process hosting every vehicle (unless
-``mock=False``: real vehicles or PX4 SITL); one ``swarmlink agent`` process per vehicle; and a
-monitor session on the router that records what the agents report, at ``MONITOR_RATE_HZ``.
-It must not print (``cli.py`` does, through a ``RunView``), fly anything itself, or talk
-MAVLink beyond spotting the mock's first HEARTBEAT on each onboard port.
+router on a free loopback port; the vehicles, of one of three kinds: one ``mock-vehicle``
+process hosting every vehicle (the default), one real PX4 SITL SIH instance per vehicle
+(``px4_sitl=DIR``: see ``px4_sitl.py``; their true states recorded by
+``transport/px4_truth.py``), or none (``mock=False``: vehicles already out there); one
+``swarmlink agent`` process per vehicle; and a monitor session on the router that records what
+the agents report, at ``MONITOR_RATE_HZ``. It must not print (``cli.py`` does, through a
+``RunView``), fly anything itself, or talk MAVLink beyond spotting the mock's first HEARTBEAT on
+each onboard port.
 
 Ports follow PX4 SITL multi-vehicle: instance k's onboard (API) link sends to
 ``onboard_port_base + k`` (14540 + k) and, in the mock, listens on ``bind_port_base + k``
@@ -21,7 +24,7 @@ PIDs are kept in ``pids.json`` of the run folder, next to their logs (``mock.log
 ``agent-ID.log`` with stderr, ``agent-ID.out`` with the agent's JSON exit line); the registry
 that does this is ``processes.py``.
 
-What the summary measures (the reported positions, not ground truth):
+What the summary measures (the reported positions, not ground truth, except ``truth``):
 
 - ``converged``: V (the sum of every agent's latest ``v_share``) fell below the tolerance while
   every agent was in ``formation`` or ``converged``, or every agent reported ``converged``.
@@ -32,10 +35,13 @@ What the summary measures (the reported positions, not ground truth):
 - ``min_obstacle_clearance``, ``min_inter_agent_distance``: over the whole recorded flight.
 - ``phases``: per phase, when the last agent entered it [s from launch], from the agents' exit
   lines (or, for an agent that died, from what the monitor saw).
+- ``truth``: the least true clearance and closest true pair over the whole truth file (the mock's
+  or SIH's), or None when the vehicles give no truth (``mock=False``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -57,16 +63,21 @@ import numpy.typing as npt
 
 from .clock import MonotonicClock, RateLoop
 from .errors import SwarmlinkError
+from . import px4_sitl
+from .geo import GeodeticPoint, geodetic_from_ned
 from .mission import Mission
 from .processes import ChildProcess, ProcessRegistry, log_tail
 from .sim import Trajectory
+from .transport.px4_truth import TruthRecorder
 from .transport.zenoh_bus import PeerBus, Router, zenoh_config
+from .truth import read_truth, truth_safety
 
 __all__ = [
     "PX4_SITL_HOME",
     "ONBOARD_PORT_BASE",
     "MOCK_BIND_PORT_BASE",
     "MONITOR_RATE_HZ",
+    "MOCK_KINEMATICS",
     "LaunchError",
     "RunOptionsError",
     "RunOptions",
@@ -88,10 +99,16 @@ MOCK_BIND_PORT_BASE: Final = 14580
 MONITOR_RATE_HZ: Final = 10.0
 """How often the monitor samples the swarm (live view, trace, metrics)."""
 
+MOCK_KINEMATICS: Final = ("px4", "ideal")
+"""How the mock flies a multicopter: PX4's velocity control and estimator (default), or a perfect
+single integrator with exact positions (what ``swarmlink sim`` assumes). Unicycle missions fly
+the mock's unicycle either way."""
+
 FORMATION_PHASES: Final = frozenset({"formation", "converged"})
 _MAVLINK2_MAGIC: Final = 0xFD
 _MAX_PORT: Final = 65535
 _MOCK_READY_TIMEOUT_S: Final = 15.0
+_PX4_READY_TIMEOUT_S: Final = 60.0  # ~5 s alone; ten booting at once on two cores take longer
 _STOP_CHILD_S: Final = 5.0  # the mock, after the agents are gone
 _LANDED_EXIT_S: Final = 20.0  # every agent reports landed: the processes should be gone by then
 
@@ -111,7 +128,15 @@ class RunOptions:
     """How ``run_mission`` flies a mission (the ``swarmlink run`` flags)."""
 
     mock: bool = True
-    """Start a ``mock-vehicle`` process hosting every vehicle; False flies real vehicles."""
+    """Start a ``mock-vehicle`` process hosting every vehicle; False flies real vehicles.
+    Ignored when ``px4_sitl`` is given."""
+    px4_sitl: str | None = None
+    """A PX4 SITL build folder (``bin/px4``, ``etc``): fly one real PX4 SITL SIH instance per
+    vehicle, instance k on PX4's ports for k, sysid k + 1."""
+    kinematics: str = "px4"
+    """The mock's multicopter kinematics, one of ``MOCK_KINEMATICS``."""
+    seed: int = 0
+    """The mock's random seed (its estimator errors)."""
     backend: str | None = None
     """``--backend`` for the agents (``pymavlink`` or ``mavsdk``); None: the agent's default."""
     onboard_port_base: int = ONBOARD_PORT_BASE
@@ -123,7 +148,8 @@ class RunOptions:
     mock_params: tuple[str, ...] = ()
     """``NAME=VALUE`` parameters set on every mock vehicle."""
     truth_path: str | None = None
-    """Where the mock writes its ground truth (JSON lines); None: ``truth.jsonl`` in the run folder."""
+    """Where the vehicles' ground truth goes (JSON lines, from the mock or SIH); None:
+    ``truth.jsonl`` in the run folder."""
     run_dir: str | None = None
     """The run folder (logs, ``pids.json``); None: a fresh temporary folder, kept afterwards."""
     record: bool = False
@@ -142,6 +168,11 @@ class RunOptions:
     """How many vehicles each agent process flies (one thread each); 1 is one process per
     vehicle, as in the field. More is cheaper for large simulated swarms on one machine."""
 
+    @property
+    def vehicle_kind(self) -> str:
+        """``"px4-sitl"``, ``"mock"`` or ``"external"`` (real vehicles, or PX4s started by hand)."""
+        return "px4-sitl" if self.px4_sitl is not None else "mock" if self.mock else "external"
+
 
 @dataclass(frozen=True)
 class VehicleStatus:
@@ -151,7 +182,7 @@ class VehicleStatus:
     phase: str
     """The phase it last reported, ``-`` before its first state."""
     mode: str
-    """The autopilot's flight mode from the mock's ground truth, ``-`` when unknown."""
+    """The autopilot's flight mode from the ground truth (mock or SIH), ``-`` when unknown."""
     pos_ned_m: tuple[float, float, float] | None
     """The position it last reported [m; mission frame NED]."""
     speed_m_s: float | None
@@ -203,20 +234,28 @@ class RunResult:
 def vehicle_endpoints(mission: Mission, options: RunOptions) -> list[tuple[str, int]]:
     """The ``(--mavlink URL, --sysid N)`` of every agent, in mission order.
 
-    With the mock: ``udpin://127.0.0.1:(onboard_port_base + k)`` and k + 1. With real vehicles:
-    each vehicle's ``mavlink``/``sysid`` from the mission, else the PX4 SITL defaults
+    With the mock or PX4 SITL: ``udpin://127.0.0.1:(onboard_port_base + k)`` and k + 1 (the
+    launcher starts the vehicles, so it decides). With real vehicles: each vehicle's
+    ``mavlink``/``sysid`` from the mission, else the PX4 SITL defaults
     ``udpin://0.0.0.0:(onboard_port_base + k)`` and k + 1.
     """
     result = []
+    external = options.vehicle_kind == "external"
     for k, vehicle in enumerate(mission.vehicles):
-        host = "127.0.0.1" if options.mock else "0.0.0.0"
+        host = "0.0.0.0" if external else "127.0.0.1"
         url = f"udpin://{host}:{options.onboard_port_base + k}"
         sysid = k + 1
-        if not options.mock:
+        if external:
             url = vehicle.mavlink_url or url
             sysid = vehicle.sysid or sysid
         result.append((url, int(sysid)))
     return result
+
+
+def mission_home(mission: Mission) -> GeodeticPoint:
+    """Where the mission frame's origin is: the mission's ``origin``, else PX4 SITL's home."""
+    o = mission.origin
+    return GeodeticPoint(*(o.lat_deg, o.lon_deg, o.alt_m) if o is not None else PX4_SITL_HOME)
 
 
 # --- start-up ------------------------------------------------------------------------------
@@ -399,21 +438,22 @@ def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str
     argv += ["--zenoh-connect", router, "--zenoh-listen", "tcp/127.0.0.1:0"]
     if options.backend is not None:
         argv += ["--backend", options.backend]
-    if mission.origin is None and options.mock:
-        # The mock's home is PX4 SITL's; the agents must share that origin.
+    if mission.origin is None and options.vehicle_kind != "external":
+        # The launcher's vehicles boot about PX4 SITL's home; the agents must share that origin.
         argv += ["--origin", ",".join(f"{x:.7f}" for x in PX4_SITL_HOME)]
     return argv + list(options.agent_args)
 
 
 def _mock_argv(mission: Mission, options: RunOptions, truth: Path) -> list[str]:
-    origin = mission.origin
-    home = (origin.lat_deg, origin.lon_deg, origin.alt_m) if origin is not None else PX4_SITL_HOME
+    home = mission_home(mission)
     argv = [options.python, "-m", "mock_vehicle", "--count", str(len(mission.vehicles)),
-            "--sysid", "1", "--home", ",".join(f"{x:.7f}" for x in home),
+            "--sysid", "1", "--home", f"{home.lat_deg:.7f},{home.lon_deg:.7f},{home.alt_m:.7f}",
             "--spawn", *[f"{v.start_ned_m[0]:.4f},{v.start_ned_m[1]:.4f}" for v in mission.vehicles],
             "--onboard-port", str(options.onboard_port_base),
             "--bind-port", str(options.mock_bind_port_base),
-            "--kinematics", mission.control.kinematics, "--truth", str(truth)]
+            "--kinematics", ("unicycle" if mission.control.kinematics == "unicycle"
+                             else options.kinematics),
+            "--seed", str(options.seed), "--truth", str(truth)]
     argv += ["--gcs-port", str(options.gcs_port)] if options.gcs_port is not None else ["--no-gcs"]
     if options.mock_params:
         argv += ["--param", *options.mock_params]
@@ -424,23 +464,42 @@ def check_options(mission: Mission, options: RunOptions) -> None:
     """Refuse options that cannot work for ``mission`` before anything starts.
 
     Raises:
-        RunOptionsError: a port range runs past 65535, the onboard and bind ranges overlap, or
-            vehicles_per_process is below 1 or above 1 with the mavsdk backend.
+        RunOptionsError: a port range runs past 65535, the onboard and bind ranges overlap,
+            vehicles_per_process is below 1 or above 1 with the mavsdk backend, an unknown mock
+            kinematics, or PX4 SITL asked for more than it can fly (ports fixed by PX4).
+        px4_sitl.Px4BuildError: the PX4 SITL folder is not a build (also a usage error).
     """
     n = len(mission.vehicles)
+    if options.kinematics not in MOCK_KINEMATICS:
+        raise RunOptionsError(f"kinematics must be one of {', '.join(MOCK_KINEMATICS)}; "
+                              f"got {options.kinematics!r}")
+    if options.px4_sitl is not None:
+        px4_sitl.find_px4_build(options.px4_sitl)
+        if n > px4_sitl.MAX_INSTANCES:
+            raise RunOptionsError(
+                f"PX4 SITL flies at most {px4_sitl.MAX_INSTANCES} vehicles here (from instance 10 "
+                f"on PX4's startup script sends every onboard link to port 14549); the mission "
+                f"has {n}")
+        if options.onboard_port_base != px4_sitl.ONBOARD_REMOTE_PORT_BASE:
+            raise RunOptionsError(
+                f"PX4 SITL instance k always sends to port {px4_sitl.ONBOARD_REMOTE_PORT_BASE} + k; "
+                f"--mavlink-port-base {options.onboard_port_base} cannot apply")
+        if mission.control.kinematics == "unicycle":
+            raise RunOptionsError("PX4 SITL flies the SIH quadcopter; a unicycle mission needs "
+                                  "the mock (PX4's rover SIH is not supported yet)")
     if options.vehicles_per_process < 1:
         raise RunOptionsError(f"vehicles per process must be 1 or more; got {options.vehicles_per_process}")
     if options.vehicles_per_process > 1 and options.backend == "mavsdk":
         raise RunOptionsError("the mavsdk backend flies one vehicle per process; use the pymavlink "
                               "backend with --vehicles-per-process, or leave it at 1")
     bases = [("onboard port base", options.onboard_port_base)]
-    if options.mock:
+    if options.vehicle_kind == "mock":
         bases.append(("mock bind port base", options.mock_bind_port_base))
     for what, base in bases:
         if not 1 <= base <= _MAX_PORT - n + 1:
             raise RunOptionsError(f"{what} must leave room for {n} ports (1..{_MAX_PORT - n + 1}); "
                               f"got {base}")
-    if options.mock:
+    if options.vehicle_kind == "mock":
         a, b = options.onboard_port_base, options.mock_bind_port_base
         if abs(a - b) < n:
             raise RunOptionsError(f"the onboard ports {a}..{a + n - 1} and the mock's bind ports "
@@ -506,15 +565,19 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
     truth = Path(options.truth_path) if options.truth_path else run_dir / "truth.jsonl"
     processes = ProcessRegistry(run_dir, t0)
     ids = mission.ids
-    with _SignalFlag() as signals:
+    with _SignalFlag() as signals, contextlib.ExitStack() as stack:
         try:
             with Router("tcp/127.0.0.1:0") as router:
                 endpoint = router.endpoints[0]
                 view.event(f"zenoh router on {endpoint}; run folder {run_dir}")
-                mock = None
-                if options.mock:
-                    mock = _start_mock(mission, options, processes, truth, view,
-                                       lambda: signals.count > 0)
+                vehicle_procs: list[ChildProcess] = []
+                if options.vehicle_kind == "mock":
+                    vehicle_procs.append(_start_mock(mission, options, processes, truth, view,
+                                                     lambda: signals.count > 0))
+                elif options.vehicle_kind == "px4-sitl":
+                    recorder = stack.enter_context(_truth_recorder(mission, truth, t0))
+                    vehicle_procs += _start_px4(mission, options, processes, recorder, run_dir,
+                                                view, lambda: signals.count > 0)
                 agents: dict[str, ChildProcess] = {}
                 groups = _agent_groups(mission, options)
                 for group in groups:
@@ -527,10 +590,80 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                 monitor_config = zenoh_config([endpoint], ["tcp/127.0.0.1:0"], None)
                 with PeerBus(mission.name, None, config=monitor_config, clock=clock,
                              peers=ids) as bus:
-                    return _monitor(mission, options, view, bus, processes, agents, mock,
-                                    truth, signals, should_stop, t0, run_dir)
+                    return _monitor(mission, options, view, bus, processes, agents,
+                                    vehicle_procs, truth, signals, should_stop, t0, run_dir)
         finally:
             _stop_all(processes, options.stop_grace_s)
+
+
+def _truth_recorder(mission: Mission, truth: Path, t0_s: float) -> TruthRecorder:
+    try:
+        recorder = TruthRecorder(range(len(mission.vehicles)), mission_home(mission), truth, t0_s,
+                                 px4_sitl.TRUTH_PORT_BASE, px4_sitl.SIH_LINK_PORT_BASE)
+    except OSError as exc:
+        raise LaunchError(f"cannot record SIH's ground truth: {exc.strerror or exc} (truth ports "
+                          f"{px4_sitl.TRUTH_PORT_BASE}.. or {truth}); is another PX4 SITL run "
+                          "using them?") from exc
+    recorder.start()
+    return recorder
+
+
+def _start_px4(mission: Mission, options: RunOptions, processes: ProcessRegistry,
+               recorder: TruthRecorder, run_dir: Path, view: RunView,
+               cancelled: Callable[[], bool]) -> list[ChildProcess]:
+    """Boot PX4 SITL instance k for vehicle k at its start, each in ``run_dir/px4-k``; return
+    once every one is ready to arm. Raises LaunchError (naming the instance) otherwise."""
+    assert options.px4_sitl is not None
+    build = px4_sitl.find_px4_build(options.px4_sitl)
+    n = len(mission.vehicles)
+    for k in range(n):
+        if px4_sitl.instance_running(k):
+            raise LaunchError(
+                f"a PX4 instance {k} is already running on this machine (it holds "
+                f"/tmp/px4_lock-{k}); stop it first, PX4 SITL allows one instance per number")
+        taken = [p for p in px4_sitl.taken_ports(k)
+                 if not p.startswith("SIH truth")]  # the recorder holds those already
+        if taken:
+            raise LaunchError(f"PX4 instance {k} (vehicle {mission.ids[k]}) needs UDP ports that "
+                              f"are taken: {', '.join(taken)}; is another run, a PX4 SITL or "
+                              "QGroundControl's link using them?")
+    bin_dir = px4_sitl.prepare_bin_dir(build, run_dir / "px4-bin")
+    home = mission_home(mission)
+    children = []
+    for k, vehicle in enumerate(mission.vehicles):
+        start = geodetic_from_ned((vehicle.start_ned_m[0], vehicle.start_ned_m[1], 0.0), home)
+        ground = GeodeticPoint(start.lat_deg, start.lon_deg, home.alt_m)
+        workdir = run_dir / f"px4-{k}"
+        workdir.mkdir(exist_ok=True)
+        children.append(processes.start(f"px4-{k}", px4_sitl.instance_argv(build, bin_dir, k),
+                                        capture_stdout=True, cwd=workdir,
+                                        env=px4_sitl.instance_env(ground)))
+    view.event(f"started {n} PX4 SITL instances from {build.root} (sysid 1..{n}); waiting for "
+               "them to be ready")
+    deadline = time.monotonic() + _PX4_READY_TIMEOUT_S
+    waiting = set(range(n))
+    while waiting:
+        if cancelled():
+            raise LaunchError("interrupted while waiting for PX4 SITL to be ready")
+        for k in sorted(waiting):
+            child = children[k]
+            if processes.poll(child) is not None:
+                raise LaunchError(
+                    f"PX4 instance {k} (vehicle {mission.ids[k]}) exited with {child.exit_code} "
+                    f"before it was ready; its console {child.out_path}:\n"
+                    f"{log_tail(child.out_path) if child.out_path else ''}")
+            if recorder.ready(k + 1):
+                waiting.discard(k)
+        if waiting and time.monotonic() > deadline:
+            names = ", ".join(f"{k} ({mission.ids[k]}, "
+                              f"{'heard but not STANDBY' if recorder.heard(k + 1) else 'not heard'})"
+                              for k in sorted(waiting))
+            raise LaunchError(f"PX4 instances not ready to arm within {_PX4_READY_TIMEOUT_S:g} s: "
+                              f"{names}; see px4-K.out in {run_dir}")
+        time.sleep(0.1)
+    view.event(f"PX4 SITL up: {n} vehicles ready to arm; ground truth from SIH on ports "
+               f"{px4_sitl.TRUTH_PORT_BASE}..")
+    return children
 
 
 def _start_mock(mission: Mission, options: RunOptions, processes: ProcessRegistry, truth: Path,
@@ -560,17 +693,23 @@ def _start_mock(mission: Mission, options: RunOptions, processes: ProcessRegistr
     return mock
 
 
+def _is_vehicle(name: str) -> bool:
+    return name == "mock" or name.startswith("px4-")
+
+
 def _stop_all(processes: ProcessRegistry, grace_s: float) -> None:
-    """The last line of defence: no child outlives ``run_mission``."""
-    agents = [c for name, c in processes.children.items() if name != "mock"]
+    """The last line of defence: no child outlives ``run_mission``. The vehicles go last, since
+    the agents land on them."""
+    agents = [c for name, c in processes.children.items() if not _is_vehicle(name)]
     processes.stop(agents, grace_s)
-    mock = processes.children.get("mock")
-    if mock is not None:
-        processes.stop([mock], _STOP_CHILD_S)
+    vehicles = [c for name, c in processes.children.items() if _is_vehicle(name)]
+    if vehicles:
+        processes.stop(vehicles, _STOP_CHILD_S)
 
 
 def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
-             processes: ProcessRegistry, agents: dict[str, ChildProcess], mock: ChildProcess | None,
+             processes: ProcessRegistry, agents: dict[str, ChildProcess],
+             vehicle_procs: Sequence[ChildProcess],
              truth: Path, signals: _SignalFlag, should_stop: Callable[[], bool] | None,
              t0: float, run_dir: Path) -> RunResult:
     clock = MonotonicClock()
@@ -587,7 +726,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
         radii=np.array([o.radius_m for o in mission.obstacles], dtype=np.float64),
     )
     seen_phases: dict[str, dict[str, float]] = {vid: {} for vid in ids}
-    tail = _TruthTail(truth) if mock is not None else None
+    tail = _TruthTail(truth) if vehicle_procs else None
     sysid_of = {vid: sysid for vid, (_, sysid) in zip(ids, vehicle_endpoints(mission, options))}
     deadline_s = _overall_timeout_s(mission, options)
     stop = _Stop()
@@ -652,9 +791,12 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
                 why = f": {line['failure']}" if line and line.get("failure") else ""
                 begin_stop(f"agent {vid} exited with {code}{why} (log: {child.log_path})",
                            True, now_s)
-        if mock is not None and processes.poll(mock) is not None and stop.reason is None:
-            begin_stop(f"the mock vehicle exited with {mock.exit_code} (log: {mock.log_path})",
-                       True, now_s)
+        for proc in vehicle_procs:
+            if processes.poll(proc) is not None and stop.reason is None:
+                what = ("the mock vehicle" if proc.name == "mock"
+                        else f"PX4 instance {proc.name[4:]} (vehicle {ids[int(proc.name[4:])]})")
+                begin_stop(f"{what} exited with {proc.exit_code} (log: "
+                           f"{proc.out_path or proc.log_path})", True, now_s)
         if all(c.exit_code is not None for c in agents.values()):
             break
         running_landed = [vid for vid, c in agents.items() if c.exit_code is None
@@ -686,12 +828,12 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             break
 
     _stop_all(processes, 0.0 if kill_now else options.stop_grace_s)
-    return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options)
+    return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options, truth)
 
 
 def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess],
             seen_phases: dict[str, dict[str, float]], bus: PeerBus, stop: _Stop,
-            run_dir: Path, options: RunOptions) -> RunResult:
+            run_dir: Path, options: RunOptions, truth: Path) -> RunResult:
     ids = mission.ids
     phases: dict[str, float] = {}
     dropped: dict[str, int] = dict(bus.dropped)
@@ -755,6 +897,9 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         "phases": dict(sorted(phases.items(), key=lambda kv: kv[1])),
         "dropped": dropped,
         "vehicles": vehicles,
+        "truth": (truth_safety(read_truth(truth), [s for _, s in vehicle_endpoints(mission, options)],
+                               metrics.centers, metrics.radii)
+                  if options.vehicle_kind != "external" else None),
     }
     ok = converged and landed and not stop.failed
     failure = stop.reason

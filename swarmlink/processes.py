@@ -16,7 +16,7 @@ import os
 import signal
 import subprocess
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -54,8 +54,11 @@ class ProcessRegistry:
         self.t0_s = t0_s
         self.children: dict[str, ChildProcess] = {}
 
-    def start(self, name: str, argv: Sequence[str], *, capture_stdout: bool) -> ChildProcess:
+    def start(self, name: str, argv: Sequence[str], *, capture_stdout: bool,
+              cwd: Path | None = None, env: Mapping[str, str] | None = None) -> ChildProcess:
         """Start ``argv`` as child ``name`` in a new session and record its PID.
+
+        ``cwd`` and ``env`` are its working folder and whole environment (default: ours).
 
         Raises:
             OSError: the program cannot be started or the run folder is not writable.
@@ -69,6 +72,7 @@ class ProcessRegistry:
             popen = subprocess.Popen(
                 list(argv), stdin=subprocess.DEVNULL,
                 stdout=out if out is not None else subprocess.DEVNULL, stderr=err,
+                cwd=cwd, env=None if env is None else dict(env),
                 start_new_session=True,  # Ctrl-C reaches the launcher only; we stop children
             )
         except BaseException:

@@ -4,7 +4,8 @@ Dialect: pymavlink's ``development`` (``common`` plus CURRENT_MODE etc., which P
 
 Owns: the MAVLink endpoint syntax, the command and parameter protocols (retries, ACK matching),
 telemetry decoding into the mission frame, and the offboard setpoint encoding. This is the ONLY
-module in swarmlink that imports pymavlink, and it uses it purely as a codec
+module in swarmlink that talks to an autopilot with pymavlink (``px4_truth.py`` only reads SIH's
+ground truth with it), and it uses it purely as a codec
 (``parse_buffer`` / ``msg.pack``) over a socket it owns: no ``mavutil``, no threads, no sleeps
 outside the explicit ``wait_*`` helpers.
 
@@ -67,6 +68,7 @@ __all__ = [
     "LandedState",
     "MavlinkEndpoint",
     "MavlinkVehicleLink",
+    "frames_to_decode",
     "VehicleTelemetry",
     "decode_px4_mode",
     "encode_param_int32",
@@ -109,8 +111,8 @@ _HANDLED_IDS: frozenset[int] = frozenset({
 """The messages ``_handle`` reads; frames of any other id are skipped before decoding."""
 
 
-def _frames_to_decode(data: bytes) -> bytes | None:
-    """``data`` without the frames we never read, or None when nothing in it is wanted.
+def frames_to_decode(data: bytes, wanted: frozenset[int] = _HANDLED_IDS) -> bytes | None:
+    """``data`` without the frames of messages not in ``wanted``, or None when nothing in it is.
 
     PX4's onboard link streams about twice as many messages as we use (SYS_STATUS,
     GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, ALTITUDE, ...), and pymavlink's decode is most of
@@ -132,7 +134,7 @@ def _frames_to_decode(data: bytes) -> bytes | None:
             return data
         if end > n:
             return data
-        if msgid in _HANDLED_IDS:
+        if msgid in wanted:
             keep.append(data[i:end])
         else:
             skipped = True
@@ -409,7 +411,7 @@ class MavlinkVehicleLink:
             # can neither inject telemetry nor hijack the link.
             self._drop("foreign_address", now_s)
             return
-        wanted = _frames_to_decode(data)
+        wanted = frames_to_decode(data)
         if wanted is None:
             return
         data = wanted

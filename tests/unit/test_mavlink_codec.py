@@ -140,7 +140,7 @@ def test_link_arguments_are_checked_before_any_socket_opens(kwargs, message):
 
 # --- skipping frames we never read, before pymavlink decodes them -------------------------
 
-from swarmlink.transport.mavlink_link import _frames_to_decode  # noqa: E402
+from swarmlink.transport.mavlink_link import frames_to_decode  # noqa: E402
 
 
 def _frame(msg, *, v1: bool = False, signed: bool = False) -> bytes:
@@ -168,12 +168,12 @@ HEARTBEAT = M.MAVLink_heartbeat_message(2, 12, 29, 0, 3, 3)
 
 
 def test_a_datagram_of_only_unread_messages_is_not_decoded_at_all():
-    assert _frames_to_decode(_frame(SYS_STATUS)) is None
+    assert frames_to_decode(_frame(SYS_STATUS)) is None
 
 
 def test_unread_frames_are_cut_out_and_the_rest_decodes_intact():
     data = _frame(SYS_STATUS) + _frame(POSITION) + _frame(SYS_STATUS) + _frame(HEARTBEAT)
-    kept = _frames_to_decode(data)
+    kept = frames_to_decode(data)
     assert kept is not None
     assert _decoded_ids(kept) == [M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_HEARTBEAT]
 
@@ -182,7 +182,7 @@ def test_signed_and_mavlink1_frames_are_measured_right():
     skipped = _frame(SYS_STATUS, signed=True)
     assert skipped[2] & 0x01  # really signed: 13 more bytes than the header says
     data = skipped + _frame(POSITION, signed=True) + _frame(HEARTBEAT, v1=True)
-    kept = _frames_to_decode(data)
+    kept = frames_to_decode(data)
     assert kept == data[len(skipped):]
     assert _decoded_ids(kept) == [M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_HEARTBEAT]
 
@@ -193,4 +193,4 @@ def test_signed_and_mavlink1_frames_are_measured_right():
     _frame(SYS_STATUS) + b"\x01\x02",        # trailing bytes after a frame we would skip
 ])
 def test_anything_that_is_not_whole_frames_goes_to_pymavlink_unchanged(data):
-    assert _frames_to_decode(data) == data
+    assert frames_to_decode(data) == data

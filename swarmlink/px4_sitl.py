@@ -1,0 +1,196 @@
+"""Real PX4 SITL vehicles on this machine: the build folder, one instance's ports, files and boot.
+
+Owns what it takes to run PX4's own SITL binary with its in-process simulator SIH
+(``sihsim_quadx``) as a swarm vehicle: checking a build folder (``bin/px4`` and ``etc``, as
+``make px4_sitl_default`` leaves them in ``build/px4_sitl_default``), making a runnable ``bin``
+folder, the environment and command line of instance k, and the checks before it starts (its
+ports, PX4's per-instance lock). It starts nothing itself (``launcher.py`` does, through
+``processes.py``) and speaks no MAVLink (the ground truth that SIH streams is read by
+``transport/px4_truth.py``).
+
+PX4 SITL fixes everything per instance number k (``etc/init.d-posix/px4-rc.mavlink``,
+``px4-rc.sihsim`` and ``platforms/posix/src/px4/common/main.cpp`` in PX4's source):
+
+==============================  ===============  ==============================================
+what                            PX4 binds        PX4 sends to
+==============================  ===============  ==============================================
+onboard / API link (the agent)  14580 + k        127.0.0.1:14540 + k (the agent's ``udpin``)
+GCS link                        18570 + k        127.0.0.1:14550 (QGroundControl, every k)
+payload and gimbal links        14280 + k,       14030 + k, 13280 + k
+                                13030 + k
+SIH display link                19450 + k        127.0.0.1:19410 + k: HIL_STATE_QUATERNION at
+                                                 25 Hz, SIH's true state (our ground truth)
+==============================  ===============  ==============================================
+
+System id k + 1 (``MAV_SYS_ID``), home from ``PX4_HOME_LAT``/``LON``/``ALT``, a lock
+``/tmp/px4_lock-k`` and a socket ``/tmp/px4-sock-k`` while it runs, parameters, logs and
+dataman in its working folder. From instance 10 on, PX4's rcS sends every onboard link to the
+one port 14549, so at most ``MAX_INSTANCES`` vehicles can each have their own agent port.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+from .errors import SwarmlinkError
+from .geo import GeodeticPoint
+
+__all__ = [
+    "MAX_INSTANCES",
+    "ONBOARD_REMOTE_PORT_BASE",
+    "TRUTH_PORT_BASE",
+    "SIH_LINK_PORT_BASE",
+    "Px4BuildError",
+    "Px4Build",
+    "find_px4_build",
+    "prepare_bin_dir",
+    "instance_ports",
+    "taken_ports",
+    "instance_running",
+    "instance_argv",
+    "instance_env",
+]
+
+MAX_INSTANCES: Final = 10
+"""Instances 0..9 each send their onboard link to their own port (14540 + k)."""
+ONBOARD_REMOTE_PORT_BASE: Final = 14540
+"""Instance k's onboard (API) link sends to 127.0.0.1:(this + k): the agent listens there."""
+TRUTH_PORT_BASE: Final = 19410
+"""Instance k's SIH display link sends HIL_STATE_QUATERNION to 127.0.0.1:(this + k)."""
+SIH_LINK_PORT_BASE: Final = 19450
+"""Instance k's SIH display link listens on this + k (where requests for it go)."""
+SIH_AIRFRAME: Final = "10040"
+"""``SYS_AUTOSTART`` of ``sihsim_quadx``: a quadcopter in PX4's in-process simulator."""
+_LOCK_PATH: Final = "/tmp/px4_lock-{k}"  # fixed in PX4's main.cpp, whatever TMPDIR says
+
+
+class Px4BuildError(SwarmlinkError, ValueError):
+    """A ``--px4-sitl`` folder is not a PX4 SITL build (a usage error: exit 2)."""
+
+
+@dataclass(frozen=True)
+class Px4Build:
+    """A PX4 SITL build folder."""
+
+    root: Path
+    binary: Path
+    """``bin/px4``: the one executable; every ``px4-NAME`` command is this binary by another name."""
+    etc: Path
+    """``etc``: the ROMFS with ``init.d-posix/rcS``, passed as ``-d``."""
+    commands: tuple[str, ...]
+    """The ``px4-NAME`` commands the startup script calls (from ``bin/``)."""
+
+
+def find_px4_build(path: str | os.PathLike[str]) -> Px4Build:
+    """Check that ``path`` holds a PX4 SITL build and describe it.
+
+    Raises:
+        Px4BuildError: naming the folder and what is missing or wrong.
+    """
+    root = Path(path).expanduser().absolute()
+    if not root.is_dir():
+        raise Px4BuildError(f"--px4-sitl {path}: no such folder (give a PX4 build folder, e.g. "
+                            "PX4-Autopilot/build/px4_sitl_default)")
+    binary, etc = root / "bin" / "px4", root / "etc"
+    missing = [str(p.relative_to(root)) for p in (binary, etc / "init.d-posix" / "rcS")
+               if not p.exists()]
+    if missing:
+        raise Px4BuildError(f"--px4-sitl {root}: not a PX4 SITL build: missing "
+                            f"{' and '.join(missing)} (build it with `make px4_sitl_default` "
+                            "and give build/px4_sitl_default)")
+    if not os.access(binary, os.X_OK):
+        raise Px4BuildError(f"--px4-sitl {root}: {binary} is not executable")
+    commands = tuple(sorted(p.name for p in (root / "bin").iterdir()
+                            if p.name.startswith("px4-") and p.name != "px4-alias.sh"))
+    return Px4Build(root=root, binary=binary, etc=etc, commands=commands)
+
+
+def prepare_bin_dir(build: Px4Build, dest: Path) -> Path:
+    """Make ``dest`` a runnable ``bin`` folder for ``build`` and return it.
+
+    PX4's startup script calls its modules by name (``param``, ``commander`` ...: aliases of
+    ``px4-NAME``), and PX4 finds them beside the binary it was started as. A build has them as
+    symbolic links to ``px4``; a copied build may have lost the links (plain files naming
+    ``px4``) or be read-only, so every run gets its own links to the build's binary.
+    """
+    dest.mkdir(parents=True, exist_ok=True)
+    links = {"px4": build.binary, **{name: Path("px4") for name in build.commands}}
+    for name, target in links.items():
+        link = dest / name
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to(target)
+    alias = build.root / "bin" / "px4-alias.sh"
+    if alias.exists():
+        (dest / "px4-alias.sh").write_bytes(alias.read_bytes())
+    return dest
+
+
+def instance_ports(k: int) -> dict[str, int]:
+    """The UDP ports instance ``k`` needs free on 127.0.0.1, by what they are for."""
+    return {
+        "agent onboard": ONBOARD_REMOTE_PORT_BASE + k,
+        "PX4 onboard": 14580 + k,
+        "PX4 GCS link": 18570 + k,
+        "PX4 payload link": 14280 + k,
+        "PX4 gimbal link": 13030 + k,
+        "SIH truth": TRUTH_PORT_BASE + k,
+        "PX4 SIH link": SIH_LINK_PORT_BASE + k,
+    }
+
+
+def taken_ports(k: int) -> list[str]:
+    """``"NAME PORT"`` for each port of instance ``k`` that something already holds."""
+    taken = []
+    for name, port in instance_ports(k).items():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind(("127.0.0.1", port))
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:
+                    raise
+                taken.append(f"{name} {port}")
+    return taken
+
+
+def instance_running(k: int) -> bool:
+    """Whether a PX4 instance ``k`` runs on this machine (it holds ``/tmp/px4_lock-k``)."""
+    try:
+        fd = os.open(_LOCK_PATH.format(k=k), os.O_RDWR)
+    except FileNotFoundError:
+        return False
+    try:
+        fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    else:
+        fcntl.lockf(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)
+
+
+def instance_argv(build: Px4Build, bin_dir: Path, k: int) -> list[str]:
+    """The command line of instance ``k``, run from its own working folder."""
+    return [str(bin_dir / "px4"), "-i", str(k), "-d", str(build.etc)]
+
+
+def instance_env(home: GeodeticPoint, base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of an instance booted at ``home`` (on the ground, SIH quadcopter)."""
+    env = dict(os.environ if base is None else base)
+    env.pop("PX4_SIM_SPEED_FACTOR", None)  # real time: the agents and the failsafes run on it
+    env.update({
+        "PX4_SYS_AUTOSTART": SIH_AIRFRAME,
+        "PX4_SIMULATOR": "sihsim",
+        "PX4_SIM_MODEL": "sihsim_quadx",
+        "PX4_HOME_LAT": f"{home.lat_deg:.8f}",
+        "PX4_HOME_LON": f"{home.lon_deg:.8f}",
+        "PX4_HOME_ALT": f"{home.alt_m:.3f}",
+    })
+    return env
