@@ -108,7 +108,6 @@ FORMATION_PHASES: Final = frozenset({"formation", "converged"})
 _MAVLINK2_MAGIC: Final = 0xFD
 _MAX_PORT: Final = 65535
 _MOCK_READY_TIMEOUT_S: Final = 15.0
-_PX4_READY_TIMEOUT_S: Final = 60.0  # ~5 s alone; ten booting at once on two cores take longer
 _STOP_CHILD_S: Final = 5.0  # the mock, after the agents are gone
 _LANDED_EXIT_S: Final = 20.0  # every agent reports landed: the processes should be gone by then
 
@@ -154,6 +153,9 @@ class RunOptions:
     """The run folder (logs, ``pids.json``); None: a fresh temporary folder, kept afterwards."""
     record: bool = False
     """Keep the sampled trajectory (for ``--trace`` / ``--plot``)."""
+    px4_ready_timeout_s: float = 60.0
+    """How long PX4 SITL instances may take to be ready to arm (~5 s alone; ten booting at once
+    on two cores take longer) [s]."""
     startup_allowance_s: float = 60.0
     """Time allowed for connecting, arming and take-off, on top of the mission's timeout [s]."""
     landing_allowance_s: float = 60.0
@@ -640,7 +642,7 @@ def _start_px4(mission: Mission, options: RunOptions, processes: ProcessRegistry
                                         env=px4_sitl.instance_env(ground)))
     view.event(f"started {n} PX4 SITL instances from {build.root} (sysid 1..{n}); waiting for "
                "them to be ready")
-    deadline = time.monotonic() + _PX4_READY_TIMEOUT_S
+    deadline = time.monotonic() + options.px4_ready_timeout_s
     waiting = set(range(n))
     while waiting:
         if cancelled():
@@ -658,7 +660,7 @@ def _start_px4(mission: Mission, options: RunOptions, processes: ProcessRegistry
             names = ", ".join(f"{k} ({mission.ids[k]}, "
                               f"{'heard but not STANDBY' if recorder.heard(k + 1) else 'not heard'})"
                               for k in sorted(waiting))
-            raise LaunchError(f"PX4 instances not ready to arm within {_PX4_READY_TIMEOUT_S:g} s: "
+            raise LaunchError(f"PX4 instances not ready to arm within {options.px4_ready_timeout_s:g} s: "
                               f"{names}; see px4-K.out in {run_dir}")
         time.sleep(0.1)
     view.event(f"PX4 SITL up: {n} vehicles ready to arm; ground truth from SIH on ports "

@@ -1,0 +1,64 @@
+"""Truth files: reading them and the true safety figures of a run's summary."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from swarmlink.truth import read_truth, truth_safety
+
+
+def line(t, sysid, n, e, d, armed=True, landed=False):
+    return json.dumps({"t": t, "sysid": sysid, "north": n, "east": e, "down": d, "v_north": 0.0,
+                       "v_east": 0.0, "v_down": 0.0, "yaw": 0.0, "mode": "OFFBOARD",
+                       "armed": armed, "landed": landed})
+
+
+def write(path, rows, tail=""):
+    path.write_text("\n".join(rows) + "\n" + tail)
+    return path
+
+
+def test_tracks_are_read_in_time_order_skipping_what_is_not_a_state(tmp_path):
+    path = write(tmp_path / "t.jsonl", [
+        line(0.2, 1, 1.0, 0.0, -5.0), line(0.1, 1, 0.0, 0.0, -5.0), "not json",
+        json.dumps({"t": 0.3, "sysid": 1}), line(0.1, 2, 0.0, 9.0, -5.0, armed=False, landed=True),
+    ], tail='{"t": 0.4, "sysid": 1, "nor')  # a line still being written
+    tracks = read_truth(path)
+    assert sorted(tracks) == [1, 2]
+    np.testing.assert_allclose(tracks[1].times_s, [0.1, 0.2])
+    np.testing.assert_allclose(tracks[1].pos_ned_m[:, 0], [0.0, 1.0])
+    assert tracks[2].landed.tolist() == [True] and tracks[2].armed.tolist() == [False]
+    assert read_truth(tmp_path / "missing.jsonl") == {}
+
+
+def test_the_closest_pair_is_found_between_samples_taken_at_different_times(tmp_path):
+    # Two vehicles cross head-on along north at 1 m/s, 1 m apart east; vehicle 2 is sampled
+    # half a period later than vehicle 1 (as two SIH instances are).
+    rows = []
+    for i in range(41):
+        t = i * 0.1
+        rows.append(line(round(t, 3), 1, -2.0 + t, 0.0, -5.0))
+        rows.append(line(round(t + 0.05, 3), 2, 2.0 - (t + 0.05), 1.0, -5.0))
+    got = truth_safety(read_truth(write(tmp_path / "t.jsonl", rows)), [1, 2],
+                       np.array([[0.0, 10.0, -5.0]]), np.array([2.0]))
+    assert got["min_inter_agent_distance"] == pytest.approx(1.0, abs=0.01)
+    # Vehicle 2 passes the obstacle's centre 9 m off (its samples come within 5 cm of abeam).
+    assert got["min_obstacle_clearance"] == pytest.approx(7.0, abs=1e-3)
+    assert got["samples"] == 82
+
+
+def test_a_vehicle_missing_from_the_file_makes_the_figures_unknown(tmp_path):
+    tracks = read_truth(write(tmp_path / "t.jsonl", [line(0.0, 1, 0, 0, -5), line(0.1, 1, 0, 0, -5)]))
+    got = truth_safety(tracks, [1, 2], np.zeros((1, 3)), np.array([1.0]))
+    assert got == {"min_obstacle_clearance": None, "min_inter_agent_distance": None, "samples": 2}
+
+
+def test_without_obstacles_only_the_pair_is_given(tmp_path):
+    tracks = read_truth(write(tmp_path / "t.jsonl", [line(0.0, 1, 0, 0, -5), line(0.0, 2, 3, 4, -5)]))
+    got = truth_safety(tracks, [1, 2], np.zeros((0, 3)), np.zeros(0))
+    assert got["min_obstacle_clearance"] is None
+    assert math.isclose(got["min_inter_agent_distance"], 5.0)
