@@ -6,6 +6,11 @@ is held for one period (zero-order hold) and the kinematics between ticks are in
 exactly (straight lines for single integrators, circular arcs for unicycles). It stops when
 V < tolerance (converged) or at ``timeout_s``.
 
+The vehicles are ideal: they fly the command at once, and every agent knows every position
+exactly. Real PX4 lags a velocity setpoint by ~0.6 s and estimates its position with errors of
+tenths of a metre; the mock models both (``mock-vehicle --kinematics px4``, the default), and
+``swarmlink run --kinematics ideal`` flies the mock as this simulator assumes.
+
 Rules: no network, no printing; progress goes to an optional callback. Wall-clock time is not
 read here except by the caller's progress callback.
 

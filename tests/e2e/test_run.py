@@ -24,11 +24,13 @@ from swarmlink.mission import load_mission
 from swarmlink.sim import simulate
 
 from _e2e_harness import REPO, pid_alive, recorded_pids, wait_until
+from judging import judge_fig3_run
 
 pytestmark = pytest.mark.e2e
 
 SUMMARY_KEYS = {"converged", "time_s", "final_V", "max_speed", "min_obstacle_clearance",
-                "min_inter_agent_distance", "final_positions", "phases", "dropped", "vehicles"}
+                "min_inter_agent_distance", "final_positions", "phases", "dropped", "vehicles",
+                "truth"}
 # Faster landing and disarm than PX4's defaults keep the test short; speeds stay within
 # max_speed + 0.5 m/s (take-off climbs at MPC_TKO_SPEED 1.5 m/s).
 FAST_LANDING = ["MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
@@ -68,12 +70,14 @@ def assert_no_process_left(run_dir: Path) -> None:
 
 
 def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_bases):
+    # The ideal mock is what the simulator assumes: the flight must match it closely.
     mission_path = reduced_fig3(tmp_path)
     mission = load_mission(mission_path)
     run_dir = tmp_path / "run"
     truth_path = tmp_path / "truth.jsonl"
     bases = port_bases(len(mission.vehicles))
-    proc = launch(run_args(mission_path, run_dir, bases, "--truth", str(truth_path)), run_dir)
+    proc = launch(run_args(mission_path, run_dir, bases, "--truth", str(truth_path),
+                           "--kinematics", "ideal"), run_dir)
     code, out, err = proc.finish(RUN_TIMEOUT_S)
 
     assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
@@ -85,6 +89,11 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
     assert summary["final_V"] < mission.convergence.tolerance
     assert summary["max_speed"] <= mission.control.max_speed_m_s + 1e-6
     assert summary["min_obstacle_clearance"] > 0.0
+    # With exact positions the true figures are the reported ones (10 Hz samples apart).
+    assert summary["truth"]["min_obstacle_clearance"] == pytest.approx(
+        summary["min_obstacle_clearance"], abs=0.1)
+    assert summary["truth"]["min_inter_agent_distance"] == pytest.approx(
+        summary["min_inter_agent_distance"], abs=0.1)
     assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
                                    for vid in mission.ids}
     phases = summary["phases"]
@@ -128,6 +137,20 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
     simulated = np.array([sim.final_positions_ned_m[vid] for vid in mission.ids])
     np.testing.assert_allclose(flown - flown.mean(axis=0), simulated - simulated.mean(axis=0),
                                atol=0.5)
+
+
+def test_run_flies_fig3_on_the_px4_like_mock_as_on_real_px4(tmp_path, launch, port_bases):
+    # The default mock lags and mis-estimates like PX4: judged exactly as tests/px4 judges the
+    # same mission on real PX4 SITL.
+    mission_path = reduced_fig3(tmp_path)
+    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
+    proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path),
+                           "--seed", "3"), run_dir)
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    assert (run_dir / "mock.cmd").read_text().split("--kinematics ")[1].startswith("px4 ")
+    judge_fig3_run(load_mission(mission_path), json.loads(out), truth_path)
+    assert_no_process_left(run_dir)
 
 
 def test_run_refuses_an_invalid_mission_before_starting_anything(tmp_path, launch, port_bases):

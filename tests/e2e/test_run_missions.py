@@ -3,7 +3,8 @@
 One test flies them all at once (each on its own ports, swarm name and mock fleet), so the
 suite pays for the longest flight, not the sum: one mission per task in 3-D, the crossing with
 obstacles and vehicle avoidance, and the paper's Fig. 5 unicycles. Each flight is judged on the
-mock's ground truth, and its held formation against ``swarmlink sim`` of the same mission.
+mock's ground truth, and its held formation against ``swarmlink sim`` of the same mission, so
+the mock flies ideal (``--kinematics ideal``): what the simulator assumes.
 """
 
 from __future__ import annotations
@@ -79,7 +80,8 @@ def test_every_mission_kind_flies_to_the_simulated_formation_and_lands(tmp_path,
         onboard, bind = port_bases(len(mission.vehicles))
         proc = launch(["run", str(path), "--json", "--run-dir", str(run_dir),
                        "--mavlink-port-base", str(onboard), "--mock-bind-port-base", str(bind),
-                       "--truth", str(truth), "--mock-param", *FAST_LANDING], run_dir)
+                       "--truth", str(truth), "--kinematics", "ideal",
+                       "--mock-param", *FAST_LANDING], run_dir)
         runs[name] = (mission, proc, run_dir, truth)
 
     failures = []
