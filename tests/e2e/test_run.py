@@ -24,7 +24,7 @@ from swarmlink.mission import load_mission
 from swarmlink.sim import simulate
 
 from _e2e_harness import REPO, pid_alive, recorded_pids, wait_until
-from judging import judge_fig3_run
+from judging import judge_fig3_run, settling_fig3
 
 pytestmark = pytest.mark.e2e
 
@@ -142,7 +142,7 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
 def test_run_flies_fig3_on_the_px4_like_mock_as_on_real_px4(tmp_path, launch, port_bases):
     # The default mock lags and mis-estimates like PX4: judged exactly as tests/px4 judges the
     # same mission on real PX4 SITL.
-    mission_path = reduced_fig3(tmp_path)
+    mission_path = settling_fig3(tmp_path)
     run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
     proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path),
                            "--seed", "3"), run_dir)

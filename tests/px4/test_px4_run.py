@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from judging import judge_fig3_run
+from judging import judge_fig3_run, settling_fig3
 from swarmlink.mission import load_mission
 from swarmlink.truth import read_truth
 
@@ -51,10 +51,11 @@ def live_px4(pids: dict[str, int]) -> list[str]:
 
 def test_paper_fig3_on_px4_sitl_converges_lands_and_records_the_truth(tmp_path):
     build = px4_build()
-    mission = load_mission(str(FIG3))
+    mission_path = settling_fig3(tmp_path)
+    mission = load_mission(str(mission_path))
     run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
     proc = subprocess.run(
-        [sys.executable, "-m", "swarmlink", "run", str(FIG3), "--px4-sitl", build, "--json",
+        [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build, "--json",
          "--run-dir", str(run_dir), "--truth", str(truth_path)],
         capture_output=True, text=True, timeout=420, cwd=tmp_path)
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
