@@ -17,6 +17,7 @@ over ``--window`` seconds measures:
 * with ``--fly``, the same while every vehicle flies: the receiver streams a 20 Hz offboard
   velocity setpoint to each (as a swarm agent would), switches it to OFFBOARD and arms it, so
   the vehicles climb and move north during the window (the number still armed is reported);
+* with ``--kinematics K``, the same for the mock's kinematics K (default: the mock's own, px4);
 * the receiver's own CPU (it shares the machine's cores with the mock) and any datagrams the
   kernel dropped on the receiver's sockets (a receiver that falls behind would make the mock
   look slow).
@@ -290,6 +291,8 @@ def run_one(count: int, args: argparse.Namespace) -> tuple[Result, list[str]]:
         "--log-level",
         "WARNING",
     ]
+    if args.kinematics is not None:
+        argv += ["--kinematics", args.kinematics]
     receiver = Receiver(onboard, bind, count, args.sysid)
     log = tempfile.NamedTemporaryFile(prefix=f"mock_bench_{count}_", suffix=".log", delete=False)
     t0 = time.monotonic()
@@ -379,6 +382,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sysid", type=int, default=1, help="first sysid")
     parser.add_argument(
         "--fly", action="store_true", help="arm every vehicle and fly it in offboard (20 Hz setpoints)"
+    )
+    parser.add_argument(
+        "--kinematics", default=None, help="the mock's --kinematics (px4, ideal, unicycle); default: the mock's own"
     )
     args = parser.parse_args(argv)
 

@@ -50,8 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     gcs.add_argument("--no-gcs", action="store_true", help="no GCS links")
     p.add_argument("--gcs-bind-port", type=int, default=18570, metavar="PORT",
                    help="vehicle k's GCS link listens on 127.0.0.1:PORT+k (default 18570)")
-    p.add_argument("--kinematics", choices=[k.value for k in Kinematics], default=Kinematics.SINGLE_INTEGRATOR.value,
-                   help="unicycle: horizontal motion only along the heading, yaw rate <= MOCK_UNI_YR_MAX")
+    p.add_argument("--kinematics", choices=[k.value for k in Kinematics], default=Kinematics.PX4.value,
+                   help="px4 (default): PX4's velocity controller on SIH's dynamics, telemetry with estimator "
+                        "errors; ideal (= single_integrator): exact tracking within the limits, telemetry is the "
+                        "truth; unicycle: ideal, horizontal motion only along the heading")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of the px4 estimator errors; vehicle k's come from (N, its sysid) alone (default 0)")
     p.add_argument("--param", action="extend", nargs="+", default=[], metavar="NAME=VALUE",
                    help="set a parameter on every vehicle (repeatable)")
     p.add_argument("--truth", default=None, metavar="FILE.jsonl", help="write every vehicle's true state at 10 Hz")
@@ -139,6 +143,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         gcs_port=None if args.no_gcs else args.gcs_port,
         gcs_bind_port=args.gcs_bind_port,
         kinematics=Kinematics(args.kinematics),
+        seed=args.seed,
         params=params,
         truth_path=args.truth,
         signing_key=key,

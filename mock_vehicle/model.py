@@ -6,9 +6,13 @@ Rule 2: the state is immutable. ``step(state, command, dt_s, params)`` returns a
 ``VehicleState``; what happened during the step (the command's MAV_RESULT and the STATUSTEXTs
 PX4 would print) is carried in the returned state's ``result`` and ``events``.
 
-The commands are in ``mock_vehicle.inputs`` and the physics in ``mock_vehicle.kinematics``
-(both re-exported here). Positions are local NED about the vehicle's own origin (its spawn
-point, on the ground): down <= 0.
+The state and its derived views are in ``mock_vehicle.state``, the commands in
+``mock_vehicle.inputs``, the physics in ``mock_vehicle.kinematics`` (and
+``multicopter`` for ``Kinematics.PX4``), the estimator error in ``mock_vehicle.estimator`` and
+the landing decision in ``mock_vehicle.land_detector``. Positions are local NED about the
+vehicle's own origin (its spawn point, on the ground): down <= 0. ``pos_ned_m`` and
+``vel_ned_m_s`` are the truth; with ``Kinematics.PX4`` the vehicle navigates (targets, holds,
+position setpoints) on its estimate, the truth plus ``ekf_pos_err_m``, as PX4 does on its EKF.
 """
 
 from __future__ import annotations
@@ -16,10 +20,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
 
+from mock_vehicle import estimator
 from mock_vehicle.inputs import (
     Arm,
     Command,
@@ -39,8 +43,10 @@ from mock_vehicle.inputs import (
     Takeoff,
     Terminate,
 )
-from mock_vehicle.kinematics import Kinematics, advance_kinematics, manual_ok, positive, stop_point
-from mock_vehicle.modes import MavState, NavMode, mode_from_set_mode
+from mock_vehicle.kinematics import Kinematics, advance_kinematics, manual_ok, nav_pos, stop_point
+from mock_vehicle.land_detector import LAND_DETECT_S, LIFTOFF_HEIGHT_M, PX4_LAND_DETECT_S, ground_contact_px4
+from mock_vehicle.modes import NavMode, mode_from_set_mode
+from mock_vehicle.state import VehicleState, arming_ok, can_run, initial_state
 
 __all__ = [
     "Arm",
@@ -68,155 +74,11 @@ __all__ = [
 
 Vec3 = tuple[float, float, float]
 NAN = float("nan")
-#: Continuous ground contact needed before PX4's land detector says "landed" [s].
-LAND_DETECT_S = 0.5
-#: Height above the ground at which a climbing vehicle counts as airborne [m].
-LIFTOFF_HEIGHT_M = 0.05
 FORCE_ARM_MAGIC = 21196
-
-
-# ---------------------------------------------------------------------------- state
-
-
-@dataclass(frozen=True)
-class VehicleState:
-    """Everything the model knows about one vehicle. Positions: local NED about its origin."""
-
-    time_s: float = 0.0
-    """Seconds since boot (sum of the steps)."""
-    kinematics: Kinematics = Kinematics.SINGLE_INTEGRATOR
-    """Horizontal motion model."""
-    origin_alt_m: float = 0.0
-    """AMSL altitude of the local origin [m] (only for the wording of STATUSTEXTs)."""
-    pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
-    """Position [m; local NED]; down <= 0 (the ground is at 0)."""
-    vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
-    """Velocity [m/s; local NED]."""
-    yaw_rad: float = 0.0
-    """Heading [rad, -pi..pi, 0 = north]."""
-    yaw_rate_rad_s: float = 0.0
-    """Heading rate [rad/s]."""
-    acc_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
-    """Acceleration of the last step [m/s^2; local NED] (the tilt shown in ATTITUDE)."""
-    armed: bool = False
-    landed: bool = True
-    """Land-detector output."""
-    contact_s: float = 0.0
-    """Time of continuous ground contact without a climb command [s]."""
-    mode: NavMode = NavMode.AUTO_LOITER
-    """Active navigation state (what HEARTBEAT shows)."""
-    user_mode: NavMode = NavMode.AUTO_LOITER
-    """What the user asked for (CURRENT_MODE.intended_custom_mode)."""
-    after_disarm_mode: NavMode = NavMode.AUTO_LOITER
-    """Last user mode that allows arming: the mode after a disarm (notes §2.1)."""
-    mode_ever_changed: bool = False
-    failsafe: bool = False
-    """A failsafe overrides the user's mode (system_status CRITICAL)."""
-    terminated: bool = False
-    armed_at_s: float = 0.0
-    took_off: bool = False
-    """Airborne at some time since arming (selects COM_DISARM_LAND over COM_DISARM_PRFLT)."""
-    landed_at_s: float = 0.0
-    home_ned_m: Vec3 = (0.0, 0.0, 0.0)
-    home_yaw_rad: float = 0.0
-    target_ned_m: Vec3 = (0.0, 0.0, 0.0)
-    """Position target of the auto modes [m; local NED]."""
-    target_yaw_rad: float = 0.0
-    """Heading target of the auto modes [rad]."""
-    auto_speed_m_s: float = NAN
-    """Reposition speed [m/s]; NaN: MPC_XY_CRUISE."""
-    rtl_phase: int = 0
-    """0 climb, 1 return, 2 land."""
-    rtl_alt_down_m: float = 0.0
-    setpoint: OffboardSetpoint | None = None
-    """Latest offboard setpoint, velocity already rotated into NED."""
-    setpoint_time_s: float = -math.inf
-    manual: ManualControl | None = None
-    manual_time_s: float = -math.inf
-    result: Result | None = None
-    """MAV_RESULT of the command applied in the last step (None: no command or no ACK)."""
-    events: tuple[Event, ...] = ()
-    """STATUSTEXTs produced by the last step."""
-
-    # ---- derived views (pure functions of the state and the params)
-
-    def offboard_ok(self, params: Mapping[str, float]) -> bool:
-        """A setpoint younger than COM_OF_LOSS_T exists (PX4 offboardCheck)."""
-        return _offboard_ok(self, params)
-
-    def manual_ok(self, params: Mapping[str, float]) -> bool:
-        """A MANUAL_CONTROL source younger than COM_RC_LOSS_T exists."""
-        return manual_ok(self, params)
-
-    def can_run(self, mode: NavMode, params: Mapping[str, float]) -> bool:
-        """Whether ``mode`` could fly now (mode_requirements.cpp, reduced to the mock's inputs)."""
-        return _can_run(self, mode, params)
-
-    def arming_ok(self, params: Mapping[str, float]) -> bool:
-        """Preflight checks for the current mode pass (HEARTBEAT STANDBY, SYS_STATUS PREARM)."""
-        return _arming_ok(self, params)
-
-    def system_status(self, params: Mapping[str, float]) -> MavState:
-        """HEARTBEAT.system_status (§14 rules)."""
-        if self.terminated:
-            return MavState.FLIGHT_TERMINATION
-        if self.armed:
-            return MavState.CRITICAL if self.failsafe else MavState.ACTIVE
-        return MavState.STANDBY if self.arming_ok(params) else MavState.UNINIT
-
-    @property
-    def landed_state(self) -> LandedState:
-        """EXTENDED_SYS_STATE.landed_state."""
-        if self.landed:
-            return LandedState.ON_GROUND
-        if self.mode is NavMode.AUTO_TAKEOFF and self.armed:
-            return LandedState.TAKEOFF
-        if self.armed and (
-            self.mode is NavMode.AUTO_LAND or (self.mode is NavMode.AUTO_RTL and self.rtl_phase == 2)
-        ):
-            return LandedState.LANDING
-        return LandedState.IN_AIR
-
-
-# These take either a VehicleState or step()'s mutable working copy (same attribute names).
-
-
-def _offboard_ok(s: Any, params: Mapping[str, float]) -> bool:
-    return s.setpoint is not None and s.time_s - s.setpoint_time_s <= params["COM_OF_LOSS_T"]
-
-
-def _can_run(s: Any, mode: NavMode, params: Mapping[str, float]) -> bool:
-    if mode is NavMode.OFFBOARD:
-        return _offboard_ok(s, params)
-    if mode.needs_manual_control:
-        return manual_ok(s, params)
-    if mode in (NavMode.AUTO_MISSION, NavMode.TERMINATION):
-        return False  # the mock has no mission; termination is not a selectable mode
-    return True
-
-
-def _arming_ok(s: Any, params: Mapping[str, float]) -> bool:
-    return (
-        not s.terminated
-        and params["MOCK_HEALTH_FAIL"] == 0
-        and not s.mode.prevents_arming
-        and _can_run(s, s.mode, params)
-    )
-
-
-def initial_state(
-    kinematics: Kinematics = Kinematics.SINGLE_INTEGRATOR,
-    yaw_rad: float = 0.0,
-    origin_alt_m: float = 0.0,
-) -> VehicleState:
-    """A vehicle just booted on the ground at its origin, disarmed, in Hold."""
-    return VehicleState(
-        kinematics=kinematics,
-        yaw_rad=yaw_rad,
-        home_yaw_rad=yaw_rad,
-        target_yaw_rad=yaw_rad,
-        origin_alt_m=origin_alt_m,
-    )
+#: Longest physics sub-step [s] of the ideal kinematics (acceleration limits), ...
+SUBSTEP_S = 0.05
+#: ... and of PX4's velocity loop (PX4 runs it at ~100 Hz; the server ticks at 60 Hz).
+PX4_SUBSTEP_S = 0.02
 
 
 # ---------------------------------------------------------------------------- step
@@ -245,11 +107,15 @@ def step(
     w.events = []
     w.result = None
     if command is not None:
+        if w.ekf is not None and not isinstance(command, OffboardSetpoint):
+            # a command may take the estimate as a target: make it current
+            w.ekf_pos_err_m, w.ekf_vel_err_m_s = estimator.errors(w.ekf, w.time_s, params)
         _apply(w, command, params)
     if math.isfinite(dt_s) and dt_s > 0:
         remaining = dt_s
+        substep = PX4_SUBSTEP_S if w.kinematics is Kinematics.PX4 and not (w.landed and not w.armed) else SUBSTEP_S
         while remaining > 1e-9:
-            h = min(remaining, 0.05)
+            h = min(remaining, substep)
             _advance(w, h, params)
             remaining -= h
     w.events = tuple(w.events)
@@ -320,6 +186,7 @@ def _apply(w: Any, command: Command, params: Mapping[str, float]) -> None:
         if params["COM_HOME_EN"] == 0:
             w.result = Result.DENIED
         else:
+            # home stays in the truth's frame, as GPS_GLOBAL_ORIGIN (module estimator)
             w.home_ned_m = command.home_ned_m if command.home_ned_m is not None else w.pos_ned_m
             w.result = Result.ACCEPTED
     elif isinstance(command, Terminate):
@@ -336,12 +203,17 @@ def _apply(w: Any, command: Command, params: Mapping[str, float]) -> None:
         if w.armed:
             w.result = Result.DENIED
         else:
+            ekf = w.ekf
             fresh = initial_state(w.kinematics, w.yaw_rad, w.origin_alt_m)
             for name, value in fresh.__dict__.items():
                 if name not in ("pos_ned_m", "time_s"):
                     setattr(w, name, value)
             w.events = []
-            w.home_ned_m = w.target_ned_m = w.pos_ned_m
+            if ekf is not None:
+                w.ekf = estimator.reboot(ekf, w.time_s)
+                w.ekf_pos_err_m, w.ekf_vel_err_m_s = estimator.errors(w.ekf, w.time_s, params)
+            w.home_ned_m = w.pos_ned_m
+            w.target_ned_m = nav_pos(w)
             w.landed = w.pos_ned_m[2] >= -LIFTOFF_HEIGHT_M
             w.result = Result.ACCEPTED
 
@@ -367,7 +239,7 @@ def _arm(w: Any, force: bool, params: Mapping[str, float]) -> Result:
     if w.terminated:
         _say(w, Severity.CRITICAL, "Arming denied: flight termination active")
         return Result.TEMPORARILY_REJECTED
-    if not force and not _arming_ok(w, params):
+    if not force and not arming_ok(w, params):
         _say(w, Severity.CRITICAL, "Arming denied: Resolve system health failures first")
         return Result.TEMPORARILY_REJECTED
     w.armed = True
@@ -378,7 +250,7 @@ def _arm(w: Any, force: bool, params: Mapping[str, float]) -> Result:
         w.home_ned_m = w.pos_ned_m
         w.home_yaw_rad = w.yaw_rad
     if w.mode is not NavMode.AUTO_TAKEOFF:
-        w.target_ned_m = w.pos_ned_m
+        w.target_ned_m = nav_pos(w)
         w.target_yaw_rad = w.yaw_rad
     _say(w, Severity.INFO, "Armed by external command")
     return Result.ACCEPTED
@@ -400,7 +272,7 @@ def _disarm(w: Any, text: str) -> None:
     w.took_off = False
     if not w.terminated:
         w.mode = w.user_mode = w.after_disarm_mode
-    w.target_ned_m = w.pos_ned_m
+    w.target_ned_m = nav_pos(w)
     w.target_yaw_rad = w.yaw_rad
     _say(w, Severity.INFO, text)
 
@@ -410,7 +282,7 @@ def _request_mode(w: Any, mode: NavMode, params: Mapping[str, float]) -> Result:
     if w.terminated:
         return Result.TEMPORARILY_REJECTED
     if w.armed and mode is not NavMode.AUTO_LAND:
-        if not _can_run(w, mode, params):
+        if not can_run(w, mode, params):
             _say(w, Severity.CRITICAL, f"Switching to {mode.label} is currently not available")
             return Result.TEMPORARILY_REJECTED
     same = mode is w.mode and not w.failsafe
@@ -426,7 +298,7 @@ def _enter(w: Any, mode: NavMode, params: Mapping[str, float]) -> None:
     w.mode = mode
     w.auto_speed_m_s = NAN
     if mode is NavMode.AUTO_TAKEOFF:
-        n, e, d = w.pos_ned_m
+        n, e, d = nav_pos(w)
         w.target_ned_m = (n, e, d - max(0.0, params["MIS_TAKEOFF_ALT"]))
         w.target_yaw_rad = w.yaw_rad
     elif mode is NavMode.AUTO_RTL:
@@ -439,7 +311,7 @@ def _enter(w: Any, mode: NavMode, params: Mapping[str, float]) -> None:
 
 
 def _enter_rtl(w: Any, params: Mapping[str, float]) -> None:
-    n, e, d = w.pos_ned_m
+    n, e, d = nav_pos(w)
     hn, he, hd = w.home_ned_m
     dist = math.hypot(n - hn, e - he)
     w.target_ned_m = (n, e, d)
@@ -463,7 +335,7 @@ def _enter_rtl(w: Any, params: Mapping[str, float]) -> None:
 def _takeoff(w: Any, alt_down_m: float, params: Mapping[str, float]) -> Result:
     if w.terminated:
         return Result.TEMPORARILY_REJECTED
-    n, e, d = w.pos_ned_m
+    n, e, d = nav_pos(w)
     if math.isfinite(alt_down_m):
         target_d = alt_down_m
         if target_d > d:
@@ -494,7 +366,7 @@ def _reposition(w: Any, cmd: Reposition, params: Mapping[str, float]) -> Result:
         return result
     if not w.armed or w.landed:
         return Result.ACCEPTED  # PX4's navigator only flies a reposition in the air
-    cur = w.pos_ned_m
+    cur = nav_pos(w)
     w.target_ned_m = tuple(t if math.isfinite(t) else c for t, c in zip(cmd.target_ned_m, cur))
     w.target_ned_m = (w.target_ned_m[0], w.target_ned_m[1], min(0.0, w.target_ned_m[2]))
     w.target_yaw_rad = cmd.yaw_rad if math.isfinite(cmd.yaw_rad) else w.yaw_rad
@@ -507,6 +379,10 @@ def _reposition(w: Any, cmd: Reposition, params: Mapping[str, float]) -> Result:
 
 def _advance(w: Any, dt: float, params: Mapping[str, float]) -> None:
     w.time_s += dt
+    if w.ekf is not None:
+        drifting = w.armed and not w.landed and w.pos_ned_m[2] >= -1e-6
+        w.ekf = estimator.advance(w.ekf, w.time_s, dt, drifting, params)
+        w.ekf_pos_err_m, w.ekf_vel_err_m_s = estimator.errors(w.ekf, w.time_s, params)
     _failsafes(w, params)
     _mode_progress(w, params)
     advance_kinematics(w, dt, params)
@@ -558,7 +434,7 @@ def _failsafe_action(w: Any, act: int, params: Mapping[str, float], manual_fallb
 def _mode_progress(w: Any, params: Mapping[str, float]) -> None:
     if not w.armed or w.landed and w.mode is not NavMode.AUTO_TAKEOFF:
         return
-    n, e, d = w.pos_ned_m
+    n, e, d = nav_pos(w)
     if w.mode is NavMode.AUTO_TAKEOFF:
         if not w.landed and d <= w.target_ned_m[2] + 0.05:
             _user_select(w, NavMode.AUTO_LOITER)  # COM_TAKEOFF_ACT 0: Hold where it got to
@@ -575,6 +451,7 @@ def _mode_progress(w: Any, params: Mapping[str, float]) -> None:
 
 
 def _land_detector(w: Any, dt: float, params: Mapping[str, float]) -> None:
+    """Apply ``mock_vehicle.land_detector``'s verdict."""
     d = w.pos_ned_m[2]
     if w.landed:
         if d < -LIFTOFF_HEIGHT_M:
@@ -584,13 +461,19 @@ def _land_detector(w: Any, dt: float, params: Mapping[str, float]) -> None:
                 w.took_off = True
                 _say(w, Severity.INFO, "Takeoff detected")
         return
-    if w.contact_s >= LAND_DETECT_S or (not w.armed and d >= 0.0):
+    if w.kinematics is Kinematics.PX4:
+        if w.armed:
+            w.contact_s = w.contact_s + dt if ground_contact_px4(w, params) else 0.0
+        detected = w.contact_s >= PX4_LAND_DETECT_S - 1e-9
+    else:
+        detected = w.contact_s >= LAND_DETECT_S
+    if detected or (not w.armed and d >= 0.0):
         w.landed = True
         w.landed_at_s = w.time_s
         w.vel_ned_m_s = (0.0, 0.0, 0.0)
         if w.armed:
             _say(w, Severity.INFO, "Landing detected")
-            w.target_ned_m = w.pos_ned_m
+            w.target_ned_m = nav_pos(w)
 
 
 def _auto_disarm(w: Any, params: Mapping[str, float]) -> None:

@@ -32,7 +32,7 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from mock_vehicle.crc import crc16_mcrf4xx as _crc16
 
-from mock_vehicle import handlers, model
+from mock_vehicle import estimator, handlers, model
 from mock_vehicle.geo import GeoOrigin
 from mock_vehicle.model import Kinematics, Result, Severity, VehicleState
 from mock_vehicle.params import ParamStore
@@ -88,7 +88,10 @@ class ServerConfig:
     gcs_port: int | None = 14550
     """Where every GCS link sends; None disables the GCS links."""
     gcs_bind_port: int = 18570
-    kinematics: Kinematics = Kinematics.SINGLE_INTEGRATOR
+    kinematics: Kinematics = Kinematics.PX4
+    """Motion model; ``PX4`` also reports an estimate (truth + estimator error)."""
+    seed: int = 0
+    """Seed of the estimator errors: vehicle k's come from (seed, its sysid) alone."""
     params: Mapping[str, float] = field(default_factory=dict)
     truth_path: str | None = None
     signing_key: bytes | None = None
@@ -219,7 +222,9 @@ class MockVehicle:
         self.origin = config.home.offset(*self.spawn_ne_m)
         self.params = ParamStore(self.sysid, config.params)
         self.boot_s = now
-        self.state: VehicleState = model.initial_state(config.kinematics, 0.0, self.origin.alt_m)
+        self.state: VehicleState = model.initial_state(config.kinematics, 0.0, self.origin.alt_m,
+                                                       config.seed, self.sysid)
+        self._noise = estimator.noise_rng(config.seed, self.sysid)
         self.telemetry = TelemetryBuilder(self.sysid, self.origin)
         self.streamable_ids = self.telemetry.message_ids - REQUESTABLE_ONLY
         self.links: list[Link] = []
@@ -286,16 +291,24 @@ class MockVehicle:
                 link.send(self.telemetry.current_mode(snap))
 
     def snapshot(self, now: float) -> Snapshot:
-        """The state extrapolated to ``now`` (cached for the timers of one wake-up)."""
+        """What telemetry reports at ``now`` (cached for the timers of one wake-up): the state
+        extrapolated to ``now``, plus the estimator error (slow part and white noise) with
+        ``Kinematics.PX4``."""
         if self._snapshot is not None and self._snapshot_at == now:
             return self._snapshot
         s = self.state
         dt = max(0.0, self.model_time(now) - s.time_s)
         n, e, d = s.pos_ned_m
         vn, ve, vd = s.vel_ned_m_s
+        pos = (n + vn * dt, e + ve * dt, min(0.0, d + vd * dt))
+        vel = s.vel_ned_m_s
+        if s.ekf is not None:
+            (en, ee, ed), (evn, eve, evd) = s.ekf_pos_err_m, s.ekf_vel_err_m_s
+            (pn, pe, pd), (qn, qe, qd) = estimator.telemetry_noise(self._noise, self.params.live)
+            pos = (pos[0] + en + pn, pos[1] + ee + pe, pos[2] + ed + pd)
+            vel = (vn + evn + qn, ve + eve + qe, vd + evd + qd)
         snap = Snapshot(
-            s, self.params.live, self.origin, int(self.model_time(now) * 1000.0),
-            (n + vn * dt, e + ve * dt, min(0.0, d + vd * dt)), s.vel_ned_m_s,
+            s, self.params.live, self.origin, int(self.model_time(now) * 1000.0), pos, vel,
             math.remainder(s.yaw_rad + s.yaw_rate_rad_s * dt, 2.0 * math.pi),
         )
         self._snapshot, self._snapshot_at = snap, now

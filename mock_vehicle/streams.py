@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import development as mavlink
 
 from mock_vehicle.geo import GeoOrigin
-from mock_vehicle.model import VehicleState
+from mock_vehicle.model import Kinematics, VehicleState
 from mock_vehicle.modes import NavMode, base_mode_for, custom_mode_for
 
 __all__ = [
@@ -164,7 +164,8 @@ def _tilt(snap: Snapshot) -> tuple[float, float]:
     s = snap.state
     if not s.armed or s.landed:
         return 0.0, 0.0
-    an, ae, _ = s.acc_ned_m_s2
+    # with PX4 kinematics the thrust's acceleration (drag needs a tilt at constant speed)
+    an, ae, _ = s.acc_lag_m_s2 if s.kinematics is Kinematics.PX4 else s.acc_ned_m_s2
     c, si = math.cos(snap.yaw_rad), math.sin(snap.yaw_rad)
     forward, right = c * an + si * ae, -si * an + c * ae
     return math.atan2(right, _GRAVITY_M_S2), -math.atan2(forward, _GRAVITY_M_S2)
@@ -181,14 +182,18 @@ def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, fl
 
 @dataclass
 class Snapshot:
-    """One vehicle at one instant: the model state extrapolated to ``now_s``."""
+    """One vehicle at one instant, as its telemetry reports it."""
 
     state: VehicleState
+    """The model state (the truth) at its last step."""
     params: Mapping[str, float]
     origin: GeoOrigin
     time_boot_ms: int
     pos_ned_m: tuple[float, float, float]
+    """Reported position [m; local NED]: the truth extrapolated to now, plus the estimator's
+    error with PX4 kinematics (every position-derived field uses it)."""
     vel_ned_m_s: tuple[float, float, float]
+    """Reported velocity [m/s; local NED], likewise."""
     yaw_rad: float
     _latlon: tuple[float, float] | None = field(default=None, repr=False)
 

@@ -247,6 +247,8 @@ def mock(tmp_path: Path) -> Iterator[MockProcess]:
         truth=False,
         # Per-frame INFO lines (one per refused command) would only slow the mock down.
         log_level="WARNING",
+        # The flight after the fuzz checks the leg to +-0.1 m/s x leg: exact tracking only.
+        extra_args=("--kinematics", "ideal"),
     )
     try:
         yield proc

@@ -62,7 +62,9 @@ def mock_factory(tmp_path: Path) -> Iterator[object]:
             count=count,
             first_sysid=first_sysid,
             params={"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M},
-            extra_args=extra_args,
+            # fly_mission checks distances against speed x time and telemetry against the
+            # truth to 5 cm: the ideal kinematics (PX4's: test_mock_px4_dynamics.py).
+            extra_args=("--kinematics", "ideal", *extra_args),
             onboard_port=onboard_port,
         )
         started.append(mock)

@@ -617,8 +617,9 @@ def test_attitude_shows_the_tilt_of_the_acceleration():
     from mock_vehicle.streams import Snapshot, TelemetryBuilder
 
     origin = GeoOrigin(47.0, 8.0, 500.0)
-    s = dataclasses.replace(initial_state(), armed=True, landed=False, acc_ned_m_s2=(3.0, 0.0, 0.0),
-                            yaw_rad=math.pi / 2)
+    # ideal kinematics: the tilt of the true acceleration (PX4's: test_mock_px4_dynamics.py)
+    s = dataclasses.replace(initial_state(Kinematics.IDEAL), armed=True, landed=False,
+                            acc_ned_m_s2=(3.0, 0.0, 0.0), yaw_rad=math.pi / 2)
     snap = Snapshot(s, params(), origin, 0, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), math.pi / 2)
     att = TelemetryBuilder(1, origin).build(M.MAVLINK_MSG_ID_ATTITUDE, snap)
     # heading east and accelerating north: the acceleration points left, so it rolls left

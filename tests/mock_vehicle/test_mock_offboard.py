@@ -13,6 +13,7 @@ from _mavclient import NAN, MavClient, wait_until
 from _wire import ARM, FAST, HOLD, LAND, OFFBOARD, RTL, SET_MODE, TAKEOFF, arm, mode_is, start_offboard, take_off
 from pymavlink.dialects.v20 import development as M
 
+from mock_vehicle.model import Kinematics
 from mock_vehicle.modes import NavMode, custom_mode_for
 from mock_vehicle.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, PARAM_DEFS
 
@@ -21,7 +22,8 @@ from mock_vehicle.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, PAR
 
 
 def test_offboard_flight_and_loss_failsafe_timing(mock_env):
-    env = mock_env(params=FAST)
+    # ideal kinematics: vx is 1.0 within 0.05 after 1 s (PX4's lag: test_mock_px4_dynamics.py)
+    env = mock_env(params=FAST, kinematics=Kinematics.IDEAL)
     c = env.client
     take_off(env)
     start_offboard(env, (1.0, 0.0, 0.0))

@@ -16,6 +16,7 @@ from _mavclient import NAN, MavClient, wait_until
 from _wire import ARM, FAST, HOLD, LAND, OFFBOARD, RTL, SET_MODE, TAKEOFF, arm, mode_is, start_offboard, take_off
 from pymavlink.dialects.v20 import development as M
 
+from mock_vehicle.model import Kinematics
 from mock_vehicle.modes import NavMode, custom_mode_for
 from mock_vehicle.params import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, PARAM_DEFS
 
@@ -45,8 +46,10 @@ def test_heartbeat_is_px4_and_streams_keep_their_rates(mock_env):
 
 
 def test_stream_contents_match_px4_fields(mock_env):
+    # ideal kinematics: telemetry is exactly the truth (PX4's estimate: test_mock_px4_dynamics.py)
     env = mock_env(home=__import__("mock_vehicle.geo", fromlist=["GeoOrigin"]).GeoOrigin(47.0, 8.0, 500.0),
-                   spawns_ne_m=((10.0, -20.0),))
+                   spawns_ne_m=((10.0, -20.0),),
+                   kinematics=Kinematics.IDEAL)
     c = env.client
     origin = c.wait_for("GPS_GLOBAL_ORIGIN")
     home = c.wait_for("HOME_POSITION", 3.0)
