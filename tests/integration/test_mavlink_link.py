@@ -97,6 +97,9 @@ def mock(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Mock]:
         argv = [sys.executable, "-m", "mock_vehicle", "--count", "2", "--bind-port", str(bind),
                 "--onboard-port", str(onboard), "--no-gcs", "--home", ",".join(map(str, HOME)),
                 "--spawn", *(f"{n},{e}" for n, e in SPAWNS), "--truth", str(truth),
+                # Exact positions and tracking: these tests check the link's frame mapping and
+                # protocol to millimetres (real PX4's flight is tests/px4's).
+                "--kinematics", "ideal",
                 "--param", "MIS_TAKEOFF_ALT=1.5", "MPC_TKO_SPEED=2.5", "MPC_LAND_SPEED=1.5",
                 "--log-level", "INFO", *extra_args]
         with open(stderr_path, "wb") as err:

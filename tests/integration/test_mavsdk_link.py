@@ -114,6 +114,9 @@ def mocks(tmp_path: Path) -> Iterator[Callable[..., Mock]]:
             argv = [sys.executable, "-m", "mock_vehicle", "--count", "1", "--sysid", str(sysid),
                     "--bind-port", str(bind), "--onboard-port", str(onboard), "--no-gcs",
                     "--home", ",".join(map(str, HOME)), "--spawn", ",".join(map(str, spawn_ne)),
+                    # Exact positions and tracking: these tests check the link's frame mapping
+                    # and protocol to millimetres (real PX4's flight is tests/px4's).
+                    "--kinematics", "ideal",
                     "--truth", str(truth), "--param", "MIS_TAKEOFF_ALT=1.5", "MPC_TKO_SPEED=2.5",
                     "MPC_LAND_SPEED=1.5", "--log-level", "INFO"]
             with open(stderr_path, "wb") as err:
