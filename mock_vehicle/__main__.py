@@ -59,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param", action="extend", nargs="+", default=[], metavar="NAME=VALUE",
                    help="set a parameter on every vehicle (repeatable)")
     p.add_argument("--truth", default=None, metavar="FILE.jsonl", help="write every vehicle's true state at 10 Hz")
+    p.add_argument("--truth-epoch", type=float, default=None, metavar="MONOTONIC_S",
+                   help="count the truth file's t from this time.monotonic() value (CLOCK_MONOTONIC, "
+                   "one clock for every process of a machine) instead of the mock's start")
     p.add_argument("--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key, 64 hex digits (32 bytes)")
     p.add_argument("--require-signing", action="store_true", help="with --signing-key: drop unsigned input")
     p.add_argument("--log-level", default="INFO", type=str.upper,
@@ -116,6 +119,8 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
     _check_ports("--gcs-bind-port", args.gcs_bind_port, args.count)
     if not args.no_gcs:
         _check_ports("--gcs-port", args.gcs_port, 1)
+    if args.truth_epoch is not None and not math.isfinite(args.truth_epoch):
+        raise UsageError(f"--truth-epoch must be a finite number of seconds; got {args.truth_epoch}")
     params: dict[str, float] = {}
     for text in args.param:
         try:
@@ -146,6 +151,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         seed=args.seed,
         params=params,
         truth_path=args.truth,
+        truth_epoch_s=args.truth_epoch,
         signing_key=key,
         require_signing=args.require_signing,
     )

@@ -8,7 +8,8 @@ state. It must not touch the true state: the model keeps the truth, telemetry re
 The error of vehicle ``sysid`` at time t (seconds since boot) is::
 
     e_pos(t) = b + sigma * x(t) + z_drift(t) e_down + n_pos,   n_pos ~ N(0, MOCK_EKF_POS_NSE^2 I)
-    e_vel(t) = sigma * dx/dt + z_rate(t) e_down + n_vel,       n_vel ~ N(0, MOCK_EKF_VEL_NSE^2 I)
+    e_vel(t) = (R(psi(t)) - I) v + S_v y(t) + z_rate(t) e_down + n_vel,
+                                                                n_vel ~ N(0, MOCK_EKF_VEL_NSE^2 I)
 
 * ``b``, the offset at boot: horizontal magnitude uniform in [MOCK_EKF_OFS_MIN, MOCK_EKF_OFS_MAX]
   in a uniformly random direction, vertical uniform in [-MOCK_EKF_OFS_Z, +MOCK_EKF_OFS_Z].
@@ -17,6 +18,21 @@ The error of vehicle ``sysid`` at time t (seconds since boot) is::
   ``tau = MOCK_EKF_DRIFT_T``, ``w[k] ~ N(0, 1)``, ``x[0] = 0``, clipped to +-``DRIFT_CLIP``
   (so the drift stays within ``DRIFT_CLIP * sigma``), linear between knots;
   ``sigma = MOCK_EKF_DRIFT`` is its standard deviation [m].
+* ``psi(t)``, the heading estimate's error (in flight only, like ``y``): ``s MOCK_EKF_HDG_OFS +
+  MOCK_EKF_HDG_DR h(t)`` [deg] with ``s`` = +-1 drawn at boot and ``h`` a third unit Gauss-Markov
+  process (correlation time MOCK_EKF_HDG_DRT); ``R(psi)`` turns the true horizontal velocity
+  ``v`` about the vertical, so a vehicle that moves reports (and its controller holds) a
+  velocity turned by ``psi``: PX4 SITL's heading estimate goes 7-14 deg off once it fuses the
+  magnetometer in flight.
+* ``y(t)``, the velocity estimate's own slow error (in flight only: it grows in linearly over
+  ``VEL_ERROR_GROWS_S`` after liftoff): a second unit Gauss-Markov process per axis
+  on the same knots, correlation time MOCK_EKF_VEL_DRT, scaled by ``S_v`` = diag(MOCK_EKF_VEL_DR,
+  MOCK_EKF_VEL_DR, MOCK_EKF_VEL_DRZ) [m/s]. PX4 SITL's EKF2 on SIH has it (its heading estimate
+  goes 10-14 deg off once it fuses the magnetometer in flight, and GNSS velocity is weighted
+  weakly), and the two are not each other's integral and derivative: GNSS keeps correcting the
+  position while the controller holds the erroneous velocity, so the vehicle truly wanders by
+  ``-S_v y`` while its reported position follows the truth (within ``e_pos``). Measured with
+  ``bench/bench_px4_response.py`` (figures in the README).
 * ``z_drift``: the estimate sinks at ``z_rate = MOCK_EKF_Z_DRIFT`` m/s while the vehicle is
   armed, not yet landed and truly on the ground (the model decides when; see
   ``mock_vehicle.land_detector``); accumulated until the next boot. Default 0.
@@ -40,6 +56,7 @@ from dataclasses import dataclass, replace
 __all__ = [
     "DRIFT_CLIP",
     "KNOT_S",
+    "VEL_ERROR_GROWS_S",
     "EkfState",
     "advance",
     "boot",
@@ -54,6 +71,10 @@ Vec3 = tuple[float, float, float]
 KNOT_S = 1.0
 #: The unit drift process is clipped to this many standard deviations (keeps it bounded).
 DRIFT_CLIP = 3.0
+#: The velocity estimate's own error grows in over this long after liftoff [s]: on the ground
+#: PX4's EKF2 holds the velocity near zero; about 4 s after take-off it starts fusing the
+#: magnetometer in flight, and its heading (and with it the velocity) goes off.
+VEL_ERROR_GROWS_S = 4.0
 
 _M64 = (1 << 64) - 1
 _TWO_PI = 2.0 * math.pi
@@ -104,6 +125,8 @@ class EkfState:
     """Boot offset draws: (u in [0, 1) for the horizontal magnitude, cos, sin of its direction)."""
     ofs_z_unit: float
     """Boot offset draw for the vertical part, in [-1, 1)."""
+    hdg_sign: float = 1.0
+    """Sign of the heading error's offset, drawn at boot (+1 or -1)."""
     knot: int = 0
     """Index k of the knot at or before the current time."""
     x0: Vec3 = (0.0, 0.0, 0.0)
@@ -112,6 +135,18 @@ class EkfState:
     """Unit drift x[k+1]."""
     x1_for_tau_s: float = math.nan
     """MOCK_EKF_DRIFT_T with which x1 was drawn (a PARAM_SET redraws it)."""
+    y0: Vec3 = (0.0, 0.0, 0.0)
+    """Unit velocity-error drift y[k]."""
+    y1: Vec3 = (0.0, 0.0, 0.0)
+    """Unit velocity-error drift y[k+1]."""
+    y1_for_tau_s: float = math.nan
+    """MOCK_EKF_VEL_DRT with which y1 was drawn."""
+    h0: float = 0.0
+    """Unit heading-error drift h[k]."""
+    h1: float = 0.0
+    """Unit heading-error drift h[k+1]."""
+    h1_for_tau_s: float = math.nan
+    """MOCK_EKF_HDG_DRT with which h1 was drawn."""
     z_drift_m: float = 0.0
     """Accumulated ground-contact altitude drift of the estimate [m, down positive]."""
     z_rate_m_s: float = 0.0
@@ -130,6 +165,7 @@ def boot(seed: int, sysid: int, boot_count: int = 0, t0_s: float = 0.0) -> EkfSt
         t0_s=t0_s,
         ofs_unit=(_uniform(key, 0), math.cos(angle), math.sin(angle)),
         ofs_z_unit=2.0 * _uniform(key, 2) - 1.0,
+        hdg_sign=1.0 if _uniform(key, 3) < 0.5 else -1.0,
     )
 
 
@@ -138,11 +174,11 @@ def reboot(ekf: EkfState, t_s: float) -> EkfState:
     return boot(ekf.seed, ekf.sysid, ekf.boot + 1, t_s)
 
 
-def _next_knot(ekf: EkfState, k: int, x: Vec3, tau_s: float) -> Vec3:
-    """x[k+1] from x[k]."""
+def _next_knot(ekf: EkfState, k: int, x: Vec3, tau_s: float, stream: int = 0) -> Vec3:
+    """x[k+1] from x[k] (``stream`` 0: the position drift x, 1: the velocity error y)."""
     phi = math.exp(-KNOT_S / tau_s) if tau_s > 1e-3 else 0.0
     q = math.sqrt(max(0.0, 1.0 - phi * phi))
-    base = 1000 + 3 * (k + 1)
+    base = 1000 + 3 * (k + 1) + (1 << 40) * stream
     out = []
     for i in range(3):
         v = phi * x[i] + q * _normal(ekf.key, base + i)
@@ -165,26 +201,38 @@ def advance(ekf: EkfState, t_s: float, dt_s: float, ground_drift: bool,
     Returns:
         ``ekf`` itself when nothing changed (the common case), else a new state.
     """
-    tau_s = params["MOCK_EKF_DRIFT_T"]
+    tau_s, vtau_s = params["MOCK_EKF_DRIFT_T"], params["MOCK_EKF_VEL_DRT"]
+    htau_s = params["MOCK_EKF_HDG_DRT"]
     rate = params["MOCK_EKF_Z_DRIFT"] if ground_drift else 0.0
     k = int((t_s - ekf.t0_s) // KNOT_S)
-    if k == ekf.knot and rate == 0.0 and ekf.z_rate_m_s == 0.0 and tau_s == ekf.x1_for_tau_s:
+    if (k == ekf.knot and rate == 0.0 and ekf.z_rate_m_s == 0.0 and tau_s == ekf.x1_for_tau_s
+            and vtau_s == ekf.y1_for_tau_s and htau_s == ekf.h1_for_tau_s):
         return ekf
-    knot, x0, x1 = ekf.knot, ekf.x0, ekf.x1
+    knot, x0, x1, y0, y1, h0, h1 = ekf.knot, ekf.x0, ekf.x1, ekf.y0, ekf.y1, ekf.h0, ekf.h1
     if tau_s != ekf.x1_for_tau_s:
         x1 = _next_knot(ekf, knot, x0, tau_s)
+    if vtau_s != ekf.y1_for_tau_s:
+        y1 = _next_knot(ekf, knot, y0, vtau_s, 1)
+    if htau_s != ekf.h1_for_tau_s:
+        h1 = _next_knot(ekf, knot, (h0, 0.0, 0.0), htau_s, 2)[0]
     while knot < k:
         knot += 1
-        x0 = x1
+        x0, y0, h0 = x1, y1, h1
         x1 = _next_knot(ekf, knot, x0, tau_s)
-    return replace(ekf, knot=knot, x0=x0, x1=x1, x1_for_tau_s=tau_s,
+        y1 = _next_knot(ekf, knot, y0, vtau_s, 1)
+        h1 = _next_knot(ekf, knot, (h0, 0.0, 0.0), htau_s, 2)[0]
+    return replace(ekf, knot=knot, x0=x0, x1=x1, x1_for_tau_s=tau_s, y0=y0, y1=y1,
+                   y1_for_tau_s=vtau_s, h0=h0, h1=h1, h1_for_tau_s=htau_s,
                    z_drift_m=ekf.z_drift_m + rate * dt_s, z_rate_m_s=rate)
 
 
-def errors(ekf: EkfState, t_s: float, params: Mapping[str, float]) -> tuple[Vec3, Vec3]:
+def errors(ekf: EkfState, t_s: float, params: Mapping[str, float], in_air_s: float = 0.0,
+           vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)) -> tuple[Vec3, Vec3]:
     """The slow part of the estimate's error at ``t_s``: (position [m], velocity [m/s]), NED.
 
-    ``ekf`` must have been advanced to ``t_s``; white noise is not included.
+    ``ekf`` must have been advanced to ``t_s``; white noise is not included. ``in_air_s``:
+    seconds since liftoff (0 on the ground), over which the in-flight errors ``psi`` and ``y``
+    grow in; ``vel_ned_m_s``: the true velocity, which the heading error turns.
     """
     u, c, s = ekf.ofs_unit
     lo, hi = params["MOCK_EKF_OFS_MIN"], params["MOCK_EKF_OFS_MAX"]
@@ -193,13 +241,22 @@ def errors(ekf: EkfState, t_s: float, params: Mapping[str, float]) -> tuple[Vec3
     f = (t_s - ekf.t0_s) / KNOT_S - ekf.knot
     f = 0.0 if f < 0.0 else 1.0 if f > 1.0 else f
     x0, x1 = ekf.x0, ekf.x1
-    slope = sigma / KNOT_S
     pos = (
         mag * c + sigma * (x0[0] + f * (x1[0] - x0[0])),
         mag * s + sigma * (x0[1] + f * (x1[1] - x0[1])),
         ekf.ofs_z_unit * params["MOCK_EKF_OFS_Z"] + sigma * (x0[2] + f * (x1[2] - x0[2])) + ekf.z_drift_m,
     )
-    vel = (slope * (x1[0] - x0[0]), slope * (x1[1] - x0[1]), slope * (x1[2] - x0[2]) + ekf.z_rate_m_s)
+    y0, y1 = ekf.y0, ekf.y1
+    grow = in_air_s / VEL_ERROR_GROWS_S
+    grow = 0.0 if grow < 0.0 else 1.0 if grow > 1.0 else grow
+    sv, svz = grow * params["MOCK_EKF_VEL_DR"], grow * params["MOCK_EKF_VEL_DRZ"]
+    psi = grow * math.radians(ekf.hdg_sign * params["MOCK_EKF_HDG_OFS"]
+                              + params["MOCK_EKF_HDG_DR"] * (ekf.h0 + f * (ekf.h1 - ekf.h0)))
+    vn, ve = vel_ned_m_s[0], vel_ned_m_s[1]
+    cos_1, sin = math.cos(psi) - 1.0, math.sin(psi)
+    vel = (cos_1 * vn - sin * ve + sv * (y0[0] + f * (y1[0] - y0[0])),
+           sin * vn + cos_1 * ve + sv * (y0[1] + f * (y1[1] - y0[1])),
+           svz * (y0[2] + f * (y1[2] - y0[2])) + ekf.z_rate_m_s)
     return pos, vel
 
 

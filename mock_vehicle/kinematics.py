@@ -326,7 +326,12 @@ def _advance_px4(w: Any, dt: float, params: Mapping[str, float]) -> None:
     _advance_yaw(w, dt, yaw_target, yaw_rate_sp, math.radians(positive(params, "MC_YAWRATE_MAX")),
                  math.radians(positive(params, "MPC_YAWRAUTO_MAX")))
 
-    if w.landed and not (sd < -0.05 or (sd != sd and acc_ff[2] < 0.0)):
+    wants_climb = sd < -0.05 or (sd != sd and acc_ff[2] < 0.0)
+    if w.mode not in _MAY_TAKE_OFF and not w.mode.needs_manual_control:
+        # PX4's auto flight tasks ask for a takeoff only in Takeoff (FlightTaskAuto); Hold on
+        # the ground stays there however its (estimated) target drifts
+        wants_climb = False
+    if w.landed and not wants_climb:
         # on the ground without a climb command: PX4 holds the thrust at zero and resets the
         # integrators until takeoff (MulticopterPositionControl.cpp, not_taken_off)
         _reset_controller(w)
@@ -334,17 +339,21 @@ def _advance_px4(w: Any, dt: float, params: Mapping[str, float]) -> None:
         return
     (an, ae, ad), w.vel_int_m_s2, w.vel_dot_m_s2 = velocity_control(
         (sn, se, sd), acc_ff, est, w.acc_ned_m_s2, w.vel_int_m_s2, w.vel_dot_m_s2, dt, params)
-    tau = params["MOCK_ATT_TAU"]
+    tau, tau_z = params["MOCK_ATT_TAU"], params["MOCK_THR_TAU"]
     lag = 1.0 - math.exp(-dt / tau) if tau > 1e-4 else 1.0
+    lag_z = 1.0 - math.exp(-dt / tau_z) if tau_z > 1e-4 else 1.0
     ln, le, ld = w.acc_lag_m_s2
     ln += lag * (an - ln)
     le += lag * (ae - le)
-    ld += lag * (ad - ld)
+    ld += lag_z * (ad - ld)
     if w.landed:  # a landed multicopter does not slide; it must climb first
         ln = le = 0.0
         w.vel_int_m_s2 = (0.0, 0.0, w.vel_int_m_s2[2])
     w.acc_lag_m_s2 = (ln, le, ld)
     _integrate_px4(w, (vn * decay + ln * gain, ve * decay + le * gain, vd * decay + ld * gain), dt, ld - kv * vd)
+
+
+_MAY_TAKE_OFF = frozenset({NavMode.OFFBOARD, NavMode.AUTO_TAKEOFF})
 
 
 def _integrate_px4(w: Any, new_vel: Vec3, dt: float, acc_down: float) -> None:

@@ -109,7 +109,8 @@ def step(
     if command is not None:
         if w.ekf is not None and not isinstance(command, OffboardSetpoint):
             # a command may take the estimate as a target: make it current
-            w.ekf_pos_err_m, w.ekf_vel_err_m_s = estimator.errors(w.ekf, w.time_s, params)
+            w.ekf_pos_err_m, w.ekf_vel_err_m_s = estimator.errors(w.ekf, w.time_s, params,
+                                                                  _in_air_s(w), w.vel_ned_m_s)
         _apply(w, command, params)
     if math.isfinite(dt_s) and dt_s > 0:
         remaining = dt_s
@@ -377,12 +378,18 @@ def _reposition(w: Any, cmd: Reposition, params: Mapping[str, float]) -> Result:
 # ---------------------------------------------------------------------------- time
 
 
+def _in_air_s(w: Any) -> float:
+    """Seconds since liftoff; 0 while landed or touching the ground."""
+    return 0.0 if w.landed or w.pos_ned_m[2] >= -1e-6 else w.time_s - w.liftoff_s
+
+
 def _advance(w: Any, dt: float, params: Mapping[str, float]) -> None:
     w.time_s += dt
     if w.ekf is not None:
         drifting = w.armed and not w.landed and w.pos_ned_m[2] >= -1e-6
         w.ekf = estimator.advance(w.ekf, w.time_s, dt, drifting, params)
-        w.ekf_pos_err_m, w.ekf_vel_err_m_s = estimator.errors(w.ekf, w.time_s, params)
+        w.ekf_pos_err_m, w.ekf_vel_err_m_s = estimator.errors(w.ekf, w.time_s, params,
+                                                              _in_air_s(w), w.vel_ned_m_s)
     _failsafes(w, params)
     _mode_progress(w, params)
     advance_kinematics(w, dt, params)
@@ -457,6 +464,7 @@ def _land_detector(w: Any, dt: float, params: Mapping[str, float]) -> None:
         if d < -LIFTOFF_HEIGHT_M:
             w.landed = False
             w.contact_s = 0.0
+            w.liftoff_s = w.time_s
             if w.armed:
                 w.took_off = True
                 _say(w, Severity.INFO, "Takeoff detected")

@@ -31,7 +31,9 @@ the request exceeds what is produced. Then ``I_state += I e h``, the vertical pa
 
 Attitude and motors (mock only; PX4's attitude/rate loops and SIH's motor lag SIH_T_TAU)::
 
-    a_lag <- a_lag + (1 - exp(-h / MOCK_ATT_TAU)) (a - a_lag)
+    a_lag <- a_lag + (1 - exp(-h / tau)) (a - a_lag),   tau = MOCK_ATT_TAU horizontally (the
+                                                        attitude loop must tilt the vehicle),
+                                                        MOCK_THR_TAU vertically (thrust only)
 
 Translational dynamics (``src/modules/simulation/simulator_sih/sih.cpp``,
 ``generate_force_and_torques``: ``_Fa_E = -_KDV * _v_E``), k = SIH_KDV / SIH_MASS::

@@ -94,6 +94,8 @@ class ServerConfig:
     """Seed of the estimator errors: vehicle k's come from (seed, its sysid) alone."""
     params: Mapping[str, float] = field(default_factory=dict)
     truth_path: str | None = None
+    truth_epoch_s: float | None = None
+    """The ``time.monotonic()`` the truth file's ``t`` counts from; None: the server's start."""
     signing_key: bytes | None = None
     require_signing: bool = False
     physics_rate_hz: float = 60.0
@@ -583,13 +585,14 @@ class MockServer:
     def _write_truth(self, now: float) -> None:
         if self._truth is None:
             return
+        epoch = self.start_s if self.config.truth_epoch_s is None else self.config.truth_epoch_s
         lines = []
         for v in self.vehicles:
             v.advance(now)  # the exact model state at this instant, not an extrapolation
             s = v.state
             n, e, d = s.pos_ned_m
             vn, ve, vd = s.vel_ned_m_s
-            t = v.boot_s + s.time_s - self.start_s
+            t = v.boot_s + s.time_s - epoch
             lines.append(
                 f'{{"t": {t:.3f}, "sysid": {v.sysid}, "north": {v.spawn_ne_m[0] + n:.4f}, '
                 f'"east": {v.spawn_ne_m[1] + e:.4f}, "down": {d:.4f}, "v_north": {vn:.4f}, '

@@ -82,6 +82,8 @@ class VehicleState:
     took_off: bool = False
     """Airborne at some time since arming (selects COM_DISARM_LAND over COM_DISARM_PRFLT)."""
     landed_at_s: float = 0.0
+    liftoff_s: float = 0.0
+    """Model time of the last liftoff [s] (the velocity estimate's in-flight error grows from it)."""
     home_ned_m: Vec3 = (0.0, 0.0, 0.0)
     home_yaw_rad: float = 0.0
     target_ned_m: Vec3 = (0.0, 0.0, 0.0)

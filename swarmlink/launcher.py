@@ -446,7 +446,7 @@ def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str
     return argv + list(options.agent_args)
 
 
-def _mock_argv(mission: Mission, options: RunOptions, truth: Path) -> list[str]:
+def _mock_argv(mission: Mission, options: RunOptions, truth: Path, t0_s: float) -> list[str]:
     home = mission_home(mission)
     argv = [options.python, "-m", "mock_vehicle", "--count", str(len(mission.vehicles)),
             "--sysid", "1", "--home", f"{home.lat_deg:.7f},{home.lon_deg:.7f},{home.alt_m:.7f}",
@@ -455,7 +455,8 @@ def _mock_argv(mission: Mission, options: RunOptions, truth: Path) -> list[str]:
             "--bind-port", str(options.mock_bind_port_base),
             "--kinematics", ("unicycle" if mission.control.kinematics == "unicycle"
                              else options.kinematics),
-            "--seed", str(options.seed), "--truth", str(truth)]
+            "--seed", str(options.seed), "--truth", str(truth),
+            "--truth-epoch", f"{t0_s:.6f}"]  # the truth's t is then s since launch, as for PX4
     argv += ["--gcs-port", str(options.gcs_port)] if options.gcs_port is not None else ["--no-gcs"]
     if options.mock_params:
         argv += ["--param", *options.mock_params]
@@ -685,7 +686,8 @@ def _start_mock(mission: Mission, options: RunOptions, processes: ProcessRegistr
                     f"cannot bind the onboard port 127.0.0.1:{port} (vehicle {k}): "
                     f"{exc.strerror}; is another run or a PX4 SITL using it? Choose another "
                     "--mavlink-port-base") from exc
-        mock = processes.start("mock", _mock_argv(mission, options, truth), capture_stdout=False)
+        mock = processes.start("mock", _mock_argv(mission, options, truth, processes.t0_s),
+                               capture_stdout=False)
         _wait_for_heartbeats(sockets, mock, processes, _MOCK_READY_TIMEOUT_S, cancelled)
     finally:
         for sock in sockets.values():

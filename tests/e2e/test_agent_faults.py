@@ -57,7 +57,10 @@ class Swarm:
         self.mock = launch(["--count", str(len(self.ids)), "--home", ORIGIN, "--spawn", *spawn,
                             "--onboard-port", str(onboard), "--bind-port", str(bind), "--no-gcs",
                             "--truth", str(self.truth), "--param", *FAST_LANDING, "--log-level",
-                            "WARNING"], module="mock_vehicle")
+                            # Exact positions: these tests judge the agents' reactions to
+                            # centimetres and seconds, which the estimator errors of the
+                            # PX4-like default would blur.
+                            "WARNING", "--kinematics", "ideal"], module="mock_vehicle")
         self.agents = {
             vid: launch(["agent", "--mission", str(mission_path), "--vehicle", vid,
                          "--mavlink", f"udpin://127.0.0.1:{onboard + k}", "--sysid", str(k + 1),

@@ -212,7 +212,8 @@ def test_run_with_several_vehicles_per_agent_process_flies_the_same_mission(tmp_
     run_dir = tmp_path / "run"
     truth_path = tmp_path / "truth.jsonl"
     proc = launch(run_args(mission_path, run_dir, port_bases(len(mission.vehicles)),
-                           "--truth", str(truth_path), "--vehicles-per-process", "2"), run_dir)
+                           "--truth", str(truth_path), "--vehicles-per-process", "2",
+                           "--kinematics", "ideal"), run_dir)
     summary, _ = finished_summary(proc, mission.ids, code=0, converged=True)
     assert_no_process_left(run_dir)
     assert set(recorded_pids(run_dir)) == {"mock", "agents-r1..r2", "agent-r3"}

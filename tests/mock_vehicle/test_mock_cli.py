@@ -7,6 +7,7 @@ import json
 import math
 import os
 import signal
+import time
 import socket
 import subprocess
 import sys
@@ -38,6 +39,7 @@ REPO = Path(__file__).resolve().parents[2]
         (["--signing-key", "00" * 16], "must be 32 bytes"),
         (["--require-signing"], "--require-signing needs --signing-key"),
         (["--bind-port", "65535", "--count", "2"], "--bind-port must leave room"),
+        (["--truth-epoch", "nan"], "--truth-epoch must be a finite number"),
     ],
 )
 def test_bad_arguments_exit_2_with_a_clear_message(argv, message, capsys):
@@ -197,3 +199,17 @@ def test_unwritable_truth_file_is_exit_1(spawn, tmp_path):
                  "--truth", str(bad))
     assert proc.p.wait(10) == 1
     assert "cannot write --truth" in proc.stderr() and "Traceback" not in proc.stderr()
+
+
+def test_truth_times_count_from_the_given_epoch(spawn, tmp_path):
+    # swarmlink run passes its launch time, so the mock's truth and SIH's share one clock.
+    truth = tmp_path / "truth.jsonl"
+    onboard = free_udp_port_block(1)
+    bind = free_udp_port_block(1, {onboard})
+    epoch = time.monotonic() - 100.0
+    proc = spawn("--onboard-port", str(onboard), "--bind-port", str(bind), "--no-gcs",
+                 "--truth", str(truth), "--truth-epoch", f"{epoch:.6f}")
+    text = wait_until(lambda: truth.exists() and truth.read_text().strip(), 10.0, "a truth record")
+    first = json.loads(text.splitlines()[0])["t"]
+    assert 100.0 <= first <= time.monotonic() - epoch + 0.1, first
+    assert proc.stop(signal.SIGINT) == 0

@@ -44,7 +44,8 @@ from mock_vehicle.streams import Snapshot, TelemetryBuilder
 OFFBOARD_MODE = SetMode(1, 6, 0)
 DT = 1.0 / 60.0  # the server's physics tick
 #: Estimator off: the pure dynamics (the estimator's own tests switch it back on).
-NO_EKF = {"MOCK_EKF_OFS_MIN": 0.0, "MOCK_EKF_OFS_MAX": 0.0, "MOCK_EKF_OFS_Z": 0.0, "MOCK_EKF_DRIFT": 0.0}
+NO_EKF = {"MOCK_EKF_OFS_MIN": 0.0, "MOCK_EKF_OFS_MAX": 0.0, "MOCK_EKF_OFS_Z": 0.0, "MOCK_EKF_DRIFT": 0.0,
+          "MOCK_EKF_VEL_DR": 0.0, "MOCK_EKF_VEL_DRZ": 0.0, "MOCK_EKF_HDG_OFS": 0.0, "MOCK_EKF_HDG_DR": 0.0}
 
 
 def params(**overrides: float) -> ParamStore:
@@ -162,7 +163,10 @@ def test_px4_gains_and_drag_are_read_live_from_the_parameters():
 
 
 def test_px4_offboard_position_setpoint_flies_the_estimate_there():
-    p = params()  # with the estimator: PX4 navigates on its estimate, not on the truth
+    # With the estimator's position error, held still (a moving one the position loop follows
+    # error rate / MPC_XY_P behind; its velocity error, which the loop turns into a standing
+    # offset of error / MPC_XY_P, off): PX4 navigates on its estimate.
+    p = params(MOCK_EKF_VEL_DR=0.0, MOCK_EKF_VEL_DRZ=0.0, MOCK_EKF_DRIFT_T=1e6)
     s = hovering(p)
     target = (5.0, -3.0, -8.0)
     states = fly(s, p, OffboardSetpoint(pos_ned_m=target), 25.0)
@@ -231,13 +235,17 @@ def boot_offset(seed: int, sysid: int, p: ParamStore) -> tuple[float, float, flo
 def test_estimator_offset_at_boot_is_within_its_bounds_and_spread():
     p = params()
     offsets = [boot_offset(seed, sysid, p) for seed in range(5) for sysid in range(1, 41)]
+    lo, hi, z = p["MOCK_EKF_OFS_MIN"], p["MOCK_EKF_OFS_MAX"], p["MOCK_EKF_OFS_Z"]
+    assert 0 < lo < hi and z > 0
     for n, e, d in offsets:
-        assert 0.1 - 1e-12 <= math.hypot(n, e) <= 0.5 + 1e-12
-        assert abs(d) <= 0.3 + 1e-12
+        assert lo - 1e-12 <= math.hypot(n, e) <= hi + 1e-12
+        assert abs(d) <= z + 1e-12
     mags = [math.hypot(n, e) for n, e, _ in offsets]
-    assert min(mags) < 0.15 and max(mags) > 0.45  # uniform over the band, not a constant
+    band = hi - lo
+    assert min(mags) < lo + 0.1 * band and max(mags) > hi - 0.1 * band  # uniform, not a constant
     quadrants = {(n > 0, e > 0) for n, e, _ in offsets}
-    assert len(quadrants) == 4 and min(d for *_, d in offsets) < -0.2 and max(d for *_, d in offsets) > 0.2
+    assert len(quadrants) == 4 and min(d for *_, d in offsets) < -0.7 * z
+    assert max(d for *_, d in offsets) > 0.7 * z
     # the sizes are parameters, applied to the same draws
     big = params(MOCK_EKF_OFS_MIN=1.0, MOCK_EKF_OFS_MAX=1.0, MOCK_EKF_OFS_Z=0.0)
     n, e, d = boot_offset(0, 1, big)
@@ -291,9 +299,10 @@ def test_estimator_drift_moves_slowly_and_stays_bounded():
 
 def test_telemetry_noise_has_the_parameter_sizes():
     rng = estimator.noise_rng(0, 1)
-    samples = [estimator.telemetry_noise(rng, params()) for _ in range(3000)]
-    assert statistics.pstdev(s[0][0] for s in samples) == pytest.approx(0.02, rel=0.1)
-    assert statistics.pstdev(s[1][2] for s in samples) == pytest.approx(0.02, rel=0.1)
+    p = params()
+    samples = [estimator.telemetry_noise(rng, p) for _ in range(3000)]
+    assert statistics.pstdev(s[0][0] for s in samples) == pytest.approx(p["MOCK_EKF_POS_NSE"], rel=0.1)
+    assert statistics.pstdev(s[1][2] for s in samples) == pytest.approx(p["MOCK_EKF_VEL_NSE"], rel=0.1)
     quiet = params(MOCK_EKF_POS_NSE=0.0, MOCK_EKF_VEL_NSE=0.0)
     assert estimator.telemetry_noise(rng, quiet) == ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     again = estimator.noise_rng(0, 1)
@@ -452,3 +461,37 @@ def test_px4_offboard_leg_on_the_wire_lags_like_px4(mock_env, tmp_path):
     assert after_4_5 and 0.72 <= statistics.fmean(after_4_5) <= 0.92, after_4_5
     records = [json.loads(line) for line in truth.read_text().splitlines() if line.strip()]
     assert max(r["v_north"] for r in records) < 1.0
+
+
+def test_the_heading_error_turns_a_moving_vehicles_velocity_estimate_and_grows_in_after_liftoff():
+    # PX4 SITL's heading estimate goes 7-14 deg off in flight: the velocity it reports (and
+    # holds) is the true one turned by that error, so the error grows with speed.
+    p = params(MOCK_EKF_VEL_DR=0.0, MOCK_EKF_VEL_DRZ=0.0, MOCK_EKF_HDG_DR=0.0, MOCK_EKF_HDG_OFS=10.0)
+    ekf = estimator.boot(0, 1)
+    v = (1.0, 0.0, 0.0)
+    _, on_ground = estimator.errors(ekf, 1.0, p, 0.0, v)
+    assert on_ground == (0.0, 0.0, 0.0)
+    _, half = estimator.errors(ekf, 1.0, p, estimator.VEL_ERROR_GROWS_S / 2, v)
+    _, full = estimator.errors(ekf, 1.0, p, 60.0, v)
+    turned = (v[0] + full[0], v[1] + full[1])
+    assert math.degrees(abs(math.atan2(turned[1], turned[0]))) == pytest.approx(10.0, abs=1e-9)
+    assert math.hypot(*turned) == pytest.approx(1.0, abs=1e-12)  # turned, not scaled
+    assert math.hypot(*half[:2]) == pytest.approx(0.5 * math.hypot(*full[:2]), rel=0.02)
+    _, hovering_err = estimator.errors(ekf, 1.0, p, 60.0, (0.0, 0.0, 0.0))
+    assert hovering_err == (0.0, 0.0, 0.0)
+    signs = {math.copysign(1.0, estimator.errors(estimator.boot(seed, 1), 1.0, p, 60.0, v)[1][1])
+             for seed in range(20)}
+    assert signs == {-1.0, 1.0}, "the error's sign differs between vehicles"
+
+
+def test_px4_vehicle_in_flight_truly_wanders_as_its_velocity_estimate_errs():
+    # The controller holds the estimate: with a velocity error the vehicle truly drifts while
+    # the zero it was asked for is what it reports.
+    p = params(**{**NO_EKF, "MOCK_EKF_VEL_DR": 0.25})
+    s = hovering(p)
+    states = fly(s, p, OffboardSetpoint(vel_m_s=(0.0, 0.0, 0.0)), 20.0)
+    true_speed = [math.hypot(*x.vel_ned_m_s[:2]) for x in states]
+    estimated = [math.hypot(x.vel_ned_m_s[0] + x.ekf_vel_err_m_s[0],
+                            x.vel_ned_m_s[1] + x.ekf_vel_err_m_s[1]) for x in states]
+    assert max(true_speed) > 0.1
+    assert statistics.fmean(estimated[-300:]) < 0.6 * statistics.fmean(true_speed[-300:])
