@@ -76,6 +76,7 @@ __all__ = [
     "Agent",
     "AgentOptions",
     "AgentTimeouts",
+    "CONVERGED_HYSTERESIS",
     "Phase",
     "mission_origin",
     "fly",
@@ -112,6 +113,13 @@ class Phase(str, enum.Enum):
     LANDED = "landed"
     ABORTED = "aborted"
 
+
+#: Once V fell below the tolerance, the hold goes on while V stays below this many times the
+#: tolerance (V sums squared errors: 4x is twice the formation error). A real position estimate
+#: (PX4's EKF2, and the PX4-like mock's) puts noise of the tolerance's size on V: without a band,
+#: one noisy sample restarts the hold, and on PX4 SITL one paper-fig3 run in four never held
+#: 2 s (README, Real PX4 SITL).
+CONVERGED_HYSTERESIS = 4.0
 
 #: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
 _AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
@@ -510,8 +518,9 @@ class Agent:
     def _step_converged(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         self._fly_formation_if_due(now_s, peers)
         swarm_v = self._swarm_lyapunov(now_s, peers)
-        if swarm_v is None or swarm_v >= self.tolerance:
-            self._enter(Phase.FORMATION, now_s, "V rose above the tolerance")
+        if swarm_v is None or swarm_v >= CONVERGED_HYSTERESIS * self.tolerance:
+            self._enter(Phase.FORMATION, now_s, f"V rose above {CONVERGED_HYSTERESIS:g} x the "
+                                                "tolerance")
         elif self._elapsed(now_s) >= self.hold_s:
             if self.on_converged == "hold":
                 self._enter(Phase.HOLDING, now_s, f"held {self.hold_s:g} s; holding until stopped")
