@@ -54,9 +54,7 @@ import argparse
 import json
 import math
 import os
-import re
 import shlex
-import subprocess
 import sys
 import tempfile
 import time
@@ -218,14 +216,6 @@ class Px4Vehicle:
             self.processes.stop([self.child], grace_s=10.0)
         if self.recorder is not None:
             self.recorder.close()
-
-
-def mock_cli() -> tuple[list[str], bool]:
-    """The mock's ``--kinematics`` choices and whether it takes ``--seed`` (from its --help)."""
-    out = subprocess.run([sys.executable, "-m", "mock_vehicle", "--help"], cwd=REPO, capture_output=True,
-                         text=True, timeout=60).stdout
-    m = re.search(r"--kinematics \{([^}]*)\}", out)
-    return (m.group(1).split(",") if m else []), bool(re.search(r"--seed\b", out))
 
 
 class MockVehicle:
@@ -929,10 +919,10 @@ def main(argv: list[str] | None = None) -> int:
     kind.add_argument("--fit", nargs="+", metavar="TRACES.json", help="fit the mock's model to recorded traces")
     parser.add_argument("--both", action="store_true", help="with --px4-sitl: fly PX4, then the mock")
     parser.add_argument("--instance", type=int, default=7, metavar="K", help="PX4 instance number (default 7)")
-    parser.add_argument("--kinematics", default="px4", help="the mock's kinematics: px4 or ideal (default px4)")
+    parser.add_argument("--kinematics", default="px4", choices=["px4", "ideal"], help="the mock's kinematics (default px4)")
     parser.add_argument("--mock-param", action="append", default=[], metavar="NAME=VALUE",
                         help="a mock parameter (repeatable)")
-    parser.add_argument("--seed", type=int, default=None, help="the mock's random seed (if it takes one)")
+    parser.add_argument("--seed", type=int, default=None, help="the mock's random seed (its estimator errors)")
     parser.add_argument("--alt", type=float, default=5.0, help="take-off altitude above home, m (default 5)")
     parser.add_argument("--fit-kind", default="px4", choices=["px4", "mock"], help="which runs --fit uses")
     parser.add_argument("--run-dir", default=None, help="working folder (default: a new /tmp/bench-px4-response-*)")
@@ -952,33 +942,12 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out) if args.out else run_dir / "traces.json"
     plan: list[str] = (["px4"] if args.px4_sitl else []) + (["mock"] if args.mock or args.both else [])
     notes: list[str] = []
-    mock_kin, mock_seed = None, None
-    if "mock" in plan:
-        choices, takes_seed = mock_cli()
-        wanted = args.kinematics
-        if wanted in choices:
-            mock_kin = wanted
-        elif wanted == "ideal" and "single_integrator" in choices:
-            mock_kin = "single_integrator"
-            notes.append("the mock has no --kinematics ideal yet; its single_integrator (the ideal model) flew")
-        else:
-            msg = (f"the mock does not accept --kinematics {wanted} (it offers {', '.join(choices) or 'nothing'}); "
-                   "the mock was not flown")
-            print(f"NOTE: {msg}", file=sys.stderr, flush=True)
-            notes.append(msg)
-            plan.remove("mock")
-            if not plan:
-                print(f"error: {msg}", file=sys.stderr)
-                return 2
-        mock_seed = args.seed if takes_seed else None
-        if args.seed is not None and not takes_seed:
-            notes.append("the mock takes no --seed yet; --seed ignored")
     print(f"command: {command}")
     print(f"machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; run folder {run_dir}")
     runs, results = [], []
     for kind_name in plan:
         vehicle: Any = (Px4Vehicle(args.px4_sitl, args.instance, run_dir, t0) if kind_name == "px4" else
-                        MockVehicle(mock_kin or "", args.mock_param, mock_seed, run_dir, t0))
+                        MockVehicle(args.kinematics, args.mock_param, args.seed, run_dir, t0))
         try:
             vehicle.start()
             start_s = vehicle.child.started_s if vehicle.child else 0.0

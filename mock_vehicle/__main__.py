@@ -13,7 +13,6 @@ import math
 import re
 import signal
 import sys
-from collections.abc import Sequence
 from types import FrameType
 
 from mock_vehicle.geo import GeoOrigin

@@ -634,7 +634,8 @@ def _start_px4(mission: Mission, options: RunOptions, processes: ProcessRegistry
     home = mission_home(mission)
     children = []
     for k, vehicle in enumerate(mission.vehicles):
-        start = geodetic_from_ned((vehicle.start_ned_m[0], vehicle.start_ned_m[1], 0.0), home)
+        start = geodetic_from_ned(np.array([vehicle.start_ned_m[0], vehicle.start_ned_m[1], 0.0]),
+                                  home)
         ground = GeodeticPoint(start.lat_deg, start.lon_deg, home.alt_m)
         workdir = run_dir / f"px4-{k}"
         workdir.mkdir(exist_ok=True)

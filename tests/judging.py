@@ -16,20 +16,25 @@ from swarmlink.truth import read_truth, truth_safety
 REPO = Path(__file__).resolve().parents[1]
 
 
-def settling_fig3(tmp_path: Path) -> Path:
-    """paper-fig3 with a tolerance PX4's estimator lets the reported V hold.
-
-    The shipped 0.01 (in units of V: about 5 cm of formation error) is below the noise of
-    PX4's position estimate: the reported V crosses it back and forth, and one run in three or
-    four never holds it for ``hold_s`` (measured; the README's Real PX4 SITL section). 0.1 is
-    about 15 cm.
-    """
+def fig3_with(tmp_path: Path, convergence: str, name: str) -> Path:
+    """missions/paper-fig3.yaml with another ``convergence:`` mapping, as ``tmp_path/name``."""
     text = (REPO / "missions" / "paper-fig3.yaml").read_text()
     old = "convergence: {tolerance: 0.01, timeout_s: 120}"
     assert old in text, "paper-fig3.yaml changed its convergence line; update this test"
-    path = tmp_path / "fig3-settling.yaml"
-    path.write_text(text.replace(old, "convergence: {tolerance: 0.1, timeout_s: 90, hold_s: 1.0}"))
+    path = tmp_path / name
+    path.write_text(text.replace(old, f"convergence: {convergence}"))
     return path
+
+
+def settling_fig3(tmp_path: Path) -> Path:
+    """paper-fig3 with a tolerance PX4's estimator lets the reported V hold.
+
+    The shipped 0.01 (in units of V: about 5 cm of formation error) is about the noise of
+    PX4's position estimate: the reported V crosses it back and forth, and one run in four on
+    PX4 SITL never held it for ``hold_s`` (measured; the README's Real PX4 SITL section). 0.1 is
+    about 15 cm.
+    """
+    return fig3_with(tmp_path, "{tolerance: 0.1, timeout_s: 90, hold_s: 1.0}", "fig3-settling.yaml")
 
 
 #: Each vehicle's reported frame is 0.1-0.5 m off the truth (PX4's EKF; the mock models it), so

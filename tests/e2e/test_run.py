@@ -24,7 +24,7 @@ from swarmlink.mission import load_mission
 from swarmlink.sim import simulate
 
 from _e2e_harness import REPO, pid_alive, recorded_pids, wait_until
-from judging import judge_fig3_run, settling_fig3
+from judging import fig3_with, judge_fig3_run, settling_fig3
 
 pytestmark = pytest.mark.e2e
 
@@ -39,12 +39,7 @@ RUN_TIMEOUT_S = 150.0
 
 def reduced_fig3(tmp_path: Path) -> Path:
     """missions/paper-fig3.yaml with a short hold and a timeout that fails fast."""
-    text = (REPO / "missions" / "paper-fig3.yaml").read_text()
-    old = "convergence: {tolerance: 0.01, timeout_s: 120}"
-    assert old in text, "paper-fig3.yaml changed its convergence line; update this test"
-    path = tmp_path / "fig3-short.yaml"
-    path.write_text(text.replace(old, "convergence: {tolerance: 0.01, timeout_s: 60, hold_s: 0.5}"))
-    return path
+    return fig3_with(tmp_path, "{tolerance: 0.01, timeout_s: 60, hold_s: 0.5}", "fig3-short.yaml")
 
 
 def run_args(mission: Path, run_dir: Path, bases: tuple[int, int], *extra: str) -> list[str]:

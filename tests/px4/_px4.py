@@ -7,10 +7,11 @@ in its own session, its console file and stopping its process group from
 pieces ``swarmlink run --px4-sitl`` boots a run with, ``launcher._start_px4``). It flies
 nothing: the tests drive the vehicle through a ``VehicleLink``.
 
-Which instances: only 5 and 6. Other PX4 instances (0-4 and 7) run on this machine at the same
-time as these tests, and PX4 fixes every port by the instance number
-(``px4_sitl.instance_ports``: 14545, 14585, 18575, 14285, 13035, 19415, 19455 for 5), so a
-test that took another number would fight someone else's vehicle for its ports.
+Which instances: only 5 and 6. ``swarmlink run --px4-sitl`` (test_px4_run.py, and anyone
+flying a PX4 SITL swarm on this machine) takes instances 0..N-1, and PX4 fixes every port by the
+instance number (``px4_sitl.instance_ports``: 14545, 14585, 18575, 14285, 13035, 19415, 19455
+for 5), so these stay clear of a small swarm's numbers and fail, naming the port, rather than
+fight another vehicle for them.
 """
 
 from __future__ import annotations
