@@ -58,6 +58,7 @@ def fly(mission: Path, out: Path, vehicle_args: list[str]) -> tuple[int, dict[st
     start = time.monotonic()
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=900)
     (out / "stderr").write_text(proc.stderr)
+    (out / "summary.json").write_text(proc.stdout)
     try:
         summary = json.loads(proc.stdout)
     except ValueError:
