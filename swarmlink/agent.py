@@ -57,6 +57,7 @@ import numpy.typing as npt
 
 from .clock import Clock, RateLoop
 from .control.law import LawParams, compute_command, initial_blend
+from .control.motion import PositionMotion
 from .control.obstacles import (
     SphereSet,
     agent_spheres,
@@ -67,7 +68,7 @@ from .control.obstacles import (
 from .control.tasks import formation_gradient, prepare_edges
 from .messages import AgentState
 from .mission import Mission
-from .sim import law_params
+from .sim import agent_reach_m, law_params
 from .transport.vehicle_link import CommandHandle, FlightMode, LandedState, VehicleLink
 from .transport.zenoh_bus import PeerBus, ReceivedState, SharedSession
 
@@ -219,7 +220,7 @@ class Agent:
             av.margin_m,
         )
         self.agent_sphere_radius_m = av.agent_radius_m + av.margin_m if av.agent_radius_m > 0 else 0.0
-        self.agent_reach_m = av.trigger_distance_m + self.agent_sphere_radius_m
+        self.agent_reach_m = agent_reach_m(mission, self.params)
         self.phase = Phase.CONNECT
         self.phase_since_s = clock.monotonic_s()
         self.started_s = self.phase_since_s
@@ -241,6 +242,7 @@ class Agent:
         self.tel = link.telemetry
         """The vehicle's telemetry as of the current step (one snapshot per tick or reaction)."""
         self._tel_known = False
+        self.motion = PositionMotion()
         self._last_step_s: float | None = None
         self._publishes = 0
         self._near: tuple[str, ...] = self.others
@@ -399,6 +401,8 @@ class Agent:
         t = self.tel = self.link.telemetry
         self._tel_known = all(map(math.isfinite, t.pos_ned_m.tolist())) and all(
             map(math.isfinite, t.vel_ned_m_s.tolist()))
+        if self._tel_known:
+            self.motion.add(t.position_s, t.pos_ned_m)
 
     def _telemetry_fresh(self, now_s: float) -> bool:
         return self._tel_known and now_s - self.tel.position_s < self.timeouts.telemetry_stale_s
@@ -569,6 +573,12 @@ class Agent:
             else:
                 log.warning("agent %s: vehicle telemetry back; streaming again", self.vehicle_id)
 
+    def _actual_motion(self) -> FloatArray | None:
+        """(1, 3) how the vehicle is moving, from its positions (control/motion.py says why
+        not its reported velocity), for the guard's push-back; None until known."""
+        v = self.motion.velocity()
+        return None if v is None else v[None, :]
+
     def _own_position(self, now_s: float) -> FloatArray:
         """Where the vehicle is at ``now_s``: its last reported position carried forward by its
         velocity (a reaction steps on telemetry up to one period old)."""
@@ -618,7 +628,8 @@ class Agent:
         held_s = self.dt_s if self._last_step_s is None else min(max(now_s - self._last_step_s, 1e-4), self.dt_s)
         self._last_step_s = now_s
         cmd = compute_command(flow3, own[None, :], np.array([yaw if math.isfinite(yaw) else 0.0]),
-                              self.blend, spheres, self.params, held_s)
+                              self.blend, spheres, self.params, held_s,
+                              vel_actual_ned=self._actual_motion())
         self.blend = cmd.blend
         if self.params.unicycle:
             self.link.send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
@@ -666,7 +677,7 @@ class Agent:
                 if near.size:
                     spheres = concat_spheres(spheres, agent_spheres(
                         np.zeros(near.size, np.int64), other_pos, near, self.agent_sphere_radius_m,
-                        query_down_m=pos[:, 2] if self.mission.planar else None))
+                        keep_out_m=self.mission.avoidance.agent_radius_m, query_down_m=pos[:, 2] if self.mission.planar else None))
         if not len(spheres):
             return spheres  # nothing to avoid (and nothing to slice)
         return slice_at_altitude(spheres, pos) if self.mission.planar else spheres

@@ -195,6 +195,12 @@ class AvoidanceConfig:
     """Extra clearance added to every obstacle radius [m], >= 0."""
     agent_radius_m: float = 0.0
     """Physical radius of one vehicle [m], >= 0; 0 treats vehicles as points."""
+    response_time_s: float = 0.6
+    """The vehicle's velocity lag tau [s], >= 0, for the approach cap (control/law.py); PX4
+    multicopters: 0.6 (measured on PX4 SITL); 0 turns the cap off (an ideal integrator)."""
+    position_error_m: float = 0.3
+    """How far a vehicle's position estimate may be off the truth [m], >= 0 (PX4 SITL:
+    0.2-0.3 m std in flight); the approach cap keeps this much room."""
 
 
 @dataclass(frozen=True)
@@ -312,7 +318,8 @@ _TOP_KEYS = ("swarmlink", "name", "origin", "control", "graph", "vehicles", "obs
              "avoidance", "convergence", "on_converged", "network", "failsafe")
 _CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rate_hz")
 _VEHICLE_KEYS = ("id", "start", "target", "heading", "mavlink", "sysid")
-_AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius")
+_AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius", "response_time",
+                   "position_error")
 _CONVERGENCE_KEYS = ("tolerance", "timeout_s", "hold_s")
 _NETWORK_KEYS = ("stale_after_s",)
 _FAILSAFE_KEYS = ("offboard_loss",)
@@ -529,13 +536,20 @@ def _check_obstacles(ck: Checker, root: LineDict) -> tuple[list[Obstacle], list[
     return obstacles, list(items.item_lines)
 
 
+def needed_margin_m(control: ControlConfig, avoidance: AvoidanceConfig) -> float:
+    """The margin a mission needs: the position error, plus one control step at max_speed
+    (the distance a vehicle covers before the law sees it has crossed into the margin)."""
+    return avoidance.position_error_m + control.max_speed_m_s / control.rate_hz
+
+
 def _check_margin_step(ck: Checker, root: LineDict, control: ControlConfig,
                        avoidance: AvoidanceConfig, has_obstacles: bool) -> None:
-    """Warn when one sampled step can cross the margin (the guard then acts too late)."""
+    """Warn when the margin is thinner than the position error plus one sampled step."""
     if not has_obstacles and avoidance.agent_radius_m <= 0:
         return
     step = control.max_speed_m_s / control.rate_hz
-    if avoidance.margin_m > step:
+    needed = needed_margin_m(control, avoidance)
+    if avoidance.margin_m >= needed:
         return
     section = root.get("avoidance")
     if isinstance(section, LineDict) and "margin" in section.key_lines:
@@ -543,9 +557,11 @@ def _check_margin_step(ck: Checker, root: LineDict, control: ControlConfig,
     else:
         line = root.key_lines.get("avoidance", root.key_lines.get("control", 1))
     ck.warn(line, "avoidance.margin",
-            f"{avoidance.margin_m:g} m is not more than one control step "
-            f"(max_speed/rate_hz = {step:.3g} m), so a vehicle may cross the margin into an "
-            f"obstacle before the guard acts; raise margin above {step:.3g} m or rate_hz")
+            f"{avoidance.margin_m:g} m is less than this mission needs: avoidance."
+            f"position_error {avoidance.position_error_m:g} m + one control step "
+            f"(max_speed/rate_hz = {step:.3g} m) = {needed:.3g} m, so a vehicle whose estimate "
+            f"is that far off may touch an obstacle; raise margin to {needed:.3g} m, or lower "
+            "max_speed or position_error")
 
 
 def _check_avoidance(ck: Checker, root: LineDict) -> AvoidanceConfig:
@@ -560,6 +576,10 @@ def _check_avoidance(ck: Checker, root: LineDict) -> AvoidanceConfig:
                                    positive=True),
         margin_m=ck.number(m, "margin", "avoidance", d.margin_m, nonneg=True),
         agent_radius_m=ck.number(m, "agent_radius", "avoidance", d.agent_radius_m, nonneg=True),
+        response_time_s=ck.number(m, "response_time", "avoidance", d.response_time_s,
+                                  nonneg=True),
+        position_error_m=ck.number(m, "position_error", "avoidance", d.position_error_m,
+                                   nonneg=True),
     )
 
 
@@ -615,6 +635,20 @@ def _check_failsafe(ck: Checker, root: LineDict) -> FailsafeConfig:
 
 # --------------------------------------------------------------------------------------------
 # Layer 3: whole-mission checks.
+
+
+def _approach_line(m: Mission) -> str:
+    """What the approach cap means for this mission, in the preflight summary."""
+    a, c = m.avoidance, m.control
+    if a.response_time_s <= 0:
+        return ("approach: no cap (response_time 0: vehicles taken to follow setpoints at once; "
+                "real multicopters lag about 0.6 s)")
+    horizon_s = 4.0 * (a.response_time_s + 1.0 / c.rate_hz)
+    slow_m = horizon_s * c.max_speed_m_s + a.position_error_m
+    return (f"approach: speed toward an obstacle <= (room - {a.position_error_m:g} m) / "
+            f"{horizon_s:.3g} s (response time {a.response_time_s:g} s): slows from "
+            f"{slow_m:.3g} m of its surface at max_speed; margin {a.margin_m:g} m, needs "
+            f"{needed_margin_m(c, a):.3g} m (position error + one control step)")
 
 
 def _abbreviate(ids: Sequence[str], limit: int = 8) -> str:
@@ -876,6 +910,7 @@ def summarize_mission(m: Mission) -> list[str]:
         obstacles,
         f"avoidance: trigger distance {a.trigger_distance_m:g} m, blend rate "
         f"{a.blend_rate_per_s:g} /s, margin {a.margin_m:g} m, agent radius {a.agent_radius_m:g} m",
+        _approach_line(m),
         f"convergence: V < {v.tolerance:g} within {v.timeout_s:g} s",
         f"on converged: hold the formation {v.hold_s:g} s, then {then}",
         f"network: a neighbour is stale after {stale:g} s "

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from .control.law import Command, LawParams, compute_command, initial_blend
+from .control.law import Command, LawParams, approach_reach_m, compute_command, initial_blend
 from .control.obstacles import (
     SphereSet,
     agent_spheres,
@@ -117,7 +117,21 @@ def law_params(mission: Mission) -> LawParams:
         unicycle=c.kinematics == "unicycle",
         max_yaw_rate_rad_s=c.max_yaw_rate_rad_s,
         plane_down_m=plane,
+        response_time_s=a.response_time_s,
+        position_error_m=a.position_error_m,
+        period_s=1.0 / c.rate_hz,
     )
+
+
+def agent_reach_m(mission: Mission, params: LawParams) -> float:
+    """How near another vehicle must be for its sphere to matter (0 without agent avoidance):
+    within the trigger distance of its inflated sphere, or the approach cap's reach of its
+    true one."""
+    av = mission.avoidance
+    if av.agent_radius_m <= 0:
+        return 0.0
+    return max(av.trigger_distance_m + av.agent_radius_m + av.margin_m,
+               av.agent_radius_m + approach_reach_m(params, moving=True))
 
 
 class SwarmModel:
@@ -145,13 +159,14 @@ class SwarmModel:
         self.obstacle_radii_m = np.array([o.radius_m for o in mission.obstacles], dtype=np.float64)
         self.obstacle_inflated_m = self.obstacle_radii_m + av.margin_m
         self.agent_sphere_radius_m = av.agent_radius_m + av.margin_m if av.agent_radius_m > 0 else 0.0
-        self.agent_reach_m = (
-            av.trigger_distance_m + self.agent_sphere_radius_m if av.agent_radius_m > 0 else 0.0
-        )
+        self.agent_reach_m = agent_reach_m(mission, self.params)
         self.pair_cutoff_m = max(self.agent_reach_m, _MIN_DISTANCE_CUTOFF_M)
-        # An obstacle matters once its inflated surface is within the trigger distance.
+        # An obstacle matters once its inflated surface is within the trigger distance, or its
+        # true surface within the approach cap's reach.
         largest = float(self.obstacle_inflated_m.max()) if len(self.obstacle_inflated_m) else 0.0
-        self.obstacle_cutoff_m = av.trigger_distance_m + largest
+        largest_true = float(self.obstacle_radii_m.max()) if len(self.obstacle_radii_m) else 0.0
+        self.obstacle_cutoff_m = max(av.trigger_distance_m + largest,
+                                     largest_true + approach_reach_m(self.params, moving=False))
         vmax = mission.control.max_speed_m_s
         rebuild_period_s = max(self.dt_s, _REBUILD_PERIOD_S)
         self.rebuild_every = max(1, int(rebuild_period_s / self.dt_s))
@@ -201,6 +216,7 @@ class SwarmModel:
         if self.agent_sphere_radius_m > 0:
             close = dist < self.agent_reach_m
             others = agent_spheres(ia[close], pos, ib[close], self.agent_sphere_radius_m,
+                                   keep_out_m=self.mission.avoidance.agent_radius_m,
                                    query_down_m=pos[:, 2] if self.planar else None)
         obstacles = self._obstacle_rows
         if self.planar and len(obstacles):
@@ -208,15 +224,19 @@ class SwarmModel:
         return concat_spheres(obstacles, others)
 
     def command(
-        self, pos: FloatArray, yaw: FloatArray, blend: FloatArray
+        self, pos: FloatArray, yaw: FloatArray, blend: FloatArray,
+        vel_actual: FloatArray | None = None,
     ) -> tuple[Command, float, FloatArray]:
-        """One control tick for all agents: (command, V, near-pair distances)."""
+        """One control tick for all agents: (command, V, near-pair distances).
+
+        ``vel_actual`` is how the vehicles move now (an ideal integrator: the last command).
+        """
         flow, v_share = formation_gradient(self.terms, pos[:, : self.dim], self.gain)
         if self.planar:
             flow = np.column_stack([flow, np.zeros(self.n)])
         ia, ib, dist = self.near_pairs(pos)
         spheres = self.spheres(pos, ia, ib, dist)
-        cmd = compute_command(flow, pos, yaw, blend, spheres, self.params, self.dt_s)
+        cmd = compute_command(flow, pos, yaw, blend, spheres, self.params, self.dt_s, vel_actual)
         self._tick += 1
         return cmd, float(v_share.sum()), dist
 
@@ -325,9 +345,11 @@ def simulate(
     converged = False
     tick = 0
     lyap = math.inf
+    held: FloatArray | None = None
     while True:
         t = tick * dt
-        cmd, lyap, _ = model.command(pos, yaw, blend)
+        cmd, lyap, _ = model.command(pos, yaw, blend, held)
+        held = cmd.vel_ned_m_s
         if exact_pairs:
             min_pair = min(min_pair, _all_pairs_min(pos))
         else:

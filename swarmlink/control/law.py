@@ -23,6 +23,25 @@ vehicles inside each other's spheres (d/dt |p_i - p_j|^2 = 2 (p_i - p_j)^T (v_i 
 exactly over a sampled step). With margin > nu_max / rate_hz no sampled step from outside can
 reach a true sphere. Every velocity still has f_i^T p_i' >= 0, so V' <= 0 is kept.
 
+Approach cap (beyond the paper: vehicles that lag). A real multicopter follows a velocity
+setpoint like a first-order lag of time constant tau (PX4: about 0.6 s, README "How PX4
+follows a velocity setpoint") and knows its position only to within an error e. The
+law alone lets a vehicle arrive at the inflated surface at full speed; PX4 then carries it
+about nu_max tau further, past the margin. So every velocity is also scaled by a factor
+s_i in [0, 1] chosen so that, for every sphere within reach, the speed toward its centre is at
+most the room left over the time it takes to shed it::
+
+    u_hat^T p_i' <= room / (4 (tau + dt)),   room = |c - p_i| - r_true - e        (a fixed sphere)
+                                             room = (|c - p_i| - r_true - 2 e) / 2  (a vehicle)
+
+Why 4 tau: a first-order lag tau v' = v_cmd - v closing a distance d with v_cmd = d / T obeys
+tau d'' + d' + d / T = 0, which is critically damped at T = 4 tau: d then decays to zero
+without ever crossing it, from any state on the cap (d' = -d / T). The control period dt is
+added to the lag because the command is held that long. Two vehicles approaching each other
+each take half the room and each may be off by e. Scaling by s_i >= 0 keeps the direction h_i,
+so f_i^T p_i' >= 0 and V' <= 0 hold as before (s_i is one more admissible kappa_i factor;
+s_i = 0 only stops the agent, V' = 0 for it). tau = 0 (an ideal integrator) turns the cap off.
+
 Unicycle (paper eqs. 8-11, plus the saturation the paper leaves open)::
 
     h_i = (cos th_i, sin th_i),  h_i^perp = (-sin th_i, cos th_i)      north/east
@@ -70,6 +89,10 @@ from .obstacles import RimHits, SphereSet, rim_hits
 
 __all__ = [
     "ALTITUDE_HOLD_GAIN_PER_S",
+    "APPROACH_DAMPING",
+    "TRACKING_PUSHBACK",
+    "approach_reach_m",
+    "approach_speed_cap",
     "LawParams",
     "Command",
     "compute_command",
@@ -83,8 +106,13 @@ BoolArray = npt.NDArray[np.bool_]
 ALTITUDE_HOLD_GAIN_PER_S = 1.0
 """Proportional gain [1/s] of the planar altitude hold (vertical error in m -> m/s)."""
 
+APPROACH_DAMPING = 4.0
+"""T = APPROACH_DAMPING * (tau + dt) in the approach cap: 4 is critical damping of a first-order
+lag (the module docstring)."""
+
 _UNICYCLE_AIM_WIDE = 1.15
 _CAP_SHAVE = 1.0 - 1e-12
+_EPS = 1e-12
 
 
 @dataclass(frozen=True)
@@ -103,6 +131,29 @@ class LawParams:
     """Cap on |w_i| for unicycles."""
     plane_down_m: float | None = None
     """Planar missions: the down coordinate every vehicle holds; None for 3-D missions."""
+    response_time_s: float = 0.0
+    """tau >= 0 of the approach cap: the vehicle's velocity lag; 0 turns the cap off."""
+    position_error_m: float = 0.0
+    """e >= 0 of the approach cap: how far a vehicle's position may be off the truth."""
+    period_s: float = 0.05
+    """dt > 0: how long each command is held (1 / rate_hz)."""
+
+
+def approach_speed_cap(room_m: npt.ArrayLike, params: LawParams) -> FloatArray:
+    """The fastest a vehicle may close ``room_m`` of room (module docstring: approach cap)."""
+    horizon_s = APPROACH_DAMPING * (params.response_time_s + params.period_s)
+    return np.maximum(np.asarray(room_m, dtype=np.float64), 0.0) / horizon_s
+
+
+def approach_reach_m(params: LawParams, *, moving: bool) -> float:
+    """Distance from a sphere's true surface beyond which the approach cap never binds at
+    max_speed (0 when the cap is off): spheres farther than this need not be listed."""
+    if params.response_time_s <= 0.0:
+        return 0.0
+    horizon_s = APPROACH_DAMPING * (params.response_time_s + params.period_s)
+    if moving:
+        return 2.0 * horizon_s * params.max_speed_m_s + 2.0 * params.position_error_m
+    return horizon_s * params.max_speed_m_s + params.position_error_m
 
 
 @dataclass(frozen=True)
@@ -185,47 +236,109 @@ def _blended_direction(
     return h, new_blend, ahead, hits
 
 
-def _enforce_shells(
-    vel: FloatArray, flow: FloatArray, pos: FloatArray, spheres: SphereSet, hits: RimHits | None
+_PROJECTION_PASSES = 4
+
+TRACKING_PUSHBACK = 1.0
+"""How hard the guard and the cap push back against an inward speed the vehicle has but was
+not allowed (a lagging vehicle's): that surplus, times this, is commanded outward."""
+
+
+def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams) -> tuple[FloatArray, FloatArray]:
+    """Per sphere row: the unit vector toward its centre and the room the approach cap leaves."""
+    u = spheres.center_ned_m - np.take(pos, spheres.agent, axis=0)
+    dist = np.sqrt(np.einsum("ij,ij->i", u, u))
+    e = params.position_error_m
+    room = np.where(spheres.moving_rows(), 0.5 * (dist - spheres.keep_out() - 2.0 * e),
+                    dist - spheres.keep_out() - e)
+    return u / np.maximum(dist, _EPS)[:, None], room
+
+
+def _limit_inward(
+    vel: FloatArray, flow: FloatArray, pos: FloatArray, spheres: SphereSet, hits: RimHits | None,
+    params: LawParams, *, cap: bool, actual: FloatArray | None = None,
 ) -> FloatArray:
-    """Remove every inward velocity component for the spheres an agent is inside (the guard)."""
-    if hits is None or not np.any(hits.inside):
+    """The guard (and with ``cap`` the approach cap): bound each speed toward a sphere's centre.
+
+    Inside an inflated sphere the bound is 0 (the hard guard); elsewhere it is the approach
+    cap (module docstring). Each pass removes, per agent, the excess inward component of its
+    most violated sphere (a projection onto a half-space that contains 0); an agent still
+    violating one after the passes stops, and so does one whose velocity the projections turned
+    to 90 deg or more from its flow (Theorem 1(b) needs less), so f_i^T p_i' >= 0 always.
+    """
+    k = len(spheres)
+    if not k or (hits is None or not np.any(hits.inside)) and not (cap and params.response_time_s > 0):
         return vel
-    rows = np.flatnonzero(hits.inside)
+    allowed = np.full(k, np.inf)
+    if hits is not None:
+        allowed[hits.inside] = 0.0
+    u_hat, room = _room_m(pos, spheres, params)
+    if cap and params.response_time_s > 0.0:
+        if actual is not None:
+            # What the vehicle's present inward speed will still cover before it responds.
+            coming = np.einsum("ij,ij->i", np.take(actual, spheres.agent, axis=0), u_hat)
+            room = room - params.response_time_s * np.maximum(coming, 0.0)
+        allowed = np.minimum(allowed, approach_speed_cap(room, params))
+    rows = np.flatnonzero(np.isfinite(allowed))
+    if not rows.size:
+        return vel
     agents = spheres.agent[rows]
-    u = np.take(spheres.center_ned_m, rows, axis=0) - np.take(pos, agents, axis=0)
-    u_hat = _unit(u)[0]
-    violating = np.einsum("ij,ij->i", np.take(vel, agents, axis=0), u_hat) > 0.0
-    if not np.any(violating):
-        return vel
-    all_agents, all_u_hat = agents, u_hat
-    rows, agents, u_hat = rows[violating], agents[violating], u_hat[violating]
+    u_hat = np.take(u_hat, rows, axis=0)
+    allowed = allowed[rows]
+    if actual is not None:
+        # A vehicle already moving inward faster than allowed (it lags its setpoint) is told
+        # to move out by as much: it then reaches the allowed speed instead of settling on it.
+        surplus = np.einsum("ij,ij->i", np.take(actual, agents, axis=0), u_hat) - allowed
+        allowed = allowed - TRACKING_PUSHBACK * np.maximum(surplus, 0.0)
+    excess = np.einsum("ij,ij->i", np.take(vel, agents, axis=0), u_hat) - allowed
+    if not np.any(excess > 0.0):
+        return vel  # the usual case: nothing near, or moving away
     out = vel.copy()
-    # One violated sphere (the usual case): project its inward component out. Several at once
-    # (a vehicle squeezed between spheres): stop, which satisfies all of them.
-    count = np.bincount(agents, minlength=len(vel))
-    single = count[agents] == 1
-    a1 = agents[single]
-    u1 = np.compress(single, u_hat, axis=0)
-    inward = np.einsum("ij,ij->i", np.take(vel, a1, axis=0), u1)
-    out[a1] -= inward[:, None] * u1
-    out[count > 1] = 0.0
-    # Conflicting constraints, or a velocity turned to 90 deg or more from the flow (Theorem
-    # 1(b) needs strictly less): stand still. Residuals are checked against every sphere the
-    # agent is inside, since a projection may break another one.
-    residual = np.einsum("ij,ij->i", np.take(out, all_agents, axis=0), all_u_hat) > 1e-12
     touched = np.zeros(len(vel), dtype=bool)
-    touched[agents] = True
+    for _ in range(_PROJECTION_PASSES):
+        bad = np.flatnonzero(excess > 1e-12)
+        if not bad.size:
+            break
+        worst = np.full(len(vel), -np.inf)
+        np.maximum.at(worst, agents[bad], excess[bad])
+        pick = bad[excess[bad] >= worst[agents[bad]]]
+        # One row per agent (ties: the first), so each agent takes one projection per pass.
+        _, first = np.unique(agents[pick], return_index=True)
+        pick = pick[first]
+        out[agents[pick]] -= excess[pick, None] * u_hat[pick]
+        touched[agents[pick]] = True
+        excess = np.einsum("ij,ij->i", np.take(out, agents, axis=0), u_hat) - allowed
     moved = np.flatnonzero(touched)
     out_m = np.take(out, moved, axis=0)
     flow_m = np.take(flow, moved, axis=0)
     power = np.einsum("ij,ij->i", out_m, flow_m)
     size = np.sqrt(np.einsum("ij,ij->i", out_m, out_m) * np.einsum("ij,ij->i", flow_m, flow_m))
-    bad = np.zeros(len(vel), dtype=bool)
-    bad[moved[(power <= 1e-9 * size) & (size > 0.0)]] = True
-    bad[all_agents[residual]] = True
-    out[bad] = 0.0
+    stop = np.zeros(len(vel), dtype=bool)
+    stop[moved[(power <= 1e-9 * size) & (size > 0.0)]] = True
+    stop[agents[excess > 1e-9]] = True
+    out[stop] = 0.0
+    # A push-back on top of a full-speed tangential velocity may exceed nu_max: scale it back
+    # (a factor in (0, 1], which keeps every sign above).
+    speed = np.sqrt(np.einsum("ij,ij->i", out, out))
+    over = speed > params.max_speed_m_s * _CAP_SHAVE
+    if np.any(over):
+        out[over] *= (params.max_speed_m_s * _CAP_SHAVE / speed[over])[:, None]
     return out
+
+
+def _approach_scale(vel: FloatArray, pos: FloatArray, spheres: SphereSet,
+                    params: LawParams) -> FloatArray:
+    """Per agent, the largest factor in [0, 1] that brings every inward speed within the cap
+    (for unicycles, which cannot slide sideways the way a projection would have them)."""
+    scale = np.ones(len(vel))
+    if params.response_time_s <= 0.0 or not len(spheres):
+        return scale
+    u_hat, room = _room_m(pos, spheres, params)
+    inward = np.einsum("ij,ij->i", np.take(vel, spheres.agent, axis=0), u_hat)
+    cap = approach_speed_cap(room, params)
+    over = np.flatnonzero(inward > cap)
+    if over.size:
+        np.minimum.at(scale, spheres.agent[over], cap[over] / inward[over])
+    return scale
 
 
 def _vertical_and_budget(
@@ -250,6 +363,7 @@ def compute_command(
     spheres: SphereSet,
     params: LawParams,
     dt_s: float,
+    vel_actual_ned: FloatArray | None = None,
 ) -> Command:
     """Turn every agent's gradient flow into the velocity (and yaw rate) it should fly.
 
@@ -262,6 +376,10 @@ def compute_command(
         spheres: spheres to avoid, each row tied to one agent (``obstacles.py``).
         params: the law's constants.
         dt_s: > 0 the control period the command will be held for (drives c_i).
+        vel_actual_ned: (n, 3) float64 [m/s; NED] how each vehicle is moving now (its
+            telemetry; the simulator: the last command). Near a sphere the guard and the
+            approach cap push back against the part of it they would not allow (module
+            docstring); None takes every vehicle to fly its command exactly.
 
     Returns:
         the ``Command`` for every agent.
@@ -290,7 +408,7 @@ def compute_command(
             horizontal, vz = _vertical_and_budget(vel[:, :2], vertical, vmax)
             vel[:, :2] = horizontal  # vel is ours (made above): filled in place, not restacked
             vel[:, 2] = vz
-        vel = _enforce_shells(vel, f, pos, spheres, hits)
+        vel = _limit_inward(vel, f, pos, spheres, hits, params, cap=True, actual=vel_actual_ned)
         speed = np.sqrt(np.einsum("ij,ij->i", vel[:, :2], vel[:, :2]))
         return Command(vel, zeros, speed, new_blend, ahead)
 
@@ -304,7 +422,8 @@ def compute_command(
     f_hat, f_norm = _unit(f_h)
     # Aim at the rim of a slightly larger sphere than the one that blocks forward motion, so
     # the heading settles outside the blocking cone instead of creeping toward its edge.
-    aim = SphereSet(spheres.agent, spheres.center_ned_m, spheres.radius_m * _UNICYCLE_AIM_WIDE)
+    aim = SphereSet(spheres.agent, spheres.center_ned_m, spheres.radius_m * _UNICYCLE_AIM_WIDE,
+                    spheres.keep_out_m, spheres.moving)
     h, new_blend, ahead, _ = _blended_direction(f_hat, pos, blend, aim, params, dt_s)
     v = _clip(np.einsum("ij,ij->i", heading, f_h), vmax)
     steer = h * f_norm[:, None]  # equals f_h when nothing is ahead
@@ -317,9 +436,10 @@ def compute_command(
     vertical_flow = vertical if planar else f[:, 2]
     horizontal, vz = _vertical_and_budget(heading[:, :2] * v[:, None], vertical_flow, vmax)
     vel = np.column_stack([horizontal, vz])
-    guarded = _enforce_shells(vel, f, pos, spheres, travel_hits)
+    guarded = _limit_inward(vel, f, pos, spheres, travel_hits, params, cap=False)
     # A unicycle cannot slide sideways: if the guard bent its velocity, it stops instead.
     bent = np.any(guarded != vel, axis=1)
     vel[bent] = 0.0
+    vel *= _approach_scale(vel, pos, spheres, params)[:, None]
     v_scaled = np.einsum("ij,ij->i", vel[:, :2], heading[:, :2])
     return Command(vel, w, v_scaled, new_blend, ahead)

@@ -53,9 +53,22 @@ class SphereSet:
     """(k, 3) float64 [m; NED] sphere centre."""
     radius_m: FloatArray
     """(k,) float64 [m] inflated radius (true radius + margin)."""
+    keep_out_m: FloatArray | None = None
+    """(k,) float64 [m] true radius, never to be entered (the inflated radius less the margin);
+    None means ``radius_m``."""
+    moving: BoolArray | None = None
+    """(k,) the sphere is another vehicle, which brakes too; None means none is."""
 
     def __len__(self) -> int:
         return int(self.agent.shape[0])
+
+    def keep_out(self) -> FloatArray:
+        """``keep_out_m``, filled."""
+        return self.radius_m if self.keep_out_m is None else self.keep_out_m
+
+    def moving_rows(self) -> BoolArray:
+        """``moving``, filled."""
+        return np.zeros(len(self), dtype=bool) if self.moving is None else self.moving
 
 
 def empty_spheres() -> SphereSet:
@@ -68,12 +81,13 @@ def obstacle_spheres(
 ) -> SphereSet:
     """Every obstacle for every agent: (n_agents * K) rows, radii inflated by ``margin_m``."""
     c = np.asarray(centers_ned_m, dtype=np.float64).reshape(-1, 3)
-    r = np.asarray(radii_m, dtype=np.float64).reshape(-1) + margin_m
-    k = len(r)
+    true_r = np.asarray(radii_m, dtype=np.float64).reshape(-1)
+    k = len(true_r)
     if k == 0 or n_agents == 0:
         return empty_spheres()
     agent = np.repeat(np.arange(n_agents, dtype=np.int64), k)
-    return SphereSet(agent, np.tile(c, (n_agents, 1)), np.tile(r, n_agents))
+    return SphereSet(agent, np.tile(c, (n_agents, 1)), np.tile(true_r + margin_m, n_agents),
+                     np.tile(true_r, n_agents), np.zeros(n_agents * k, dtype=bool))
 
 
 def agent_spheres(
@@ -82,9 +96,13 @@ def agent_spheres(
     other_index: IntArray,
     radius_m: float,
     *,
+    keep_out_m: float | None = None,
     query_down_m: FloatArray | None = None,
 ) -> SphereSet:
     """Spheres of radius ``radius_m`` around other vehicles, one row per (query, other) pair.
+
+    ``keep_out_m`` is the distance between centres that must never be crossed (the vehicle's
+    own radius; ``radius_m`` when None): ``radius_m`` adds the margin to it.
 
     With ``query_down_m`` (planar flight) each sphere is centred at its querying agent's own
     altitude instead: a vertical cylinder, so a vehicle slightly above or below still counts
@@ -93,8 +111,10 @@ def agent_spheres(
     center = np.take(np.asarray(other_pos_ned_m, dtype=np.float64), other_index, axis=0)
     if query_down_m is not None:
         center[:, 2] = np.take(query_down_m, query_index)
+    k = len(query_index)
     return SphereSet(
-        np.asarray(query_index, dtype=np.int64), center, np.full(len(query_index), float(radius_m))
+        np.asarray(query_index, dtype=np.int64), center, np.full(k, float(radius_m)),
+        np.full(k, float(radius_m if keep_out_m is None else keep_out_m)), np.ones(k, dtype=bool),
     )
 
 
@@ -109,6 +129,8 @@ def concat_spheres(*sets: SphereSet) -> SphereSet:
         np.concatenate([s.agent for s in sets]),
         np.concatenate([s.center_ned_m for s in sets]),
         np.concatenate([s.radius_m for s in sets]),
+        np.concatenate([s.keep_out() for s in sets]),
+        np.concatenate([s.moving_rows() for s in sets]),
     )
 
 
@@ -127,7 +149,8 @@ def slice_at_altitude(spheres: SphereSet, pos_ned_m: FloatArray) -> SphereSet:
     center = np.compress(keep, spheres.center_ned_m, axis=0)
     center[:, 2] = own_down[keep]
     radius = np.sqrt(spheres.radius_m[keep] ** 2 - dz[keep] ** 2)
-    return SphereSet(spheres.agent[keep], center, radius)
+    keep_out = np.sqrt(np.maximum(spheres.keep_out()[keep] ** 2 - dz[keep] ** 2, 0.0))
+    return SphereSet(spheres.agent[keep], center, radius, keep_out, spheres.moving_rows()[keep])
 
 
 def pairs_within(

@@ -20,9 +20,10 @@ def positions(n=N):
     return arrays(np.float64, (n, 3), elements=COORD)
 
 
-def law_params(unicycle, vmax=1.0, planar=False):
+def law_params(unicycle, vmax=1.0, planar=False, response_time_s=0.0):
     return LawParams(vmax, 3.0, 3.0, unicycle=unicycle, max_yaw_rate_rad_s=0.8,
-                     plane_down_m=-5.0 if planar else None)
+                     plane_down_m=-5.0 if planar else None, response_time_s=response_time_s,
+                     position_error_m=0.3 if response_time_s else 0.0)
 
 
 def spheres_for(pos, centers, radii):
@@ -48,14 +49,17 @@ def spheres_for(pos, centers, radii):
     unicycle=st.booleans(),
     planar=st.booleans(),
     gain=st.floats(0.01, 10.0),
+    response_time=st.sampled_from([0.0, 0.6]),
+    actual=st.one_of(st.none(), arrays(np.float64, (N, 3), elements=st.floats(-2, 2))),
 )
 def test_speed_limit_flow_alignment_and_finiteness(task, pos, targets, centers, radii, yaw, blend,
-                                                   unicycle, planar, gain):
+                                                   unicycle, planar, gain, response_time, actual):
     if task == "bearing" and np.any(np.linalg.norm(targets[EDGES[:, 0]] - targets[EDGES[:, 1]], axis=1) == 0):
         targets = targets + np.arange(N)[:, None]
     flow, _ = formation_gradient(prepare_edges(task, targets, EDGES), pos, gain)
-    params = law_params(unicycle, planar=planar)
-    cmd = compute_command(flow, pos, yaw, blend, spheres_for(pos, centers, radii), params, 0.05)
+    params = law_params(unicycle, planar=planar, response_time_s=response_time)
+    cmd = compute_command(flow, pos, yaw, blend, spheres_for(pos, centers, radii), params, 0.05,
+                          actual)
     speed = np.linalg.norm(cmd.vel_ned_m_s, axis=1)
     assert np.all(np.isfinite(cmd.vel_ned_m_s)) and np.all(np.isfinite(cmd.yaw_rate_rad_s))
     assert np.all(speed <= params.max_speed_m_s * (1 + 1e-9))

@@ -77,7 +77,8 @@ FULL = textwrap.dedent("""\
         target: [0.0, 4.0, -5.0]
     obstacles:
       - {center: [-4.5, 0.5, -5.0], radius: 1.2}
-    avoidance: {trigger_distance: 2.5, blend_rate: 4.0, margin: 0.25, agent_radius: 0.1}
+    avoidance: {trigger_distance: 2.5, blend_rate: 4.0, margin: 0.25, agent_radius: 0.1,
+                response_time: 0.5, position_error: 0.2}
     convergence: {tolerance: 0.001, timeout_s: 60}
     """)
 
@@ -139,7 +140,7 @@ def test_full_mission_round_trips_into_the_dataclasses() -> None:
             VehicleSpec("r3", (-9.0, 4.0, -5.0), (0.0, 4.0, -5.0), 0.0),
         ),
         obstacles=(Obstacle((-4.5, 0.5, -5.0), 1.2),),
-        avoidance=AvoidanceConfig(2.5, 4.0, 0.25, 0.1),
+        avoidance=AvoidanceConfig(2.5, 4.0, 0.25, 0.1, 0.5, 0.2),
         convergence=ConvergenceConfig(0.001, 60.0),
         planar=True,
         source=SRC,
@@ -154,7 +155,7 @@ def test_minimal_mission_gets_the_documented_defaults() -> None:
     assert m.origin is None
     assert m.control == ControlConfig("relative_position", "single_integrator", 1.0, 1.0, 1.0, 20.0)
     assert m.obstacles == ()
-    assert m.avoidance == AvoidanceConfig(3.0, 3.0, 0.5, 0.0)
+    assert m.avoidance == AvoidanceConfig(3.0, 3.0, 0.5, 0.0, 0.6, 0.3)
     assert m.convergence == ConvergenceConfig(0.01, 120.0)
     assert [v.heading_rad for v in m.vehicles] == [0.0, 0.0, 0.0]
     assert m.warnings == ()
@@ -336,7 +337,8 @@ def test_unknown_keys_suggest_the_closest_known_key() -> None:
     with raises_at(17, "mission", r"unknown key 'obstacle'; did you mean 'obstacles'\?"):
         parse(BASE + "obstacle: []\n")
     with raises_at(18, "avoidance",
-                   r"unknown key 'zzz'; known keys: trigger_distance, blend_rate, margin, agent_radius"):
+                   r"unknown key 'zzz'; known keys: trigger_distance, blend_rate, margin, "
+                   r"agent_radius, response_time, position_error"):
         parse(BASE + "avoidance:\n  zzz: 1\n")
     text = edit(BASE, "    target: [0.0, 0.0, -5.0]", "    targte: [0.0, 0.0, -5.0]")
     with raises_at(13, "vehicles[1]", r"unknown key 'targte'; did you mean 'target'\?"):
@@ -621,6 +623,9 @@ def test_summary_states_the_key_facts() -> None:
         "limits: max speed 2 m/s, gain 1.5, control rate 50 Hz",
         "obstacles: 1 (radius 1.2 m at [-4.5, 0.5, -5])",
         "avoidance: trigger distance 2.5 m, blend rate 4 /s, margin 0.25 m, agent radius 0.1 m",
+        "approach: speed toward an obstacle <= (room - 0.2 m) / 2.08 s (response time 0.5 s): "
+        "slows from 4.36 m of its surface at max_speed; margin 0.25 m, needs 0.24 m (position "
+        "error + one control step)",
         "convergence: V < 0.001 within 60 s",
         "on converged: hold the formation 2 s, then land",
         "network: a neighbour is stale after 0.5 s (25 control periods)",
@@ -681,13 +686,19 @@ def test_mission_error_is_a_value_error() -> None:
         parse("swarmlink: 2\n")
 
 
-def test_a_margin_thinner_than_one_control_step_is_warned() -> None:
+def test_a_margin_thinner_than_the_position_error_plus_one_step_is_warned() -> None:
     text = BASE.replace("max_speed: 1.0", "max_speed: 4.0")
-    doc = text + "obstacles:\n  - {center: [30.0, 30.0, -5.0], radius: 1.0}\navoidance: {margin: 0.1}\n"
+    doc = text + "obstacles:\n  - {center: [30.0, 30.0, -5.0], radius: 1.0}\navoidance: {margin: 0.4}\n"
     mission = parse(doc)
-    assert any("avoidance.margin: 0.1 m is not more than one control step (max_speed/rate_hz = 0.2 m)"
-               in w for w in mission.warnings)
+    assert [w for w in mission.warnings if "avoidance.margin" in w] == [
+        "m.yaml:19: avoidance.margin: 0.4 m is less than this mission needs: avoidance."
+        "position_error 0.3 m + one control step (max_speed/rate_hz = 0.2 m) = 0.5 m, so a "
+        "vehicle whose estimate is that far off may touch an obstacle; raise margin to 0.5 m, "
+        "or lower max_speed or position_error"]
+    assert not any("avoidance.margin" in w for w in parse(edit(doc, "margin: 0.4", "margin: 0.5")).warnings)
     assert not any("avoidance.margin" in w for w in parse(BASE).warnings)
+    ideal = parse(edit(doc, "margin: 0.4", "margin: 0.25, position_error: 0.0"))
+    assert not any("avoidance.margin" in w for w in ideal.warnings)
 
 
 # --- issue 4: hold, on_converged, network, failsafe, per-vehicle MAVLink ------------------------
