@@ -51,6 +51,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -66,6 +67,7 @@ from .control.obstacles import (
     slice_at_altitude,
 )
 from .control.tasks import formation_gradient, prepare_edges
+from .flight_log import FlightLog
 from .messages import AgentState
 from .mission import Mission
 from .sim import agent_reach_m, law_params
@@ -243,6 +245,7 @@ class Agent:
         """The vehicle's telemetry as of the current step (one snapshot per tick or reaction)."""
         self._tel_known = False
         self.motion = PositionMotion()
+        self.flight_log: FlightLog | None = None
         self._last_step_s: float | None = None
         self._publishes = 0
         self._near: tuple[str, ...] = self.others
@@ -627,10 +630,14 @@ class Agent:
         # between ticks, less when a neighbour's news made us step in between.
         held_s = self.dt_s if self._last_step_s is None else min(max(now_s - self._last_step_s, 1e-4), self.dt_s)
         self._last_step_s = now_s
+        motion = self._actual_motion()
         cmd = compute_command(flow3, own[None, :], np.array([yaw if math.isfinite(yaw) else 0.0]),
-                              self.blend, spheres, self.params, held_s,
-                              vel_actual_ned=self._actual_motion())
+                              self.blend, spheres, self.params, held_s, vel_actual_ned=motion)
         self.blend = cmd.blend
+        if self.flight_log is not None:
+            self.flight_log.row(now_s, self.phase.value, own, self.tel.vel_ned_m_s,
+                                None if motion is None else motion[0], cmd.vel_ned_m_s[0],
+                                float(cmd.blend[0]), bool(cmd.avoiding[0]), self.v_share)
         if self.params.unicycle:
             self.link.send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
                                          float(cmd.yaw_rate_rad_s[0]))
@@ -755,6 +762,10 @@ class AgentOptions:
     zenoh_listen: tuple[str, ...] = ()
     zenoh_config: str | None = None
     timeouts: AgentTimeouts = AgentTimeouts()
+    flight_log_dir: Path | None = None
+    """Write ``flight-<id>.csv`` here (flight_log.py); None: no flight log."""
+    epoch_s: float = 0.0
+    """The flight log's t counts from this ``time.monotonic()`` (the launcher's start)."""
 
 
 def graph_neighbours(mission: Mission, vehicle_id: str) -> tuple[str, ...]:
@@ -830,7 +841,14 @@ def run_agent(
                     peers=mission.ids, watch=graph_neighbours(mission, options.vehicle_id)) as bus:
         agent = Agent(mission, options.vehicle_id, link, bus, clock,
                       origin_alt_m=mission_origin(mission, options)[2], timeouts=options.timeouts)
-        fly(agent, clock, stop_requested=stop_requested)
+        if options.flight_log_dir is not None:
+            agent.flight_log = FlightLog(
+                Path(options.flight_log_dir) / f"flight-{options.vehicle_id}.csv", options.epoch_s)
+        try:
+            fly(agent, clock, stop_requested=stop_requested)
+        finally:
+            if agent.flight_log is not None:
+                agent.flight_log.close()
         return agent
 
 

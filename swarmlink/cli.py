@@ -16,6 +16,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import IO, Any
 
 from .errors import MissionError, SwarmlinkError
@@ -109,6 +110,11 @@ def _add_agent_parser(sub: Any) -> None:
     p.add_argument("-l", "--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on (repeatable)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (TLS, access control)")
+    p.add_argument("--flight-log-dir", metavar="DIR", type=Path,
+                   help="write each vehicle's flight log (what it believed and commanded, per "
+                   "formation tick) to DIR/flight-<id>.csv")
+    p.add_argument("--epoch", type=float, default=0.0, metavar="T",
+                   help="the flight log's t counts from this time.monotonic() (default 0)")
     _add_common(p)
 
 
@@ -491,6 +497,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         sysid=args.sysid[k] if args.sysid else None,
         origin=args.origin, zenoh_connect=tuple(args.zenoh_connect),
         zenoh_listen=tuple(args.zenoh_listen), zenoh_config=args.zenoh_config,
+        flight_log_dir=args.flight_log_dir, epoch_s=args.epoch,
     ) for k, vid in enumerate(vehicles)]
     stop_requested = lambda: stop[0] if stop else None  # noqa: E731
     if len(options) == 1:

@@ -433,11 +433,13 @@ def _agent_process_name(group: Sequence[tuple[str, str, int]]) -> str:
 
 
 def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str, str, int]],
-                router: str) -> list[str]:
+                router: str, run_dir: Path, t0_s: float) -> list[str]:
     argv = [options.python, "-m", "swarmlink", "agent", "--mission", os.path.abspath(mission.source)]
     for vehicle_id, url, sysid in group:
         argv += ["--vehicle", vehicle_id, "--mavlink", url, "--sysid", str(sysid)]
     argv += ["--zenoh-connect", router, "--zenoh-listen", "tcp/127.0.0.1:0"]
+    # Flight logs beside the truth file's clock (s since launch): the two line up.
+    argv += ["--flight-log-dir", str(run_dir), "--epoch", f"{t0_s:.6f}"]
     if options.backend is not None:
         argv += ["--backend", options.backend]
     if mission.origin is None and options.vehicle_kind != "external":
@@ -585,7 +587,8 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                 groups = _agent_groups(mission, options)
                 for group in groups:
                     child = processes.start(_agent_process_name(group),
-                                            _agent_argv(mission, options, group, endpoint),
+                                            _agent_argv(mission, options, group, endpoint,
+                                                        run_dir, t0),
                                             capture_stdout=True)
                     agents.update((vid, child) for vid, _, _ in group)
                 view.event(f"started {len(agents)} agents" + (

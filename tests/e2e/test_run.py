@@ -144,8 +144,35 @@ def test_run_flies_fig3_on_the_px4_like_mock_as_on_real_px4(tmp_path, launch, po
     code, out, err = proc.finish(RUN_TIMEOUT_S)
     assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
     assert (run_dir / "mock.cmd").read_text().split("--kinematics ")[1].startswith("px4 ")
-    judge_fig3_run(load_mission(mission_path), json.loads(out), truth_path)
+    mission = load_mission(mission_path)
+    judge_fig3_run(mission, json.loads(out), truth_path)
     assert_no_process_left(run_dir)
+    assert_flight_logs_line_up_with_the_truth(mission, run_dir, truth_path)
+
+
+def assert_flight_logs_line_up_with_the_truth(mission: Any, run_dir: Path, truth_path: Path) -> None:
+    """Each vehicle's flight log: formation ticks, commands within the limit, and what the agent
+    believed within a metre of the truth at the same t (the two clocks agree)."""
+    from swarmlink.flight_log import FLIGHT_LOG_COLUMNS
+    from swarmlink.truth import read_truth as read_tracks
+
+    tracks = read_tracks(truth_path)
+    for k, vid in enumerate(mission.ids):
+        lines = (run_dir / f"flight-{vid}.csv").read_text().splitlines()
+        assert tuple(lines[0].split(",")) == FLIGHT_LOG_COLUMNS
+        rows = [dict(zip(FLIGHT_LOG_COLUMNS, line.split(","))) for line in lines[1:]]
+        # At the control rate through the formation flight (10 s at least on this mission).
+        assert len(rows) > 10 * mission.control.rate_hz
+        assert {r["phase"] for r in rows} <= {"formation", "converged", "holding"}
+        t = np.array([float(r["t"]) for r in rows])
+        assert np.all(np.diff(t) > 0)
+        cmd = np.array([[float(r[c]) for c in ("cmd_north", "cmd_east", "cmd_down")] for r in rows])
+        assert np.linalg.norm(cmd, axis=1).max() <= mission.control.max_speed_m_s * (1 + 1e-6)
+        believed = np.array([[float(r[c]) for c in ("north", "east", "down")] for r in rows])
+        track = tracks[k + 1]
+        assert track.times_s[0] < t[0] and t[-1] < track.times_s[-1]
+        true = np.column_stack([np.interp(t, track.times_s, track.pos_ned_m[:, j]) for j in range(3)])
+        assert np.percentile(np.linalg.norm(believed - true, axis=1), 95) < 1.0
 
 
 def test_run_refuses_an_invalid_mission_before_starting_anything(tmp_path, launch, port_bases):

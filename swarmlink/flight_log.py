@@ -1,0 +1,75 @@
+"""One agent's flight log: what it believed and what it commanded, tick by tick, as CSV.
+
+The run's truth file says where each vehicle really was; this says why it went there: the
+position the law used, the velocity the vehicle reported, the motion of its positions (what
+the guard reads, control/motion.py), the velocity commanded, the blend c_i and whether a sphere
+was ahead. ``swarmlink run`` writes one per vehicle into its run folder (``flight-<id>.csv``),
+with ``t`` on the truth file's clock (s since the launch), so the two line up.
+
+Rules: a file, written from the agent's thread; a failing disk never stops the flight (the log
+stops, once, with a warning).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["FLIGHT_LOG_COLUMNS", "FlightLog"]
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+FLIGHT_LOG_COLUMNS = (
+    "t", "phase", "north", "east", "down", "v_north", "v_east", "v_down",
+    "m_north", "m_east", "m_down", "cmd_north", "cmd_east", "cmd_down", "blend", "avoiding",
+    "V_share",
+)
+
+_FLUSH_EVERY = 20
+
+
+class FlightLog:
+    """Rows of ``FLIGHT_LOG_COLUMNS``; ``t`` = monotonic time minus ``epoch_s``."""
+
+    def __init__(self, path: Path, epoch_s: float) -> None:
+        self.path = path
+        self.epoch_s = epoch_s
+        self._file: TextIO | None = None
+        self._rows = 0
+        self._failed = False
+
+    def row(self, now_s: float, phase: str, pos: FloatArray, reported_vel: FloatArray,
+            motion: FloatArray | None, command: FloatArray, blend: float, avoiding: bool,
+            v_share: float) -> None:
+        if self._failed:
+            return
+        m = ("", "", "") if motion is None else tuple(f"{x:.4f}" for x in motion.tolist())
+        fields = (f"{now_s - self.epoch_s:.3f}", phase,
+                  *(f"{x:.4f}" for x in pos.tolist()), *(f"{x:.4f}" for x in reported_vel.tolist()),
+                  *m, *(f"{x:.4f}" for x in command.tolist()), f"{blend:.4f}", str(int(avoiding)),
+                  f"{v_share:.6g}")
+        try:
+            if self._file is None:
+                self._file = open(self.path, "w", encoding="utf-8")
+                self._file.write(",".join(FLIGHT_LOG_COLUMNS) + "\n")
+            self._file.write(",".join(fields) + "\n")
+            self._rows += 1
+            if self._rows % _FLUSH_EVERY == 0:
+                self._file.flush()
+        except OSError as exc:
+            self._failed = True
+            log.warning("flight log %s: %s; no more rows are written", self.path, exc)
+
+    def close(self) -> None:
+        if self._file is not None:
+            try:
+                self._file.close()
+            except OSError as exc:
+                log.warning("flight log %s: %s", self.path, exc)
+            self._file = None
