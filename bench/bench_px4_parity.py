@@ -106,6 +106,11 @@ def path_rms(a_dir: Path, a: dict[str, object], b_dir: Path, b: dict[str, object
     return float(np.sqrt(np.mean(sq)))
 
 
+def mission_path(name: str) -> Path:
+    """A name in missions/ or a path to a mission file."""
+    return Path(name) if name.endswith(".yaml") else REPO / "missions" / f"{name}.yaml"
+
+
 def fmt(x: object, spec: str = ".2f") -> str:
     return "-" if x is None else format(x, spec) if isinstance(x, (int, float)) else str(x)
 
@@ -123,8 +128,10 @@ def main() -> int:
     out = Path(args.out or tempfile.mkdtemp(prefix="bench-px4-parity-"))
     print(f"runs under {out}", file=sys.stderr)
     rows = []
+    paths: dict[str, Path] = {}
     for name in args.missions:
-        mission = Path(name) if name.endswith(".yaml") else REPO / "missions" / f"{name}.yaml"
+        mission = mission_path(name)
+        paths[mission.stem] = mission
         n = len(load_mission(str(mission)).vehicles)
         reference = sim_time(mission)
         for i in range(args.runs):
@@ -148,7 +155,8 @@ def main() -> int:
             "exit m/p", "clear mock", "clear px4", "pair mock", "pair px4", "path RMS m")
     print(" | ".join(head))
     print(" | ".join("---" for _ in head))
-    ratios, rmss = {}, {}
+    ratios: dict[str, list[float]] = {}
+    rmss: dict[str, list[float]] = {}
     for stem, i, reference, m_rc, m_sum, p_rc, p_sum, rms in rows:
         def get(s: dict[str, object] | None, key: str, sub: str | None = None) -> object:
             if s is None:
@@ -170,6 +178,25 @@ def main() -> int:
             fmt(get(m_sum, "truth", "min_inter_agent_distance")),
             fmt(get(p_sum, "truth", "min_inter_agent_distance")), fmt(rms)]))
     print()
+    # The floor: how far two runs of the same vehicle kind differ (PX4 against PX4, the mock
+    # against itself with another seed). No mock can match PX4 closer than PX4 matches itself.
+    by_mission: dict[str, list[tuple[int, dict[str, object] | None, dict[str, object] | None]]] = {}
+    for stem, i, _, _, m_sum, _, p_sum, _ in rows:
+        by_mission.setdefault(stem, []).append((i, m_sum, p_sum))
+    for stem, runs in by_mission.items():
+        n = len(load_mission(str(paths[stem])).vehicles)
+        for kind, pick in (("px4", 2), ("mock", 1)):
+            floor = []
+            for (i, *a), (j, *b) in zip(runs, runs[1:]):
+                sa, sb = a[pick - 1], b[pick - 1]
+                if sa and sb:
+                    rms = path_rms(out / f"{stem}-{i}-{kind}", sa, out / f"{stem}-{j}-{kind}", sb,
+                                   list(range(1, n + 1)))
+                    ta, tb = sa.get("time_s"), sb.get("time_s")
+                    ratio = tb / ta if isinstance(ta, float) and isinstance(tb, float) and ta > 0 else None
+                    floor.append(f"runs {i + 1}/{j + 1}: path RMS {fmt(rms)} m, time ratio {fmt(ratio)}")
+            if floor:
+                print(f"{stem}: {kind} against itself: " + "; ".join(floor))
     for stem in dict.fromkeys(r[0] for r in rows):
         r, d = ratios.get(stem, []), rmss.get(stem, [])
         print(f"{stem}: time ratio px4/mock median {fmt(statistics.median(r) if r else None)} "

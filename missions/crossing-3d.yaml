@@ -21,4 +21,4 @@ obstacles:
   - {center: [5.0, 0.0, -6.5], radius: 1.0}     # on the a2/b2 lane
   - {center: [0.0, 4.3, -7.5], radius: 1.0}     # on the a3/b3 lane, where they meet
 avoidance: {trigger_distance: 3.0, blend_rate: 3.0, margin: 0.5, agent_radius: 0.7}
-convergence: {tolerance: 0.01, timeout_s: 150}
+convergence: {tolerance_m: 0.1, timeout_s: 150}   # 10 cm of RMS edge error

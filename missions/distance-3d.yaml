@@ -14,4 +14,4 @@ vehicles:
   - {id: d2, start: [5.0, 1.0, -5.0],  target: [6.0, 0.0, -5.0]}
   - {id: d3, start: [1.0, 6.0, -6.0],  target: [3.0, 5.196, -5.0]}
   - {id: d4, start: [2.0, 3.0, -10.0], target: [3.0, 1.732, -9.899]}
-convergence: {tolerance: 0.01, timeout_s: 120}
+convergence: {tolerance_m: 0.1, timeout_s: 120}   # 10 cm of RMS edge-length error

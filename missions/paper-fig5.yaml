@@ -17,4 +17,4 @@ vehicles:
   - {id: u1, start: [0.0, 0.0, -5.0],  target: [0.0, 0.0, -5.0],    heading: 0.0}
   - {id: u2, start: [1.0, 9.0, -5.0],  target: [0.0, 5.0, -5.0],    heading: 3.1416}
   - {id: u3, start: [-7.0, 3.0, -5.0], target: [4.330, 2.5, -5.0],  heading: 1.5708}
-convergence: {tolerance: 0.01, timeout_s: 120}
+convergence: {tolerance_m: 0.1, timeout_s: 120}   # 10 cm of RMS side-length error

@@ -79,6 +79,7 @@ __all__ = [
     "Agent",
     "AgentOptions",
     "AgentTimeouts",
+    "CONVERGED_CANCEL_AFTER_S",
     "CONVERGED_HYSTERESIS",
     "Phase",
     "mission_origin",
@@ -123,6 +124,10 @@ class Phase(str, enum.Enum):
 #: one noisy sample restarts the hold, and on PX4 SITL one paper-fig3 run in four never held
 #: 2 s (README, Real PX4 SITL).
 CONVERGED_HYSTERESIS = 4.0
+
+#: ... and V must stay above the band this long [s] to end the hold: one noisy sample (or one
+#: late neighbour's state) above it does not. An unknown V (a neighbour stale) ends it at once.
+CONVERGED_CANCEL_AFTER_S = 0.5
 
 #: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
 _AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
@@ -233,6 +238,7 @@ class Agent:
         self.stop_requested: str | None = None
         self.failure: str | None = None
         self.converged_since_s: float | None = None
+        self._above_band_since_s: float | None = None
         self.handle: CommandHandle | None = None
         self._attempts = 0
         self._setpoints_in_phase = 0
@@ -520,14 +526,21 @@ class Agent:
         swarm_v = self._swarm_lyapunov(now_s, peers)
         if swarm_v is not None and swarm_v < self.tolerance:
             self.converged_since_s = now_s
+            self._above_band_since_s = None
             self._enter(Phase.CONVERGED, now_s, f"V = {swarm_v:.4g} < {self.tolerance:g}")
 
     def _step_converged(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         self._fly_formation_if_due(now_s, peers)
         swarm_v = self._swarm_lyapunov(now_s, peers)
-        if swarm_v is None or swarm_v >= CONVERGED_HYSTERESIS * self.tolerance:
-            self._enter(Phase.FORMATION, now_s, f"V rose above {CONVERGED_HYSTERESIS:g} x the "
-                                                "tolerance")
+        above = swarm_v is not None and swarm_v >= CONVERGED_HYSTERESIS * self.tolerance
+        since = (self._above_band_since_s if self._above_band_since_s is not None else now_s) \
+            if above else None
+        self._above_band_since_s = since
+        if swarm_v is None:
+            self._enter(Phase.FORMATION, now_s, "V unknown (a neighbour is stale)")
+        elif since is not None and now_s - since >= CONVERGED_CANCEL_AFTER_S:
+            self._enter(Phase.FORMATION, now_s, f"V stayed above {CONVERGED_HYSTERESIS:g} x the "
+                                                f"tolerance for {CONVERGED_CANCEL_AFTER_S:g} s")
         elif self._elapsed(now_s) >= self.hold_s:
             if self.on_converged == "hold":
                 self._enter(Phase.HOLDING, now_s, f"held {self.hold_s:g} s; holding until stopped")

@@ -32,11 +32,14 @@ What the summary measures (the reported positions, not ground truth, except ``tr
   tolerance (else to the end of formation flight), comparable with ``swarmlink sim``.
 - ``final_V``, ``final_positions``, ``max_speed``: over formation flight only (take-off and
   landing speeds are the autopilot's, not the law's); the last sample before landing.
+- ``final_error_m``: the formation error final_V means, in metres (``Mission.formation_error_m``).
 - ``min_obstacle_clearance``, ``min_inter_agent_distance``: over the whole recorded flight.
 - ``phases``: per phase, when the last agent entered it [s from launch], from the agents' exit
   lines (or, for an agent that died, from what the monitor saw).
 - ``truth``: the least true clearance and closest true pair over the whole truth file (the mock's
   or SIH's), or None when the vehicles give no truth (``mock=False``).
+- ``ok``: the run's verdict, as the exit code says it (converged, every agent landed and exited 0,
+  nothing failed).
 """
 
 from __future__ import annotations
@@ -892,10 +895,12 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
     else:
         time_s = (metrics.formation_last_s or start) - start
     final_pos = metrics.final_pos
+    final_v = next((v for v in (metrics.final_v, metrics.last_v) if math.isfinite(v)), None)
     summary: dict[str, object] = {
         "converged": converged,
         "time_s": round(time_s, 6),
-        "final_V": next((v for v in (metrics.final_v, metrics.last_v) if math.isfinite(v)), None),
+        "final_V": final_v,
+        "final_error_m": None if final_v is None else round(mission.formation_error_m(final_v), 6),
         "max_speed": metrics.max_speed,
         "min_obstacle_clearance": metrics.clearance,
         "min_inter_agent_distance": (metrics.min_pair if math.isfinite(metrics.min_pair)
@@ -910,6 +915,9 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
                   if options.vehicle_kind != "external" else None),
     }
     ok = converged and landed and not stop.failed
+    # The run's verdict, as its exit code gives it: "converged" alone may be true on a run that
+    # failed later (a vehicle that did not land).
+    summary["ok"] = ok
     failure = stop.reason
     if failure is None and not ok:
         failure = ("the swarm did not converge" if not converged

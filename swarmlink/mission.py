@@ -37,11 +37,13 @@ import math
 import os
 import re
 from collections.abc import Sequence
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
+from swarmlink.control.tasks import error_weight
 from swarmlink.control.rigidity import (
     bearing_rigidity_rank,
     connected_components,
@@ -208,12 +210,15 @@ class ConvergenceConfig:
     """When a mission counts as done."""
 
     tolerance: float = 0.01
-    """Converged when the Lyapunov function V < tolerance (units of V), > 0."""
+    """Converged when the Lyapunov function V < tolerance (units of V), > 0; derived from
+    ``tolerance_m`` when the mission gives that."""
     timeout_s: float = 120.0
     """Give up when not converged after this long [s], > 0."""
     hold_s: float = 2.0
     """How long the swarm holds the converged formation before ``Mission.on_converged`` acts [s],
     >= 0."""
+    tolerance_m: float | None = None
+    """The tolerance as a formation error [m] (``Mission.formation_error_m``), if given."""
 
 
 @dataclass(frozen=True)
@@ -286,6 +291,12 @@ class Mission:
         rows = [v.start_ned_m if v.target_ned_m is None else v.target_ned_m for v in self.vehicles]
         return np.array(rows, dtype=np.float64).reshape(-1, 3)
 
+    def formation_error_m(self, lyapunov: float) -> float:
+        """The formation error [m] that V = ``lyapunov`` means: the RMS over edges of how far
+        each edge is off (``control.tasks.error_weight``)."""
+        weight = error_weight(self.control.task, self.targets_ned_m(), self.edge_array())
+        return math.sqrt(max(lyapunov, 0.0) / weight) if weight > 0 else 0.0
+
     def edge_array(self) -> _IntArray:
         """Edges as an (m, 2) int64 array of vehicle indices, i < j, sorted."""
         return np.array(self.edges, dtype=np.int64).reshape(-1, 2)
@@ -320,7 +331,7 @@ _CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rat
 _VEHICLE_KEYS = ("id", "start", "target", "heading", "mavlink", "sysid")
 _AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius", "response_time",
                    "position_error")
-_CONVERGENCE_KEYS = ("tolerance", "timeout_s", "hold_s")
+_CONVERGENCE_KEYS = ("tolerance", "tolerance_m", "timeout_s", "hold_s")
 _NETWORK_KEYS = ("stale_after_s",)
 _FAILSAFE_KEYS = ("offboard_loss",)
 
@@ -588,10 +599,17 @@ def _check_convergence(ck: Checker, root: LineDict) -> ConvergenceConfig:
     if m is None:
         return ConvergenceConfig()
     d = ConvergenceConfig()
+    if "tolerance" in m and "tolerance_m" in m:
+        ck.fail(m.key_lines["tolerance_m"], "convergence.tolerance_m",
+                "give the tolerance once: as tolerance (units of V) or as tolerance_m (metres "
+                "of formation error), not both", show(m["tolerance_m"]))
+    tolerance_m = (ck.number(m, "tolerance_m", "convergence", positive=True)
+                   if "tolerance_m" in m else None)
     return ConvergenceConfig(
         tolerance=ck.number(m, "tolerance", "convergence", d.tolerance, positive=True),
         timeout_s=ck.number(m, "timeout_s", "convergence", d.timeout_s, positive=True),
         hold_s=ck.number(m, "hold_s", "convergence", d.hold_s, nonneg=True),
+        tolerance_m=tolerance_m,
     )
 
 
@@ -809,6 +827,12 @@ def parse_mission(text: str, source: str) -> Mission:
     planar = _check_formation(ck, root, control, specs, lines, edges, obstacles, obstacle_lines,
                               avoidance)
     _check_margin_step(ck, root, control, avoidance, bool(obstacles))
+    if convergence.tolerance_m is not None:
+        targets = [v.start_ned_m if v.target_ned_m is None else v.target_ned_m for v in specs]
+        weight = error_weight(control.task, np.array(targets, dtype=np.float64),
+                              np.array(edges, dtype=np.int64).reshape(-1, 2))
+        convergence = dataclasses.replace(convergence,
+                                          tolerance=weight * convergence.tolerance_m ** 2)
     return Mission(
         schema_version=version, name=name, origin=origin, control=control, edges=edges,
         vehicles=tuple(specs), obstacles=tuple(obstacles), avoidance=avoidance,
@@ -911,7 +935,10 @@ def summarize_mission(m: Mission) -> list[str]:
         f"avoidance: trigger distance {a.trigger_distance_m:g} m, blend rate "
         f"{a.blend_rate_per_s:g} /s, margin {a.margin_m:g} m, agent radius {a.agent_radius_m:g} m",
         _approach_line(m),
-        f"convergence: V < {v.tolerance:g} within {v.timeout_s:g} s",
+        f"convergence: V < {v.tolerance:.4g} (a formation error of "
+        f"{m.formation_error_m(v.tolerance):.3g} m"
+        + (f", convergence.tolerance_m {v.tolerance_m:g}" if v.tolerance_m is not None else "")
+        + f") within {v.timeout_s:g} s",
         f"on converged: hold the formation {v.hold_s:g} s, then {then}",
         f"network: a neighbour is stale after {stale:g} s "
         f"({stale * c.rate_hz:.3g} control periods)",

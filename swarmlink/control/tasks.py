@@ -33,6 +33,7 @@ __all__ = [
     "formation_gradient",
     "lyapunov",
     "hessian_vector_product",
+    "error_weight",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -88,6 +89,22 @@ class EdgeTerms:
             incidence[rows, edges[:, 1]] = -1.0
             self.incidence = incidence
             self.share = np.ascontiguousarray(0.5 * np.abs(incidence).T)
+
+
+def error_weight(task: str, targets: npt.ArrayLike, edges: npt.ArrayLike) -> float:
+    """w with V ~= w e^2, e being the formation error in metres: the RMS over edges of how far
+    each edge is off (its offset vector for consensus and relative_position, its sideways offset
+    for bearing, its length error for distance, where the RMS is weighted by l_k^2).
+
+    From the table above to first order: V_k = e_k^2 / 2 for the first three, and
+    V_k = 1/4 (2 l_k e_k)^2 = l_k^2 e_k^2 for distance. So w = m / 2, or sum_k l_k^2.
+    """
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    if task == "distance":
+        t = np.asarray(targets, dtype=np.float64)
+        delta_star = t[e[:, 0]] - t[e[:, 1]]
+        return float(np.einsum("ij,ij->", delta_star, delta_star))
+    return 0.5 * len(e)
 
 
 def prepare_edges(task: str, targets: npt.ArrayLike, edges: npt.ArrayLike) -> EdgeTerms:

@@ -718,7 +718,9 @@ class MavlinkVehicleLink:
             handle = CommandHandle("DO_SET_MODE OFFBOARD")
             handle._finish(CommandResult.NO_SETPOINT)
             return handle
-        return self._set_mode(_PX4_MAIN_OFFBOARD, 0, "OFFBOARD")
+        # After COM_OBL_RC_ACT, also when taking over an airborne vehicle that was never armed
+        # by us: PX4's default offboard-loss action would otherwise be RTL.
+        return self._set_mode(_PX4_MAIN_OFFBOARD, 0, "OFFBOARD", after=self.configure_failsafe())
 
     def hold(self) -> CommandHandle:
         """DO_SET_MODE AUTO.LOITER (Hold); also how to leave offboard (MAVSDK ``offboard.stop``)."""
@@ -732,9 +734,9 @@ class MavlinkVehicleLink:
         """NAV_RETURN_TO_LAUNCH."""
         return self.send_command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
-    def _set_mode(self, main: int, sub: int, name: str) -> CommandHandle:
+    def _set_mode(self, main: int, sub: int, name: str, after: CommandHandle | None = None) -> CommandHandle:
         return self.send_command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-                                 float(main), float(sub), description=f"DO_SET_MODE {name}")
+                                 float(main), float(sub), after=after, description=f"DO_SET_MODE {name}")
 
     # ---- setpoints
 

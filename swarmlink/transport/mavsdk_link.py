@@ -33,7 +33,9 @@ Rules:
 
 Where it differs from the pymavlink backend (also see ``MavsdkVehicleLink``):
 
-* Identity: MAVSDK's ground station, sysid 245 / compid 190 (MAVSDK's heartbeats, type GCS).
+* Identity: as the pymavlink backend, the vehicle's sysid with compid 191
+  (MAV_COMP_ID_ONBOARD_COMPUTER), so agents on one network are told apart; MAVSDK's heartbeats
+  still say type GCS.
 * Retries and ACK matching are MAVSDK's (0.5 s x 4 for commands, 6 sends for parameters);
   ``CommandHandle.sends`` is 1 once the request was handed to MAVSDK.
 * MAVSDK folds DENIED and TEMPORARILY_REJECTED into COMMAND_DENIED; the link tells them apart
@@ -49,6 +51,7 @@ import json
 import logging
 import math
 import queue
+import struct
 import threading
 import time
 from collections import Counter, deque
@@ -110,6 +113,9 @@ _MAV_CMD_DO_SET_MODE = 176
 _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 _PX4_MAIN_OFFBOARD = 6
 _AUTOPILOT_COMPID = 1
+_ONBOARD_COMPUTER_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+PARAM_ECHO_TIMEOUT_S = 3.0
+"""How long a parameter write waits for PX4's PARAM_VALUE echo after MAVSDK returns."""
 
 _MAV_RESULTS = {0: CommandResult.ACCEPTED, 1: CommandResult.TEMPORARILY_REJECTED, 2: CommandResult.DENIED,
                 3: CommandResult.UNSUPPORTED, 4: CommandResult.FAILED, 6: CommandResult.CANCELLED}
@@ -246,11 +252,18 @@ class MavsdkVehicleLink:
         self._pending: list[_Pending] = []
         self._followups: list[tuple[_Pending, float]] = []
         self._failsafe: CommandHandle | None = None
+        self._param_echoes: dict[str, tuple[float, float]] = {}
+        """PX4's last PARAM_VALUE per name: (value, clock time [s])."""
+        self._param_echo = threading.Condition(self._lock)
         self._failsafe_future: Future[_Outcome] | None = None
         self._origin_asked_s = -math.inf
         self._origin_inflight = False
 
         self._configuration = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        # The vehicle's companion, as the pymavlink backend: (target sysid, 191) instead of
+        # MAVSDK's 245/190, which every MAVSDK agent on one network would share.
+        self._configuration.system_id = target_sysid
+        self._configuration.component_id = _ONBOARD_COMPUTER_COMPID
         self.source_sysid = int(self._configuration.system_id)
         self.source_compid = int(self._configuration.component_id)
         self._sdk = Mavsdk(self._configuration)
@@ -426,6 +439,7 @@ class MavsdkVehicleLink:
         t.subscribe_status_text(self._on_status_text)
         self._direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
         self._direct.subscribe_message("COMMAND_ACK", self._on_command_ack)
+        self._direct.subscribe_message("PARAM_VALUE", self._on_param_value)
         self._attached.set()
         log.info("sysid %d: MAVSDK discovered the autopilot on %s", self.target_sysid, self.endpoint)
 
@@ -506,6 +520,36 @@ class MavsdkVehicleLink:
         with self._lock:
             self._state.heartbeat_s = self._touch()
             self._state.system_status = status
+
+    def _on_param_value(self, message: Any, _ud: Any = None) -> None:
+        if message.system_id != self.target_sysid or message.component_id != _AUTOPILOT_COMPID:
+            return
+        try:
+            fields = json.loads(message.fields_json)
+            name = str(fields["param_id"]).rstrip("\x00")
+            raw = float(fields["param_value"])
+            # PX4 sends INT32 bytewise in the float field (MAV_PARAM_TYPE_INT32 = 6).
+            value = (float(struct.unpack("<i", struct.pack("<f", raw))[0])
+                     if int(fields["param_type"]) == 6 else raw)
+        except (KeyError, TypeError, ValueError, struct.error, OverflowError):
+            self._drop("bad_values")
+            return
+        with self._lock:
+            self._param_echoes[name] = (value, self._clock())
+            self._param_echo.notify_all()
+
+    def wait_param_echo(self, name: str, value: float, since_s: float, timeout_s: float) -> bool:
+        """True once PX4 has sent PARAM_VALUE ``name`` = ``value`` after ``since_s`` (clock s)."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while True:
+                echo = self._param_echoes.get(name)
+                if echo is not None and echo[1] >= since_s and echo[0] == value:
+                    return True
+                left = deadline - time.monotonic()
+                if left <= 0 or self._closed:
+                    return False
+                self._param_echo.wait(min(left, 0.1))
 
     def _on_command_ack(self, message: Any, _ud: Any = None) -> None:
         if message.system_id != self.target_sysid or message.component_id != _AUTOPILOT_COMPID:
@@ -591,7 +635,8 @@ class MavsdkVehicleLink:
             getattr(self._action, method)(lambda result, _ud=None: done((_action_result(result), None)))
         return self._submit(description, start, command_id=command_id, after=after)
 
-    def _direct_command(self, description: str, command_id: int, params: Sequence[float]) -> CommandHandle:
+    def _direct_command(self, description: str, command_id: int, params: Sequence[float],
+                        after: Future[_Outcome] | None = None) -> CommandHandle:
         """COMMAND_LONG through MavlinkDirect (MAVSDK's retries); unused params go as NaN."""
         p: list[float | None] = [None if math.isnan(x) else float(x) for x in params]
         p += [None] * (7 - len(p))  # JSON null: MavlinkDirect writes NaN into a float field
@@ -612,7 +657,7 @@ class MavsdkVehicleLink:
 
         def start(done: Callable[[_Outcome], None]) -> None:
             self._direct.send_command_async(message, lambda r, ack, _ud=None: done(on_ack(r, ack)))
-        return self._submit(description, start, command_id=command_id)
+        return self._submit(description, start, command_id=command_id, after=after)
 
     def set_param(self, name: str, value: int | float) -> CommandHandle:
         """PARAM_SET through MAVSDK (``set_param_int`` for an ``int``, ``set_param_float`` else).
@@ -631,6 +676,7 @@ class MavsdkVehicleLink:
             raise ValueError(f"parameter {name} value must be finite; got {value}")
 
         def start(done: Callable[[_Outcome], None]) -> None:
+            asked_s = self._clock()
             try:  # blocking in the 4.1 binding (no *_async), hence on the link's thread
                 if isinstance(value, int):
                     self._param.set_param_int(name, value)
@@ -638,6 +684,12 @@ class MavsdkVehicleLink:
                     self._param.set_param_float(name, value)
             except ParamError as exc:
                 done((_param_result(exc.result), None))
+                return
+            # MAVSDK may report success before PX4 has answered (from its cache): only PX4's
+            # own PARAM_VALUE with the new value says it took it.
+            want = float(value) if isinstance(value, int) else float(np.float32(value))
+            if not self.wait_param_echo(name, want, asked_s, PARAM_ECHO_TIMEOUT_S):
+                done((CommandResult.TIMEOUT, None))
                 return
             self.params[name] = float(value)
             done((CommandResult.ACCEPTED, float(value)))
@@ -736,8 +788,12 @@ class MavsdkVehicleLink:
             handle = CommandHandle("DO_SET_MODE OFFBOARD")
             handle._finish(CommandResult.NO_SETPOINT)
             return handle
+        # After COM_OBL_RC_ACT, also when taking over an airborne vehicle that was never armed
+        # by us: PX4's default offboard-loss action would otherwise be RTL.
+        self.configure_failsafe()
         return self._direct_command("DO_SET_MODE OFFBOARD", _MAV_CMD_DO_SET_MODE,
-                                    (float(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(_PX4_MAIN_OFFBOARD), 0.0))
+                                    (float(_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(_PX4_MAIN_OFFBOARD), 0.0),
+                                    after=self._failsafe_future)
 
     def hold(self) -> CommandHandle:
         """Action ``hold`` (DO_SET_MODE AUTO.LOITER); also how to leave offboard."""

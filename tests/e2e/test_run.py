@@ -28,9 +28,9 @@ from judging import fig3_with, judge_fig3_run, settling_fig3
 
 pytestmark = pytest.mark.e2e
 
-SUMMARY_KEYS = {"converged", "time_s", "final_V", "max_speed", "min_obstacle_clearance",
-                "min_inter_agent_distance", "final_positions", "phases", "dropped", "vehicles",
-                "truth"}
+SUMMARY_KEYS = {"converged", "time_s", "final_V", "final_error_m", "max_speed",
+                "min_obstacle_clearance", "min_inter_agent_distance", "final_positions", "phases",
+                "dropped", "vehicles", "truth", "ok"}
 # Faster landing and disarm than PX4's defaults keep the test short; speeds stay within
 # max_speed + 0.5 m/s (take-off climbs at MPC_TKO_SPEED 1.5 m/s).
 FAST_LANDING = ["MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
@@ -80,8 +80,10 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
     assert len(lines) == 1, f"--json must print exactly one line; got {out!r}"
     summary = json.loads(lines[0])
     assert set(summary) == SUMMARY_KEYS
-    assert summary["converged"] is True
+    assert summary["converged"] is True and summary["ok"] is True
     assert summary["final_V"] < mission.convergence.tolerance
+    assert summary["final_error_m"] == pytest.approx(mission.formation_error_m(summary["final_V"]),
+                                                     abs=1e-6)
     assert summary["max_speed"] <= mission.control.max_speed_m_s + 1e-6
     assert summary["min_obstacle_clearance"] > 0.0
     # With exact positions the true figures are the reported ones (10 Hz samples apart).
@@ -145,7 +147,10 @@ def test_run_flies_fig3_on_the_px4_like_mock_as_on_real_px4(tmp_path, launch, po
     assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
     assert (run_dir / "mock.cmd").read_text().split("--kinematics ")[1].startswith("px4 ")
     mission = load_mission(mission_path)
-    judge_fig3_run(mission, json.loads(out), truth_path)
+    figures = judge_fig3_run(mission, json.loads(out), truth_path)
+    # The approach cap keeps the lagging, mis-estimating mock out of the true obstacle (PX4
+    # SITL: 6 runs of 7, README "What holds on real PX4").
+    assert figures["true_clearance_m"] > 0.0, figures
     assert_no_process_left(run_dir)
     assert_flight_logs_line_up_with_the_truth(mission, run_dir, truth_path)
 
@@ -167,7 +172,8 @@ def assert_flight_logs_line_up_with_the_truth(mission: Any, run_dir: Path, truth
         t = np.array([float(r["t"]) for r in rows])
         assert np.all(np.diff(t) > 0)
         cmd = np.array([[float(r[c]) for c in ("cmd_north", "cmd_east", "cmd_down")] for r in rows])
-        assert np.linalg.norm(cmd, axis=1).max() <= mission.control.max_speed_m_s * (1 + 1e-6)
+        # (the log keeps 0.1 mm/s per component: up to 9e-5 m/s over the limit in the norm)
+        assert np.linalg.norm(cmd, axis=1).max() <= mission.control.max_speed_m_s + 1e-4
         believed = np.array([[float(r[c]) for c in ("north", "east", "down")] for r in rows])
         track = tracks[k + 1]
         assert track.times_s[0] < t[0] and t[-1] < track.times_s[-1]
@@ -208,7 +214,7 @@ def test_run_stops_everyone_and_fails_when_an_agent_crashes(tmp_path, launch, po
 
     assert code == 1, f"exit {code}; stderr:\n{err[-4000:]}"
     summary = json.loads(out)
-    assert summary["converged"] is False
+    assert summary["converged"] is False and summary["ok"] is False
     assert summary["vehicles"]["r2"]["exit_code"] == -signal.SIGKILL
     assert "agent r2 exited" in err and str(run_dir) in err, err
     assert_no_process_left(run_dir)
@@ -259,6 +265,7 @@ def finished_summary(proc: Any, ids: tuple[str, ...], *, code: int, converged: b
     assert got == code, f"exit {got}; stderr:\n{err[-4000:]}"
     summary = json.loads(out)
     assert summary["converged"] is converged
+    assert summary["ok"] is (code == 0)
     assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"} for vid in ids}
     return summary, err
 

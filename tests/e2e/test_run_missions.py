@@ -55,15 +55,19 @@ def assert_same_formation(mission: Mission, flown: np.ndarray) -> None:
     simulated = np.array([sim.final_positions_ned_m[v] for v in mission.ids])
     edges = mission.edge_array()
     task = mission.control.task
+    # What the tolerance allows, in metres of formation error (an RMS over edges).
+    tolerance_m = mission.formation_error_m(mission.convergence.tolerance)
     if task == "distance":
         # Only lengths are prescribed, and unicycles end elsewhere than the simulator's
         # ideal vehicles: compare the edge lengths with the targets'.
         targets = mission.targets_ned_m()
         length = np.linalg.norm(flown[edges[:, 0]] - flown[edges[:, 1]], axis=1)
         want = np.linalg.norm(targets[edges[:, 0]] - targets[edges[:, 1]], axis=1)
-        np.testing.assert_allclose(length, want, atol=0.15)
+        np.testing.assert_allclose(length, want, atol=max(0.15, 3 * tolerance_m))
     elif task == "consensus":
-        assert np.ptp(flown, axis=0).max() < 0.5
+        # Gathered: neighbours as close as the tolerance says, about the simulator's centre.
+        gaps = np.linalg.norm(flown[edges[:, 0]] - flown[edges[:, 1]], axis=1)
+        assert np.sqrt(np.mean(gaps ** 2)) < 1.2 * tolerance_m
         np.testing.assert_allclose(flown.mean(axis=0), simulated.mean(axis=0), atol=0.5)
     else:
         np.testing.assert_allclose(flown - flown.mean(axis=0),

@@ -495,6 +495,13 @@ def test_do_set_mode_takes_the_first_ack_and_keeps_the_second(raw):
     link, ap = raw
     link.send_velocity_ned(np.zeros(3))
     first = link.start_offboard()
+    # Not before COM_OBL_RC_ACT is confirmed: an agent taking over an airborne vehicle never
+    # armed it, and PX4's default offboard-loss action is RTL.
+    param_sets = wait_until(lambda: ap.of_type("PARAM_SET"), 2.0, "PARAM_SET COM_OBL_RC_ACT",
+                            pump_all(link))
+    assert param_sets[0].param_id == "COM_OBL_RC_ACT" and not ap.commands(176)
+    ap.send(M.MAVLink_param_value_message(b"COM_OBL_RC_ACT", param_sets[0].param_value,
+                                          M.MAV_PARAM_TYPE_INT32, 1, 0))
     wait_until(lambda: ap.commands(176), 2.0, "DO_SET_MODE sent", pump_all(link))
     ap.send(M.MAVLink_command_ack_message(176, 0, 0, 0, link.source_sysid, link.source_compid))
     ap.send(M.MAVLink_command_ack_message(176, 1, 0, 0, link.source_sysid, link.source_compid))

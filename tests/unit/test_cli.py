@@ -99,7 +99,8 @@ def test_plot_places_a_distance_formation_onto_where_the_swarm_ended():
     result = simulate(mission)
     final = np.array([result.final_positions_ned_m[v] for v in mission.ids])
     placed = aligned_targets(mission, final)
-    assert np.abs(placed - final).max() < 0.05
+    # As close as the formation the swarm ended in (its error is within the tolerance, metres).
+    assert np.abs(placed - final).max() < 2 * mission.formation_error_m(mission.convergence.tolerance)
 
 
 def test_agent_refuses_inconsistent_vehicle_flags_before_connecting_anything(capsys):

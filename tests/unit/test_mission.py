@@ -626,7 +626,7 @@ def test_summary_states_the_key_facts() -> None:
         "approach: speed toward an obstacle <= (room - 0.2 m) / 2.08 s (response time 0.5 s): "
         "slows from 4.36 m of its surface at max_speed; margin 0.25 m, needs 0.24 m (position "
         "error + one control step)",
-        "convergence: V < 0.001 within 60 s",
+        "convergence: V < 0.001 (a formation error of 0.0258 m) within 60 s",
         "on converged: hold the formation 2 s, then land",
         "network: a neighbour is stale after 0.5 s (25 control periods)",
         "failsafe: on offboard loss PX4 does hold (COM_OBL_RC_ACT)",
@@ -935,3 +935,46 @@ def test_readme_example_shows_the_issue_4_fields() -> None:
     for field in ("convergence.hold_s", "on_converged", "network.stale_after_s",
                   "failsafe.offboard_loss", "vehicles[k].mavlink", "vehicles[k].sysid"):
         assert f"| `{field}` |" in section
+
+
+# --- issue 11: the tolerance as a formation error ------------------------------------------------
+
+
+def test_tolerance_m_sets_the_tolerance_in_v_from_metres_of_formation_error() -> None:
+    from swarmlink.control.tasks import lyapunov, prepare_edges
+
+    m = parse(BASE + "convergence: {tolerance_m: 0.1, timeout_s: 30}\n")
+    assert m.convergence.tolerance_m == 0.1
+    # Three edges, each off by 0.1 m: V = 3 * 0.1^2 / 2.
+    assert m.convergence.tolerance == pytest.approx(0.015)
+    shifted = m.targets_ned_m()
+    shifted[0, 0] += 0.1  # r1 off by 0.1 m: two of the three edges off by 0.1 m
+    v = lyapunov(prepare_edges("relative_position", m.targets_ned_m(), m.edge_array()), shifted)
+    assert m.formation_error_m(v) == pytest.approx(0.1 * np.sqrt(2 / 3))
+    assert "a formation error of 0.1 m, convergence.tolerance_m 0.1" in \
+        "\n".join(summarize_mission(m))
+
+
+def test_tolerance_m_of_a_distance_task_is_the_side_length_error() -> None:
+    from swarmlink.control.tasks import lyapunov, prepare_edges
+
+    text = formation("distance", ["[0, 0, -5]", "[6, 0, -5]", "[0, 8, -5]"])
+    m = parse(text + "convergence: {tolerance_m: 0.05}\n")
+    targets = m.targets_ned_m()
+    stretched = targets * 1.01  # every side 1 % longer: errors of 0.06, 0.08 and 0.1 m
+    v = lyapunov(prepare_edges("distance", targets, m.edge_array()), stretched)
+    # The l^2-weighted RMS of the side errors, to first order.
+    errors, lengths = np.array([0.06, 0.08, 0.1]), np.array([6.0, 8.0, 10.0])
+    expected = np.sqrt(np.sum(lengths ** 2 * errors ** 2) / np.sum(lengths ** 2))
+    assert m.formation_error_m(v) == pytest.approx(expected, rel=0.02)
+    assert m.convergence.tolerance == pytest.approx(0.05 ** 2 * np.sum(lengths ** 2))
+
+
+def test_tolerance_and_tolerance_m_together_are_refused() -> None:
+    text = BASE + "convergence: {tolerance: 0.01, tolerance_m: 0.1}\n"
+    with raises_at(17, "convergence.tolerance_m", r"give the tolerance once: as tolerance "
+                   r"\(units of V\) or as tolerance_m \(metres of formation error\), not both; "
+                   r"got 0\.1"):
+        parse(text)
+    with raises_at(17, "convergence.tolerance_m", r"must be > 0.*"):
+        parse(BASE + "convergence: {tolerance_m: 0}\n")

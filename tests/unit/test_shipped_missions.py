@@ -40,16 +40,23 @@ def test_mission_validates_and_converges(path):
     edges = mission.edge_array()
     delta = final[edges[:, 0]] - final[edges[:, 1]]
     delta_star = targets[edges[:, 0]] - targets[edges[:, 1]]
+    # The formation error the tolerance allows, in metres (an RMS over edges: one edge may be
+    # off by more).
+    tolerance_m = mission.formation_error_m(mission.convergence.tolerance)
+    assert mission.formation_error_m(result.final_lyapunov) < tolerance_m
     if task == "relative_position":
-        np.testing.assert_allclose(delta, delta_star, atol=0.1)
+        np.testing.assert_allclose(delta, delta_star, atol=max(0.1, 3 * tolerance_m))
     elif task == "distance":
-        np.testing.assert_allclose(np.linalg.norm(delta, axis=1), np.linalg.norm(delta_star, axis=1), atol=0.05)
+        np.testing.assert_allclose(np.linalg.norm(delta, axis=1), np.linalg.norm(delta_star, axis=1),
+                                   atol=max(0.05, 3 * tolerance_m))
     elif task == "bearing":
         cos = np.einsum("ij,ij->i", delta, delta_star) / (
             np.linalg.norm(delta, axis=1) * np.linalg.norm(delta_star, axis=1))
         assert cos.min() > 0.999
     else:
-        assert np.ptp(final, axis=0).max() < 0.2
+        # Gathered: neighbours within the tolerance (RMS), but no closer than the vehicles allow.
+        assert np.sqrt(np.mean(np.sum(delta ** 2, axis=1))) < tolerance_m
+        assert np.ptp(final, axis=0).max() < 2 * tolerance_m * np.sqrt(len(edges))
 
 
 def test_fig3_obstacle_is_really_in_the_way():
