@@ -15,4 +15,4 @@ vehicles:
   - {id: p3, start: [-3.0, 2.0, -4.0],  target: [-4.0, 4.0, -5.0]}
   - {id: p4, start: [-4.0, -6.0, -5.0], target: [-4.0, -4.0, -5.0]}
   - {id: p5, start: [1.0, 0.0, -9.0],   target: [0.0, 0.0, -11.0]}
-convergence: {tolerance_m: 0.1, timeout_s: 120}   # 10 cm of RMS sideways edge error
+convergence: {tolerance_m: 0.25, timeout_s: 120}  # RMS sideways edge error; PX4 SITL holds 0.15-0.45 m

@@ -1,7 +1,7 @@
 # Consensus in 3-D (Example 1): six vehicles at different heights gather over a ring graph.
 # Consensus needs no targets; they gather about the average of the starts. Alone the law would
 # bring them to one point; as spheres of agent_radius (below) they stop when they touch, so
-# the mission counts as done when neighbours are 1.5 m apart (RMS over the ring's edges).
+# the mission counts as done when neighbours are 2.5 m apart (RMS over the ring's edges).
 swarmlink: 1
 name: consensus-3d
 control:
@@ -17,5 +17,5 @@ vehicles:
   - {id: c4, start: [-8.0, 0.0, -10.0]}
   - {id: c5, start: [-4.0, -7.0, -8.0]}
   - {id: c6, start: [4.0, -7.0, -6.0]}
-avoidance: {agent_radius: 0.5}
-convergence: {tolerance_m: 1.5, timeout_s: 120}
+avoidance: {agent_radius: 1.0}
+convergence: {tolerance_m: 2.5, timeout_s: 120}

@@ -236,6 +236,9 @@ class Agent:
         self.v_share = 0.0
         self.degraded = False
         self.stop_requested: str | None = None
+        self.land_only = False
+        """Land the vehicle as soon as it is connected, and fly nothing (``swarmlink agent
+        --land``: how the launcher lands a vehicle whose agent kept dying)."""
         self.failure: str | None = None
         self.converged_since_s: float | None = None
         self._above_band_since_s: float | None = None
@@ -324,6 +327,8 @@ class Agent:
         self._read_vehicle()
         self._react_to_news()
         peers = self.bus.snapshot()
+        if self.land_only and self.stop_requested is None and self.phase is not Phase.CONNECT:
+            self.request_stop("asked to land (--land)")  # once connected: it must know the state
         if self.stop_requested is not None and self.phase not in (Phase.LANDING, Phase.LANDED,
                                                                    Phase.ABORTED):
             self._stop(now_s)
@@ -779,6 +784,8 @@ class AgentOptions:
     """Write ``flight-<id>.csv`` here (flight_log.py); None: no flight log."""
     epoch_s: float = 0.0
     """The flight log's t counts from this ``time.monotonic()`` (the launcher's start)."""
+    land_only: bool = False
+    """Connect, then land the vehicle (if airborne) and disarm it; fly no formation."""
 
 
 def graph_neighbours(mission: Mission, vehicle_id: str) -> tuple[str, ...]:
@@ -854,6 +861,7 @@ def run_agent(
                     peers=mission.ids, watch=graph_neighbours(mission, options.vehicle_id)) as bus:
         agent = Agent(mission, options.vehicle_id, link, bus, clock,
                       origin_alt_m=mission_origin(mission, options)[2], timeouts=options.timeouts)
+        agent.land_only = options.land_only
         if options.flight_log_dir is not None:
             agent.flight_log = FlightLog(
                 Path(options.flight_log_dir) / f"flight-{options.vehicle_id}.csv", options.epoch_s)

@@ -15,7 +15,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -115,17 +115,26 @@ def _add_agent_parser(sub: Any) -> None:
                    "formation tick) to DIR/flight-<id>.csv")
     p.add_argument("--epoch", type=float, default=0.0, metavar="T",
                    help="the flight log's t counts from this time.monotonic() (default 0)")
+    p.add_argument("--land", action="store_true",
+                   help="connect, land the vehicle if it is airborne, disarm, exit: no formation")
     _add_common(p)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1; got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1; got {value}")
-    return value
+def _int_at_least(low: int) -> Callable[[str], int]:
+    """An argparse type: a whole number >= ``low``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {low}; got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {low}; got {value}")
+        return value
+    return parse
+
+
+_positive_int = _int_at_least(1)
+_nonnegative_int = _int_at_least(0)
 
 
 def _port(text: str) -> int:
@@ -186,6 +195,10 @@ def _add_run_parser(sub: Any) -> None:
                        help="fly K vehicles from each agent process, one thread each (default 1: "
                        "one process per vehicle, as in the field); more lets one machine simulate "
                        "a larger swarm (pymavlink backend only)")
+    p_run.add_argument("--agent-restarts", type=_nonnegative_int, default=2, metavar="N",
+                       help="start an agent that died (killed, crashed) again over its airborne "
+                       "vehicle up to N times (default 2; its neighbours hover meanwhile), then "
+                       "land its vehicle and stop the run")
     p_run.add_argument("--run-dir", metavar="DIR",
                        help="folder for the logs and pids.json (default: a new temporary one)")
     _add_common(p_run)
@@ -395,6 +408,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         gcs_port=args.gcs_port, mock_params=tuple(args.mock_param), truth_path=args.truth,
         run_dir=args.run_dir, record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
         vehicles_per_process=args.vehicles_per_process, px4_sitl=args.px4_sitl,
+        agent_restarts=args.agent_restarts,
         kinematics=args.kinematics, seed=args.seed,
     )
     try:
@@ -497,7 +511,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         sysid=args.sysid[k] if args.sysid else None,
         origin=args.origin, zenoh_connect=tuple(args.zenoh_connect),
         zenoh_listen=tuple(args.zenoh_listen), zenoh_config=args.zenoh_config,
-        flight_log_dir=args.flight_log_dir, epoch_s=args.epoch,
+        flight_log_dir=args.flight_log_dir, epoch_s=args.epoch, land_only=args.land,
     ) for k, vid in enumerate(vehicles)]
     stop_requested = lambda: stop[0] if stop else None  # noqa: E731
     if len(options) == 1:

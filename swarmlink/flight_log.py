@@ -56,8 +56,10 @@ class FlightLog:
                   f"{v_share:.6g}")
         try:
             if self._file is None:
-                self._file = open(self.path, "w", encoding="utf-8")
-                self._file.write(",".join(FLIGHT_LOG_COLUMNS) + "\n")
+                # Appended: an agent started again over the same vehicle goes on in one file.
+                self._file = open(self.path, "a", encoding="utf-8")
+                if self._file.tell() == 0:
+                    self._file.write(",".join(FLIGHT_LOG_COLUMNS) + "\n")
             self._file.write(",".join(fields) + "\n")
             self._rows += 1
             if self._rows % _FLUSH_EVERY == 0:

@@ -172,6 +172,10 @@ class RunOptions:
     vehicles_per_process: int = 1
     """How many vehicles each agent process flies (one thread each); 1 is one process per
     vehicle, as in the field. More is cheaper for large simulated swarms on one machine."""
+    agent_restarts: int = 2
+    """How often an agent process that died (no exit line: killed or crashed) is started again
+    over its vehicles, which hold in the offboard-loss action meanwhile; after that many its
+    vehicles are landed (``swarmlink agent --land``) and the run stops, failed."""
 
     @property
     def vehicle_kind(self) -> str:
@@ -435,6 +439,58 @@ def _agent_process_name(group: Sequence[tuple[str, str, int]]) -> str:
     return f"agent-{group[0][0]}" if len(group) == 1 else f"agents-{group[0][0]}..{group[-1][0]}"
 
 
+class _AgentSupervisor:
+    """Starts agent processes, and starts them again when they die (bounded).
+
+    A process that died without its exit line (SIGKILL, a crash) left its vehicles flying in
+    PX4's offboard-loss action (Hold by default); the new process takes them over, as the
+    agent's state machine allows (WAIT_HEALTHY sees them armed in the air). Its neighbours
+    hover meanwhile, since its state went stale, and resume when it publishes again.
+    """
+
+    def __init__(self, processes: ProcessRegistry, restarts: int) -> None:
+        self.processes = processes
+        self.restarts = restarts
+        self._argv: dict[str, list[str]] = {}  # process name -> argv
+        self._vehicles: dict[str, tuple[str, ...]] = {}
+        self._base: dict[str, str] = {}  # process name -> the first one's name
+        self.restarted: Counter[str] = Counter()
+        """Restarts per vehicle id."""
+        self.landers: set[str] = set()
+
+    def start(self, name: str, argv: list[str], vehicles: Sequence[str]) -> ChildProcess:
+        child = self.processes.start(name, argv, capture_stdout=True)
+        self._argv[name], self._vehicles[name] = argv, tuple(vehicles)
+        self._base.setdefault(name, name)
+        return child
+
+    def vehicles_of(self, child: ChildProcess) -> tuple[str, ...]:
+        return self._vehicles[child.name]
+
+    def can_restart(self, child: ChildProcess) -> bool:
+        return (child.name not in self.landers
+                and self.restarted[self.vehicles_of(child)[0]] < self.restarts)
+
+    def restart(self, child: ChildProcess) -> ChildProcess:
+        """The same agent again (``NAME~K``: the dead one's logs stay)."""
+        vehicles = self.vehicles_of(child)
+        for vid in vehicles:
+            self.restarted[vid] += 1
+        base = self._base[child.name]
+        name = f"{base}~{self.restarted[vehicles[0]]}"
+        new = self.start(name, self._argv[child.name], vehicles)
+        self._base[name] = base
+        return new
+
+    def land(self, child: ChildProcess) -> ChildProcess:
+        """An agent that only lands the dead one's vehicles (``--land``)."""
+        name = f"{self._base[child.name]}~land"
+        new = self.start(name, [*self._argv[child.name], "--land"], self.vehicles_of(child))
+        self._base[name] = self._base[child.name]
+        self.landers.add(name)
+        return new
+
+
 def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str, str, int]],
                 router: str, run_dir: Path, t0_s: float) -> list[str]:
     argv = [options.python, "-m", "swarmlink", "agent", "--mission", os.path.abspath(mission.source)]
@@ -588,11 +644,12 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                                                 view, lambda: signals.count > 0)
                 agents: dict[str, ChildProcess] = {}
                 groups = _agent_groups(mission, options)
+                supervisor = _AgentSupervisor(processes, options.agent_restarts)
                 for group in groups:
-                    child = processes.start(_agent_process_name(group),
-                                            _agent_argv(mission, options, group, endpoint,
-                                                        run_dir, t0),
-                                            capture_stdout=True)
+                    child = supervisor.start(_agent_process_name(group),
+                                             _agent_argv(mission, options, group, endpoint,
+                                                         run_dir, t0),
+                                             [vid for vid, _, _ in group])
                     agents.update((vid, child) for vid, _, _ in group)
                 view.event(f"started {len(agents)} agents" + (
                     f" in {len(groups)} processes" if len(groups) != len(agents) else ""))
@@ -600,7 +657,8 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                 with PeerBus(mission.name, None, config=monitor_config, clock=clock,
                              peers=ids) as bus:
                     return _monitor(mission, options, view, bus, processes, agents,
-                                    vehicle_procs, truth, signals, should_stop, t0, run_dir)
+                                    vehicle_procs, truth, signals, should_stop, t0, run_dir,
+                                    supervisor)
         finally:
             _stop_all(processes, options.stop_grace_s)
 
@@ -722,7 +780,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
              processes: ProcessRegistry, agents: dict[str, ChildProcess],
              vehicle_procs: Sequence[ChildProcess],
              truth: Path, signals: _SignalFlag, should_stop: Callable[[], bool] | None,
-             t0: float, run_dir: Path) -> RunResult:
+             t0: float, run_dir: Path, supervisor: _AgentSupervisor) -> RunResult:
     clock = MonotonicClock()
     ids = mission.ids
     n = len(ids)
@@ -794,14 +852,32 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             ))
         view.status(SwarmStatus(now_s, lyap, tuple(vehicles)))
 
-        # Processes: a crashed agent or mock stops everyone; all agents gone ends the run.
-        for vid, child in agents.items():
+        # Processes: an agent that died without a word is started again (bounded), then its
+        # vehicles are landed and everyone stops; one that failed and said why (it has landed
+        # its vehicle), or a dead mock, stops everyone; all agents gone ends the run.
+        for vid, child in list(agents.items()):
             code = child.exit_code
-            if code is not None and code != 0 and stop.reason is None:
-                line = _agent_exit_line(child.out_path, vid)
-                why = f": {line['failure']}" if line and line.get("failure") else ""
-                begin_stop(f"agent {vid} exited with {code}{why} (log: {child.log_path})",
-                           True, now_s)
+            if code is None or code == 0 or stop.reason is not None or agents[vid] is not child:
+                continue
+            line = _agent_exit_line(child.out_path, vid)
+            if line is None and child.name not in supervisor.landers:
+                again = supervisor.can_restart(child)
+                new = supervisor.restart(child) if again else supervisor.land(child)
+                for v in supervisor.vehicles_of(new):
+                    agents[v] = new
+                flown = ", ".join(supervisor.vehicles_of(new))
+                if again:
+                    view.event(f"agent {vid} died ({code}; log: {child.log_path}); starting it "
+                               f"again ({supervisor.restarted[vid]} of {supervisor.restarts}): "
+                               f"{flown} hold in PX4's offboard-loss action meanwhile, their "
+                               "neighbours hover")
+                    continue
+                begin_stop(f"agent {vid} died ({code}; log: {child.log_path}) after "
+                           f"{supervisor.restarts} restarts; landing {flown}", True, now_s)
+                continue
+            why = f": {line['failure']}" if line and line.get("failure") else ""
+            begin_stop(f"agent {vid} exited with {code}{why} (log: {child.log_path})",
+                       True, now_s)
         for proc in vehicle_procs:
             if processes.poll(proc) is not None and stop.reason is None:
                 what = ("the mock vehicle" if proc.name == "mock"
@@ -839,13 +915,17 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             break
 
     _stop_all(processes, 0.0 if kill_now else options.stop_grace_s)
-    return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options, truth)
+    return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options, truth,
+                   supervisor.restarted)
 
 
 def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess],
             seen_phases: dict[str, dict[str, float]], bus: PeerBus, stop: _Stop,
-            run_dir: Path, options: RunOptions, truth: Path) -> RunResult:
+            run_dir: Path, options: RunOptions, truth: Path,
+            restarted: Counter[str]) -> RunResult:
     ids = mission.ids
+    sysids = [s for _, s in vehicle_endpoints(mission, options)]
+    tracks = read_truth(truth) if options.vehicle_kind != "external" else None
     phases: dict[str, float] = {}
     dropped: dict[str, int] = dict(bus.dropped)
     vehicles: dict[str, dict[str, object]] = {}
@@ -882,9 +962,13 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
             # Our SIGINT reached an agent that had already finished and printed its verdict
             # (it was exiting on its own when the stop began): its own exit code is the truth.
             code = int(line["exit_code"])
-        vehicles[vid] = {"exit_code": code, "final_phase": final_phase}
+        # What the truth last said of the vehicle (None: nothing sees it, or no truth of it).
+        track = tracks.get(sysids[mission.index_of(vid)]) if tracks is not None else None
+        down = (bool(track.landed[-1]) and not bool(track.armed[-1])) if track is not None else None
+        vehicles[vid] = {"exit_code": code, "final_phase": final_phase,
+                         "restarts": restarted[vid], "landed_disarmed": down}
         all_converged = all_converged and "converged" in entered
-        landed = landed and code == 0 and final_phase == "landed"
+        landed = landed and code == 0 and final_phase == "landed" and down is not False
 
     converged = metrics.converged_at_s is not None or all_converged
     start = metrics.formation_start_s
@@ -910,9 +994,8 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         "phases": dict(sorted(phases.items(), key=lambda kv: kv[1])),
         "dropped": dropped,
         "vehicles": vehicles,
-        "truth": (truth_safety(read_truth(truth), [s for _, s in vehicle_endpoints(mission, options)],
-                               metrics.centers, metrics.radii)
-                  if options.vehicle_kind != "external" else None),
+        "truth": (truth_safety(tracks, sysids, metrics.centers, metrics.radii)
+                  if tracks is not None else None),
     }
     ok = converged and landed and not stop.failed
     # The run's verdict, as its exit code gives it: "converged" alone may be true on a run that

@@ -35,6 +35,8 @@ SUMMARY_KEYS = {"converged", "time_s", "final_V", "final_error_m", "max_speed",
 # max_speed + 0.5 m/s (take-off climbs at MPC_TKO_SPEED 1.5 m/s).
 FAST_LANDING = ["MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
 RUN_TIMEOUT_S = 150.0
+# A vehicle's entry in the summary after a good run on the mock.
+LANDED = {"exit_code": 0, "final_phase": "landed", "restarts": 0, "landed_disarmed": True}
 
 
 def reduced_fig3(tmp_path: Path) -> Path:
@@ -91,7 +93,7 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
         summary["min_obstacle_clearance"], abs=0.1)
     assert summary["truth"]["min_inter_agent_distance"] == pytest.approx(
         summary["min_inter_agent_distance"], abs=0.1)
-    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
+    assert summary["vehicles"] == {vid: LANDED
                                    for vid in mission.ids}
     phases = summary["phases"]
     for phase in ("takeoff", "formation", "converged", "landing", "landed"):
@@ -194,29 +196,69 @@ def test_run_refuses_an_invalid_mission_before_starting_anything(tmp_path, launc
     assert not (run_dir / "pids.json").exists(), "processes were started for an invalid mission"
 
 
-def test_run_stops_everyone_and_fails_when_an_agent_crashes(tmp_path, launch, port_bases):
+def kill_agent_in_formation(run_dir: Path, vid: str) -> int:
+    """SIGKILL ``vid``'s agent once it has flown 1 s of formation (its flight log has rows);
+    returns the time [s since launch] of its last formation tick before the kill."""
+    log = run_dir / f"flight-{vid}.csv"
+
+    def rows() -> list[str]:
+        try:
+            return log.read_text().splitlines()[1:]
+        except OSError:
+            return []
+
+    # The log is flushed every 20 rows (1 s at 20 Hz).
+    got = wait_until(lambda: len(rows()) >= 20 and rows(), 90, f"{vid} in formation flight")
+    os.kill(recorded_pids(run_dir)[f"agent-{vid}"], signal.SIGKILL)
+    return float(got[-1].split(",")[0])
+
+
+def test_run_starts_a_killed_agent_again_which_takes_its_airborne_vehicle_over(
+        tmp_path, launch, port_bases):
     mission_path = reduced_fig3(tmp_path)
+    mission = load_mission(mission_path)
     run_dir = tmp_path / "run"
     truth_path = tmp_path / "truth.jsonl"
-    proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path)),
-                  run_dir)
+    proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path),
+                           "--kinematics", "ideal"), run_dir)
+    killed_s = kill_agent_in_formation(run_dir, "r2")
+    summary, err = finished_summary(proc, mission.ids, code=0, converged=True, restarts={"r2": 1})
+    assert "agent r2 died" in err and "starting it again (1 of 2)" in err, err
+    assert "agent-r2~1" in recorded_pids(run_dir)
+    # Meanwhile its vehicle held in PX4's offboard-loss action (Hold), in the air, and was then
+    # flown again in OFFBOARD; its log goes on in the same file.
+    r2 = read_truth(truth_path)[2]
+    after = [e for e in r2 if float(e["t"]) > killed_s]
+    modes = [e["mode"] for e in after]
+    held = modes.index("AUTO.LOITER")
+    assert "OFFBOARD" in modes[held:], modes
+    assert all(not e["landed"] for e in after[:modes.index("OFFBOARD", held)])
+    flown = [float(line.split(",")[0]) for line in
+             (run_dir / "flight-r2.csv").read_text().splitlines()[1:]]
+    assert max(flown) > killed_s + 1.0
+    assert_all_landed_and_disarmed(truth_path, 3)
+    assert_no_process_left(run_dir)
 
-    def some_vehicle_airborne() -> bool:
-        try:
-            return '"landed": false' in truth_path.read_text()
-        except OSError:
-            return False
 
-    wait_until(some_vehicle_airborne, 60, "a vehicle took off")
-    victim = recorded_pids(run_dir)["agent-r2"]
-    os.kill(victim, signal.SIGKILL)
+def test_run_lands_a_vehicle_whose_agent_dies_once_too_often(tmp_path, launch, port_bases):
+    mission_path = reduced_fig3(tmp_path)
+    mission = load_mission(mission_path)
+    run_dir = tmp_path / "run"
+    truth_path = tmp_path / "truth.jsonl"
+    proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path),
+                           "--kinematics", "ideal", "--agent-restarts", "0"), run_dir)
+    kill_agent_in_formation(run_dir, "r2")
     code, out, err = proc.finish(RUN_TIMEOUT_S)
 
     assert code == 1, f"exit {code}; stderr:\n{err[-4000:]}"
     summary = json.loads(out)
-    assert summary["converged"] is False and summary["ok"] is False
-    assert summary["vehicles"]["r2"]["exit_code"] == -signal.SIGKILL
-    assert "agent r2 exited" in err and str(run_dir) in err, err
+    assert summary["ok"] is False and summary["converged"] is False
+    assert "agent r2 died" in err and "after 0 restarts; landing r2" in err, err
+    assert "agent-r2~land" in recorded_pids(run_dir)
+    # Every vehicle on the ground and disarmed, and the summary says so of each.
+    assert {vid: (v["landed_disarmed"], v["restarts"]) for vid, v in summary["vehicles"].items()} \
+        == {vid: (True, 0) for vid in mission.ids}
+    assert_all_landed_and_disarmed(truth_path, 3)
     assert_no_process_left(run_dir)
 
 
@@ -258,15 +300,17 @@ def test_run_with_several_vehicles_per_agent_process_flies_the_same_mission(tmp_
                                atol=0.5)
 
 
-def finished_summary(proc: Any, ids: tuple[str, ...], *, code: int, converged: bool) -> tuple[dict[str, Any], str]:
+def finished_summary(proc: Any, ids: tuple[str, ...], *, code: int, converged: bool,
+                     restarts: dict[str, int] | None = None) -> tuple[dict[str, Any], str]:
     """Wait for a run to end; check its exit code, that it converged or not, and that every
-    agent landed and exited 0. Returns the JSON summary and stderr."""
+    agent landed and exited 0 (after ``restarts``). Returns the JSON summary and stderr."""
     got, out, err = proc.finish(RUN_TIMEOUT_S)
     assert got == code, f"exit {got}; stderr:\n{err[-4000:]}"
     summary = json.loads(out)
     assert summary["converged"] is converged
     assert summary["ok"] is (code == 0)
-    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"} for vid in ids}
+    assert summary["vehicles"] == {vid: {**LANDED, "restarts": (restarts or {}).get(vid, 0)}
+                                   for vid in ids}
     return summary, err
 
 
@@ -355,7 +399,9 @@ def test_run_no_mock_flies_the_vehicles_named_in_the_mission_with_mavsdk(tmp_pat
     assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
     summary = json.loads(out)
     assert summary["converged"] is True
-    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
+    # Nothing sees these vehicles' truth: the summary says so rather than guess.
+    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed", "restarts": 0,
+                                         "landed_disarmed": None}
                                    for vid in ("a", "b")}
     assert "mock" not in recorded_pids(run_dir)
     assert "--backend mavsdk" in (run_dir / "agent-a.cmd").read_text()
@@ -400,7 +446,7 @@ def test_run_ends_a_holding_swarm_on_ctrl_c_as_a_success(tmp_path, launch, port_
     summary = json.loads(out)
     assert summary["converged"] is True
     assert "holding" in summary["phases"]
-    assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed"}
+    assert summary["vehicles"] == {vid: LANDED
                                    for vid in ("a", "b")}
     assert_all_landed_and_disarmed(truth_path, 2)
     assert_no_process_left(run_dir)

@@ -1,7 +1,8 @@
 """``swarmlink run --px4-sitl``: a whole mission flown on real PX4 SITL SIH, judged on SIH's truth.
 
 One run of paper-fig3 (three PX4 instances 0-2 on PX4's own ports, so these tests run one at a
-time and never beside another PX4 SITL). What it must show: the launcher boots, flies and stops
+time and never beside another PX4 SITL), one of the MAVSDK backend, and one of distance-3d (four
+instances) with an agent killed in flight and started again. What it must show: the launcher boots, flies and stops
 real PX4; the swarm converges and lands; SIH's true states land in the truth file in the mock's
 format and mission frame; the summary's true figures are those of that file; nothing is left
 running. The flight is judged exactly as tests/e2e judges the same mission on the PX4-like mock
@@ -109,3 +110,58 @@ def test_the_mavsdk_backend_flies_every_phase_on_px4_sitl(tmp_path):
     pa, pb = ([np.interp(t, tracks[s].times_s, tracks[s].pos_ned_m[:, k]) for k in range(3)]
               for s in (1, 2))
     np.testing.assert_allclose(np.subtract(pb, pa), [0.0, 4.0, 0.0], atol=1.2)
+
+
+def test_a_3d_mission_on_px4_sitl_survives_a_killed_agent(tmp_path):
+    """distance-3d (four vehicles at 4-10 m) with d2's agent SIGKILLed in formation flight: PX4
+    holds d2 in the offboard-loss action, the launcher starts the agent again, it takes the
+    airborne vehicle over, and the swarm converges and lands (exit 0), kept apart on truth."""
+    import signal
+    import time
+
+    build = px4_build()
+    mission_path = REPO / "missions" / "distance-3d.yaml"
+    mission = load_mission(str(mission_path))
+    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build, "--json",
+         "--run-dir", str(run_dir), "--truth", str(truth_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+        start_new_session=True)
+    try:
+        log, deadline = run_dir / "flight-d2.csv", time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and len(log.read_text().splitlines()) > 20:  # 1 s of formation
+                break
+            time.sleep(0.05)
+        assert log.exists(), "d2 never flew formation"
+        killed_s = float(log.read_text().splitlines()[-1].split(",")[0])
+        os.kill(json.loads((run_dir / "pids.json").read_text())["children"]["agent-d2"],
+                signal.SIGKILL)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            proc.communicate(timeout=60)
+    pids = json.loads((run_dir / "pids.json").read_text())["children"]
+    assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{err[-3000:]}"
+    summary = json.loads(out)
+    assert summary["ok"] is True and summary["converged"] is True
+    assert summary["vehicles"]["d2"]["restarts"] == 1 and "agent-d2~1" in pids
+    assert all(v["landed_disarmed"] is True for v in summary["vehicles"].values()), summary
+    # Meanwhile d2 hovered in Hold, and flew again in OFFBOARD afterwards.
+    d2 = [json.loads(line) for line in truth_path.read_text().splitlines()
+          if line.strip() and json.loads(line).get("sysid") == 2]
+    modes = [r["mode"] for r in d2 if r["t"] > killed_s]
+    assert "AUTO.LOITER" in modes and "OFFBOARD" in modes[modes.index("AUTO.LOITER"):], modes
+    # Kept apart, and the distances formed (on truth, each frame 0.1-0.5 m off).
+    assert summary["truth"]["min_inter_agent_distance"] > 1.0, summary["truth"]
+    tracks = read_truth(truth_path)
+    t = summary["phases"]["converged"]
+    pos = np.array([[np.interp(t, tracks[s].times_s, tracks[s].pos_ned_m[:, k]) for k in range(3)]
+                    for s in range(1, len(mission.vehicles) + 1)])
+    targets, edges = mission.targets_ned_m(), mission.edge_array()
+    lengths = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
+    want = np.linalg.norm(targets[edges[:, 0]] - targets[edges[:, 1]], axis=1)
+    np.testing.assert_allclose(lengths, want, atol=1.0)

@@ -52,7 +52,9 @@ def test_mission_validates_and_converges(path):
     elif task == "bearing":
         cos = np.einsum("ij,ij->i", delta, delta_star) / (
             np.linalg.norm(delta, axis=1) * np.linalg.norm(delta_star, axis=1))
-        assert cos.min() > 0.999
+        # Each edge's sideways error (RMS within the tolerance; one edge up to 3x) as an angle.
+        shortest = np.linalg.norm(delta_star, axis=1).min()
+        assert cos.min() > np.cos(min(3 * tolerance_m / shortest, 1.0))
     else:
         # Gathered: neighbours within the tolerance (RMS), but no closer than the vehicles allow.
         assert np.sqrt(np.mean(np.sum(delta ** 2, axis=1))) < tolerance_m
