@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import signal
@@ -106,6 +107,8 @@ MOCK_KINEMATICS: Final = ("px4", "ideal")
 """How the mock flies a multicopter: PX4's velocity control and estimator (default), or a perfect
 single integrator with exact positions (what ``swarmlink sim`` assumes). Unicycle missions fly
 the mock's unicycle either way."""
+
+log = logging.getLogger(__name__)
 
 FORMATION_PHASES: Final = frozenset({"formation", "converged"})
 _MAVLINK2_MAGIC: Final = 0xFD
@@ -812,7 +815,8 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             stop.reason, stop.failed, stop.since_s = reason, failed, now_s
             view.event(f"stopping: {reason}; asking the agents to land")
             for child in {id(c): c for c in agents.values()}.values():  # once per process
-                processes.signal(child, signal.SIGINT)
+                if child.name not in supervisor.landers:  # a lander is landing already
+                    processes.signal(child, signal.SIGINT)
 
     while True:
         tick_s = loop.wait_next()
@@ -867,10 +871,12 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
                     agents[v] = new
                 flown = ", ".join(supervisor.vehicles_of(new))
                 if again:
-                    view.event(f"agent {vid} died ({code}; log: {child.log_path}); starting it "
-                               f"again ({supervisor.restarted[vid]} of {supervisor.restarts}): "
-                               f"{flown} hold in PX4's offboard-loss action meanwhile, their "
-                               "neighbours hover")
+                    said = (f"agent {vid} died ({code}; log: {child.log_path}); starting it "
+                            f"again ({supervisor.restarted[vid]} of {supervisor.restarts}): "
+                            f"{flown} hold in PX4's offboard-loss action meanwhile, their "
+                            "neighbours hover")
+                    view.event(said)
+                    log.warning("%s", said)  # also under --json, where the view is silent
                     continue
                 begin_stop(f"agent {vid} died ({code}; log: {child.log_path}) after "
                            f"{supervisor.restarts} restarts; landing {flown}", True, now_s)

@@ -225,14 +225,14 @@ def test_run_starts_a_killed_agent_again_which_takes_its_airborne_vehicle_over(
     summary, err = finished_summary(proc, mission.ids, code=0, converged=True, restarts={"r2": 1})
     assert "agent r2 died" in err and "starting it again (1 of 2)" in err, err
     assert "agent-r2~1" in recorded_pids(run_dir)
-    # Meanwhile its vehicle held in PX4's offboard-loss action (Hold), in the air, and was then
-    # flown again in OFFBOARD; its log goes on in the same file.
+    # Its vehicle stayed in the air (in OFFBOARD, or in PX4's offboard-loss action, Hold, if
+    # the new agent took longer than COM_OF_LOSS_T) until the swarm landed, and was flown again:
+    # its flight log goes on in the same file, past the kill.
     r2 = read_truth(truth_path)[2]
     after = [e for e in r2 if float(e["t"]) > killed_s]
-    modes = [e["mode"] for e in after]
-    held = modes.index("AUTO.LOITER")
-    assert "OFFBOARD" in modes[held:], modes
-    assert all(not e["landed"] for e in after[:modes.index("OFFBOARD", held)])
+    until_landing = after[:[e["mode"] for e in after].index("AUTO.LAND")]
+    assert until_landing and all(not e["landed"] and e["armed"] for e in until_landing)
+    assert {e["mode"] for e in until_landing} <= {"OFFBOARD", "AUTO.LOITER"}
     flown = [float(line.split(",")[0]) for line in
              (run_dir / "flight-r2.csv").read_text().splitlines()[1:]]
     assert max(flown) > killed_s + 1.0

@@ -150,11 +150,17 @@ def test_a_3d_mission_on_px4_sitl_survives_a_killed_agent(tmp_path):
     assert summary["ok"] is True and summary["converged"] is True
     assert summary["vehicles"]["d2"]["restarts"] == 1 and "agent-d2~1" in pids
     assert all(v["landed_disarmed"] is True for v in summary["vehicles"].values()), summary
-    # Meanwhile d2 hovered in Hold, and flew again in OFFBOARD afterwards.
+    # d2 stayed in the air (OFFBOARD, or PX4's offboard-loss Hold while no agent streamed)
+    # until the swarm landed, and flew formation again (its flight log goes on past the kill).
     d2 = [json.loads(line) for line in truth_path.read_text().splitlines()
           if line.strip() and json.loads(line).get("sysid") == 2]
-    modes = [r["mode"] for r in d2 if r["t"] > killed_s]
-    assert "AUTO.LOITER" in modes and "OFFBOARD" in modes[modes.index("AUTO.LOITER"):], modes
+    after = [r for r in d2 if r["t"] > killed_s]
+    until_landing = after[:[r["mode"] for r in after].index("AUTO.LAND")]
+    assert until_landing and all(r["armed"] and not r["landed"] for r in until_landing)
+    assert {r["mode"] for r in until_landing} <= {"OFFBOARD", "AUTO.LOITER"}, \
+        {r["mode"] for r in until_landing}
+    flown = [float(line.split(",")[0]) for line in log.read_text().splitlines()[1:]]
+    assert max(flown) > killed_s + 1.0
     # Kept apart, and the distances formed (on truth, each frame 0.1-0.5 m off).
     assert summary["truth"]["min_inter_agent_distance"] > 1.0, summary["truth"]
     tracks = read_truth(truth_path)
