@@ -495,6 +495,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         if values and len(values) != len(vehicles):
             raise MissionError(f"{flag}: give it once per --vehicle ({len(vehicles)} times) or not "
                                f"at all; got {len(values)}")
+    if mission.origin is None and args.origin is None:
+        raise MissionError(
+            f"{args.mission}: origin: missing; an agent needs the mission frame's origin (lat, "
+            "lon, alt of its 0: e.g. the field's take-off point), from the mission or --origin "
+            "LAT,LON,ALT (swarmlink run passes PX4 SITL's default home to its own vehicles)")
     if len(vehicles) > 1 and args.backend == "mavsdk":
         raise MissionError("--backend mavsdk flies one vehicle per process; name one --vehicle, "
                            "or use the pymavlink backend to fly several")

@@ -537,6 +537,14 @@ def check_options(mission: Mission, options: RunOptions) -> None:
         px4_sitl.Px4BuildError: the PX4 SITL folder is not a build (also a usage error).
     """
     n = len(mission.vehicles)
+    if options.vehicle_kind == "external" and mission.origin is None:
+        # Real vehicles each have their own home: with no origin the mission frame would be
+        # PX4 SITL's default home, thousands of km from a real field (and the take-off heights
+        # in metres AMSL from it).
+        raise RunOptionsError(
+            f"{mission.source}: origin: a mission flown on real vehicles (--no-mock) needs its "
+            "origin (lat, lon, alt of the mission frame's 0: e.g. the field's take-off point); "
+            "add origin: {lat: ..., lon: ..., alt: ...}")
     if options.kinematics not in MOCK_KINEMATICS:
         raise RunOptionsError(f"kinematics must be one of {', '.join(MOCK_KINEMATICS)}; "
                               f"got {options.kinematics!r}")

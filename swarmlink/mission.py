@@ -895,7 +895,9 @@ def summarize_mission(m: Mission) -> list[str]:
     else:
         frame = f"frame: 3-D ({where} span down {pos[:, 2].min():.10g} .. {pos[:, 2].max():.10g} m)"
     if m.origin is None:
-        origin = "origin: none (positions are in the mission frame only)"
+        origin = ("origin: none: swarmlink run puts the frame's 0 at PX4 SITL's default home "
+                  "for its mock and PX4 SITL vehicles; real vehicles (--no-mock, swarmlink "
+                  "agent) refuse to fly without origin or --origin")
     else:
         o = m.origin
         origin = f"origin: lat {o.lat_deg:.10g} deg, lon {o.lon_deg:.10g} deg, alt {o.alt_m:.10g} m"

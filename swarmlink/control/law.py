@@ -41,6 +41,20 @@ added to the lag because the command is held that long. Two vehicles approaching
 each take half the room and each may be off by e. Scaling by s_i >= 0 keeps the direction h_i,
 so f_i^T p_i' >= 0 and V' <= 0 hold as before (s_i is one more admissible kappa_i factor;
 s_i = 0 only stops the agent, V' = 0 for it). tau = 0 (an ideal integrator) turns the cap off.
+The room also loses tau times the vehicle's present inward speed (what it will still cover
+before it responds), and the bound is applied by projection: each violated sphere's inward
+component is cut to the bound (several passes over the most violated one per agent).
+
+Push-back (beyond the paper). A lagging vehicle, or one that flies its setpoint turned (PX4's
+heading error), may move inward faster than the bound while its command does not: the bound
+on the command is then lowered by that surplus (TRACKING_PUSHBACK times it), which can make it
+negative, i.e. outward. The vehicle's motion comes from its positions (``motion.py``), not
+its reported velocity. On an ideal integrator the motion is the last command, which met the
+bound, so the push-back is zero up to the bound's change over one period. V' <= 0 still
+holds: whatever the projections give is kept only if f_i^T p_i' > 0, else the agent stops,
+and the final rescale to nu_max is a factor in (0, 1]. So an agent whose flow points into the
+sphere it is drifting into is stopped, not pushed out: the guarantee of V is kept before the
+clearance, and the clearance then rests on the cap having slowed it in time.
 
 Unicycle (paper eqs. 8-11, plus the saturation the paper leaves open)::
 

@@ -121,6 +121,21 @@ def test_agent_refuses_inconsistent_vehicle_flags_before_connecting_anything(cap
         assert "Traceback" not in err
 
 
+def test_a_mission_without_origin_is_refused_for_real_vehicles(capsys):
+    # Each real vehicle has its own home; a frame at PX4 SITL's default home would be far off.
+    distance = str(ROOT / "missions" / "distance-3d.yaml")  # it has no origin
+    assert main(["agent", "--mission", distance, "--vehicle", "d1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {distance}: origin: missing;") and "--origin" in err, err
+    assert main(["run", distance, "--no-mock", "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and "origin: a mission flown on real vehicles (--no-mock)" in err, err
+    # With --origin, or on the launcher's own vehicles, it is not refused (checked without flying).
+    from swarmlink.launcher import RunOptions, check_options
+    from swarmlink.mission import load_mission
+    check_options(load_mission(distance), RunOptions())
+
+
 def test_run_refuses_fewer_than_one_vehicle_per_process(capsys):
     for value in ("0", "-2", "two"):
         try:

@@ -645,7 +645,9 @@ def test_summary_of_a_large_unicycle_swarm_abbreviates_and_lists_warnings() -> N
     assert "vehicles: 12 (r1, r2, r3, ..., r11, r12)" in lines
     assert "graph: ring, 12 edges" in lines
     assert "frame: 3-D (targets span down -6 .. -5 m)" in lines
-    assert "origin: none (positions are in the mission frame only)" in lines
+    assert ("origin: none: swarmlink run puts the frame's 0 at PX4 SITL's default home for its "
+            "mock and PX4 SITL vehicles; real vehicles (--no-mock, swarmlink agent) refuse to fly "
+            "without origin or --origin") in lines
     assert "limits: max speed 1 m/s, gain 1, control rate 20 Hz, max yaw rate 1 rad/s" in lines
     assert "obstacles: none" in lines
     assert lines[-1].startswith("warning: m.yaml:5: vehicles: unicycle mission is not planar")
