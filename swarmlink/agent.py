@@ -129,6 +129,24 @@ CONVERGED_HYSTERESIS = 4.0
 #: late neighbour's state) above it does not. An unknown V (a neighbour stale) ends it at once.
 CONVERGED_CANCEL_AFTER_S = 0.5
 
+#: PX4's landing descent speed MPC_LAND_SPEED [m/s] (its default); PX4 descends faster above
+#: MPC_LAND_ALT1, so this is the slowest it goes.
+PX4_LAND_SPEED_M_S = 0.7
+
+#: A vehicle in AUTO.LAND whose estimate has been within this height [m] of the ground it booted
+#: on (or below it) for LANDING_STALL_S, and that PX4 still says is in the air, has stalled:
+#: PX4's land detector waits for a vertical speed its estimate never shows (a drifting
+#: estimate). PX4 allows a forced disarm then.
+LANDING_STALL_HEIGHT_M = 0.3
+LANDING_STALL_S = 5.0
+
+
+def landing_allowance_s(height_m: float, base_s: float = 20.0) -> float:
+    """How long a landing from ``height_m`` above the ground may take: twice the descent at
+    PX4's slowest landing speed, plus ``base_s`` (touchdown, the land detector, the disarm)."""
+    return base_s + 2.0 * max(height_m, 0.0) / PX4_LAND_SPEED_M_S
+
+
 #: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
 _AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
 _AT_START_WIRE = frozenset(p.value for p in _AT_START)
@@ -147,7 +165,8 @@ class AgentTimeouts:
     takeoff_s: float = 60.0
     offboard_s: float = 10.0
     barrier_s: float = 60.0
-    landing_s: float = 90.0
+    landing_s: float = 20.0
+    """The landing allowance on top of the descent's own time (``landing_allowance_s``)."""
     telemetry_stale_s: float = 0.5
     """Vehicle telemetry older than this stops the setpoint stream (PX4's failsafe acts)."""
     takeoff_tolerance_m: float = 0.3
@@ -237,6 +256,10 @@ class Agent:
         self.degraded = False
         self.stop_requested: str | None = None
         self.land_only = False
+        self.forced_disarm = False
+        """The landing stalled and the agent forced PX4 to disarm (summary, README Landing)."""
+        self._landing_allowance_s: float | None = None
+        self._stalled_since_s: float | None = None
         """Land the vehicle as soon as it is connected, and fly nothing (``swarmlink agent
         --land``: how the launcher lands a vehicle whose agent kept dying)."""
         self.failure: str | None = None
@@ -311,6 +334,7 @@ class Agent:
             "phase_cpu_s": self._phase_cpu(),
             "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
             "exit_code": self.exit_code,
+            "forced_disarm": self.forced_disarm,
         }
 
     def _phase_cpu(self) -> dict[str, float]:
@@ -555,19 +579,46 @@ class Agent:
     def _step_holding(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         self._fly_formation_if_due(now_s, peers)
 
+    def _height_m(self) -> float:
+        """Height above the ground the vehicle booted on [m] (its local frame's down is 0
+        there), or NaN."""
+        return -float(self.tel.local_pos_ned_m[2])
+
     def _step_landing(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         t = self.tel
-        if not t.armed and t.landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED):
-            self._enter(Phase.LANDED, now_s, "disarmed on the ground")
+        if not t.armed and (t.landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED)
+                            or self.forced_disarm):
+            self._enter(Phase.LANDED, now_s, "disarmed on the ground" + (
+                " (forced: PX4's land detector never said landed)" if self.forced_disarm else ""))
             return
+        height = self._height_m()
+        if self._landing_allowance_s is None and math.isfinite(height):
+            self._landing_allowance_s = landing_allowance_s(height, self.timeouts.landing_s)
+        grounded = (t.mode is FlightMode.LAND and t.landed_state is not LandedState.ON_GROUND
+                    and math.isfinite(height) and height <= LANDING_STALL_HEIGHT_M)
+        self._stalled_since_s = (self._stalled_since_s if self._stalled_since_s is not None
+                                 else now_s) if grounded else None
         due = self.handle is None or (self.handle.done and self._elapsed(now_s) % 1.0 < self.dt_s)
         if due and t.mode is not FlightMode.LAND:
             self.handle = self.link.land()
         elif due and t.landed_state is LandedState.ON_GROUND and self._elapsed(now_s) > 3.0:
             # Down but still armed (it never took off, so PX4's landing disarm may not come).
             self.handle = self.link.disarm()
-        if self._elapsed(now_s) > self.timeouts.landing_s:
-            self.failure = self.failure or f"not landed within {self.timeouts.landing_s:g} s"
+        elif due and self._stalled_since_s is not None and now_s - self._stalled_since_s >= LANDING_STALL_S:
+            # On the ground by its own estimate, yet PX4's land detector still says airborne:
+            # it waits for a vertical speed the estimate never shows. Force the disarm, and say so.
+            if not self.forced_disarm:
+                log.error("agent %s: landing stalled: %.2f m above its ground for %.0f s in "
+                          "AUTO.LAND, PX4 still says in the air; forcing the disarm",
+                          self.vehicle_id, height, now_s - self._stalled_since_s)
+            self.forced_disarm = True
+            self.handle = self.link.disarm(force=True)
+        allowance = self._landing_allowance_s or landing_allowance_s(0.0, self.timeouts.landing_s)
+        if self._elapsed(now_s) > allowance:
+            self.failure = self.failure or (
+                f"not landed within {allowance:.0f} s (from {height:.1f} m at PX4's landing speed, "
+                f"{PX4_LAND_SPEED_M_S:g} m/s, twice over, plus {self.timeouts.landing_s:g} s); "
+                "the vehicle may still be armed: check it")
             self._enter(Phase.ABORTED, now_s, self.failure)
 
     def _step_done(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:

@@ -65,6 +65,7 @@ from typing import Any, Final, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from .agent import landing_allowance_s
 from .clock import MonotonicClock, RateLoop
 from .errors import SwarmlinkError
 from . import px4_sitl
@@ -427,6 +428,18 @@ def _neighbour_lists(mission: Mission) -> list[list[int]]:
 def _overall_timeout_s(mission: Mission, options: RunOptions) -> float:
     return (options.startup_allowance_s + mission.convergence.timeout_s
             + mission.convergence.hold_s + options.landing_allowance_s)
+
+
+def _landing_s(mission: Mission) -> float:
+    """What the highest vehicle's landing may take (``agent.landing_allowance_s``), plus 10 s."""
+    heights = [-v.start_ned_m[2] for v in mission.vehicles] + [
+        -v.target_ned_m[2] for v in mission.vehicles if v.target_ned_m is not None]
+    return landing_allowance_s(max(heights)) + 10.0
+
+
+def _stop_grace_s(mission: Mission, options: RunOptions) -> float:
+    """How long agents get to land after a stop: enough for the highest one's descent."""
+    return max(options.stop_grace_s, _landing_s(mission))
 
 
 def _agent_groups(mission: Mission, options: RunOptions) -> list[list[tuple[str, str, int]]]:
@@ -922,13 +935,13 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             begin_stop(f"timeout after {deadline_s:.0f} s (convergence.timeout_s "
                        f"{mission.convergence.timeout_s:g} s + start-up and landing allowances)",
                        True, now_s)
-        if stop.since_s is not None and now_s - stop.since_s > options.stop_grace_s:
-            view.event(f"agents still running {options.stop_grace_s:g} s after the stop: "
-                       "killing them")
+        if stop.since_s is not None and now_s - stop.since_s > _stop_grace_s(mission, options):
+            view.event(f"agents still running {_stop_grace_s(mission, options):.0f} s after the "
+                       "stop (their landing allowance): killing them; check the vehicles")
             kill_now = True
             break
 
-    _stop_all(processes, 0.0 if kill_now else options.stop_grace_s)
+    _stop_all(processes, 0.0 if kill_now else _stop_grace_s(mission, options))
     return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options, truth,
                    supervisor.restarted)
 
@@ -980,7 +993,8 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         track = tracks.get(sysids[mission.index_of(vid)]) if tracks is not None else None
         down = (bool(track.landed[-1]) and not bool(track.armed[-1])) if track is not None else None
         vehicles[vid] = {"exit_code": code, "final_phase": final_phase,
-                         "restarts": restarted[vid], "landed_disarmed": down}
+                         "restarts": restarted[vid], "landed_disarmed": down,
+                         "forced_disarm": bool(line is not None and line.get("forced_disarm"))}
         all_converged = all_converged and "converged" in entered
         landed = landed and code == 0 and final_phase == "landed" and down is not False
 

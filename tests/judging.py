@@ -55,7 +55,7 @@ def judge_fig3_run(mission: Mission, summary: dict[str, Any], truth_path: Path) 
     n = len(mission.vehicles)
     assert summary["converged"] is True, summary
     assert all(v == {"exit_code": 0, "final_phase": "landed", "restarts": 0,
-                     "landed_disarmed": True}
+                     "landed_disarmed": True, "forced_disarm": False}
                for v in summary["vehicles"].values()), summary["vehicles"]
     tracks = read_truth(truth_path)
     assert sorted(tracks) == list(range(1, n + 1)), f"truth has sysids {sorted(tracks)}"

@@ -43,6 +43,7 @@ from pymavlink.dialects.v20 import development as mavlink
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3, px4_local_to_geodetic
 from swarmlink.transport.vehicle_link import (
+    FORCE_DISARM_MAGIC,
     OFFBOARD_LOSS_ACTIONS,
     CommandHandle,
     TelemetryState,
@@ -692,8 +693,12 @@ class MavlinkVehicleLink:
         """Arm (400, p1 = 1), after COM_OBL_RC_ACT is confirmed (it is set first if needed)."""
         return self.send_command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, after=self.configure_failsafe())
 
-    def disarm(self) -> CommandHandle:
-        """Disarm (400, p1 = 0); PX4 refuses in the air (TEMPORARILY_REJECTED)."""
+    def disarm(self, force: bool = False) -> CommandHandle:
+        """Disarm (400, p1 = 0); PX4 refuses in the air (TEMPORARILY_REJECTED) unless ``force``
+        (p2 = 21196: motors off whatever the land detector says)."""
+        if force:
+            return self.send_command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, float(FORCE_DISARM_MAGIC),
+                                     description="COMMAND_LONG 400 (forced disarm)")
         return self.send_command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
 
     def takeoff(self, alt_amsl_m: float | None = None) -> CommandHandle:

@@ -74,6 +74,7 @@ from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3
 from swarmlink.transport.mavlink_link import BODY_VELOCITY_TYPE_MASK, NED_VELOCITY_TYPE_MASK
 from swarmlink.transport.vehicle_link import (
+    FORCE_DISARM_MAGIC,
     OFFBOARD_LOSS_ACTIONS,
     CommandHandle,
     CommandResult,
@@ -759,8 +760,12 @@ class MavsdkVehicleLink:
         return self._action_op("arm (COMPONENT_ARM_DISARM 1)", "arm_async", _MAV_CMD_COMPONENT_ARM_DISARM,
                                after=self._failsafe_future)
 
-    def disarm(self) -> CommandHandle:
-        """Action ``disarm`` (400, p1 = 0); PX4 refuses in the air (TEMPORARILY_REJECTED)."""
+    def disarm(self, force: bool = False) -> CommandHandle:
+        """Action ``disarm`` (400, p1 = 0); PX4 refuses in the air (TEMPORARILY_REJECTED).
+        ``force``: our own COMMAND_LONG with p2 = 21196 (Action has no forced disarm)."""
+        if force:
+            return self._direct_command("disarm (forced, COMPONENT_ARM_DISARM 0 21196)",
+                                        _MAV_CMD_COMPONENT_ARM_DISARM, (0.0, float(FORCE_DISARM_MAGIC)))
         return self._action_op("disarm (COMPONENT_ARM_DISARM 0)", "disarm_async", _MAV_CMD_COMPONENT_ARM_DISARM)
 
     def takeoff(self, alt_amsl_m: float | None = None) -> CommandHandle:

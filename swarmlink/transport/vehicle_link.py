@@ -40,6 +40,9 @@ __all__ = [
 #: ``failsafe.offboard_loss`` -> PX4 COM_OBL_RC_ACT (``failsafe.cpp`` fromOffboardLossActParam).
 OFFBOARD_LOSS_ACTIONS: dict[str, int] = {"hold": 5, "land": 4, "rtl": 3}
 
+FORCE_DISARM_MAGIC = 21196
+"""COMPONENT_ARM_DISARM param2 that makes PX4 disarm whatever its land detector says."""
+
 
 @dataclass(frozen=True)
 class MavlinkEndpoint:
@@ -319,8 +322,9 @@ class VehicleLink(Protocol):
     def arm(self) -> CommandHandle:
         """Arm (after the failsafe is configured)."""
 
-    def disarm(self) -> CommandHandle:
-        """Disarm (refused in the air)."""
+    def disarm(self, force: bool = False) -> CommandHandle:
+        """Disarm (refused in the air); ``force``: PX4's param2 21196, which disarms whatever
+        the land detector says (motors off: only for a vehicle known to be on the ground)."""
 
     def takeoff(self, alt_amsl_m: float | None = None) -> CommandHandle:
         """Take off to an altitude [m AMSL] (None: PX4's MIS_TAKEOFF_ALT above the vehicle)."""

@@ -36,7 +36,8 @@ SUMMARY_KEYS = {"converged", "time_s", "final_V", "final_error_m", "max_speed",
 FAST_LANDING = ["MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
 RUN_TIMEOUT_S = 150.0
 # A vehicle's entry in the summary after a good run on the mock.
-LANDED = {"exit_code": 0, "final_phase": "landed", "restarts": 0, "landed_disarmed": True}
+LANDED = {"exit_code": 0, "final_phase": "landed", "restarts": 0, "landed_disarmed": True,
+          "forced_disarm": False}
 
 
 def reduced_fig3(tmp_path: Path) -> Path:
@@ -401,7 +402,7 @@ def test_run_no_mock_flies_the_vehicles_named_in_the_mission_with_mavsdk(tmp_pat
     assert summary["converged"] is True
     # Nothing sees these vehicles' truth: the summary says so rather than guess.
     assert summary["vehicles"] == {vid: {"exit_code": 0, "final_phase": "landed", "restarts": 0,
-                                         "landed_disarmed": None}
+                                         "landed_disarmed": None, "forced_disarm": False}
                                    for vid in ("a", "b")}
     assert "mock" not in recorded_pids(run_dir)
     assert "--backend mavsdk" in (run_dir / "agent-a.cmd").read_text()
@@ -487,4 +488,26 @@ def test_run_mission_times_out_lands_everyone_and_leaves_nothing(tmp_path, port_
     assert view.statuses > 10
     assert result.summary["converged"] is False
     assert_all_landed_and_disarmed(run_dir / "truth.jsonl", 2)
+    assert_no_process_left(run_dir)
+
+
+def test_a_landing_that_stalls_is_force_disarmed_on_the_ground_and_reported(tmp_path, launch,
+                                                                             port_bases):
+    # The mock's estimate sinks faster than PX4's land detector allows (MOCK_EKF_Z_DRIFT): on
+    # the ground, PX4 would say "in the air" for ever. The agent forces the disarm and says so.
+    mission_path = pair_mission(tmp_path)
+    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
+    proc = launch(run_args(mission_path, run_dir, port_bases(2), "--truth", str(truth_path),
+                           "--mock-param", "MOCK_EKF_Z_DRIFT=0.5"), run_dir)
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["ok"] is True
+    assert summary["vehicles"] == {vid: {**LANDED, "forced_disarm": True} for vid in ("a", "b")}
+    assert "landing stalled" in (run_dir / "agent-a.log").read_text()
+    # Truly on the ground when disarmed (the truth, not the sinking estimate).
+    for sysid, entries in read_truth(truth_path).items():
+        last_armed = max(k for k, e in enumerate(entries) if e["armed"])
+        disarmed = entries[last_armed + 1]
+        assert not disarmed["armed"] and disarmed["down"] > -0.2, (sysid, disarmed)
     assert_no_process_left(run_dir)
