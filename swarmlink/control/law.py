@@ -274,10 +274,12 @@ def _limit_inward(
     """The guard (and with ``cap`` the approach cap): bound each speed toward a sphere's centre.
 
     Inside an inflated sphere the bound is 0 (the hard guard); elsewhere it is the approach
-    cap (module docstring). Each pass removes, per agent, the excess inward component of its
-    most violated sphere (a projection onto a half-space that contains 0); an agent still
-    violating one after the passes stops, and so does one whose velocity the projections turned
-    to 90 deg or more from its flow (Theorem 1(b) needs less), so f_i^T p_i' >= 0 always.
+    cap (module docstring), lowered by the push-back (possibly below 0: outward) when
+    ``actual`` says the vehicle already moves inward faster. Each pass removes, per agent, the
+    excess inward component of its most violated sphere (a projection onto that half-space); an
+    agent still violating one after the passes stops, and so does one whose velocity the
+    projections turned to 90 deg or more from its flow (Theorem 1(b) needs less), so
+    f_i^T p_i' >= 0 always.
     """
     k = len(spheres)
     if not k or (hits is None or not np.any(hits.inside)) and not (cap and params.response_time_s > 0):
