@@ -465,8 +465,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     vehicles = summary["vehicles"]
     for vid, info in vehicles.items():
         why = result.agent_failures.get(vid)
+        notes = [f"restarted {info['restarts']}x"] if info.get("restarts") else []
+        if info.get("forced_disarm"):
+            notes.append("landing stalled: force-disarmed")
+        if info.get("landed_disarmed") is False:
+            notes.append("NOT landed and disarmed by the truth: check the vehicle")
         print(f"  {vid:<20} exit {info['exit_code']}, final phase {info['final_phase']}"
-              + (f" ({why})" if why else ""))
+              + "".join(f"; {n}" for n in notes) + (f" ({why})" if why else ""))
     print(f"  run folder           {result.run_dir}")
     if args.trace:
         print(f"  trace                {args.trace}")
