@@ -49,8 +49,8 @@ def judge_fig3_run(mission: Mission, summary: dict[str, Any], truth_path: Path) 
     its start, flew, and ended landed and disarmed; the formation held when the swarm converged
     is the target shape; the summary's true figures are the truth file's; the obstacle made r1
     avoid it (true clearance below the trigger distance) and nobody reached its centre. A
-    positive true clearance is not asserted here: on PX4 SITL the approach cap kept it in 6
-    runs of 7, the seventh went 0.99 m in (the README's "What holds on real PX4").
+    positive true clearance is not asserted here: on PX4 SITL the approach cap kept it in 9
+    runs of 10, one went 0.99 m in (the README's "What holds on real PX4").
     """
     n = len(mission.vehicles)
     assert summary["converged"] is True, summary

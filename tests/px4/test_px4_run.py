@@ -161,13 +161,20 @@ def test_a_3d_mission_on_px4_sitl_survives_a_killed_agent(tmp_path):
         {r["mode"] for r in until_landing}
     flown = [float(line.split(",")[0]) for line in log.read_text().splitlines()[1:]]
     assert max(flown) > killed_s + 1.0
-    # Kept apart, and the distances formed (on truth, each frame 0.1-0.5 m off).
+    # Kept apart, and the distances formed: as the agents saw them (their reported positions),
+    # to the mission's tolerance; on truth, to what PX4's estimates allow (each vehicle's is
+    # up to 0.6 m off horizontally and 0.9 m vertically: README "What holds on real PX4").
     assert summary["truth"]["min_inter_agent_distance"] > 1.0, summary["truth"]
+    targets, edges = mission.targets_ned_m(), mission.edge_array()
+    want = np.linalg.norm(targets[edges[:, 0]] - targets[edges[:, 1]], axis=1)
+    final = np.array([summary["final_positions"][vid] for vid in mission.ids])
+    reported = np.linalg.norm(final[edges[:, 0]] - final[edges[:, 1]], axis=1)
+    # (held within 4x the tolerance in V: twice the RMS edge error, all of it on one edge at worst)
+    worst_m = 2 * np.sqrt(len(edges)) * mission.formation_error_m(mission.convergence.tolerance)
+    np.testing.assert_allclose(reported, want, atol=worst_m + 0.05)
     tracks = read_truth(truth_path)
     t = summary["phases"]["converged"]
     pos = np.array([[np.interp(t, tracks[s].times_s, tracks[s].pos_ned_m[:, k]) for k in range(3)]
                     for s in range(1, len(mission.vehicles) + 1)])
-    targets, edges = mission.targets_ned_m(), mission.edge_array()
     lengths = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
-    want = np.linalg.norm(targets[edges[:, 0]] - targets[edges[:, 1]], axis=1)
-    np.testing.assert_allclose(lengths, want, atol=1.0)
+    np.testing.assert_allclose(lengths, want, atol=2.0)
