@@ -111,6 +111,9 @@ the mock's unicycle either way."""
 
 log = logging.getLogger(__name__)
 
+TRUTH_SETTLE_S: Final = 2.5
+"""At the end of a run, how long the truth may take to show the vehicles disarmed [s]."""
+
 FORMATION_PHASES: Final = frozenset({"formation", "converged"})
 _MAVLINK2_MAGIC: Final = 0xFD
 _MAX_PORT: Final = 65535
@@ -941,6 +944,16 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             kill_now = True
             break
 
+    if tail is not None and not kill_now:
+        # PX4 says "disarmed" in its 1 Hz HEARTBEAT only: give the truth up to that long (and
+        # some) to catch up with what the agents saw, so the summary's landed_disarmed is not
+        # the state of a second ago.
+        settle_until = clock.monotonic_s() + TRUTH_SETTLE_S
+        while clock.monotonic_s() < settle_until:
+            tail.update()
+            if all(tail.modes.get(s, "").endswith(" disarmed") for s in sysid_of.values()):
+                break
+            time.sleep(0.1)
     _stop_all(processes, 0.0 if kill_now else _stop_grace_s(mission, options))
     return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options, truth,
                    supervisor.restarted)
