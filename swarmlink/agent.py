@@ -138,7 +138,10 @@ PX4_LAND_SPEED_M_S = 0.7
 #: PX4's land detector waits for a vertical speed its estimate never shows (a drifting
 #: estimate). PX4 allows a forced disarm then.
 LANDING_STALL_HEIGHT_M = 0.3
-LANDING_STALL_S = 5.0
+#: Long enough for PX4's own land detector and COM_DISARM_LAND after a real touchdown: on PX4
+#: SITL the estimate reads 0.6-0.7 m *below* the ground at touchdown, so a 5 s wait forced
+#: three of four disarms that PX4 would have done itself.
+LANDING_STALL_S = 15.0
 
 
 def landing_allowance_s(height_m: float, base_s: float = 20.0) -> float:

@@ -1004,7 +1004,11 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
             code = int(line["exit_code"])
         # What the truth last said of the vehicle (None: nothing sees it, or no truth of it).
         track = tracks.get(sysids[mission.index_of(vid)]) if tracks is not None else None
-        down = (bool(track.landed[-1]) and not bool(track.armed[-1])) if track is not None else None
+        # Disarmed, and down: PX4's land detector says so, or (after a forced disarm, which it
+        # may never follow) the vehicle is truly within 0.5 m of where it booted.
+        down = (not bool(track.armed[-1]) and (bool(track.landed[-1]) or abs(
+            float(track.pos_ned_m[-1, 2] - track.pos_ned_m[0, 2])) < 0.5)
+                ) if track is not None else None
         vehicles[vid] = {"exit_code": code, "final_phase": final_phase,
                          "restarts": restarted[vid], "landed_disarmed": down,
                          "forced_disarm": bool(line is not None and line.get("forced_disarm"))}

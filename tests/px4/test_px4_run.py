@@ -111,3 +111,70 @@ def test_the_mavsdk_backend_flies_every_phase_on_px4_sitl(tmp_path):
               for s in (1, 2))
     np.testing.assert_allclose(np.subtract(pb, pa), [0.0, 4.0, 0.0], atol=1.2)
 
+
+def test_a_3d_mission_on_px4_sitl_survives_a_killed_agent(tmp_path):
+    """distance-3d (four vehicles at 4-10 m) with d2's agent SIGKILLed in formation flight: PX4
+    holds d2 in the offboard-loss action, the launcher starts the agent again, it takes the
+    airborne vehicle over, and the swarm converges and lands (exit 0), kept apart on truth."""
+    import signal
+    import time
+
+    build = px4_build()
+    mission_path = REPO / "missions" / "distance-3d.yaml"
+    mission = load_mission(str(mission_path))
+    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build, "--json",
+         "--run-dir", str(run_dir), "--truth", str(truth_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+        start_new_session=True)
+    try:
+        log, deadline = run_dir / "flight-d2.csv", time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and len(log.read_text().splitlines()) > 20:  # 1 s of formation
+                break
+            time.sleep(0.05)
+        assert log.exists(), "d2 never flew formation"
+        killed_s = float(log.read_text().splitlines()[-1].split(",")[0])
+        os.kill(json.loads((run_dir / "pids.json").read_text())["children"]["agent-d2"],
+                signal.SIGKILL)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            proc.communicate(timeout=60)
+    pids = json.loads((run_dir / "pids.json").read_text())["children"]
+    assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{err[-3000:]}"
+    summary = json.loads(out)
+    assert summary["ok"] is True and summary["converged"] is True
+    assert summary["vehicles"]["d2"]["restarts"] == 1 and "agent-d2~1" in pids
+    assert all(v["landed_disarmed"] is True for v in summary["vehicles"].values()), summary
+    # d2 stayed in the air (OFFBOARD, or PX4's offboard-loss Hold while no agent streamed)
+    # until the swarm landed, and flew formation again (its flight log goes on past the kill).
+    d2 = [json.loads(line) for line in truth_path.read_text().splitlines()
+          if line.strip() and json.loads(line).get("sysid") == 2]
+    after = [r for r in d2 if r["t"] > killed_s]
+    until_landing = after[:[r["mode"] for r in after].index("AUTO.LAND")]
+    assert until_landing and all(r["armed"] and not r["landed"] for r in until_landing)
+    assert {r["mode"] for r in until_landing} <= {"OFFBOARD", "AUTO.LOITER"}, \
+        {r["mode"] for r in until_landing}
+    flown = [float(line.split(",")[0]) for line in log.read_text().splitlines()[1:]]
+    assert max(flown) > killed_s + 1.0
+    # Kept apart, and the distances formed: as the agents saw them (their reported positions),
+    # to the mission's tolerance; on truth, to what PX4's estimates allow (each vehicle's is
+    # up to 0.6 m off horizontally and 0.9 m vertically: README "What holds on real PX4").
+    assert summary["truth"]["min_inter_agent_distance"] > 1.0, summary["truth"]
+    targets, edges = mission.targets_ned_m(), mission.edge_array()
+    want = np.linalg.norm(targets[edges[:, 0]] - targets[edges[:, 1]], axis=1)
+    final = np.array([summary["final_positions"][vid] for vid in mission.ids])
+    reported = np.linalg.norm(final[edges[:, 0]] - final[edges[:, 1]], axis=1)
+    # (held within 4x the tolerance in V: twice the RMS edge error, all of it on one edge at worst)
+    worst_m = 2 * np.sqrt(len(edges)) * mission.formation_error_m(mission.convergence.tolerance)
+    np.testing.assert_allclose(reported, want, atol=worst_m + 0.05)
+    tracks = read_truth(truth_path)
+    t = summary["phases"]["converged"]
+    pos = np.array([[np.interp(t, tracks[s].times_s, tracks[s].pos_ned_m[:, k]) for k in range(3)]
+                    for s in range(1, len(mission.vehicles) + 1)])
+    lengths = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
+    np.testing.assert_allclose(lengths, want, atol=2.0)
