@@ -173,7 +173,9 @@ def assert_flight_logs_line_up_with_the_truth(mission: Any, run_dir: Path, truth
         assert len(rows) > 10 * mission.control.rate_hz
         assert {r["phase"] for r in rows} <= {"formation", "converged", "holding"}
         t = np.array([float(r["t"]) for r in rows])
-        assert np.all(np.diff(t) > 0)
+        # On one clock, never backwards; a reaction to a neighbour's news can step within the
+        # same millisecond as the tick before it, so equal times are fine.
+        assert np.all(np.diff(t) >= 0)
         cmd = np.array([[float(r[c]) for c in ("cmd_north", "cmd_east", "cmd_down")] for r in rows])
         # (the log keeps 0.1 mm/s per component: up to 9e-5 m/s over the limit in the norm)
         assert np.linalg.norm(cmd, axis=1).max() <= mission.control.max_speed_m_s + 1e-4
