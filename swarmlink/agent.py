@@ -1,7 +1,8 @@
 """One vehicle's agent: the flight state machine that wires the bus, the vehicle link and the law.
 
-Owns the sequence a vehicle flies (every transition logged and published as the ``phase`` of
-its state messages)::
+Runs the sequence a vehicle flies, whose phases and transitions are the table in
+``swarmlink/phases.py`` (every transition logged and published as the ``phase`` of its state
+messages)::
 
     connect -> wait_healthy -> arm -> takeoff -> offboard -> barrier -> formation
             -> converged (hold_s) -> landing -> landed         (on_converged: land)
@@ -14,10 +15,10 @@ offboard-loss failsafe (COM_OBL_RC_ACT, set before arming) takes over; a stop re
 (Ctrl-C, SIGTERM) in any phase sends zero velocity, then lands; a barrier timeout aborts and
 lands. The agent never leaves its vehicle in OFFBOARD with a stale stream on purpose.
 
-It computes its command with the same control core the simulator uses: ``tasks.py`` on its own
-star of edges (itself and its graph neighbours, index 0 is itself) and ``law.py`` for itself
-alone, with the obstacles of the mission as if sensed and every other vehicle known on the bus
-as a sphere when ``avoidance.agent_radius`` > 0.
+It computes its command with ``formation_step.py``, a pure function over the same control core
+the simulator uses: ``tasks.py`` on its own star of edges (itself and its graph neighbours,
+index 0 is itself) and ``law.py`` for itself alone, with the obstacles of the mission as if
+sensed and every other vehicle known on the bus as a sphere when ``avoidance.agent_radius`` > 0.
 
 When it steps. ``tick`` runs at the mission's ``rate_hz``: it reads the vehicle, runs the phase,
 sends a setpoint and publishes our state. Between ticks, ``react`` steps the law the moment a
@@ -42,7 +43,6 @@ does no I/O of its own besides its two transports and logging.
 
 from __future__ import annotations
 
-import enum
 import gc
 import logging
 import math
@@ -57,19 +57,25 @@ import numpy as np
 import numpy.typing as npt
 
 from .clock import Clock, RateLoop
-from .control.law import LawParams, compute_command, initial_blend
+from .control.law import LawParams, initial_blend
 from .control.motion import PositionMotion
-from .control.obstacles import (
-    SphereSet,
-    agent_spheres,
-    concat_spheres,
-    obstacle_spheres,
-    slice_at_altitude,
-)
-from .control.tasks import formation_gradient, prepare_edges
+from .control.obstacles import SphereSet, obstacle_spheres
 from .flight_log import FlightLog
+from .formation_step import Star, formation_step, local_share, vehicle_spheres
 from .messages import AgentState
 from .mission import Mission
+from .phases import (
+    CONVERGED_CANCEL_AFTER_S,
+    CONVERGED_HYSTERESIS,
+    LANDING_STALL_HEIGHT_M,
+    LANDING_STALL_S,
+    PX4_LAND_SPEED_M_S,
+    TRANSITIONS,
+    AgentTimeouts,
+    IllegalTransition,
+    Phase,
+    landing_allowance_s,
+)
 from .sim import agent_reach_m, law_params
 from .transport.vehicle_link import CommandHandle, FlightMode, LandedState, VehicleLink
 from .transport.zenoh_bus import PeerBus, ReceivedState, SharedSession
@@ -85,6 +91,7 @@ __all__ = [
     "mission_origin",
     "fly",
     "graph_neighbours",
+    "landing_allowance_s",
     "open_vehicle_link",
     "resolve_vehicle_endpoint",
     "run_agent",
@@ -101,88 +108,12 @@ DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 """Mission origin [deg, deg, m AMSL] when a mission names none: PX4 SITL's default home."""
 
 
-class Phase(str, enum.Enum):
-    """The agent's flight phases; the value is what goes on the wire."""
-
-    CONNECT = "connect"
-    WAIT_HEALTHY = "wait_healthy"
-    ARM = "arm"
-    TAKEOFF = "takeoff"
-    OFFBOARD = "offboard"
-    BARRIER = "barrier"
-    FORMATION = "formation"
-    CONVERGED = "converged"
-    HOLDING = "holding"
-    LANDING = "landing"
-    LANDED = "landed"
-    ABORTED = "aborted"
-
-
-#: Once V fell below the tolerance, the hold goes on while V stays below this many times the
-#: tolerance (V sums squared errors: 4x is twice the formation error). A real position estimate
-#: (PX4's EKF2, and the PX4-like mock's) puts noise of the tolerance's size on V: without a band,
-#: one noisy sample restarts the hold, and on PX4 SITL one paper-fig3 run in four never held
-#: 2 s (README, Real PX4 SITL).
-CONVERGED_HYSTERESIS = 4.0
-
-#: ... and V must stay above the band this long [s] to end the hold: one noisy sample (or one
-#: late neighbour's state) above it does not. An unknown V (a neighbour stale) ends it at once.
-CONVERGED_CANCEL_AFTER_S = 0.5
-
-#: PX4's landing descent speed MPC_LAND_SPEED [m/s] (its default); PX4 descends faster above
-#: MPC_LAND_ALT1, so this is the slowest it goes.
-PX4_LAND_SPEED_M_S = 0.7
-
-#: A vehicle in AUTO.LAND whose estimate has been within this height [m] of the ground it booted
-#: on (or below it) for LANDING_STALL_S, and that PX4 still says is in the air, has stalled:
-#: PX4's land detector waits for a vertical speed its estimate never shows (a drifting
-#: estimate). PX4 allows a forced disarm then.
-LANDING_STALL_HEIGHT_M = 0.3
-#: Long enough for PX4's own land detector and COM_DISARM_LAND after a real touchdown: on PX4
-#: SITL the estimate reads 0.6-0.7 m *below* the ground at touchdown, so a 5 s wait forced
-#: three of four disarms that PX4 would have done itself.
-LANDING_STALL_S = 15.0
-
-
-def landing_allowance_s(height_m: float, base_s: float = 20.0) -> float:
-    """How long a landing from ``height_m`` above the ground may take: twice the descent at
-    PX4's slowest landing speed, plus ``base_s`` (touchdown, the land detector, the disarm)."""
-    return base_s + 2.0 * max(height_m, 0.0) / PX4_LAND_SPEED_M_S
-
-
 #: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
 _AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
 _AT_START_WIRE = frozenset(p.value for p in _AT_START)
 #: Phases in which the agent streams setpoints itself.
 _STREAMING = frozenset({Phase.OFFBOARD, Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED,
                         Phase.HOLDING})
-
-
-@dataclass(frozen=True)
-class AgentTimeouts:
-    """How long each phase may take before the agent gives up [s]."""
-
-    connect_s: float = 30.0
-    healthy_s: float = 30.0
-    arm_s: float = 10.0
-    takeoff_s: float = 60.0
-    offboard_s: float = 10.0
-    barrier_s: float = 60.0
-    landing_s: float = 20.0
-    """The landing allowance on top of the descent's own time (``landing_allowance_s``)."""
-    telemetry_stale_s: float = 0.5
-    """Vehicle telemetry older than this stops the setpoint stream (PX4's failsafe acts)."""
-    takeoff_tolerance_m: float = 0.3
-    """How close to the start altitude counts as arrived."""
-
-
-@dataclass
-class _Local:
-    """The agent's own star of the formation graph, prepared once."""
-
-    neighbours: tuple[str, ...]
-    terms: object
-    dim: int
 
 
 @dataclass
@@ -292,14 +223,12 @@ class Agent:
 
     # ------------------------------------------------------------------ set-up
 
-    def _prepare_local(self) -> _Local:
+    def _prepare_local(self) -> Star:
         neighbours = graph_neighbours(self.mission, self.vehicle_id)
         mine = [self.mission.index_of(v) for v in neighbours]
-        dim = 2 if self.mission.planar else 3
-        targets = self.mission.targets_ned_m()[[self.index, *mine]][:, :dim]
-        star = np.array([[0, k] for k in range(1, len(mine) + 1)], dtype=np.int64).reshape(-1, 2)
-        terms = prepare_edges(self.mission.control.task, targets, star)
-        return _Local(neighbours, terms, dim)
+        return Star.of(self.mission.control.task, neighbours,
+                       self.mission.targets_ned_m()[[self.index, *mine]],
+                       2 if self.mission.planar else 3)
 
     # ------------------------------------------------------------------ public
 
@@ -396,6 +325,9 @@ class Agent:
     def _enter(self, phase: Phase, now_s: float, why: str = "") -> None:
         if phase is self.phase:
             return
+        if phase not in TRANSITIONS[self.phase]:
+            raise IllegalTransition(f"agent {self.vehicle_id}: {self.phase.value} -> {phase.value} "
+                                    f"is not in swarmlink/phases.py's table ({why or 'no reason'})")
         log.info("agent %s: %s -> %s%s", self.vehicle_id, self.phase.value, phase.value,
                  f" ({why})" if why else "")
         cpu_s = time.process_time()
@@ -648,12 +580,6 @@ class Agent:
             else:
                 log.warning("agent %s: vehicle telemetry back; streaming again", self.vehicle_id)
 
-    def _actual_motion(self) -> FloatArray | None:
-        """(1, 3) how the vehicle is moving, from its positions (control/motion.py says why
-        not its reported velocity), for the guard's push-back; None until known."""
-        v = self.motion.velocity()
-        return None if v is None else v[None, :]
-
     def _own_position(self, now_s: float) -> FloatArray:
         """Where the vehicle is at ``now_s``: its last reported position carried forward by its
         velocity (a reaction steps on telemetry up to one period old)."""
@@ -688,28 +614,23 @@ class Agent:
             log.warning("agent %s: neighbours fresh again: resuming the formation", self.vehicle_id)
         self.degraded = False
         own = self._own_position(now_s)
-        local_pos = np.array([own, *(peers[v].state.pos_ned_m for v in self.local.neighbours)])
-        flow, share = formation_gradient(self.local.terms, local_pos[:, : self.local.dim], self.gain)  # type: ignore[arg-type]
-        self.v_share = float(share[0])
-        if self.local.dim == 3:
-            flow3 = flow[:1]
-        else:
-            flow3 = np.zeros((1, 3))
-            flow3[0, : self.local.dim] = flow[0]
-        spheres = self._spheres(now_s, own, peers)
-        yaw = self.tel.yaw_rad
+        neighbour_pos = np.array([peers[v].state.pos_ned_m for v in self.local.neighbours],
+                                 dtype=np.float64).reshape(-1, 3)
         # c_i (eq. 6) decays over the time the previous command was actually held: one period
         # between ticks, less when a neighbour's news made us step in between.
         held_s = self.dt_s if self._last_step_s is None else min(max(now_s - self._last_step_s, 1e-4), self.dt_s)
         self._last_step_s = now_s
-        motion = self._actual_motion()
-        cmd = compute_command(flow3, own[None, :], np.array([yaw if math.isfinite(yaw) else 0.0]),
-                              self.blend, spheres, self.params, held_s, vel_actual_ned=motion)
+        motion = self.motion.velocity()
+        step = formation_step(self.local, own, self.tel.yaw_rad, neighbour_pos,
+                              self._spheres(now_s, own, peers), self.params, self.gain,
+                              self.blend, held_s, motion)
+        cmd = step.command
+        self.v_share = step.v_share
         self.blend = cmd.blend
         if self.flight_log is not None:
-            self.flight_log.row(now_s, self.phase.value, own, self.tel.vel_ned_m_s,
-                                None if motion is None else motion[0], cmd.vel_ned_m_s[0],
-                                float(cmd.blend[0]), bool(cmd.avoiding[0]), self.v_share)
+            self.flight_log.row(now_s, self.phase.value, own, self.tel.vel_ned_m_s, motion,
+                                cmd.vel_ned_m_s[0], float(cmd.blend[0]), bool(cmd.avoiding[0]),
+                                self.v_share)
         if self.params.unicycle:
             self.link.send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
                                          float(cmd.yaw_rate_rad_s[0]))
@@ -739,36 +660,27 @@ class Agent:
         return tuple(known[k].state.sender for k in close.tolist())
 
     def _spheres(self, now_s: float, own: FloatArray, peers: Mapping[str, ReceivedState]) -> SphereSet:
+        """The obstacles and the vehicles within avoidance watch (``vehicle_spheres``)."""
         if self.agent_sphere_radius_m == 0 and not len(self.obstacles):
             return self.obstacles  # nothing to avoid (and nothing to slice)
-        pos = own[None, :]
-        spheres = self.obstacles
-        if self.agent_sphere_radius_m > 0:
-            known = [peers[v] for v in self._near if v in peers]
-            if known:
-                # Carried forward to now by each one's velocity: a digest may be 0.5 s old.
-                ages_s = np.array([min(max(now_s - r.received_monotonic_s, 0.0), self.other_stale_after_s)
-                                   for r in known])
-                other_pos = (np.array([r.state.pos_ned_m for r in known], dtype=np.float64)
-                             + np.array([r.state.vel_ned_m_s for r in known], dtype=np.float64) * ages_s[:, None])
-                offset = other_pos - own
-                near = np.flatnonzero(np.einsum("ij,ij->i", offset, offset) < self.agent_reach_m ** 2)
-                if near.size:
-                    spheres = concat_spheres(spheres, agent_spheres(
-                        np.zeros(near.size, np.int64), other_pos, near, self.agent_sphere_radius_m,
-                        keep_out_m=self.mission.avoidance.agent_radius_m, query_down_m=pos[:, 2] if self.mission.planar else None))
-        if not len(spheres):
-            return spheres  # nothing to avoid (and nothing to slice)
-        return slice_at_altitude(spheres, pos) if self.mission.planar else spheres
+        known = [peers[v] for v in self._near if v in peers] if self.agent_sphere_radius_m > 0 else []
+        pos = np.array([r.state.pos_ned_m for r in known], dtype=np.float64).reshape(-1, 3)
+        vel = np.array([r.state.vel_ned_m_s for r in known], dtype=np.float64).reshape(-1, 3)
+        ages_s = np.array([min(max(now_s - r.received_monotonic_s, 0.0), self.other_stale_after_s)
+                           for r in known], dtype=np.float64)
+        av = self.mission.avoidance
+        return vehicle_spheres(self.obstacles, own, pos, vel, ages_s,
+                               sphere_radius_m=self.agent_sphere_radius_m, keep_out_m=av.agent_radius_m,
+                               reach_m=self.agent_reach_m, planar=self.mission.planar)
 
     def _local_share(self, peers: Mapping[str, ReceivedState]) -> float:
         """This agent's share of V from the latest known positions (also outside formation)."""
         own = np.asarray(self.tel.pos_ned_m, dtype=np.float64)
         if not np.all(np.isfinite(own)) or any(v not in peers for v in self.local.neighbours):
             return self.v_share
-        local_pos = np.vstack([own, *(np.asarray(peers[v].state.pos_ned_m) for v in self.local.neighbours)])
-        _, share = formation_gradient(self.local.terms, local_pos[:, : self.local.dim], self.gain)  # type: ignore[arg-type]
-        return float(share[0])
+        neighbour_pos = np.array([peers[v].state.pos_ned_m for v in self.local.neighbours],
+                                 dtype=np.float64).reshape(-1, 3)
+        return local_share(self.local, own, neighbour_pos, self.gain)
 
     def _swarm_lyapunov(self, now_s: float, peers: Mapping[str, ReceivedState]) -> float | None:
         """V of the whole swarm: the sum of every agent's latest share; None if any is stale."""

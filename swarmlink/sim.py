@@ -190,8 +190,10 @@ class SwarmModel:
             ia_o, io, _ = pairs_within(pos, self.obstacle_centers_ned_m,
                                        self.obstacle_cutoff_m + self.skin_m, same_set=False)
             self._obstacle_pairs = (ia_o, io)
+            # The approach cap keeps off the true surface, as the agents' spheres do.
             self._obstacle_rows = SphereSet(ia_o, self.obstacle_centers_ned_m[io],
-                                            self.obstacle_inflated_m[io])
+                                            self.obstacle_inflated_m[io],
+                                            keep_out_m=self.obstacle_radii_m[io])
 
     def obstacle_pairs(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
         """(agent, obstacle) index pairs that may matter until the next rebuild."""

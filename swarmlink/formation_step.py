@@ -1,0 +1,147 @@
+"""One agent's formation step as a pure function: what it knows in, its command out.
+
+The agent (``swarmlink/agent.py``) gathers its inputs (its own position and heading from the
+vehicle, its neighbours' and the nearby vehicles' states from the bus, its blend c_i) and calls
+``formation_step``; that is the law of docs/paper.md for one agent, with no I/O and no clock:
+``control/tasks.py`` on the agent's own star of edges (index 0 is itself) for f_i (eq. 2-4 and
+the tasks of Section III), and ``control/law.py`` for h_i, sat and the approach cap (eqs. 5-8;
+eqs. 9-10 for unicycles). The simulator calls the same two modules on the whole swarm at once.
+
+``vehicle_spheres`` turns the other vehicles an agent knows of into the spheres it avoids
+(``avoidance.agent_radius``), each carried forward to now by its velocity over its age.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from .control.law import Command, LawParams, compute_command
+from .control.obstacles import SphereSet, agent_spheres, concat_spheres, slice_at_altitude
+from .control.tasks import EdgeTerms, formation_gradient, prepare_edges
+
+__all__ = ["FormationStep", "Star", "formation_step", "local_share", "vehicle_spheres"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Star:
+    """An agent's own star of the formation graph: itself (index 0) and its neighbours."""
+
+    neighbours: tuple[str, ...]
+    terms: EdgeTerms
+    dim: int
+    """2 for planar missions (north, east), else 3."""
+
+    @classmethod
+    def of(cls, task: str, neighbours: tuple[str, ...], targets_ned_m: npt.ArrayLike,
+           dim: int) -> Star:
+        """``targets_ned_m``: (1 + len(neighbours), >= dim) the agent's target, then its
+        neighbours' in the order of ``neighbours``."""
+        targets = np.asarray(targets_ned_m, dtype=np.float64)[:, :dim]
+        edges = np.array([[0, k] for k in range(1, len(neighbours) + 1)], dtype=np.int64).reshape(-1, 2)
+        return cls(neighbours, prepare_edges(task, targets, edges), dim)
+
+
+@dataclass(frozen=True)
+class FormationStep:
+    """What one step decided."""
+
+    command: Command
+    """The law's command for this agent alone (every array's first axis has length 1)."""
+    v_share: float
+    """This agent's share of V at the positions the step used."""
+
+
+def _gradient(star: Star, own_pos_ned_m: FloatArray, neighbour_pos_ned_m: FloatArray,
+              gain: float) -> tuple[FloatArray, float]:
+    local = np.vstack([own_pos_ned_m[None, :], neighbour_pos_ned_m.reshape(-1, 3)])
+    flow, share = formation_gradient(star.terms, local[:, : star.dim], gain)
+    flow3 = np.zeros((1, 3))
+    flow3[0, : star.dim] = flow[0]
+    return flow3, float(share[0])
+
+
+def local_share(star: Star, own_pos_ned_m: FloatArray, neighbour_pos_ned_m: FloatArray,
+                gain: float) -> float:
+    """This agent's share of V (half of each of its edges' V_k) at these positions."""
+    return _gradient(star, own_pos_ned_m, neighbour_pos_ned_m, gain)[1]
+
+
+def formation_step(
+    star: Star,
+    own_pos_ned_m: FloatArray,
+    yaw_rad: float,
+    neighbour_pos_ned_m: FloatArray,
+    spheres: SphereSet,
+    params: LawParams,
+    gain: float,
+    blend: FloatArray,
+    held_s: float,
+    motion_ned_m_s: FloatArray | None = None,
+) -> FormationStep:
+    """The command for one agent from what it knows now.
+
+    Args:
+        star: the agent's star (``Star.of``).
+        own_pos_ned_m: (3,) [m; NED] where the agent is.
+        yaw_rad: its heading [rad from north]; NaN (unknown) counts as north.
+        neighbour_pos_ned_m: (len(star.neighbours), 3) [m; NED] its neighbours' positions, in
+            the order of ``star.neighbours``.
+        spheres: what it avoids, every row tied to agent 0 (``vehicle_spheres``).
+        params: the law's constants (``sim.law_params``).
+        gain: k > 0 of the flow.
+        blend: (1,) c_i after the previous step (``law.initial_blend(1)`` at first).
+        held_s: > 0 how long the previous command was held (drives c_i, eq. 6).
+        motion_ned_m_s: (3,) [m/s; NED] how the vehicle actually moves (``control/motion.py``),
+            for the approach cap's push-back; None: as commanded.
+    """
+    flow3, share = _gradient(star, own_pos_ned_m, neighbour_pos_ned_m, gain)
+    yaw = yaw_rad if math.isfinite(yaw_rad) else 0.0
+    command = compute_command(
+        flow3, own_pos_ned_m[None, :], np.array([yaw]), blend, spheres, params, held_s,
+        vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :])
+    return FormationStep(command, share)
+
+
+def vehicle_spheres(
+    obstacles: SphereSet,
+    own_pos_ned_m: FloatArray,
+    others_pos_ned_m: FloatArray,
+    others_vel_ned_m_s: FloatArray,
+    ages_s: FloatArray,
+    *,
+    sphere_radius_m: float,
+    keep_out_m: float,
+    reach_m: float,
+    planar: bool,
+) -> SphereSet:
+    """The obstacles, and a sphere about every other vehicle within ``reach_m``.
+
+    Args:
+        obstacles: the mission's obstacles as spheres of agent 0 (``obstacle_spheres(1, ...)``).
+        others_pos_ned_m, others_vel_ned_m_s: (k, 3) the other vehicles' last known states.
+        ages_s: (k,) how old each state is [s]: each is carried forward by its velocity
+            (a digest may be half a second old).
+        sphere_radius_m: avoidance radius about another vehicle (agent_radius + margin);
+            0: vehicles are not avoided.
+        keep_out_m: the true radius the approach cap protects (agent_radius).
+        reach_m: farther than this a sphere cannot matter this step (``sim.agent_reach_m``).
+        planar: slice every sphere at the agent's altitude (planar missions).
+    """
+    spheres = obstacles
+    if sphere_radius_m > 0 and len(others_pos_ned_m):
+        other_pos = others_pos_ned_m + others_vel_ned_m_s * ages_s[:, None]
+        offset = other_pos - own_pos_ned_m
+        near = np.flatnonzero(np.einsum("ij,ij->i", offset, offset) < reach_m ** 2)
+        if near.size:
+            spheres = concat_spheres(spheres, agent_spheres(
+                np.zeros(near.size, np.int64), other_pos, near, sphere_radius_m,
+                keep_out_m=keep_out_m, query_down_m=own_pos_ned_m[None, 2] if planar else None))
+    if not len(spheres) or not planar:
+        return spheres
+    return slice_at_altitude(spheres, own_pos_ned_m[None, :])
