@@ -43,6 +43,7 @@ does no I/O of its own besides its two transports and logging.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import math
@@ -107,6 +108,9 @@ DIGEST_RATE_HZ = 2.0
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 """Mission origin [deg, deg, m AMSL] when a mission names none: PX4 SITL's default home."""
 
+
+#: A vehicle's ground this far [m] from the mission origin's altitude is worth a warning.
+GROUND_WARNING_M = 1.0
 
 #: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
 _AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
@@ -210,6 +214,8 @@ class Agent:
         self.tel = link.telemetry
         """The vehicle's telemetry as of the current step (one snapshot per tick or reaction)."""
         self._tel_known = False
+        self._ground_warned = False
+        self._plane_set = False
         self.motion = PositionMotion()
         self.flight_log: FlightLog | None = None
         self._last_step_s: float | None = None
@@ -405,12 +411,25 @@ class Agent:
         limit_s = self.stale_after_s if vid in self._neighbour_set else self.other_stale_after_s
         return received is not None and vid in alive and now_s - received.received_monotonic_s <= limit_s
 
-    def _start_down_m(self) -> float:
-        return float(self.spec.start_ned_m[2])
+    def _takeoff_height_m(self) -> float:
+        """How high above the ground it stands on the vehicle takes off: its start's -down."""
+        return -float(self.spec.start_ned_m[2])
 
     def _takeoff_amsl_m(self) -> float:
-        """The start altitude [m AMSL]: the mission's down is about the origin's altitude."""
-        return self.origin_alt_m - self._start_down_m()
+        """The take-off altitude [m AMSL]: the take-off height above the vehicle's own ground
+        (its local frame's origin, where it booted), not above the mission origin's altitude,
+        which differs from the ground a vehicle stands on by the field's slope and by GNSS."""
+        t = self.tel
+        ground_amsl_m = self.origin_alt_m - float(t.pos_ned_m[2]) + float(t.local_pos_ned_m[2])
+        if not math.isfinite(ground_amsl_m):
+            return self.origin_alt_m + self._takeoff_height_m()  # not known: the origin's ground
+        if abs(ground_amsl_m - self.origin_alt_m) > GROUND_WARNING_M and not self._ground_warned:
+            self._ground_warned = True
+            log.warning("agent %s: the ground it stands on is %+.1f m from the mission origin's "
+                        "altitude (%.1f m AMSL): it takes off %.1f m above its ground, and the "
+                        "formation's heights are about the origin", self.vehicle_id,
+                        ground_amsl_m - self.origin_alt_m, self.origin_alt_m, self._takeoff_height_m())
+        return ground_amsl_m + self._takeoff_height_m()
 
     # ------------------------------------------------------------------ phases
 
@@ -451,9 +470,9 @@ class Agent:
             self.handle = None
         if self.handle is None and t.mode is not FlightMode.TAKEOFF and t.landed_state is not LandedState.IN_AIR:
             self.handle = self.link.takeoff(self._takeoff_amsl_m())
-        reached = abs(float(t.pos_ned_m[2]) - self._start_down_m()) < self.timeouts.takeoff_tolerance_m
+        reached = abs(self._height_m() - self._takeoff_height_m()) < self.timeouts.takeoff_tolerance_m
         if t.landed_state is LandedState.IN_AIR and (reached or t.mode is FlightMode.HOLD):
-            self._enter(Phase.OFFBOARD, now_s, f"at {-float(t.pos_ned_m[2]):.1f} m up")
+            self._enter(Phase.OFFBOARD, now_s, f"{self._height_m():.1f} m above its ground")
         elif not t.armed and self._elapsed(now_s) > 2.0:
             self._fail(now_s, "vehicle disarmed during take-off")
         elif self._elapsed(now_s) > self.timeouts.takeoff_s:
@@ -613,6 +632,7 @@ class Agent:
         if self.degraded:
             log.warning("agent %s: neighbours fresh again: resuming the formation", self.vehicle_id)
         self.degraded = False
+        self._hold_plane_above_own_ground()
         own = self._own_position(now_s)
         neighbour_pos = np.array([peers[v].state.pos_ned_m for v in self.local.neighbours],
                                  dtype=np.float64).reshape(-1, 3)
@@ -636,6 +656,18 @@ class Agent:
                                          float(cmd.yaw_rate_rad_s[0]))
         else:
             self.link.send_velocity_ned(cmd.vel_ned_m_s[0])
+
+    def _hold_plane_above_own_ground(self) -> None:
+        """Planar missions: hold the plane's height above this vehicle's own ground, as the
+        take-off did, not the plane's down about the origin's altitude (underground on a field
+        higher than the origin). Done once, when the ground is first known in formation flight."""
+        plane = self.params.plane_down_m
+        if plane is None or self._plane_set:
+            return
+        ground_down_m = float(self.tel.pos_ned_m[2]) - float(self.tel.local_pos_ned_m[2])
+        if math.isfinite(ground_down_m):
+            self.params = dataclasses.replace(self.params, plane_down_m=ground_down_m + plane)
+            self._plane_set = True
 
     def _react_ids(self) -> tuple[str, ...]:
         """Whose states a step reads: the neighbours, and those within avoidance watch."""

@@ -387,8 +387,9 @@ def test_run_no_mock_flies_the_vehicles_named_in_the_mission_with_mavsdk(tmp_pat
              f", mavlink: 'udpin://127.0.0.1:{onboard + 1}', sysid: 8")
     mission_path = pair_mission(tmp_path, links)
     truth_path = tmp_path / "truth.jsonl"
-    # The "real" vehicles: a fleet the launcher knows nothing about, on sysids 7 and 8.
-    fleet = launch(["--count", "2", "--sysid", "7", "--home", "47.397742,8.545594,488",
+    # The "real" vehicles: a fleet the launcher knows nothing about, on sysids 7 and 8, on a
+    # field 3 m above the mission origin's altitude (488 m).
+    fleet = launch(["--count", "2", "--sysid", "7", "--home", "47.397742,8.545594,491",
                     "--spawn", "0,0", "0,4", "--onboard-port", str(onboard),
                     "--bind-port", str(bind), "--no-gcs", "--truth", str(truth_path),
                     "--param", *FAST_LANDING], module="mock_vehicle")
@@ -413,6 +414,13 @@ def test_run_no_mock_flies_the_vehicles_named_in_the_mission_with_mavsdk(tmp_pat
     assert fleet.finish(30)[0] == 0
     assert_all_landed_and_disarmed(truth_path, 2)
     assert sorted(read_truth(truth_path)) == [7, 8]
+    # They took off 2.5 m above the ground they stand on (the truth's down is about it), not to
+    # 2.5 m above the origin's altitude, which is 0.5 m underground here.
+    for sysid, entries in read_truth(truth_path).items():
+        highest = max(-float(e["down"]) for e in entries)
+        assert 2.0 < highest < 3.2, (sysid, highest)
+    assert "the ground it stands on is +3.0 m from the mission origin's altitude" in (
+        run_dir / "agent-a.log").read_text()
 
 
 def test_run_says_which_port_is_taken_and_starts_no_vehicle(tmp_path, launch, port_bases):

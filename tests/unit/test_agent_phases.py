@@ -1,0 +1,586 @@
+"""The agent's flight state machine (``swarmlink/agent.py``, ``swarmlink/phases.py``), phase by phase.
+
+The ``Agent`` runs unchanged over two doubles of its transports (``agent_doubles.py``): a
+``ScriptedVehicle`` for the PX4 vehicle link and ``FakePeers`` for the Zenoh bus, all on a
+``ManualClock``. Each test flies vehicle r2 of ``missions/paper-fig3.yaml`` (its start is its
+target; r1 and r3 are the fake peers) and asserts the exact sequence of phases it entered.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent_doubles import FakePeers, ScriptedVehicle
+from swarmlink.agent import Agent
+from swarmlink.clock import ManualClock
+from swarmlink.geo import GeodeticPoint
+from swarmlink.mission import Mission, load_mission
+from swarmlink.phases import (
+    CONVERGED_CANCEL_AFTER_S,
+    CONVERGED_HYSTERESIS,
+    LANDING_STALL_HEIGHT_M,
+    LANDING_STALL_S,
+    TRANSITIONS,
+    AgentTimeouts,
+    IllegalTransition,
+    Phase,
+    landing_allowance_s,
+)
+from swarmlink.transport.vehicle_link import FlightMode, LandedState
+
+FIG3 = Path(__file__).resolve().parents[2] / "missions" / "paper-fig3.yaml"
+ME = "r2"
+FAST = AgentTimeouts(connect_s=1.0, healthy_s=1.0, arm_s=1.0, takeoff_s=10.0, offboard_s=1.0,
+                     barrier_s=10.0)
+EPS = 1e-6
+
+P = Phase
+PRE = [P.CONNECT, P.WAIT_HEALTHY, P.ARM, P.TAKEOFF, P.OFFBOARD, P.BARRIER]
+"""The phases from start-up to the barrier of a vehicle on the ground."""
+
+
+def variant(tmp_path: Path, *edits: tuple[str, str]) -> Mission:
+    """paper-fig3 with text edits (each ``old`` must occur), loaded as a mission file."""
+    text = FIG3.read_text()
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "variant.yaml"
+    path.write_text(text)
+    return load_mission(path)
+
+
+HOLD_ON_CONVERGED = ("convergence: {tolerance: 0.01, timeout_s: 120}",
+                     "convergence: {tolerance: 0.01, timeout_s: 120, hold_s: 10}\non_converged: hold")
+
+
+class Rig:
+    """One agent over its two doubles, ticked at the mission's rate on a manual clock.
+
+    Every transition ``Agent._enter`` makes is recorded (with its time and reason) in
+    ``transitions``, so a test sees each phase even when two happen within one tick.
+    """
+
+    def __init__(self, mission: Mission | None = None, *, timeouts: AgentTimeouts = FAST,
+                 **vehicle: float) -> None:
+        self.mission = mission if mission is not None else load_mission(FIG3)
+        o = self.mission.origin
+        assert o is not None
+        self.clock = ManualClock()
+        spec = self.mission.vehicles[self.mission.index_of(ME)]
+        self.vehicle = ScriptedVehicle(self.clock, GeodeticPoint(o.lat_deg, o.lon_deg, o.alt_m),
+                                       home_ned_m=(spec.start_ned_m[0], spec.start_ned_m[1], 0.0),
+                                       **vehicle)
+        self.peers = FakePeers(ME, self.mission.ids)
+        self.agent = Agent(self.mission, ME, self.vehicle, self.peers, self.clock,  # type: ignore[arg-type]
+                           origin_alt_m=o.alt_m, timeouts=timeouts)
+        self.dt = self.agent.dt_s
+        self.transitions: list[tuple[float, Phase, Phase, str]] = []
+        self.hooks: list[Callable[[float], None]] = []
+        enter = self.agent._enter
+
+        def spy(phase: Phase, now_s: float, why: str = "") -> None:
+            before = self.agent.phase
+            enter(phase, now_s, why)
+            if self.agent.phase is not before:
+                self.transitions.append((now_s, before, self.agent.phase, why))
+
+        self.agent._enter = spy  # type: ignore[method-assign]
+
+    # -- reading
+
+    @property
+    def now(self) -> float:
+        return self.clock.monotonic_s()
+
+    @property
+    def phases(self) -> list[Phase]:
+        return [P.CONNECT] + [t[2] for t in self.transitions]
+
+    def entered(self, phase: Phase) -> float:
+        """When the agent (first) entered ``phase``."""
+        return next(t for t, _, new, _ in self.transitions if new is phase)
+
+    def story(self) -> str:
+        return "; ".join(f"{t:.2f} {a.value}->{b.value} ({why})" for t, a, b, why in self.transitions)
+
+    def place(self, sender: str, where: str) -> tuple[float, float, float]:
+        spec = self.mission.vehicles[self.mission.index_of(sender)]
+        pos = spec.start_ned_m if where == "start" else spec.target_ned_m
+        assert pos is not None
+        return (float(pos[0]), float(pos[1]), float(pos[2]))
+
+    def peer(self, sender: str, where: str = "target", phase: str = "formation", **fields: object) -> None:
+        """``sender`` publishes every tick from now on, at its start or target."""
+        self.peers.keep_sending(sender, self.now, phase=phase, pos_ned_m=self.place(sender, where), **fields)
+
+    # -- driving
+
+    def tick(self) -> None:
+        """One control period: the peers publish, the agent ticks, the clock moves on."""
+        now = self.now
+        for hook in self.hooks:
+            hook(now)
+        self.peers.tick(now)
+        self.agent.tick(now)
+        self.clock.advance(self.dt)
+
+    def run_until(self, predicate: Callable[[], bool], max_s: float, what: str = "") -> float:
+        """Tick until ``predicate()`` holds (checked before each tick); returns the time then."""
+        for _ in range(math.ceil(max_s / self.dt) + 1):
+            if predicate():
+                return self.now
+            self.tick()
+        pytest.fail(f"not {what or 'done'} within {max_s:g} s: phases {self.story()}; "
+                    f"failure {self.agent.failure!r}")
+
+    def run_to(self, phase: Phase, max_s: float = 30.0) -> float:
+        return self.run_until(lambda: self.agent.phase is phase, max_s, f"in {phase.value}")
+
+    def run_for(self, seconds: float) -> None:
+        for _ in range(round(seconds / self.dt)):
+            self.tick()
+
+    def finish(self, max_s: float = 40.0) -> float:
+        return self.run_until(lambda: self.agent.done, max_s, "done")
+
+    def stop(self, reason: str = "test") -> None:
+        self.agent.request_stop(reason)
+
+
+def converged_rig(mission: Mission) -> Rig:
+    """r2 converged: the peers in formation at their targets, r2 at its own (V ~ 0)."""
+    rig = Rig(mission)
+    rig.peer("r1")
+    rig.peer("r3")
+    rig.run_to(P.CONVERGED)
+    assert rig.phases == PRE + [P.FORMATION, P.CONVERGED], rig.story()
+    return rig
+
+
+def formation_rig(**vehicle: float) -> Rig:
+    """r2 in formation that cannot converge: r3 still at its start (r2's command is not zero)
+    and the peers' shares keep V far above the tolerance."""
+    rig = Rig(**vehicle)
+    rig.peer("r1", v_share=1.0)
+    rig.peer("r3", "start", v_share=1.0)
+    rig.run_to(P.FORMATION)
+    rig.run_for(1.0)
+    assert rig.phases == PRE + [P.FORMATION], rig.story()
+    return rig
+
+
+def in_barrier(rig: Rig) -> Rig:
+    """r2 held at the barrier: r1 at the start, r3 still taking off (barrier_s is 10 s)."""
+    rig.peer("r1", "start", phase="barrier")
+    rig.peer("r3", "start", phase="takeoff")
+    rig.run_to(P.BARRIER)
+    return rig
+
+
+def speed(v: tuple[float, ...]) -> float:
+    return float(np.linalg.norm(v[:3]))
+
+
+# ---------------------------------------------------------------------------- 1. happy path
+
+
+def test_happy_path_enters_every_phase_in_order_and_lands():
+    rig = Rig()
+    rig.peer("r1", "start", phase="barrier")
+    rig.peer("r3", "start", phase="barrier")
+
+    def glide(now_s: float) -> None:  # once the swarm flies, the peers fly to their targets
+        if rig.agent.phase is not P.FORMATION:
+            return
+        for vid in ("r1", "r3"):
+            pos = np.array(rig.peers.received[vid].state.pos_ned_m)
+            to = np.array(rig.place(vid, "target")) - pos
+            step = to if np.linalg.norm(to) <= 4.0 * rig.dt else to / np.linalg.norm(to) * 4.0 * rig.dt
+            rig.peers.keep_sending(vid, now_s, phase="formation", pos_ned_m=pos + step,
+                                   v_share=float(np.dot(to - step, to - step)))
+
+    rig.hooks.append(glide)
+    rig.finish(max_s=40.0)
+
+    expected = PRE + [P.FORMATION, P.CONVERGED, P.LANDING, P.LANDED]
+    a = rig.agent
+    assert rig.phases == expected, rig.story()
+    # Nothing is published before the position is known, then every phase is.
+    assert rig.peers.published_phases == [p.value for p in expected[1:]]
+    assert (a.failure, a.exit_code, a.forced_disarm) == (None, 0, False)
+    summary = a.summary()
+    assert list(summary["phase_started_s"]) == [p.value for p in expected]  # type: ignore[arg-type]
+    assert (summary["final_phase"], summary["exit_code"]) == ("landed", 0)
+    assert summary["setpoints"] == rig.vehicle.setpoints_sent > 0
+    # It flew the formation (the peers' glide pulled it off its target) before converging ...
+    assert rig.entered(P.CONVERGED) - rig.entered(P.FORMATION) > 1.0
+    # ... held it for hold_s, then landed.
+    assert rig.entered(P.LANDING) - rig.entered(P.CONVERGED) == pytest.approx(a.hold_s, abs=rig.dt + EPS)
+    v = rig.vehicle
+    assert [c.name for c in v.calls if c.name != "request_message_intervals"] == [
+        "arm", "takeoff", "start_offboard", "land"]
+    assert all(c.result.value == "ACCEPTED" for c in v.calls)  # type: ignore[union-attr]
+    assert v.called("takeoff")[0].args == (pytest.approx(493.0),)  # 5 m above the 488 m origin
+    start = v.called("start_offboard")[0].t_s
+    assert len([sp for sp in v.setpoints if sp[0] <= start]) >= 2  # PX4 wants a stream first
+    assert not v.state.armed and v.state.landed is LandedState.ON_GROUND
+
+
+def test_on_converged_hold_holds_until_stopped_then_lands(tmp_path):
+    rig = converged_rig(variant(tmp_path, HOLD_ON_CONVERGED))
+    rig.run_to(P.HOLDING, max_s=11.0)
+    assert rig.entered(P.HOLDING) - rig.entered(P.CONVERGED) == pytest.approx(10.0, abs=rig.dt + EPS)
+    rig.run_for(5.0)
+    assert rig.agent.phase is P.HOLDING  # no end of its own
+    stop_s = rig.now
+    rig.stop("operator")
+    rig.finish()
+    assert rig.phases == PRE + [P.FORMATION, P.CONVERGED, P.HOLDING, P.LANDING, P.LANDED], rig.story()
+    assert rig.entered(P.LANDING) == stop_s
+    assert [sp for sp in rig.vehicle.setpoints_between(stop_s, stop_s + EPS)] == [(stop_s, (0.0, 0.0, 0.0))]
+    assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
+
+
+# ---------------------------------------------------------------------------- 2. converged band
+
+
+def test_converged_survives_a_noisy_sample_and_v_inside_the_band(tmp_path):
+    rig = converged_rig(variant(tmp_path, HOLD_ON_CONVERGED))
+    tol = rig.agent.tolerance
+    rig.run_for(0.5)
+    rig.peer("r1", v_share=100 * tol)  # one sample far above the band
+    rig.tick()
+    rig.peer("r1", v_share=0.0)
+    rig.run_for(1.0)
+    # Above the band for just under CONVERGED_CANCEL_AFTER_S
+    rig.peer("r1", v_share=CONVERGED_HYSTERESIS * tol * 1.5)
+    rig.run_for(CONVERGED_CANCEL_AFTER_S - 2 * rig.dt)
+    rig.peer("r1", v_share=0.0)
+    rig.run_for(1.0)
+    # Above the tolerance but inside the band, for long
+    rig.peer("r1", v_share=(CONVERGED_HYSTERESIS - 0.5) * tol)
+    rig.run_for(4.0)
+    assert rig.phases == PRE + [P.FORMATION, P.CONVERGED], rig.story()
+    assert rig.now - rig.entered(P.CONVERGED) < 10.0  # all of it within the hold
+
+
+def test_converged_returns_to_formation_when_v_stays_above_the_band(tmp_path):
+    rig = converged_rig(variant(tmp_path, HOLD_ON_CONVERGED))
+    tol = rig.agent.tolerance
+    rig.run_for(0.5)
+    above_s = rig.now
+    rig.peer("r1", v_share=CONVERGED_HYSTERESIS * tol * 1.5)
+    rig.run_to(P.FORMATION, max_s=2.0)
+    waited = rig.transitions[-1][0] - above_s
+    assert CONVERGED_CANCEL_AFTER_S - EPS <= waited <= CONVERGED_CANCEL_AFTER_S + rig.dt + EPS
+    rig.run_for(1.0)
+    assert rig.agent.phase is P.FORMATION  # V is above the tolerance: no convergence
+    rig.peer("r1", v_share=0.0)
+    rig.run_to(P.CONVERGED, max_s=1.0)
+    assert rig.phases == PRE + [P.FORMATION, P.CONVERGED, P.FORMATION, P.CONVERGED], rig.story()
+
+
+def test_converged_returns_to_formation_at_once_when_a_neighbour_goes_stale(tmp_path):
+    rig = converged_rig(variant(tmp_path, HOLD_ON_CONVERGED))
+    rig.run_for(0.5)
+    gone_s = rig.now
+    rig.peers.alive.discard("r1")  # its liveliness token went: stale now
+    rig.tick()
+    assert rig.transitions[-1][:3] == (gone_s, P.CONVERGED, P.FORMATION), rig.story()
+    assert "unknown" in rig.transitions[-1][3]
+    rig.peers.alive.add("r1")
+    rig.run_to(P.CONVERGED, max_s=1.0)
+    # ... and by age: r3 falls silent; stale once its last state is older than stale_after_s.
+    rig.run_for(0.5)
+    last_heard_s = rig.peers.received["r3"].received_monotonic_s
+    rig.peers.stop_sending("r3")
+    rig.run_to(P.FORMATION, max_s=2.0)
+    waited = rig.transitions[-1][0] - last_heard_s
+    stale_after_s = rig.mission.network.stale_after_s
+    assert stale_after_s < waited <= stale_after_s + rig.dt + EPS
+    assert rig.phases == PRE + [P.FORMATION, P.CONVERGED, P.FORMATION, P.CONVERGED, P.FORMATION]
+
+
+# ---------------------------------------------------------------------------- 3. barrier
+
+
+@pytest.mark.parametrize("r3", ["never heard", "still taking off", "at the start but silent"])
+def test_barrier_timeout_fails_and_lands_naming_the_missing_vehicle(r3):
+    rig = Rig(timeouts=AgentTimeouts(barrier_s=2.0))
+    rig.peer("r1", "start", phase="barrier")
+    if r3 == "still taking off":
+        rig.peer("r3", "start", phase="takeoff")
+    elif r3 == "at the start but silent":
+        rig.peers.hear("r3", 0.0, phase="barrier", pos_ned_m=rig.place("r3", "start"))
+    rig.finish()
+    a = rig.agent
+    assert rig.phases == PRE + [P.LANDING, P.LANDED], rig.story()
+    assert a.failure == "barrier: r3 not at the start within 2 s"
+    assert a.exit_code == 1 and a.summary()["exit_code"] == 1
+    assert 2.0 < rig.entered(P.LANDING) - rig.entered(P.BARRIER) <= 2.0 + rig.dt + EPS
+    assert not rig.vehicle.state.armed and rig.vehicle.state.landed is LandedState.ON_GROUND
+
+
+# ---------------------------------------------------------------------------- 4. stale data
+
+
+@pytest.mark.parametrize("phase", [P.BARRIER, P.FORMATION])
+def test_stale_vehicle_telemetry_stops_the_setpoint_stream_until_fresh(phase):
+    rig = formation_rig() if phase is P.FORMATION else in_barrier(Rig())
+    rig.run_for(0.5)
+    last_fresh_s = rig.vehicle.state.position_s
+    freeze_s = rig.now
+    rig.vehicle.frozen = True
+    rig.run_for(1.0)
+    thaw_s = rig.now
+    rig.vehicle.frozen = False
+    rig.run_for(1.0)
+    limit_s = rig.agent.timeouts.telemetry_stale_s
+    sent_while_frozen = rig.vehicle.setpoints_between(freeze_s, thaw_s)
+    assert sent_while_frozen and all(t - last_fresh_s < limit_s for t, _ in sent_while_frozen)
+    assert rig.vehicle.setpoints_between(last_fresh_s + limit_s, thaw_s) == []
+    # Streaming again from the first fresh tick, one setpoint a tick.
+    resumed = [t for t, _ in rig.vehicle.setpoints_between(thaw_s, rig.now)]
+    assert resumed[0] == thaw_s and len(resumed) == round(1.0 / rig.dt)
+    assert rig.phases[-1] is phase and rig.agent.failure is None, rig.story()
+    assert rig.vehicle.state.mode is FlightMode.OFFBOARD  # the gap was shorter than PX4's loss timeout
+
+
+def test_stale_neighbour_in_formation_makes_the_agent_hover_then_resume():
+    rig = formation_rig()
+    assert speed(rig.vehicle.setpoints[-1][1]) > 0.1 and not rig.peers.published[-1].degraded
+    last_heard_s = rig.peers.received["r1"].received_monotonic_s
+    rig.peers.stop_sending("r1")
+    rig.run_for(1.5)
+    stale_after_s = rig.mission.network.stale_after_s
+    fresh = rig.vehicle.setpoints_between(last_heard_s, last_heard_s + stale_after_s + EPS)
+    stale = rig.vehicle.setpoints_between(last_heard_s + stale_after_s + EPS, rig.now)
+    assert all(speed(v) > 0.1 for _, v in fresh)
+    assert stale and all(v == (0.0, 0.0, 0.0) for _, v in stale)
+    assert rig.peers.published[-1].degraded and rig.agent.degraded
+    back_s = rig.now
+    rig.peer("r1", v_share=1.0)
+    rig.run_for(0.5)
+    assert all(speed(v) > 0.1 for _, v in rig.vehicle.setpoints_between(back_s, rig.now))
+    assert not rig.peers.published[-1].degraded
+    assert [s.degraded for s in rig.peers.published].count(True) == round((back_s - stale[0][0]) / rig.dt)
+    assert rig.phases == PRE + [P.FORMATION], rig.story()
+
+
+# ---------------------------------------------------------------------------- 5. take-over
+
+
+@pytest.mark.parametrize("mode", [FlightMode.HOLD, FlightMode.POSCTL])
+def test_take_over_of_an_airborne_vehicle_skips_arming_and_take_off(mode):
+    rig = Rig()
+    rig.vehicle.airborne(down_m=-5.0, mode=mode)
+    in_barrier(rig)
+    rig.run_for(1.0)
+    assert rig.phases == [P.CONNECT, P.WAIT_HEALTHY, P.OFFBOARD, P.BARRIER], rig.story()
+    assert "already airborne" in rig.transitions[1][3]
+    v = rig.vehicle
+    assert v.called("arm") == [] and v.called("takeoff") == [] and v.called("hold") == []
+    assert [c.result.value for c in v.called("start_offboard")] == ["ACCEPTED"]  # type: ignore[union-attr]
+    assert v.state.mode is FlightMode.OFFBOARD and v.state.armed
+    assert v.setpoints[-1] == (rig.now - rig.dt, (0.0, 0.0, 0.0))  # hovering at the barrier
+
+
+# ---------------------------------------------------------------------------- 6. landing
+
+
+def test_landing_timeout_aborts_saying_the_vehicle_may_still_be_armed():
+    rig = in_barrier(Rig(timeouts=AgentTimeouts(barrier_s=60.0, landing_s=1.0)))
+    rig.vehicle.descends = False  # LAND accepted, yet it never comes down
+    rig.stop()
+    rig.finish(max_s=30.0)
+    a = rig.agent
+    assert rig.phases == PRE + [P.LANDING, P.ABORTED], rig.story()
+    allowance = landing_allowance_s(5.0, 1.0)
+    assert allowance - rig.dt < rig.entered(P.ABORTED) - rig.entered(P.LANDING) <= allowance + rig.dt + EPS
+    assert a.failure is not None and "may still be armed" in a.failure
+    assert f"not landed within {allowance:.0f} s" in a.failure
+    assert a.exit_code == 1 and rig.vehicle.state.armed  # it is: the agent said so
+
+
+def test_landing_stall_forces_the_disarm_and_ends_landed():
+    rig = in_barrier(Rig(timeouts=AgentTimeouts(barrier_s=60.0)))
+    rig.vehicle.detects_landing = False  # down, but PX4's land detector never says so
+    rig.stop()
+    down_s: list[float] = []
+    rig.hooks.append(lambda now: down_s.append(now) if not down_s and rig.agent.phase is P.LANDING
+                     and -rig.agent.tel.local_pos_ned_m[2] <= LANDING_STALL_HEIGHT_M else None)
+    rig.finish(max_s=40.0)
+    a = rig.agent
+    assert rig.phases == PRE + [P.LANDING, P.LANDED], rig.story()
+    disarms = rig.vehicle.called("disarm")
+    assert [c.args for c in disarms] == [(True,)]  # one forced disarm, no plain one
+    # The agent's view lags the hook by one tick: the stall counts from the tick that saw it.
+    stalled_s = down_s[0] - rig.dt
+    assert LANDING_STALL_S - EPS <= disarms[0].t_s - stalled_s <= LANDING_STALL_S + 1.0 + rig.dt
+    assert a.forced_disarm and a.summary()["forced_disarm"] is True
+    assert "forced" in rig.transitions[-1][3]
+    assert (a.failure, a.exit_code) == (None, 0)
+
+
+# ---------------------------------------------------------------------------- 7. restarts
+
+
+@pytest.mark.parametrize("airborne", [True, False])
+def test_land_only_agent_lands_and_never_arms(airborne):
+    rig = Rig()
+    if airborne:
+        rig.vehicle.airborne(down_m=-5.0)
+    rig.agent.land_only = True
+    rig.finish(max_s=30.0)
+    v = rig.vehicle
+    expected = [P.CONNECT, P.WAIT_HEALTHY] + ([P.LANDING] if airborne else []) + [P.LANDED]
+    assert rig.phases == expected, rig.story()
+    assert [c.name for c in v.calls if c.name != "request_message_intervals"] == (
+        ["land"] if airborne else [])
+    assert v.setpoints == [] and not v.state.armed and v.state.landed is LandedState.ON_GROUND
+    assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
+
+
+def test_restarted_agent_takes_over_a_vehicle_hovering_after_its_agent_died():
+    rig = Rig()
+    rig.vehicle.airborne(down_m=-5.0)
+    rig.vehicle.state.local_pos = np.array([2.0, 1.0, -5.0])  # mid-flight, off its target
+    # The neighbours hover in formation, degraded, since our old agent's state went stale.
+    rig.peer("r1", degraded=True)
+    rig.peer("r3", degraded=True)
+    rig.run_to(P.FORMATION)
+    assert rig.phases == [P.CONNECT, P.WAIT_HEALTHY, P.OFFBOARD, P.BARRIER, P.FORMATION], rig.story()
+    rig.run_for(0.5)
+    v = rig.vehicle
+    assert v.called("arm") == [] and v.called("takeoff") == []
+    assert speed(v.setpoints[-1][1]) > 0.5  # flying back to its place in the formation
+    rig.finish(max_s=30.0)
+    assert rig.phases[-4:] == [P.FORMATION, P.CONVERGED, P.LANDING, P.LANDED], rig.story()
+    assert rig.agent.exit_code == 0
+
+
+# ---------------------------------------------------------------------------- 8. stops
+
+
+def _armed_on_ground(rig: Rig) -> bool:
+    return rig.agent.phase is P.ARM and rig.vehicle.state.armed
+
+
+STOPS = {
+    # name: (stop once this holds, phases after the stop, exit code)
+    "connect": (lambda rig: True, [P.ABORTED], 1),
+    "wait_healthy": (lambda rig: rig.agent.phase is P.WAIT_HEALTHY, [P.LANDED], 0),
+    "arm, not armed yet": (lambda rig: rig.agent.phase is P.ARM, [P.LANDED], 0),
+    "arm, armed on the ground": (_armed_on_ground, [P.LANDING, P.LANDED], 0),
+    "takeoff, climbing": (lambda rig: rig.agent.phase is P.TAKEOFF
+                          and rig.vehicle.state.local_pos[2] < -2.0, [P.LANDING, P.LANDED], 0),
+    "offboard": (lambda rig: rig.agent.phase is P.OFFBOARD, [P.LANDING, P.LANDED], 0),
+    "barrier": (lambda rig: rig.agent.phase is P.BARRIER, [P.LANDING, P.LANDED], 0),
+}
+
+
+@pytest.mark.parametrize("where", list(STOPS))
+def test_stop_in_a_pre_flight_phase_lands_or_ends_safely(where):
+    when, after, code = STOPS[where]
+    rig = Rig()
+    if where == "wait_healthy":
+        rig.vehicle.preflight_ok = False  # keeps it there
+    rig.peer("r1", "start", phase="barrier")
+    rig.run_until(lambda: when(rig), max_s=10.0, what=where)
+    before = rig.phases
+    stop_s = rig.now
+    rig.stop()
+    rig.finish()
+    assert rig.phases == before + after, rig.story()
+    assert rig.transitions[len(before) - 1][0] == stop_s  # acted on at the next tick
+    a, v = rig.agent, rig.vehicle
+    assert a.failure is None and a.exit_code == code
+    assert not v.state.armed and v.state.landed is LandedState.ON_GROUND
+    assert [c.name for c in v.calls if c.t_s >= stop_s] == (["land"] if P.LANDING in after else [])
+    if before[-1] in (P.OFFBOARD, P.BARRIER):  # streaming: it brakes before AUTO.LAND
+        assert v.setpoints_between(stop_s, stop_s + EPS) == [(stop_s, (0.0, 0.0, 0.0))]
+    if where == "arm, not armed yet":
+        assert v.called("arm") == []
+
+
+def test_enter_refuses_every_transition_not_in_the_table():
+    agent = Rig().agent
+    with pytest.raises(IllegalTransition, match="connect -> formation"):
+        agent._enter(P.FORMATION, 0.0)
+    assert agent.phase is P.CONNECT
+    refused = 0
+    for frm in Phase:
+        for to in Phase:
+            agent.phase = frm
+            if to is frm:
+                continue
+            if to in TRANSITIONS[frm]:
+                agent._enter(to, 0.0)
+                assert agent.phase is to
+            else:
+                with pytest.raises(IllegalTransition):
+                    agent._enter(to, 0.0)
+                assert agent.phase is frm
+                refused += 1
+    assert refused == 12 * 11 - sum(len(v) for v in TRANSITIONS.values())
+
+
+# ---------------------------------------------------------------------------- 9. timeouts
+
+
+def test_connect_timeout_without_heartbeat():
+    rig = Rig()
+    rig.vehicle.silent = True
+    rig.finish(max_s=3.0)
+    assert rig.phases == [P.CONNECT, P.ABORTED], rig.story()
+    assert rig.agent.failure == "no HEARTBEAT from the vehicle within 1 s"
+    assert 1.0 < rig.entered(P.ABORTED) <= 1.0 + rig.dt + EPS
+    assert rig.agent.exit_code == 1 and rig.vehicle.calls == []
+    assert rig.peers.published == []  # it never knew anything true to say
+
+
+def test_connect_timeout_without_origin_asks_again_each_second():
+    rig = Rig(timeouts=AgentTimeouts(connect_s=2.5))
+    rig.vehicle.answers_origin = False
+    rig.finish(max_s=4.0)
+    assert rig.phases == [P.CONNECT, P.ABORTED], rig.story()
+    assert rig.agent.failure == "no position and origin from the vehicle within 2.5 s"
+    asked = [c.t_s for c in rig.vehicle.called("request_message_intervals")]
+    assert asked == pytest.approx([0.0, 1.0, 2.0], abs=rig.dt + EPS)
+
+
+def test_arming_refused_every_time_fails_after_arm_s():
+    rig = Rig()
+    rig.vehicle.refuse.add("arm")
+    rig.finish(max_s=5.0)
+    a = rig.agent
+    assert rig.phases == [P.CONNECT, P.WAIT_HEALTHY, P.ARM, P.ABORTED], rig.story()
+    assert a.failure == "arming not accepted within 1 s" and a.exit_code == 1
+    assert 1.0 < rig.entered(P.ABORTED) - rig.entered(P.ARM) <= 1.0 + rig.dt + EPS
+    assert len(rig.vehicle.called("arm")) > 10  # resent after each refusal
+    assert rig.vehicle.called("takeoff") == [] and not rig.vehicle.state.armed
+
+
+def test_arming_in_a_mode_that_needs_rc_switches_to_hold_first():
+    rig = Rig()
+    rig.vehicle.state.mode = FlightMode.POSCTL  # PX4 refuses to arm here without RC
+    rig.run_to(P.TAKEOFF, max_s=3.0)
+    names = [c.name for c in rig.vehicle.calls if c.name != "request_message_intervals"]
+    assert names == ["hold", "arm", "takeoff"]
+    assert rig.phases == PRE[:4], rig.story()
+
+
+def test_offboard_refused_fails_after_offboard_s_and_lands():
+    rig = Rig()
+    rig.vehicle.refuse.add("start_offboard")
+    rig.finish()
+    a = rig.agent
+    assert rig.phases == PRE[:5] + [P.LANDING, P.LANDED], rig.story()
+    assert a.failure == "OFFBOARD not entered within 1 s" and a.exit_code == 1
+    assert 1.0 < rig.entered(P.LANDING) - rig.entered(P.OFFBOARD) <= 1.0 + rig.dt + EPS
