@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import os
 import logging
 import math
 import resource
@@ -108,6 +109,12 @@ DIGEST_RATE_HZ = 2.0
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 """Mission origin [deg, deg, m AMSL] when a mission names none: PX4 SITL's default home."""
 
+
+#: The feed-forward acceleration is the commanded velocity's slope over this window [s] (a
+#: shorter one passes more of the estimate's noise, a longer one lags), ...
+FEEDFORWARD_WINDOW_S = 0.2
+#: ... at most this [m/s^2] (PX4's MPC_ACC_HOR is 3): a step of the command is not a ramp.
+FEEDFORWARD_MAX_M_S2 = 2.0
 
 #: A vehicle's ground this far [m] from the mission origin's altitude is worth a warning.
 GROUND_WARNING_M = 1.0
@@ -217,6 +224,9 @@ class Agent:
         self._ground_warned = False
         self._plane_set = False
         self.motion = PositionMotion()
+        self.feedforward = os.environ.get("SWARMLINK_FEEDFORWARD", "0") != "0"
+        self.command_slope = PositionMotion(window_s=FEEDFORWARD_WINDOW_S, min_span_s=0.04)
+        """The commanded velocities' slope: the feed-forward acceleration (``_send_velocity``)."""
         self.flight_log: FlightLog | None = None
         self._last_step_s: float | None = None
         self._publishes = 0
@@ -479,6 +489,10 @@ class Agent:
             self._fail(now_s, f"take-off not done within {self.timeouts.takeoff_s:g} s")
 
     def _step_offboard(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        if self._elapsed(now_s) > self.timeouts.offboard_s:
+            # Checked first: a stale telemetry stream must not make us wait here for ever.
+            self._fail(now_s, f"OFFBOARD not entered within {self.timeouts.offboard_s:g} s")
+            return
         if not self._send_hover(now_s):
             return
         self._setpoints_in_phase += 1
@@ -489,8 +503,6 @@ class Agent:
             return
         if self.handle is None or (self.handle.done and self._elapsed(now_s) % 1.0 < self.dt_s):
             self.handle = self.link.start_offboard(now_s)
-        if self._elapsed(now_s) > self.timeouts.offboard_s:
-            self._fail(now_s, f"OFFBOARD not entered within {self.timeouts.offboard_s:g} s")
 
     def _step_barrier(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         self._send_hover(now_s)
@@ -588,7 +600,24 @@ class Agent:
         self._note_telemetry(lost=False)
         if self.params.unicycle:
             return self.link.send_body_velocity(0.0, 0.0, 0.0)
-        return self.link.send_velocity_ned(np.zeros(3))
+        return self._send_velocity(now_s, np.zeros(3))
+
+    def _send_velocity(self, now_s: float, vel_ned_m_s: FloatArray) -> bool:
+        """A NED velocity setpoint, with its feed-forward when the mission flies one: the slope
+        of the commanded velocity over ``FEEDFORWARD_WINDOW_S``, at most
+        ``FEEDFORWARD_MAX_M_S2``. PX4 adds it to its velocity loop's output, which cancels the
+        loop's lag (1/MPC_XY_VEL_P_ACC = 0.56 s) on a setpoint that changes smoothly."""
+        if not self.feedforward:
+            return self.link.send_velocity_ned(vel_ned_m_s)
+        self.command_slope.add(now_s, vel_ned_m_s)
+        acc = self.command_slope.velocity()
+        if acc is None:
+            acc = np.zeros(3)
+        else:
+            norm = float(np.linalg.norm(acc))
+            if norm > FEEDFORWARD_MAX_M_S2:
+                acc = acc * (FEEDFORWARD_MAX_M_S2 / norm)
+        return self.link.send_velocity_ned(vel_ned_m_s, acc)
 
     def _note_telemetry(self, *, lost: bool) -> None:
         if lost != self._telemetry_lost:
@@ -655,7 +684,7 @@ class Agent:
             self.link.send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
                                          float(cmd.yaw_rate_rad_s[0]))
         else:
-            self.link.send_velocity_ned(cmd.vel_ned_m_s[0])
+            self._send_velocity(now_s, cmd.vel_ned_m_s[0])
 
     def _hold_plane_above_own_ground(self) -> None:
         """Planar missions: hold the plane's height above this vehicle's own ground, as the

@@ -57,11 +57,13 @@ class ScriptedVehicle:
     descends at ``land_m_s`` (landed state LANDING) and at the ground reports ON_GROUND and
     disarms (the land detector); a disarm is refused in the air unless forced.
 
-    Knobs a test turns: ``silent`` (no HEARTBEAT, nothing at all), ``frozen`` (position stamps
-    stop following the clock: stale telemetry), ``answers_origin`` (the origin becomes known on
-    ``request_message_intervals``), ``refuse`` (command names answered DENIED), ``descends``
-    (False: LAND hovers forever), ``detects_landing`` (False: at the ground PX4 still says it is
-    landing, armed: the stall), ``preflight_ok`` (False: UNINIT, not ready to arm).
+    Knobs a test turns: ``silent`` (no HEARTBEAT, nothing at all); ``frozen`` (no more
+    LOCAL_POSITION_NED: position, velocity and their stamp stay as they were: stale telemetry);
+    ``answers_origin`` (the origin becomes known on ``request_message_intervals``); ``refuse``
+    (command names answered DENIED); ``descends`` (False: LAND hovers forever);
+    ``detects_landing`` (False: the land detector never fires: at the ground PX4 still says it
+    is landing, armed, the stall; on the ground it stays armed); ``preflight_ok`` (False:
+    UNINIT, not ready to arm).
 
     Every call is kept in ``calls`` and every setpoint in ``setpoints`` as (time, velocity).
     Positions live in the vehicle's local NED frame about its home (``home_ned_m`` of the
@@ -88,6 +90,7 @@ class ScriptedVehicle:
         self.setpoints: list[tuple[float, tuple[float, ...]]] = []
         self._takeoff_down_m = 0.0
         self._last_poll_s: float | None = None
+        self._sent_pos, self._sent_vel = self.state.local_pos, self.state.vel
 
     def airborne(self, down_m: float = -5.0, mode: FlightMode = FlightMode.HOLD) -> ScriptedVehicle:
         """Make it a vehicle already flying, armed, ``down_m`` in its local frame (take-over)."""
@@ -117,7 +120,8 @@ class ScriptedVehicle:
 
     @property
     def telemetry(self) -> VehicleTelemetry:
-        return self.state.snapshot()
+        """What the link heard: position and velocity as of the last LOCAL_POSITION_NED sent."""
+        return replace(self.state, local_pos=self._sent_pos, vel=self._sent_vel).snapshot()
 
     def link_up(self, now_s: float) -> bool:
         return now_s - self.state.heartbeat_s < 3.0
@@ -132,7 +136,7 @@ class ScriptedVehicle:
         if not self.silent:
             s.heartbeat_s = s.updated_s = now_s
             if not self.frozen:
-                s.position_s = now_s
+                s.position_s, self._sent_pos, self._sent_vel = now_s, s.local_pos, s.vel
 
     def _fly(self, now_s: float, dt: float) -> None:
         s = self.state
@@ -219,9 +223,12 @@ class ScriptedVehicle:
             self.state.mode = FlightMode.LAND
         return handle
 
-    def send_velocity_ned(self, vel_mission_ned_m_s: np.ndarray) -> bool:
+    def send_velocity_ned(self, vel_mission_ned_m_s: np.ndarray,
+                          acc_ff_ned_m_s2: np.ndarray | None = None) -> bool:
+        """Keeps the velocity (an acceleration feed-forward is checked, then ignored)."""
         v = tuple(float(x) for x in vel_mission_ned_m_s)
         assert len(v) == 3 and all(map(math.isfinite, v)), v
+        assert acc_ff_ned_m_s2 is None or np.all(np.isfinite(acc_ff_ned_m_s2)), acc_ff_ned_m_s2
         self.setpoints.append((self.clock.monotonic_s(), v))
         return True
 

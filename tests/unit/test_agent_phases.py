@@ -67,15 +67,14 @@ class Rig:
     """
 
     def __init__(self, mission: Mission | None = None, *, timeouts: AgentTimeouts = FAST,
-                 **vehicle: float) -> None:
+                 ground_down_m: float = 0.0) -> None:
         self.mission = mission if mission is not None else load_mission(FIG3)
         o = self.mission.origin
         assert o is not None
         self.clock = ManualClock()
         spec = self.mission.vehicles[self.mission.index_of(ME)]
         self.vehicle = ScriptedVehicle(self.clock, GeodeticPoint(o.lat_deg, o.lon_deg, o.alt_m),
-                                       home_ned_m=(spec.start_ned_m[0], spec.start_ned_m[1], 0.0),
-                                       **vehicle)
+                                       home_ned_m=(spec.start_ned_m[0], spec.start_ned_m[1], ground_down_m))
         self.peers = FakePeers(ME, self.mission.ids)
         self.agent = Agent(self.mission, ME, self.vehicle, self.peers, self.clock,  # type: ignore[arg-type]
                            origin_alt_m=o.alt_m, timeouts=timeouts)
@@ -163,10 +162,10 @@ def converged_rig(mission: Mission) -> Rig:
     return rig
 
 
-def formation_rig(**vehicle: float) -> Rig:
+def formation_rig() -> Rig:
     """r2 in formation that cannot converge: r3 still at its start (r2's command is not zero)
     and the peers' shares keep V far above the tolerance."""
-    rig = Rig(**vehicle)
+    rig = Rig()
     rig.peer("r1", v_share=1.0)
     rig.peer("r3", "start", v_share=1.0)
     rig.run_to(P.FORMATION)
@@ -215,7 +214,8 @@ def test_happy_path_enters_every_phase_in_order_and_lands():
     assert rig.peers.published_phases == [p.value for p in expected[1:]]
     assert (a.failure, a.exit_code, a.forced_disarm) == (None, 0, False)
     summary = a.summary()
-    assert list(summary["phase_started_s"]) == [p.value for p in expected]  # type: ignore[arg-type]
+    started = summary["phase_started_s"]
+    assert isinstance(started, dict) and list(started) == [p.value for p in expected]
     assert (summary["final_phase"], summary["exit_code"]) == ("landed", 0)
     assert summary["setpoints"] == rig.vehicle.setpoints_sent > 0
     # It flew the formation (the peers' glide pulled it off its target) before converging ...
@@ -243,7 +243,7 @@ def test_on_converged_hold_holds_until_stopped_then_lands(tmp_path):
     rig.finish()
     assert rig.phases == PRE + [P.FORMATION, P.CONVERGED, P.HOLDING, P.LANDING, P.LANDED], rig.story()
     assert rig.entered(P.LANDING) == stop_s
-    assert [sp for sp in rig.vehicle.setpoints_between(stop_s, stop_s + EPS)] == [(stop_s, (0.0, 0.0, 0.0))]
+    assert rig.vehicle.setpoints_between(stop_s, stop_s + EPS) == [(stop_s, (0.0, 0.0, 0.0))]  # brake
     assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
 
 
@@ -258,9 +258,9 @@ def test_converged_survives_a_noisy_sample_and_v_inside_the_band(tmp_path):
     rig.tick()
     rig.peer("r1", v_share=0.0)
     rig.run_for(1.0)
-    # Above the band for just under CONVERGED_CANCEL_AFTER_S
+    # Above the band for just under CONVERGED_CANCEL_AFTER_S (the last such sample one tick short)
     rig.peer("r1", v_share=CONVERGED_HYSTERESIS * tol * 1.5)
-    rig.run_for(CONVERGED_CANCEL_AFTER_S - 2 * rig.dt)
+    rig.run_for(CONVERGED_CANCEL_AFTER_S)
     rig.peer("r1", v_share=0.0)
     rig.run_for(1.0)
     # Above the tolerance but inside the band, for long
@@ -388,7 +388,9 @@ def test_take_over_of_an_airborne_vehicle_skips_arming_and_take_off(mode):
     assert v.called("arm") == [] and v.called("takeoff") == [] and v.called("hold") == []
     assert [c.result.value for c in v.called("start_offboard")] == ["ACCEPTED"]  # type: ignore[union-attr]
     assert v.state.mode is FlightMode.OFFBOARD and v.state.armed
-    assert v.setpoints[-1] == (rig.now - rig.dt, (0.0, 0.0, 0.0))  # hovering at the barrier
+    hover = v.setpoints[-round(1.0 / rig.dt):]  # the last second, at the barrier: hovering
+    assert all(sp == (0.0, 0.0, 0.0) for _, sp in hover)
+    assert np.diff([t for t, _ in hover]) == pytest.approx(rig.dt)  # one a tick
 
 
 # ---------------------------------------------------------------------------- 6. landing
@@ -473,24 +475,28 @@ def _armed_on_ground(rig: Rig) -> bool:
 
 
 STOPS = {
-    # name: (stop once this holds, phases after the stop, exit code)
-    "connect": (lambda rig: True, [P.ABORTED], 1),
-    "wait_healthy": (lambda rig: rig.agent.phase is P.WAIT_HEALTHY, [P.LANDED], 0),
-    "arm, not armed yet": (lambda rig: rig.agent.phase is P.ARM, [P.LANDED], 0),
-    "arm, armed on the ground": (_armed_on_ground, [P.LANDING, P.LANDED], 0),
+    # name: (stop once this holds, phases after the stop, calls after the stop, exit code)
+    "connect": (lambda rig: True, [P.ABORTED], [], 1),
+    "wait_healthy": (lambda rig: rig.agent.phase is P.WAIT_HEALTHY, [P.LANDED], [], 0),
+    "arm, not armed yet": (lambda rig: rig.agent.phase is P.ARM, [P.LANDED], [], 0),
+    "arm, armed on the ground": (_armed_on_ground, [P.LANDING, P.LANDED], ["land"], 0),
+    "arm, armed, PX4 does not disarm": (_armed_on_ground, [P.LANDING, P.LANDED],
+                                        ["land", "disarm"], 0),
     "takeoff, climbing": (lambda rig: rig.agent.phase is P.TAKEOFF
-                          and rig.vehicle.state.local_pos[2] < -2.0, [P.LANDING, P.LANDED], 0),
-    "offboard": (lambda rig: rig.agent.phase is P.OFFBOARD, [P.LANDING, P.LANDED], 0),
-    "barrier": (lambda rig: rig.agent.phase is P.BARRIER, [P.LANDING, P.LANDED], 0),
+                          and rig.vehicle.state.local_pos[2] < -2.0, [P.LANDING, P.LANDED], ["land"], 0),
+    "offboard": (lambda rig: rig.agent.phase is P.OFFBOARD, [P.LANDING, P.LANDED], ["land"], 0),
+    "barrier": (lambda rig: rig.agent.phase is P.BARRIER, [P.LANDING, P.LANDED], ["land"], 0),
 }
 
 
 @pytest.mark.parametrize("where", list(STOPS))
 def test_stop_in_a_pre_flight_phase_lands_or_ends_safely(where):
-    when, after, code = STOPS[where]
+    when, after, calls, code = STOPS[where]
     rig = Rig()
     if where == "wait_healthy":
         rig.vehicle.preflight_ok = False  # keeps it there
+    if "does not disarm" in where:
+        rig.vehicle.detects_landing = False  # armed on the ground, PX4 leaves it armed
     rig.peer("r1", "start", phase="barrier")
     rig.run_until(lambda: when(rig), max_s=10.0, what=where)
     before = rig.phases
@@ -502,11 +508,14 @@ def test_stop_in_a_pre_flight_phase_lands_or_ends_safely(where):
     a, v = rig.agent, rig.vehicle
     assert a.failure is None and a.exit_code == code
     assert not v.state.armed and v.state.landed is LandedState.ON_GROUND
-    assert [c.name for c in v.calls if c.t_s >= stop_s] == (["land"] if P.LANDING in after else [])
+    assert [c.name for c in v.calls if c.t_s >= stop_s] == calls
     if before[-1] in (P.OFFBOARD, P.BARRIER):  # streaming: it brakes before AUTO.LAND
         assert v.setpoints_between(stop_s, stop_s + EPS) == [(stop_s, (0.0, 0.0, 0.0))]
     if where == "arm, not armed yet":
         assert v.called("arm") == []
+    if "does not disarm" in where:  # the agent disarms (not forced) once it has waited 3 s
+        assert v.called("disarm")[0].args == (False,)
+        assert v.called("disarm")[0].t_s - rig.entered(P.LANDING) > 3.0
 
 
 def test_enter_refuses_every_transition_not_in_the_table():
@@ -574,6 +583,26 @@ def test_arming_in_a_mode_that_needs_rc_switches_to_hold_first():
     names = [c.name for c in rig.vehicle.calls if c.name != "request_message_intervals"]
     assert names == ["hold", "arm", "takeoff"]
     assert rig.phases == PRE[:4], rig.story()
+
+
+def test_stale_telemetry_in_offboard_still_times_out_and_lands():
+    rig = Rig()
+    rig.run_to(P.TAKEOFF)
+    rig.vehicle.frozen = True  # in the climb LOCAL_POSITION_NED stops for good; heartbeats go on
+    rig.run_to(P.OFFBOARD)  # (PX4 says IN_AIR in HOLD: the take-off is done)
+    rig.run_for(10.0)
+    assert rig.phases == PRE[:5] + [P.LANDING, P.LANDED], rig.story()
+    assert rig.agent.failure == "OFFBOARD not entered within 1 s"
+
+
+@pytest.mark.parametrize("ground_down_m", [0.0, -3.0, 2.0])
+def test_take_off_climbs_to_the_start_height_above_the_vehicles_own_ground(ground_down_m):
+    rig = Rig(ground_down_m=ground_down_m)  # its field 3 m above, or 2 m below, the origin
+    rig.run_to(P.OFFBOARD, max_s=5.0)
+    assert rig.phases == PRE[:5], rig.story()
+    (takeoff,) = rig.vehicle.called("takeoff")
+    assert takeoff.args == (pytest.approx(488.0 - ground_down_m + 5.0),)
+    assert -rig.agent.tel.local_pos_ned_m[2] == pytest.approx(5.0)
 
 
 def test_offboard_refused_fails_after_offboard_s_and_lands():
