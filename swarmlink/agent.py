@@ -378,9 +378,13 @@ class Agent:
             # Armed, even still on the ground (a take-off may be about to lift it): the landing
             # phase lands it, or disarms it once it is down, and only then reports landed.
             self._enter(Phase.LANDING, now_s, f"stop: {self.stop_requested}")
+        elif self.phase is Phase.CONNECT:
+            # Never connected: nothing is known of the vehicle, so this is no clean stop.
+            self.failure = self.failure or (f"stopped ({self.stop_requested}) before the vehicle "
+                                            "was connected; its state is unknown")
+            self._enter(Phase.ABORTED, now_s, f"stop: {self.stop_requested}")
         else:
-            self._enter(Phase.LANDED if self.phase is not Phase.CONNECT else Phase.ABORTED, now_s,
-                        f"stop: {self.stop_requested}")
+            self._enter(Phase.LANDED, now_s, f"stop: {self.stop_requested}")
 
     def _elapsed(self, now_s: float) -> float:
         return now_s - self.phase_since_s

@@ -506,7 +506,11 @@ def test_stop_in_a_pre_flight_phase_lands_or_ends_safely(where):
     assert rig.phases == before + after, rig.story()
     assert rig.transitions[len(before) - 1][0] == stop_s  # acted on at the next tick
     a, v = rig.agent, rig.vehicle
-    assert a.failure is None and a.exit_code == code
+    assert a.exit_code == code
+    if where == "connect":  # the exit code 1 says why
+        assert a.failure is not None and "before the vehicle was connected" in a.failure
+    else:
+        assert a.failure is None
     assert not v.state.armed and v.state.landed is LandedState.ON_GROUND
     assert [c.name for c in v.calls if c.t_s >= stop_s] == calls
     if before[-1] in (P.OFFBOARD, P.BARRIER):  # streaming: it brakes before AUTO.LAND
