@@ -60,7 +60,7 @@ import numpy.typing as npt
 
 from .clock import Clock, RateLoop
 from .control.law import LawParams, initial_blend
-from .control.motion import PositionMotion
+from .control.motion import PositionMotion, VelocityBias
 from .control.obstacles import SphereSet, obstacle_spheres
 from .flight_log import FlightLog
 from .formation_step import Star, formation_step, local_share, vehicle_spheres
@@ -225,6 +225,8 @@ class Agent:
         self._plane_set = False
         self.motion = PositionMotion()
         self.feedforward = os.environ.get("SWARMLINK_FEEDFORWARD", "0") != "0"
+        self.bias_compensation = os.environ.get("SWARMLINK_VEL_BIAS", "0") != "0"
+        self.velocity_bias = VelocityBias()
         self.command_slope = PositionMotion(window_s=FEEDFORWARD_WINDOW_S, min_span_s=0.04)
         """The commanded velocities' slope: the feed-forward acceleration (``_send_velocity``)."""
         self.flight_log: FlightLog | None = None
@@ -396,6 +398,7 @@ class Agent:
             map(math.isfinite, t.vel_ned_m_s.tolist()))
         if self._tel_known:
             self.motion.add(t.position_s, t.pos_ned_m)
+            self.velocity_bias.add(t.position_s, t.pos_ned_m, t.vel_ned_m_s)
 
     def _telemetry_fresh(self, now_s: float) -> bool:
         return self._tel_known and now_s - self.tel.position_s < self.timeouts.telemetry_stale_s
@@ -611,8 +614,9 @@ class Agent:
         of the commanded velocity over ``FEEDFORWARD_WINDOW_S``, at most
         ``FEEDFORWARD_MAX_M_S2``. PX4 adds it to its velocity loop's output, which cancels the
         loop's lag (1/MPC_XY_VEL_P_ACC = 0.56 s) on a setpoint that changes smoothly."""
+        setpoint = vel_ned_m_s + self.velocity_bias.bias() if self.bias_compensation else vel_ned_m_s
         if not self.feedforward:
-            return self.link.send_velocity_ned(vel_ned_m_s)
+            return self.link.send_velocity_ned(setpoint)
         self.command_slope.add(now_s, vel_ned_m_s)
         acc = self.command_slope.velocity()
         if acc is None:
@@ -621,7 +625,7 @@ class Agent:
             norm = float(np.linalg.norm(acc))
             if norm > FEEDFORWARD_MAX_M_S2:
                 acc = acc * (FEEDFORWARD_MAX_M_S2 / norm)
-        return self.link.send_velocity_ned(vel_ned_m_s, acc)
+        return self.link.send_velocity_ned(setpoint, acc)
 
     def _note_telemetry(self, *, lost: bool) -> None:
         if lost != self._telemetry_lost:

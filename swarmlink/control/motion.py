@@ -15,7 +15,7 @@ from collections import deque
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["PositionMotion"]
+__all__ = ["PositionMotion", "VelocityBias"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -51,3 +51,55 @@ class PositionMotion:
         if t1 - t0 < self.min_span_s:
             return None
         return (p1 - p0) / (t1 - t0)
+
+
+class VelocityBias:
+    """How far the reported velocity is off the motion of the reported positions, smoothed.
+
+    PX4's velocity estimate and its GNSS-corrected position estimate disagree: on PX4 SITL SIH
+    by 0.2-0.4 m/s (median over whole flights), 0.6-0.9 m/s at the 95th percentile, for
+    seconds at a time, and the positions' motion is the one that agrees with the truth. PX4's
+    velocity loop flies its velocity estimate to the setpoint, so a vehicle really moves at
+    (setpoint - bias): adding the bias to the setpoint makes it move at the setpoint.
+
+    The bias is the mean reported velocity over a window less the positions' slope over the
+    same window (so a vehicle that accelerates shows none), smoothed with ``time_constant_s``
+    and at most ``max_m_s`` in norm.
+    """
+
+    def __init__(self, window_s: float = 0.5, time_constant_s: float = 1.0,
+                 max_m_s: float = 0.6) -> None:
+        self.window_s = window_s
+        self.time_constant_s = time_constant_s
+        self.max_m_s = max_m_s
+        self._samples: deque[tuple[float, FloatArray, FloatArray]] = deque()
+        self._bias = np.zeros(3)
+        self._bias_s: float | None = None
+
+    def add(self, time_s: float, pos_ned_m: FloatArray, vel_ned_m_s: FloatArray) -> None:
+        """One telemetry sample (a repeat of the last time is ignored)."""
+        if self._samples and time_s <= self._samples[-1][0]:
+            return
+        self._samples.append((time_s, np.array(pos_ned_m, dtype=np.float64),
+                              np.array(vel_ned_m_s, dtype=np.float64)))
+        while len(self._samples) > 2 and time_s - self._samples[1][0] >= self.window_s:
+            self._samples.popleft()
+        t0, p0, _ = self._samples[0]
+        span_s = time_s - t0
+        if span_s < 0.5 * self.window_s:
+            return
+        times = np.array([s[0] for s in self._samples])
+        vels = np.array([s[2] for s in self._samples])
+        mean_vel = np.trapezoid(vels, times, axis=0) / span_s
+        raw = mean_vel - (self._samples[-1][1] - p0) / span_s
+        if self._bias_s is None:
+            self._bias = raw
+        else:
+            alpha = 1.0 - np.exp(-(time_s - self._bias_s) / self.time_constant_s)
+            self._bias = self._bias + alpha * (raw - self._bias)
+        self._bias_s = time_s
+
+    def bias(self) -> FloatArray:
+        """[m/s; NED] reported velocity minus true motion, as best known (zeros at first)."""
+        norm = float(np.linalg.norm(self._bias))
+        return self._bias * (self.max_m_s / norm) if norm > self.max_m_s else self._bias.copy()
