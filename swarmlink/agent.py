@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import dataclasses
 import gc
-import os
 import logging
 import math
 import resource
@@ -109,12 +108,6 @@ DIGEST_RATE_HZ = 2.0
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 """Mission origin [deg, deg, m AMSL] when a mission names none: PX4 SITL's default home."""
 
-
-#: The feed-forward acceleration is the commanded velocity's slope over this window [s] (a
-#: shorter one passes more of the estimate's noise, a longer one lags), ...
-FEEDFORWARD_WINDOW_S = 0.2
-#: ... at most this [m/s^2] (PX4's MPC_ACC_HOR is 3): a step of the command is not a ramp.
-FEEDFORWARD_MAX_M_S2 = 2.0
 
 #: A vehicle's ground this far [m] from the mission origin's altitude is worth a warning.
 GROUND_WARNING_M = 1.0
@@ -224,11 +217,9 @@ class Agent:
         self._ground_warned = False
         self._plane_set = False
         self.motion = PositionMotion()
-        self.feedforward = os.environ.get("SWARMLINK_FEEDFORWARD", "0") != "0"
-        self.bias_compensation = os.environ.get("SWARMLINK_VEL_BIAS", "0") != "0"
+        self.correct_velocity_bias = (mission.control.velocity_bias_correction
+                                      and not self.params.unicycle)
         self.velocity_bias = VelocityBias()
-        self.command_slope = PositionMotion(window_s=FEEDFORWARD_WINDOW_S, min_span_s=0.04)
-        """The commanded velocities' slope: the feed-forward acceleration (``_send_velocity``)."""
         self.flight_log: FlightLog | None = None
         self._last_step_s: float | None = None
         self._publishes = 0
@@ -610,22 +601,12 @@ class Agent:
         return self._send_velocity(now_s, np.zeros(3))
 
     def _send_velocity(self, now_s: float, vel_ned_m_s: FloatArray) -> bool:
-        """A NED velocity setpoint, with its feed-forward when the mission flies one: the slope
-        of the commanded velocity over ``FEEDFORWARD_WINDOW_S``, at most
-        ``FEEDFORWARD_MAX_M_S2``. PX4 adds it to its velocity loop's output, which cancels the
-        loop's lag (1/MPC_XY_VEL_P_ACC = 0.56 s) on a setpoint that changes smoothly."""
-        setpoint = vel_ned_m_s + self.velocity_bias.bias() if self.bias_compensation else vel_ned_m_s
-        if not self.feedforward:
-            return self.link.send_velocity_ned(setpoint)
-        self.command_slope.add(now_s, vel_ned_m_s)
-        acc = self.command_slope.velocity()
-        if acc is None:
-            acc = np.zeros(3)
-        else:
-            norm = float(np.linalg.norm(acc))
-            if norm > FEEDFORWARD_MAX_M_S2:
-                acc = acc * (FEEDFORWARD_MAX_M_S2 / norm)
-        return self.link.send_velocity_ned(setpoint, acc)
+        """A NED velocity setpoint for the vehicle to truly fly ``vel_ned_m_s``: PX4 flies its
+        velocity *estimate* to the setpoint, so the estimate's bias against the positions'
+        motion is added (``control.velocity_bias_correction``, control/motion.py)."""
+        if self.correct_velocity_bias:
+            return self.link.send_velocity_ned(vel_ned_m_s + self.velocity_bias.bias())
+        return self.link.send_velocity_ned(vel_ned_m_s)
 
     def _note_telemetry(self, *, lost: bool) -> None:
         if lost != self._telemetry_lost:
@@ -685,9 +666,10 @@ class Agent:
         self.v_share = step.v_share
         self.blend = cmd.blend
         if self.flight_log is not None:
+            bias = self.velocity_bias.bias() if self.correct_velocity_bias else np.zeros(3)
             self.flight_log.row(now_s, self.phase.value, own, self.tel.vel_ned_m_s, motion,
                                 cmd.vel_ned_m_s[0], float(cmd.blend[0]), bool(cmd.avoiding[0]),
-                                self.v_share)
+                                self.v_share, bias)
         if self.params.unicycle:
             self.link.send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
                                          float(cmd.yaw_rate_rad_s[0]))

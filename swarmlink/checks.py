@@ -168,6 +168,15 @@ class Checker:
                       "must be one of " + ", ".join(choices), show(value) + hint)
         return value
 
+    def boolean(self, m: LineDict, key: str, path: str, default: bool) -> bool:
+        """``true`` or ``false`` (YAML 1.1's yes/no/on/off too, as PyYAML reads them)."""
+        if key not in m:
+            return default
+        value = m[key]
+        if not isinstance(value, bool):
+            self.fail(m.key_lines[key], join_path(path, key), "must be true or false", show(value))
+        return bool(value)
+
     def optional_mapping(self, root: LineDict, key: str, allowed: Sequence[str],
                          required: Sequence[str] = ()) -> LineDict | None:
         """An optional section; ``key:`` with no value counts as absent."""

@@ -2,8 +2,9 @@
 
 The run's truth file says where each vehicle really was; this says why it went there: the
 position the law used, the velocity the vehicle reported, the motion of its positions (what
-the guard reads, control/motion.py), the velocity commanded, the blend c_i and whether a sphere
-was ahead. ``swarmlink run`` writes one per vehicle into its run folder (``flight-<id>.csv``),
+the guard reads, control/motion.py), the velocity commanded, the blend c_i, whether a sphere
+was ahead, the agent's share of V, and the velocity estimate's bias added to the setpoint
+(``control.velocity_bias_correction``: the setpoint sent is cmd + bias). ``swarmlink run`` writes one per vehicle into its run folder (``flight-<id>.csv``),
 with ``t`` on the truth file's clock (s since the launch), so the two line up.
 
 Rules: a file, written from the agent's thread; a failing disk never stops the flight (the log
@@ -28,7 +29,7 @@ FloatArray = npt.NDArray[np.float64]
 FLIGHT_LOG_COLUMNS = (
     "t", "phase", "north", "east", "down", "v_north", "v_east", "v_down",
     "m_north", "m_east", "m_down", "cmd_north", "cmd_east", "cmd_down", "blend", "avoiding",
-    "V_share",
+    "V_share", "bias_north", "bias_east", "bias_down",
 )
 
 _FLUSH_EVERY = 20
@@ -46,14 +47,14 @@ class FlightLog:
 
     def row(self, now_s: float, phase: str, pos: FloatArray, reported_vel: FloatArray,
             motion: FloatArray | None, command: FloatArray, blend: float, avoiding: bool,
-            v_share: float) -> None:
+            v_share: float, velocity_bias: FloatArray) -> None:
         if self._failed:
             return
         m = ("", "", "") if motion is None else tuple(f"{x:.4f}" for x in motion.tolist())
         fields = (f"{now_s - self.epoch_s:.3f}", phase,
                   *(f"{x:.4f}" for x in pos.tolist()), *(f"{x:.4f}" for x in reported_vel.tolist()),
                   *m, *(f"{x:.4f}" for x in command.tolist()), f"{blend:.4f}", str(int(avoiding)),
-                  f"{v_share:.6g}")
+                  f"{v_share:.6g}", *(f"{x:.4f}" for x in velocity_bias.tolist()))
         try:
             if self._file is None:
                 # Appended: an agent started again over the same vehicle goes on in one file.

@@ -575,9 +575,6 @@ def check_options(mission: Mission, options: RunOptions) -> None:
             raise RunOptionsError(
                 f"PX4 SITL instance k always sends to port {px4_sitl.ONBOARD_REMOTE_PORT_BASE} + k; "
                 f"--mavlink-port-base {options.onboard_port_base} cannot apply")
-        if mission.control.kinematics == "unicycle":
-            raise RunOptionsError("PX4 SITL flies the SIH quadcopter; a unicycle mission needs "
-                                  "the mock (PX4's rover SIH is not supported yet)")
     if options.vehicles_per_process < 1:
         raise RunOptionsError(f"vehicles per process must be 1 or more; got {options.vehicles_per_process}")
     if options.vehicles_per_process > 1 and options.backend == "mavsdk":
@@ -733,6 +730,11 @@ def _start_px4(mission: Mission, options: RunOptions, processes: ProcessRegistry
         children.append(processes.start(f"px4-{k}", px4_sitl.instance_argv(build, bin_dir, k),
                                         capture_stdout=True, cwd=workdir,
                                         env=px4_sitl.instance_env(ground)))
+    if mission.control.kinematics == "unicycle":
+        # The closest real thing to a unicycle here: PX4's rover SIH is an Ackermann car (it
+        # cannot turn on the spot), so the quadcopter is steered as one, by forward speed along
+        # its heading and yaw rate (MAV_FRAME_BODY_NED), which PX4 multicopters take.
+        view.event("unicycles fly as SIH quadcopters steered by forward speed and yaw rate")
     view.event(f"started {n} PX4 SITL instances from {build.root} (sysid 1..{n}); waiting for "
                "them to be ready")
     deadline = time.monotonic() + options.px4_ready_timeout_s

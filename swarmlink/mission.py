@@ -153,6 +153,9 @@ class ControlConfig:
     """Turn-rate limit of unicycles [rad/s], > 0; unused by single integrators."""
     rate_hz: float
     """Control loop rate [Hz], > 0."""
+    velocity_bias_correction: bool = True
+    """Add the velocity estimate's bias against the positions' motion to every setpoint, so
+    the vehicle truly flies the law's velocity (agent.py ``_send_velocity``)."""
 
 
 @dataclass(frozen=True)
@@ -327,7 +330,8 @@ class _VehicleLines:
 
 _TOP_KEYS = ("swarmlink", "name", "origin", "control", "graph", "vehicles", "obstacles",
              "avoidance", "convergence", "on_converged", "network", "failsafe")
-_CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rate_hz")
+_CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rate_hz",
+                 "velocity_bias_correction")
 _VEHICLE_KEYS = ("id", "start", "target", "heading", "mavlink", "sysid")
 _AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius", "response_time",
                    "position_error")
@@ -376,6 +380,7 @@ def _check_control(ck: Checker, root: LineDict) -> ControlConfig:
         max_speed_m_s=ck.number(m, "max_speed", "control", positive=True),
         max_yaw_rate_rad_s=ck.number(m, "max_yaw_rate", "control", 1.0, positive=True),
         rate_hz=ck.number(m, "rate_hz", "control", 20.0, positive=True),
+        velocity_bias_correction=ck.boolean(m, "velocity_bias_correction", "control", True),
     )
 
 

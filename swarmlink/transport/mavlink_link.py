@@ -61,7 +61,6 @@ __all__ = [
     "COMMAND_RETRIES",
     "COMMAND_TIMEOUT_S",
     "BODY_VELOCITY_TYPE_MASK",
-    "NED_VELOCITY_ACCEL_TYPE_MASK",
     "NED_VELOCITY_TYPE_MASK",
     "OFFBOARD_LOSS_ACTIONS",
     "CommandHandle",
@@ -178,10 +177,6 @@ def setpoint_type_mask(
 #: angle; the swarm has no heading target, so we ignore yaw and send yaw_rate 0: PX4 then holds
 #: the current heading instead of turning to an arbitrary yaw (0 = north) or letting it drift.
 NED_VELOCITY_TYPE_MASK = setpoint_type_mask(velocity=True, yaw_rate=True)
-#: ... and an acceleration PX4 adds to its velocity loop's output (PositionControl.cpp:
-#: _acc_sp = setpoint acceleration + P vel_error + I - D): the feed-forward that cancels the
-#: loop's lag on a changing setpoint (docs: README, "Feed-forward").
-NED_VELOCITY_ACCEL_TYPE_MASK = setpoint_type_mask(velocity=True, acceleration=True, yaw_rate=True)
 #: MAVSDK's set_velocity_body mask (0x5C7): forward/right/down velocity and yaw rate.
 BODY_VELOCITY_TYPE_MASK = setpoint_type_mask(velocity=True, yaw_rate=True)
 
@@ -750,13 +745,11 @@ class MavlinkVehicleLink:
 
     # ---- setpoints
 
-    def send_velocity_ned(self, vel_mission_ned_m_s: Vec3, acc_ff_ned_m_s2: Vec3 | None = None) -> bool:
+    def send_velocity_ned(self, vel_mission_ned_m_s: Vec3) -> bool:
         """Send one velocity setpoint: (3,) [m/s; mission NED = vehicle local NED].
 
         SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, ``NED_VELOCITY_TYPE_MASK`` (velocity,
-        yaw_rate 0: hold heading); with ``acc_ff_ned_m_s2`` (3,) [m/s^2; NED] also that
-        acceleration feed-forward (``NED_VELOCITY_ACCEL_TYPE_MASK``). Call once per control
-        step, at >= 2 Hz while in offboard.
+        yaw_rate 0: hold heading). Call once per control step, at >= 2 Hz while in offboard.
 
         Returns:
             False if it could not be sent (no peer yet, socket error).
@@ -765,9 +758,6 @@ class MavlinkVehicleLink:
             ValueError: not 3 finite numbers.
         """
         v = _finite3(vel_mission_ned_m_s, "vel_mission_ned_m_s")
-        if acc_ff_ned_m_s2 is not None:
-            acc = _finite3(acc_ff_ned_m_s2, "acc_ff_ned_m_s2")
-            return self._send_setpoint(M.MAV_FRAME_LOCAL_NED, NED_VELOCITY_ACCEL_TYPE_MASK, v, 0.0, acc)
         return self._send_setpoint(M.MAV_FRAME_LOCAL_NED, NED_VELOCITY_TYPE_MASK, v, 0.0)
 
     def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float) -> bool:
@@ -780,15 +770,12 @@ class MavlinkVehicleLink:
             raise ValueError(f"yaw_rate_rad_s must be finite; got {yaw_rate_rad_s}")
         return self._send_setpoint(M.MAV_FRAME_BODY_NED, BODY_VELOCITY_TYPE_MASK, v, float(yaw_rate_rad_s))
 
-    def _send_setpoint(self, frame: int, type_mask: int, v: Vec3, yaw_rate: float,
-                       acc: Vec3 | None = None) -> bool:
+    def _send_setpoint(self, frame: int, type_mask: int, v: Vec3, yaw_rate: float) -> bool:
         now = self._clock()
         boot_ms = int((now - self._boot_s) * 1000.0) & 0xFFFFFFFF
         msg = M.MAVLink_set_position_target_local_ned_message(
             boot_ms, self.target_sysid, _MAV_AUTOPILOT_COMPID, frame, type_mask,
-            0.0, 0.0, 0.0, float(v[0]), float(v[1]), float(v[2]),
-            *((0.0, 0.0, 0.0) if acc is None else (float(acc[0]), float(acc[1]), float(acc[2]))),
-            0.0, yaw_rate,
+            0.0, 0.0, 0.0, float(v[0]), float(v[1]), float(v[2]), 0.0, 0.0, 0.0, 0.0, yaw_rate,
         )
         if not self._send(msg):
             self.drops["setpoint_unsent"] += 1

@@ -72,11 +72,7 @@ from mavsdk.plugins.telemetry import Telemetry, TelemetryResult
 
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3
-from swarmlink.transport.mavlink_link import (
-    BODY_VELOCITY_TYPE_MASK,
-    NED_VELOCITY_ACCEL_TYPE_MASK,
-    NED_VELOCITY_TYPE_MASK,
-)
+from swarmlink.transport.mavlink_link import BODY_VELOCITY_TYPE_MASK, NED_VELOCITY_TYPE_MASK
 from swarmlink.transport.vehicle_link import (
     FORCE_DISARM_MAGIC,
     OFFBOARD_LOSS_ACTIONS,
@@ -814,13 +810,12 @@ class MavsdkVehicleLink:
 
     # ---- setpoints (the caller's thread; MavlinkDirect.send_message only queues the frame)
 
-    def send_velocity_ned(self, vel_mission_ned_m_s: Vec3, acc_ff_ned_m_s2: Vec3 | None = None) -> bool:
+    def send_velocity_ned(self, vel_mission_ned_m_s: Vec3) -> bool:
         """Send one velocity setpoint: (3,) [m/s; mission NED = vehicle local NED].
 
         SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, ``NED_VELOCITY_TYPE_MASK`` (velocity,
-        yaw_rate 0: hold heading), once; MAVSDK never repeats it; with ``acc_ff_ned_m_s2`` also
-        that acceleration feed-forward (``NED_VELOCITY_ACCEL_TYPE_MASK``). Call once per control
-        step, at >= 2 Hz while in offboard.
+        yaw_rate 0: hold heading), once; MAVSDK never repeats it. Call once per control step,
+        at >= 2 Hz while in offboard.
 
         Returns:
             False if it could not be sent (vehicle not discovered yet, link closed, MAVSDK error).
@@ -829,9 +824,6 @@ class MavsdkVehicleLink:
             ValueError: not 3 finite numbers.
         """
         v = _finite3(vel_mission_ned_m_s, "vel_mission_ned_m_s")
-        if acc_ff_ned_m_s2 is not None:
-            acc = _finite3(acc_ff_ned_m_s2, "acc_ff_ned_m_s2")
-            return self._send_setpoint(_MAV_FRAME_LOCAL_NED, NED_VELOCITY_ACCEL_TYPE_MASK, v, 0.0, acc)
         return self._send_setpoint(_MAV_FRAME_LOCAL_NED, NED_VELOCITY_TYPE_MASK, v, 0.0)
 
     def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float) -> bool:
@@ -844,8 +836,7 @@ class MavsdkVehicleLink:
             raise ValueError(f"yaw_rate_rad_s must be finite; got {yaw_rate_rad_s}")
         return self._send_setpoint(_MAV_FRAME_BODY_NED, BODY_VELOCITY_TYPE_MASK, v, float(yaw_rate_rad_s))
 
-    def _send_setpoint(self, frame: int, type_mask: int, v: Vec3, yaw_rate: float,
-                       acc: Vec3 | None = None) -> bool:
+    def _send_setpoint(self, frame: int, type_mask: int, v: Vec3, yaw_rate: float) -> bool:
         if self._closed or not self._attached.is_set():
             self._drop("setpoint_unsent")
             return False
@@ -855,8 +846,6 @@ class MavsdkVehicleLink:
                   "coordinate_frame": frame, "type_mask": type_mask,
                   "x": 0.0, "y": 0.0, "z": 0.0, "vx": float(v[0]), "vy": float(v[1]), "vz": float(v[2]),
                   "afx": 0.0, "afy": 0.0, "afz": 0.0, "yaw": 0.0, "yaw_rate": yaw_rate}
-        if acc is not None:
-            fields.update(afx=float(acc[0]), afy=float(acc[1]), afz=float(acc[2]))
         message = MavlinkMessage("SET_POSITION_TARGET_LOCAL_NED", 0, 0, self.target_sysid, _AUTOPILOT_COMPID,
                                  json.dumps(fields))
         try:

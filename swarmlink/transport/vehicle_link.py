@@ -338,7 +338,7 @@ class VehicleLink(Protocol):
     def land(self) -> CommandHandle:
         """Land at the current position."""
 
-    def send_velocity_ned(self, vel_mission_ned_m_s: Vec3, acc_ff_ned_m_s2: Vec3 | None = None) -> bool:
+    def send_velocity_ned(self, vel_mission_ned_m_s: Vec3) -> bool:
         """One velocity setpoint [m/s; NED]."""
 
     def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float) -> bool:

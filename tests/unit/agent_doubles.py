@@ -86,6 +86,8 @@ class ScriptedVehicle:
         self.descends = True
         self.detects_landing = True
         self.preflight_ok = True
+        self.velocity_error = np.zeros(3)
+        """What its velocity estimate reads above its true velocity in OFFBOARD [m/s; NED]."""
         self.calls: list[Call] = []
         self.setpoints: list[tuple[float, tuple[float, ...]]] = []
         self._takeoff_down_m = 0.0
@@ -151,8 +153,10 @@ class ScriptedVehicle:
             if not self.setpoints or now_s - self.setpoints[-1][0] > self.offboard_loss_s:
                 s.mode = FlightMode.HOLD  # the offboard-loss failsafe, COM_OBL_RC_ACT = Hold
             elif len(self.setpoints[-1][1]) == 3:
+                # PX4 flies its velocity *estimate* to the setpoint: truly it moves at the
+                # setpoint less the estimate's error.
                 vel = np.array(self.setpoints[-1][1], dtype=np.float64)
-                pos = pos + dt * vel
+                pos = pos + dt * (vel - self.velocity_error)
                 pos[2] = min(pos[2], 0.0)
         elif s.armed and s.mode is FlightMode.LAND:
             if self.descends and pos[2] < 0.0:
@@ -223,12 +227,10 @@ class ScriptedVehicle:
             self.state.mode = FlightMode.LAND
         return handle
 
-    def send_velocity_ned(self, vel_mission_ned_m_s: np.ndarray,
-                          acc_ff_ned_m_s2: np.ndarray | None = None) -> bool:
-        """Keeps the velocity (an acceleration feed-forward is checked, then ignored)."""
+    def send_velocity_ned(self, vel_mission_ned_m_s: np.ndarray) -> bool:
+        """Keeps the velocity."""
         v = tuple(float(x) for x in vel_mission_ned_m_s)
         assert len(v) == 3 and all(map(math.isfinite, v)), v
-        assert acc_ff_ned_m_s2 is None or np.all(np.isfinite(acc_ff_ned_m_s2)), acc_ff_ned_m_s2
         self.setpoints.append((self.clock.monotonic_s(), v))
         return True
 

@@ -8,6 +8,7 @@ target; r1 and r3 are the fake peers) and asserts the exact sequence of phases i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -59,6 +60,16 @@ HOLD_ON_CONVERGED = ("convergence: {tolerance: 0.01, timeout_s: 120}",
                      "convergence: {tolerance: 0.01, timeout_s: 120, hold_s: 10}\non_converged: hold")
 
 
+def is_zero(setpoint: tuple[float, ...]) -> bool:
+    """A hover setpoint: zero velocity."""
+    return all(x == 0.0 for x in setpoint)
+
+
+def braked(setpoints: list[tuple[float, tuple[float, ...]]], at_s: float) -> bool:
+    """Exactly one setpoint at ``at_s``, and it is a hover."""
+    return len(setpoints) == 1 and setpoints[0][0] == at_s and is_zero(setpoints[0][1])
+
+
 class Rig:
     """One agent over its two doubles, ticked at the mission's rate on a manual clock.
 
@@ -67,8 +78,12 @@ class Rig:
     """
 
     def __init__(self, mission: Mission | None = None, *, timeouts: AgentTimeouts = FAST,
-                 ground_down_m: float = 0.0) -> None:
-        self.mission = mission if mission is not None else load_mission(FIG3)
+                 ground_down_m: float = 0.0, velocity_bias_correction: bool = False) -> None:
+        mission = mission if mission is not None else load_mission(FIG3)
+        # The phases are the subject here; the setpoint's velocity-bias correction has its own
+        # tests (test_velocity_bias.py) and would add this double's float dust to every hover.
+        self.mission = dataclasses.replace(mission, control=dataclasses.replace(
+            mission.control, velocity_bias_correction=velocity_bias_correction))
         o = self.mission.origin
         assert o is not None
         self.clock = ManualClock()
@@ -243,7 +258,7 @@ def test_on_converged_hold_holds_until_stopped_then_lands(tmp_path):
     rig.finish()
     assert rig.phases == PRE + [P.FORMATION, P.CONVERGED, P.HOLDING, P.LANDING, P.LANDED], rig.story()
     assert rig.entered(P.LANDING) == stop_s
-    assert rig.vehicle.setpoints_between(stop_s, stop_s + EPS) == [(stop_s, (0.0, 0.0, 0.0))]  # brake
+    assert braked(rig.vehicle.setpoints_between(stop_s, stop_s + EPS), stop_s)
     assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
 
 
@@ -362,7 +377,7 @@ def test_stale_neighbour_in_formation_makes_the_agent_hover_then_resume():
     fresh = rig.vehicle.setpoints_between(last_heard_s, last_heard_s + stale_after_s + EPS)
     stale = rig.vehicle.setpoints_between(last_heard_s + stale_after_s + EPS, rig.now)
     assert all(speed(v) > 0.1 for _, v in fresh)
-    assert stale and all(v == (0.0, 0.0, 0.0) for _, v in stale)
+    assert stale and all(is_zero(v) for _, v in stale)
     assert rig.peers.published[-1].degraded and rig.agent.degraded
     back_s = rig.now
     rig.peer("r1", v_share=1.0)
@@ -389,7 +404,7 @@ def test_take_over_of_an_airborne_vehicle_skips_arming_and_take_off(mode):
     assert [c.result.value for c in v.called("start_offboard")] == ["ACCEPTED"]  # type: ignore[union-attr]
     assert v.state.mode is FlightMode.OFFBOARD and v.state.armed
     hover = v.setpoints[-round(1.0 / rig.dt):]  # the last second, at the barrier: hovering
-    assert all(sp == (0.0, 0.0, 0.0) for _, sp in hover)
+    assert all(is_zero(sp) for _, sp in hover)
     assert np.diff([t for t, _ in hover]) == pytest.approx(rig.dt)  # one a tick
 
 
@@ -514,7 +529,7 @@ def test_stop_in_a_pre_flight_phase_lands_or_ends_safely(where):
     assert not v.state.armed and v.state.landed is LandedState.ON_GROUND
     assert [c.name for c in v.calls if c.t_s >= stop_s] == calls
     if before[-1] in (P.OFFBOARD, P.BARRIER):  # streaming: it brakes before AUTO.LAND
-        assert v.setpoints_between(stop_s, stop_s + EPS) == [(stop_s, (0.0, 0.0, 0.0))]
+        assert braked(v.setpoints_between(stop_s, stop_s + EPS), stop_s)
     if where == "arm, not armed yet":
         assert v.called("arm") == []
     if "does not disarm" in where:  # the agent disarms (not forced) once it has waited 3 s
@@ -617,3 +632,28 @@ def test_offboard_refused_fails_after_offboard_s_and_lands():
     assert rig.phases == PRE[:5] + [P.LANDING, P.LANDED], rig.story()
     assert a.failure == "OFFBOARD not entered within 1 s" and a.exit_code == 1
     assert 1.0 < rig.entered(P.LANDING) - rig.entered(P.OFFBOARD) <= 1.0 + rig.dt + EPS
+
+
+# ---------------------------------------------------------------------------- setpoints
+
+
+@pytest.mark.parametrize("corrected", [True, False])
+def test_a_biased_velocity_estimate_is_corrected_so_the_vehicle_truly_hovers(corrected):
+    # At the barrier the law commands zero. A vehicle whose velocity estimate reads 0.3 m/s
+    # north and -0.2 east above the truth really drifts at (-0.3, 0.2) while PX4 holds its
+    # estimate at zero; the agent adds the bias it sees between the reported velocity and the
+    # motion of the reported positions, and the vehicle stops.
+    rig = Rig(timeouts=AgentTimeouts(barrier_s=30.0), velocity_bias_correction=corrected)
+    rig.vehicle.velocity_error = np.array([0.3, -0.2, 0.0])
+    rig.run_until(lambda: rig.agent.phase is P.BARRIER, max_s=20.0, what="the barrier")
+    rig.run_for(6.0)
+    start = rig.vehicle.state.local_pos.copy()
+    rig.run_for(2.0)
+    drift_m_s = np.linalg.norm(rig.vehicle.state.local_pos - start) / 2.0
+    last = np.array(rig.vehicle.setpoints[-1][1])
+    if corrected:
+        assert drift_m_s < 0.02, drift_m_s
+        np.testing.assert_allclose(last, [0.3, -0.2, 0.0], atol=0.02)
+    else:
+        assert drift_m_s == pytest.approx(np.hypot(0.3, 0.2), rel=1e-6)
+        assert np.all(last == 0.0)

@@ -370,6 +370,16 @@ def test_a_boolean_is_not_a_number() -> None:
         parse(edit(BASE, "max_speed: 1.0", "max_speed: yes"))
 
 
+def test_velocity_bias_correction_is_on_unless_turned_off_and_must_be_a_boolean() -> None:
+    assert parse(BASE).control.velocity_bias_correction is True
+    off = parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  velocity_bias_correction: false"))
+    assert off.control.velocity_bias_correction is False
+    with raises_at(6, "control.velocity_bias_correction", r"must be true or false; got 'sometimes'"):
+        parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  velocity_bias_correction: sometimes"))
+    with raises_at(6, "control.velocity_bias_correction", r"must be true or false; got 1"):
+        parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  velocity_bias_correction: 1"))
+
+
 def test_wrong_types_are_named() -> None:
     with raises_at(5, "control.max_speed",
                    r"must be a number; got '1e3' \(quoted, so it is text; write the number without quotes\)"):
@@ -381,7 +391,7 @@ def test_wrong_types_are_named() -> None:
     with raises_at(5, "control.max_speed", r"must be a number; got null"):
         parse(edit(BASE, "max_speed: 1.0", "max_speed:"))
     with raises_at(3, "control", r"must be a mapping with keys task, kinematics, gain, max_speed, "
-                                 r"max_yaw_rate, rate_hz; got 'fast'"):
+                                 r"max_yaw_rate, rate_hz, velocity_bias_correction; got 'fast'"):
         parse(edit(BASE, "control:\n  task: relative_position\n  max_speed: 1.0\n", "control: fast\n"))
     with raises_at(7, "vehicles", r"must be a list of vehicles \(- id: \.\.\., start: \[\.\.\.\], "
                                   r"target: \[\.\.\.\]\); got \{r1: 1\}"):

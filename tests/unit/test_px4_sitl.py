@@ -153,5 +153,3 @@ def test_run_refuses_px4_options_that_cannot_work(tmp_path, capsys):
     assert "always sends to port 14540 + k" in run_refusal(
         [FIG3, "--px4-sitl", build, "--mavlink-port-base", "20000"], capsys)
     assert "not allowed with argument" in run_refusal([FIG3, "--px4-sitl", build, "--no-mock"], capsys)
-    unicycles = str(ROOT / "missions" / "paper-fig5.yaml")
-    assert "a unicycle mission needs the mock" in run_refusal([unicycles, "--px4-sitl", build], capsys)
