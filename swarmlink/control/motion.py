@@ -63,15 +63,18 @@ class VelocityBias:
     (setpoint - bias): adding the bias to the setpoint makes it move at the setpoint.
 
     The bias is the mean reported velocity over a window less the positions' slope over the
-    same window (so a vehicle that accelerates shows none), smoothed with ``time_constant_s``
-    and at most ``max_m_s`` in norm.
+    same window (so a vehicle that accelerates shows none), smoothed with ``time_constant_s``,
+    less ``noise_floor_m_s`` in norm (what telemetry that is exact still shows: its receipt
+    times jitter by milliseconds, which on a 0.5 s window reads as a few mm/s, and a 1 cm
+    position noise as a few cm/s) and at most ``max_m_s``.
     """
 
     def __init__(self, window_s: float = 0.5, time_constant_s: float = 1.0,
-                 max_m_s: float = 0.6) -> None:
+                 max_m_s: float = 0.6, noise_floor_m_s: float = 0.05) -> None:
         self.window_s = window_s
         self.time_constant_s = time_constant_s
         self.max_m_s = max_m_s
+        self.noise_floor_m_s = noise_floor_m_s
         self._samples: deque[tuple[float, FloatArray, FloatArray]] = deque()
         self._bias = np.zeros(3)
         self._bias_s: float | None = None
@@ -102,4 +105,6 @@ class VelocityBias:
     def bias(self) -> FloatArray:
         """[m/s; NED] reported velocity minus true motion, as best known (zeros at first)."""
         norm = float(np.linalg.norm(self._bias))
-        return self._bias * (self.max_m_s / norm) if norm > self.max_m_s else self._bias.copy()
+        if norm <= self.noise_floor_m_s:
+            return np.zeros(3)
+        return self._bias * (min(norm - self.noise_floor_m_s, self.max_m_s) / norm)

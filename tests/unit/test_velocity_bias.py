@@ -19,9 +19,10 @@ def fly(bias: VelocityBias, seconds: float, pos_at, vel_at, rate_hz: float = 50.
 def test_a_steady_error_of_the_reported_velocity_is_found():
     true_vel = np.array([0.8, -0.3, 0.0])
     error = np.array([-0.2, 0.35, 0.1])
-    b = VelocityBias()
+    b = VelocityBias(noise_floor_m_s=0.05)
     fly(b, 6.0, lambda t: true_vel * t, lambda t: true_vel + error, noise_m=0.01)
-    np.testing.assert_allclose(b.bias(), error, atol=0.03)
+    # All of it but the noise floor, in its direction.
+    np.testing.assert_allclose(b.bias(), error * (1 - 0.05 / np.linalg.norm(error)), atol=0.03)
 
 
 def test_an_accelerating_vehicle_with_a_true_velocity_estimate_shows_no_bias():
@@ -33,13 +34,19 @@ def test_an_accelerating_vehicle_with_a_true_velocity_estimate_shows_no_bias():
     def vel(t):
         return np.array([t, np.cos(t), 0.0])
 
-    b = VelocityBias()
+    b = VelocityBias(noise_floor_m_s=0.0)
     fly(b, 3.0, pos, vel)
     assert np.linalg.norm(b.bias()) < 0.01
+    # Exact telemetry received with millisecond jitter reads as a bias below the floor: none.
+    rng = np.random.default_rng(3)
+    b = VelocityBias()
+    for t in np.arange(0.0, 3.0, 0.02):
+        b.add(float(t) + rng.uniform(0.0, 0.004), pos(t), vel(t))
+    assert np.all(b.bias() == 0.0)
 
 
 def test_the_bias_is_smoothed_and_bounded():
-    b = VelocityBias(time_constant_s=1.0, max_m_s=0.6)
+    b = VelocityBias(time_constant_s=1.0, max_m_s=0.6, noise_floor_m_s=0.05)
     still = np.zeros(3)
     fly(b, 3.0, lambda t: still, lambda t: still)
     assert np.linalg.norm(b.bias()) < 1e-9
