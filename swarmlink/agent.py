@@ -217,8 +217,7 @@ class Agent:
         self._ground_warned = False
         self._plane_set = False
         self.motion = PositionMotion()
-        self.correct_velocity_bias = (mission.control.velocity_bias_correction
-                                      and not self.params.unicycle)
+        self.correct_velocity_bias = mission.control.velocity_bias_correction
         self.velocity_bias = VelocityBias()
         self.flight_log: FlightLog | None = None
         self._last_step_s: float | None = None
@@ -597,7 +596,7 @@ class Agent:
             return False
         self._note_telemetry(lost=False)
         if self.params.unicycle:
-            return self.link.send_body_velocity(0.0, 0.0, 0.0)
+            return self._send_body_velocity(0.0, 0.0, 0.0)
         return self._send_velocity(now_s, np.zeros(3))
 
     def _send_velocity(self, now_s: float, vel_ned_m_s: FloatArray) -> bool:
@@ -607,6 +606,20 @@ class Agent:
         if self.correct_velocity_bias:
             return self.link.send_velocity_ned(vel_ned_m_s + self.velocity_bias.bias())
         return self.link.send_velocity_ned(vel_ned_m_s)
+
+    def _send_body_velocity(self, forward_m_s: float, down_m_s: float, yaw_rate_rad_s: float) -> bool:
+        """A unicycle setpoint, the velocity-bias correction (``_send_velocity``) turned into
+        the body frame: PX4 turns body setpoints by its heading estimate into the NED velocity
+        it flies its estimate to, so the bias goes on forward, right and down. The vehicle then
+        truly moves along its heading; the sideways part only cancels the estimate's error."""
+        yaw = self.tel.yaw_rad
+        if not self.correct_velocity_bias or not math.isfinite(yaw):
+            return self.link.send_body_velocity(forward_m_s, down_m_s, yaw_rate_rad_s)
+        b = self.velocity_bias.bias()
+        c, s = math.cos(yaw), math.sin(yaw)
+        return self.link.send_body_velocity(
+            forward_m_s + float(b[0]) * c + float(b[1]) * s, down_m_s + float(b[2]), yaw_rate_rad_s,
+            right_m_s=-float(b[0]) * s + float(b[1]) * c)
 
     def _note_telemetry(self, *, lost: bool) -> None:
         if lost != self._telemetry_lost:
@@ -671,7 +684,7 @@ class Agent:
                                 cmd.vel_ned_m_s[0], float(cmd.blend[0]), bool(cmd.avoiding[0]),
                                 self.v_share, bias)
         if self.params.unicycle:
-            self.link.send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
+            self._send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
                                          float(cmd.yaw_rate_rad_s[0]))
         else:
             self._send_velocity(now_s, cmd.vel_ned_m_s[0])

@@ -760,12 +760,14 @@ class MavlinkVehicleLink:
         v = _finite3(vel_mission_ned_m_s, "vel_mission_ned_m_s")
         return self._send_setpoint(M.MAV_FRAME_LOCAL_NED, NED_VELOCITY_TYPE_MASK, v, 0.0)
 
-    def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float) -> bool:
+    def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float,
+                           right_m_s: float = 0.0) -> bool:
         """Send one unicycle setpoint: forward speed [m/s], down speed [m/s], yaw rate [rad/s].
 
-        MAV_FRAME_BODY_NED (PX4 rotates it by the current yaw), vx forward, vy 0, vz, yaw_rate.
+        MAV_FRAME_BODY_NED (PX4 rotates it by the current yaw), vx forward, vy ``right_m_s``
+        (0 for a unicycle; the agent's velocity-bias correction may need some), vz, yaw_rate.
         """
-        v = _finite3(np.array([forward_m_s, 0.0, vertical_m_s]), "body velocity")
+        v = _finite3(np.array([forward_m_s, right_m_s, vertical_m_s]), "body velocity")
         if not math.isfinite(yaw_rate_rad_s):
             raise ValueError(f"yaw_rate_rad_s must be finite; got {yaw_rate_rad_s}")
         return self._send_setpoint(M.MAV_FRAME_BODY_NED, BODY_VELOCITY_TYPE_MASK, v, float(yaw_rate_rad_s))

@@ -341,7 +341,8 @@ class VehicleLink(Protocol):
     def send_velocity_ned(self, vel_mission_ned_m_s: Vec3) -> bool:
         """One velocity setpoint [m/s; NED]."""
 
-    def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float) -> bool:
+    def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float,
+                           right_m_s: float = 0.0) -> bool:
         """One unicycle setpoint: forward and down speed [m/s], yaw rate [rad/s]."""
 
     def close(self) -> None:

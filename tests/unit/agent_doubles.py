@@ -234,8 +234,9 @@ class ScriptedVehicle:
         self.setpoints.append((self.clock.monotonic_s(), v))
         return True
 
-    def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float) -> bool:
-        self.setpoints.append((self.clock.monotonic_s(), (forward_m_s, vertical_m_s, yaw_rate_rad_s, 0.0)))
+    def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float,
+                           right_m_s: float = 0.0) -> bool:
+        self.setpoints.append((self.clock.monotonic_s(), (forward_m_s, vertical_m_s, yaw_rate_rad_s, right_m_s)))
         return True
 
     def close(self) -> None:

@@ -658,3 +658,24 @@ def test_a_biased_velocity_estimate_is_corrected_so_the_vehicle_truly_hovers(cor
     else:
         assert drift_m_s == pytest.approx(np.hypot(0.3, 0.2), rel=1e-6)
         assert np.all(last == 0.0)
+
+
+def test_a_unicycle_setpoint_carries_the_bias_correction_in_the_body_frame():
+    # Heading east; the velocity estimate reads 0.3 m/s north and 0.1 m/s east too much. PX4
+    # turns (forward, right) by its heading into NED: forward is east, right is south. So the
+    # setpoint gains 0.1 forward and -0.3 right (0.3 north), and the vehicle truly moves east.
+    rig = Rig(velocity_bias_correction=True)
+    rig.vehicle.state.yaw_rad = math.pi / 2
+    bias = rig.agent.velocity_bias
+    for k in range(100):
+        t = 0.02 * k
+        bias.add(t, np.zeros(3), np.array([0.3, 0.1, 0.0]))
+    rig.vehicle.poll(rig.now)
+    rig.agent.tel = rig.vehicle.telemetry
+    expected = bias.bias()
+    assert np.linalg.norm(expected) > 0.2
+    rig.agent._send_body_velocity(1.0, 0.0, 0.2)
+    forward, down, yaw_rate, right = rig.vehicle.setpoints[-1][1]
+    assert forward == pytest.approx(1.0 + expected[1])
+    assert right == pytest.approx(-expected[0])
+    assert (down, yaw_rate) == (pytest.approx(expected[2]), 0.2)
