@@ -115,6 +115,8 @@ GROUND_WARNING_M = 1.0
 #: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
 _AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
 _AT_START_WIRE = frozenset(p.value for p in _AT_START)
+#: Phases in which a vehicle has left the formation for good.
+_ENDED_WIRE = frozenset(p.value for p in (Phase.LANDING, Phase.LANDED, Phase.ABORTED))
 #: Phases in which the agent streams setpoints itself.
 _STREAMING = frozenset({Phase.OFFBOARD, Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED,
                         Phase.HOLDING})
@@ -513,7 +515,23 @@ class Agent:
             self._fail(now_s, f"barrier: {', '.join(missing)} not at the start within "
                               f"{self.timeouts.barrier_s:g} s")
 
+    def _formation_ended_by_another(self, now_s: float, peers: Mapping[str, ReceivedState]) -> bool:
+        """Another vehicle is landing (or down): it has ended the formation, after its own hold
+        or a failure, and no longer follows the law, so this one lands too. The agents decide
+        convergence each on its own V (the same sum, read at slightly different times): on
+        PX4 SITL one vehicle of paper-fig3 saw V leave the band while the other two held their
+        2 s and landed, and it flew on alone until the run timed out."""
+        ended = [vid for vid in self.others
+                 if vid in peers and peers[vid].state.phase in _ENDED_WIRE]
+        if not ended:
+            return False
+        what = ", ".join(f"{vid} ({peers[vid].state.phase})" for vid in ended)
+        self._enter(Phase.LANDING, now_s, f"the formation is over: {what}")
+        return True
+
     def _step_formation(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        if self._formation_ended_by_another(now_s, peers):
+            return
         self._fly_formation_if_due(now_s, peers)
         swarm_v = self._swarm_lyapunov(now_s, peers)
         if swarm_v is not None and swarm_v < self.tolerance:
@@ -522,6 +540,8 @@ class Agent:
             self._enter(Phase.CONVERGED, now_s, f"V = {swarm_v:.4g} < {self.tolerance:g}")
 
     def _step_converged(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        if self._formation_ended_by_another(now_s, peers):
+            return
         self._fly_formation_if_due(now_s, peers)
         swarm_v = self._swarm_lyapunov(now_s, peers)
         above = swarm_v is not None and swarm_v >= CONVERGED_HYSTERESIS * self.tolerance
@@ -540,6 +560,8 @@ class Agent:
                 self._enter(Phase.LANDING, now_s, f"held {self.hold_s:g} s")
 
     def _step_holding(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
+        if self._formation_ended_by_another(now_s, peers):
+            return
         self._fly_formation_if_due(now_s, peers)
 
     def _height_m(self) -> float:

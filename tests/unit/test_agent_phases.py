@@ -679,3 +679,25 @@ def test_a_unicycle_setpoint_carries_the_bias_correction_in_the_body_frame():
     assert forward == pytest.approx(1.0 + expected[1])
     assert right == pytest.approx(-expected[0])
     assert (down, yaw_rate) == (pytest.approx(expected[2]), 0.2)
+
+
+@pytest.mark.parametrize("their_phase", ["landing", "landed", "aborted"])
+@pytest.mark.parametrize("ours", ["formation", "converged", "holding"])
+def test_a_vehicle_that_ends_the_formation_ends_it_for_everyone(tmp_path, their_phase, ours):
+    # The agents judge convergence each on its own V: when another has ended the formation
+    # (after its hold, or a failure), this one must not fly on alone.
+    if ours == "formation":
+        rig = formation_rig()
+    else:
+        rig = converged_rig(variant(tmp_path, HOLD_ON_CONVERGED))
+        if ours == "holding":
+            rig.run_to(P.HOLDING, max_s=11.0)
+    before = rig.phases
+    rig.run_for(0.5)
+    rig.peers.keep_sending("r3", rig.now, phase=their_phase, pos_ned_m=rig.place("r3", "target"))
+    ended_s = rig.now
+    rig.finish()
+    assert rig.phases == before + [P.LANDING, P.LANDED], rig.story()
+    assert rig.entered(P.LANDING) == pytest.approx(ended_s, abs=rig.dt + EPS)
+    assert f"the formation is over: r3 ({their_phase})" in rig.transitions[len(before) - 1][3]
+    assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
