@@ -11,7 +11,9 @@ messages)::
 and the reactions to what goes wrong: a stale neighbour (older than ``network.stale_after_s``
 or its liveliness token gone) makes the agent hover (zero velocity) and report ``degraded``
 until the neighbour is fresh again; stale vehicle telemetry makes it stop streaming, so PX4's
-offboard-loss failsafe (COM_OBL_RC_ACT, set before arming) takes over; a stop request
+offboard-loss failsafe (COM_OBL_RC_ACT, set before arming) takes over; a vehicle that has
+left OFFBOARD for good (a failsafe, a ground station, a pilot) ends the flight, failed, landed
+from an auto mode and left alone in a pilot's; a stop request
 (Ctrl-C, SIGTERM) in any phase sends zero velocity, then lands; a barrier timeout aborts and
 lands. The agent never leaves its vehicle in OFFBOARD with a stale stream on purpose.
 
@@ -115,6 +117,14 @@ GROUND_WARNING_M = 1.0
 #: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
 _AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
 _AT_START_WIRE = frozenset(p.value for p in _AT_START)
+#: Phases the agent flies in OFFBOARD (it has seen the vehicle enter it).
+_IN_OFFBOARD = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
+#: Out of OFFBOARD this long [s] while in those phases: someone else has the vehicle (PX4's
+#: HEARTBEAT, which carries the mode, comes at 1 Hz).
+OFFBOARD_LEFT_S = 2.5
+#: Modes PX4 enters on its own (a failsafe) or on a ground station's command, not a pilot's.
+_AUTO_MODES = frozenset({FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL, FlightMode.MISSION,
+                         FlightMode.TAKEOFF, FlightMode.PRECLAND})
 #: Phases in which a vehicle has left the formation for good.
 _ENDED_WIRE = frozenset(p.value for p in (Phase.LANDING, Phase.LANDED, Phase.ABORTED))
 #: Phases in which the agent streams setpoints itself.
@@ -217,6 +227,7 @@ class Agent:
         """The vehicle's telemetry as of the current step (one snapshot per tick or reaction)."""
         self._tel_known = False
         self._ground_warned = False
+        self._out_of_offboard_since_s: float | None = None
         self._plane_set = False
         self.motion = PositionMotion()
         self.correct_velocity_bias = mission.control.velocity_bias_correction
@@ -300,6 +311,8 @@ class Agent:
             self._stop(now_s)
         if self.agent_sphere_radius_m > 0:
             self._near = self._near_others(now_s, peers)
+        if self.phase in _IN_OFFBOARD and self._left_offboard(now_s):
+            return
         _PHASE_STEPS[self.phase](self, now_s, peers)
         if self._react_to_news():
             peers = {**peers, **self.bus.states(self._react_ids())}
@@ -514,6 +527,33 @@ class Agent:
             missing = sorted(set(self.others) - set(ready))
             self._fail(now_s, f"barrier: {', '.join(missing)} not at the start within "
                               f"{self.timeouts.barrier_s:g} s")
+
+    def _left_offboard(self, now_s: float) -> bool:
+        """The vehicle has been out of OFFBOARD for ``OFFBOARD_LEFT_S`` although we stream: PX4's
+        offboard-loss failsafe acted (our stream had a gap), or a ground station or a pilot took
+        it. Streaming on would only pretend to fly it. An auto mode (Hold, Land, RTL: a failsafe
+        or a ground station) is landed where it is, rather than flown home through the swarm; a
+        pilot's mode is left alone, never fought. Either way the agent has failed."""
+        t = self.tel
+        heard = now_s - t.heartbeat_s < 2.0
+        out = heard and t.mode not in (FlightMode.OFFBOARD, FlightMode.UNKNOWN)
+        if not out:
+            self._out_of_offboard_since_s = None
+            return False
+        if self._out_of_offboard_since_s is None:
+            self._out_of_offboard_since_s = now_s
+        if now_s - self._out_of_offboard_since_s < OFFBOARD_LEFT_S:
+            return False
+        mode = t.mode.value
+        if t.mode in _AUTO_MODES:
+            self._fail(now_s, f"the vehicle left OFFBOARD for {mode} (PX4's offboard-loss "
+                              "failsafe or a ground station); landing it where it is")
+        else:
+            self.failure = (f"the vehicle left OFFBOARD for {mode}: a pilot flies it; the agent "
+                            "no longer commands it (it is still armed and airborne)")
+            log.error("agent %s: %s", self.vehicle_id, self.failure)
+            self._enter(Phase.ABORTED, now_s, self.failure)
+        return True
 
     def _formation_ended_by_another(self, now_s: float, peers: Mapping[str, ReceivedState]) -> bool:
         """Another vehicle is landing (or down): it has ended the formation, after its own hold

@@ -701,3 +701,42 @@ def test_a_vehicle_that_ends_the_formation_ends_it_for_everyone(tmp_path, their_
     assert rig.entered(P.LANDING) == pytest.approx(ended_s, abs=rig.dt + EPS)
     assert f"the formation is over: r3 ({their_phase})" in rig.transitions[len(before) - 1][3]
     assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
+
+
+# ---------------------------------------------------------------------------- out of OFFBOARD
+
+
+def test_a_pilot_who_takes_the_vehicle_is_never_fought():
+    rig = formation_rig()
+    rig.vehicle.state.mode = FlightMode.HOLD  # one heartbeat in another mode: not yet
+    rig.run_for(1.0)
+    rig.vehicle.state.mode = FlightMode.OFFBOARD
+    rig.run_for(1.0)
+    assert rig.agent.phase is P.FORMATION, rig.story()
+    taken_s = rig.now
+    rig.vehicle.state.mode = FlightMode.POSCTL  # the pilot switches to Position mode
+    rig.run_for(4.0)
+    a = rig.agent
+    assert rig.phases == PRE + [P.FORMATION, P.ABORTED], rig.story()
+    assert 2.5 - EPS <= rig.entered(P.ABORTED) - taken_s <= 2.5 + rig.dt + EPS
+    assert a.failure is not None and "POSCTL: a pilot flies it" in a.failure and a.exit_code == 1
+    # Nothing was commanded after the switch: no land, no setpoint after the abort.
+    assert [c.name for c in rig.vehicle.calls if c.t_s >= taken_s] == []
+    assert rig.vehicle.setpoints_between(rig.entered(P.ABORTED) + EPS, rig.now + 1.0) == []
+    assert rig.vehicle.state.armed
+
+
+def test_a_vehicle_held_by_the_offboard_loss_failsafe_is_landed_where_it_is():
+    # Telemetry stops for 2 s, so the agent stops streaming and PX4's offboard-loss failsafe
+    # (COM_OBL_RC_ACT: Hold) takes the vehicle after 1 s. Streaming again would not bring it
+    # back: the agent lands it and fails.
+    rig = formation_rig()
+    rig.vehicle.frozen = True
+    rig.run_for(2.0)
+    rig.vehicle.frozen = False
+    assert rig.vehicle.state.mode is FlightMode.HOLD
+    rig.finish()
+    a = rig.agent
+    assert rig.phases == PRE + [P.FORMATION, P.LANDING, P.LANDED], rig.story()
+    assert a.failure is not None and "left OFFBOARD for HOLD" in a.failure and a.exit_code == 1
+    assert rig.vehicle.called("land")
