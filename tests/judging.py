@@ -48,9 +48,9 @@ def judge_fig3_run(mission: Mission, summary: dict[str, Any], truth_path: Path) 
     Converged and every vehicle landed (exit 0); every vehicle in the truth file, booted below
     its start, flew, and ended landed and disarmed; the formation held when the swarm converged
     is the target shape; the summary's true figures are the truth file's; the obstacle made r1
-    avoid it (true clearance below the trigger distance) and nobody reached its centre. A
-    positive true clearance is not asserted here: on PX4 SITL the approach cap kept it in 9
-    runs of 10, one went 0.99 m in (the README's "What holds on real PX4").
+    avoid it (true clearance below the trigger distance) and nobody entered it (true clearance
+    positive: on PX4 SITL 13 runs of 13 since the velocity-bias correction, the least 0.26 m;
+    the README's "What holds on real PX4").
     """
     n = len(mission.vehicles)
     assert summary["converged"] is True, summary
@@ -80,8 +80,7 @@ def judge_fig3_run(mission: Mission, summary: dict[str, Any], truth_path: Path) 
     for key in ("min_obstacle_clearance", "min_inter_agent_distance"):
         assert abs(true[key] - own[key]) < 0.05, (key, true, own)
     clearance = float(true["min_obstacle_clearance"])
-    assert -radii.min() < clearance < mission.avoidance.trigger_distance_m, \
-        f"true clearance {clearance} m"
+    assert 0.0 < clearance < mission.avoidance.trigger_distance_m, f"true clearance {clearance} m"
     return {"time_s": float(summary["time_s"]), "true_clearance_m": clearance,
             "closest_true_pair_m": float(true["min_inter_agent_distance"]),
             "shape_error_m": float(shape_error.max())}

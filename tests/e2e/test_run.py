@@ -150,10 +150,9 @@ def test_run_flies_fig3_on_the_px4_like_mock_as_on_real_px4(tmp_path, launch, po
     assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
     assert (run_dir / "mock.cmd").read_text().split("--kinematics ")[1].startswith("px4 ")
     mission = load_mission(mission_path)
-    figures = judge_fig3_run(mission, json.loads(out), truth_path)
-    # The approach cap keeps the lagging, mis-estimating mock out of the true obstacle (PX4
-    # SITL: every run of 13 since the velocity-bias correction, README "What holds on real PX4").
-    assert figures["true_clearance_m"] > 0.0, figures
+    # judge_fig3_run asserts the true clearance positive: the approach cap and the velocity-bias
+    # correction keep the lagging, mis-estimating mock out of the true obstacle.
+    judge_fig3_run(mission, json.loads(out), truth_path)
     assert_no_process_left(run_dir)
     assert_flight_logs_line_up_with_the_truth(mission, run_dir, truth_path)
 
