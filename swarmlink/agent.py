@@ -122,6 +122,9 @@ _IN_OFFBOARD = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase
 #: Out of OFFBOARD this long [s] while in those phases: someone else has the vehicle (PX4's
 #: HEARTBEAT, which carries the mode, comes at 1 Hz).
 OFFBOARD_LEFT_S = 2.5
+#: A vehicle that leaves OFFBOARD within this long [s] of a gap in our setpoint stream was
+#: taken by PX4's offboard-loss failsafe (COM_OF_LOSS_T 1 s, and the 1 Hz HEARTBEAT).
+FAILSAFE_AFTER_GAP_S = 3.0
 #: Modes PX4 enters on its own (a failsafe) or on a ground station's command, not a pilot's.
 _AUTO_MODES = frozenset({FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL, FlightMode.MISSION,
                          FlightMode.TAKEOFF, FlightMode.PRECLAND})
@@ -228,6 +231,8 @@ class Agent:
         self._tel_known = False
         self._ground_warned = False
         self._out_of_offboard_since_s: float | None = None
+        self._stream_gap_s: float | None = None
+        """The last step at which no setpoint could go out (stale telemetry)."""
         self._plane_set = False
         self.motion = PositionMotion()
         self.correct_velocity_bias = mission.control.velocity_bias_correction
@@ -531,9 +536,10 @@ class Agent:
     def _left_offboard(self, now_s: float) -> bool:
         """The vehicle has been out of OFFBOARD for ``OFFBOARD_LEFT_S`` although we stream: PX4's
         offboard-loss failsafe acted (our stream had a gap), or a ground station or a pilot took
-        it. Streaming on would only pretend to fly it. An auto mode (Hold, Land, RTL: a failsafe
-        or a ground station) is landed where it is, rather than flown home through the swarm; a
-        pilot's mode is left alone, never fought. Either way the agent has failed."""
+        it. Streaming on would only pretend to fly it. After our own gap, in the failsafe's auto
+        mode, the agent lands the vehicle where it is (its formation is broken, and RTL would
+        fly it home through the swarm); anyone else's choice is never fought: the agent stops
+        commanding. Either way the agent has failed."""
         t = self.tel
         heard = now_s - t.heartbeat_s < 2.0
         out = heard and t.mode not in (FlightMode.OFFBOARD, FlightMode.UNKNOWN)
@@ -545,12 +551,18 @@ class Agent:
         if now_s - self._out_of_offboard_since_s < OFFBOARD_LEFT_S:
             return False
         mode = t.mode.value
-        if t.mode in _AUTO_MODES:
-            self._fail(now_s, f"the vehicle left OFFBOARD for {mode} (PX4's offboard-loss "
-                              "failsafe or a ground station); landing it where it is")
+        # Our own failsafe: the stream stopped (stale telemetry) shortly before the vehicle left
+        # OFFBOARD (COM_OF_LOSS_T, 1 s, plus a HEARTBEAT period).
+        ours = (self._stream_gap_s is not None
+                and self._out_of_offboard_since_s - self._stream_gap_s < FAILSAFE_AFTER_GAP_S)
+        if ours and t.mode in _AUTO_MODES:
+            self._fail(now_s, f"the vehicle left OFFBOARD for {mode}: PX4's offboard-loss "
+                              "failsafe after a gap in the setpoint stream; landing it where it is")
         else:
-            self.failure = (f"the vehicle left OFFBOARD for {mode}: a pilot flies it; the agent "
-                            "no longer commands it (it is still armed and airborne)")
+            who = "a pilot" if t.mode not in _AUTO_MODES else "a ground station (or a pilot)"
+            self.failure = (f"the vehicle left OFFBOARD for {mode} while the setpoint stream ran: "
+                            f"{who} has it; the agent no longer commands it (it is still armed "
+                            "and airborne)")
             log.error("agent %s: %s", self.vehicle_id, self.failure)
             self._enter(Phase.ABORTED, now_s, self.failure)
         return True
@@ -654,9 +666,9 @@ class Agent:
     def _send_hover(self, now_s: float) -> bool:
         """Zero velocity, but only on fresh telemetry (else let PX4's failsafe act)."""
         if not self._telemetry_fresh(now_s):
-            self._note_telemetry(lost=True)
+            self._note_telemetry(lost=True, now_s=now_s)
             return False
-        self._note_telemetry(lost=False)
+        self._note_telemetry(lost=False, now_s=now_s)
         if self.params.unicycle:
             return self._send_body_velocity(0.0, 0.0, 0.0)
         return self._send_velocity(now_s, np.zeros(3))
@@ -683,7 +695,9 @@ class Agent:
             forward_m_s + float(b[0]) * c + float(b[1]) * s, down_m_s + float(b[2]), yaw_rate_rad_s,
             right_m_s=-float(b[0]) * s + float(b[1]) * c)
 
-    def _note_telemetry(self, *, lost: bool) -> None:
+    def _note_telemetry(self, *, lost: bool, now_s: float) -> None:
+        if lost:
+            self._stream_gap_s = now_s  # no setpoint goes out now: PX4's failsafe may act
         if lost != self._telemetry_lost:
             self._telemetry_lost = lost
             if lost:
@@ -709,9 +723,9 @@ class Agent:
 
     def _fly_formation(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         if not self._telemetry_fresh(now_s):
-            self._note_telemetry(lost=True)
+            self._note_telemetry(lost=True, now_s=now_s)
             return
-        self._note_telemetry(lost=False)
+        self._note_telemetry(lost=False, now_s=now_s)
         alive = self.bus.alive_ids()
         stale = [vid for vid in self.local.neighbours
                  if vid not in peers or vid not in alive

@@ -706,7 +706,10 @@ def test_a_vehicle_that_ends_the_formation_ends_it_for_everyone(tmp_path, their_
 # ---------------------------------------------------------------------------- out of OFFBOARD
 
 
-def test_a_pilot_who_takes_the_vehicle_is_never_fought():
+@pytest.mark.parametrize("mode, who", [(FlightMode.POSCTL, "a pilot"),
+                                       (FlightMode.HOLD, "a ground station (or a pilot)")])
+def test_someone_who_takes_the_vehicle_is_never_fought(mode, who):
+    # Hold from a ground station looks like the failsafe's Hold, but the stream never stopped.
     rig = formation_rig()
     rig.vehicle.state.mode = FlightMode.HOLD  # one heartbeat in another mode: not yet
     rig.run_for(1.0)
@@ -714,12 +717,13 @@ def test_a_pilot_who_takes_the_vehicle_is_never_fought():
     rig.run_for(1.0)
     assert rig.agent.phase is P.FORMATION, rig.story()
     taken_s = rig.now
-    rig.vehicle.state.mode = FlightMode.POSCTL  # the pilot switches to Position mode
+    rig.vehicle.state.mode = mode  # a pilot (Position) or a ground station (Hold) takes it
     rig.run_for(4.0)
     a = rig.agent
     assert rig.phases == PRE + [P.FORMATION, P.ABORTED], rig.story()
     assert 2.5 - EPS <= rig.entered(P.ABORTED) - taken_s <= 2.5 + rig.dt + EPS
-    assert a.failure is not None and "POSCTL: a pilot flies it" in a.failure and a.exit_code == 1
+    assert a.failure is not None and f"{mode.value} while the setpoint stream ran: {who} has it" in a.failure
+    assert a.exit_code == 1
     # Nothing was commanded after the switch: no land, no setpoint after the abort.
     assert [c.name for c in rig.vehicle.calls if c.t_s >= taken_s] == []
     assert rig.vehicle.setpoints_between(rig.entered(P.ABORTED) + EPS, rig.now + 1.0) == []
@@ -738,5 +742,5 @@ def test_a_vehicle_held_by_the_offboard_loss_failsafe_is_landed_where_it_is():
     rig.finish()
     a = rig.agent
     assert rig.phases == PRE + [P.FORMATION, P.LANDING, P.LANDED], rig.story()
-    assert a.failure is not None and "left OFFBOARD for HOLD" in a.failure and a.exit_code == 1
+    assert a.failure is not None and "left OFFBOARD for HOLD: PX4's offboard-loss failsafe" in a.failure and a.exit_code == 1
     assert rig.vehicle.called("land")
