@@ -51,6 +51,18 @@ def run_args(mission: Path, run_dir: Path, bases: tuple[int, int], *extra: str) 
             "--mock-param", *FAST_LANDING, *extra]
 
 
+def fly_to_exit_0(launch: Any, port_bases: Any, tmp_path: Path, mission_path: Path,
+                  *extra: str) -> tuple[Path, Path, str]:
+    """Run ``mission_path`` on the mock with a truth file; assert exit 0; (run dir, truth, stdout)."""
+    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
+    vehicles = len(load_mission(mission_path).vehicles)
+    proc = launch(run_args(mission_path, run_dir, port_bases(vehicles), "--truth", str(truth_path),
+                           *extra), run_dir)
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    return run_dir, truth_path, out
+
+
 def read_truth(path: Path) -> dict[int, list[dict[str, object]]]:
     by_sysid: dict[int, list[dict[str, object]]] = {}
     for line in path.read_text().splitlines():
@@ -71,14 +83,8 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
     # The ideal mock is what the simulator assumes: the flight must match it closely.
     mission_path = reduced_fig3(tmp_path)
     mission = load_mission(mission_path)
-    run_dir = tmp_path / "run"
-    truth_path = tmp_path / "truth.jsonl"
-    bases = port_bases(len(mission.vehicles))
-    proc = launch(run_args(mission_path, run_dir, bases, "--truth", str(truth_path),
-                           "--kinematics", "ideal"), run_dir)
-    code, out, err = proc.finish(RUN_TIMEOUT_S)
-
-    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    run_dir, truth_path, out = fly_to_exit_0(launch, port_bases, tmp_path, mission_path,
+                                             "--kinematics", "ideal")
     lines = out.strip().splitlines()
     assert len(lines) == 1, f"--json must print exactly one line; got {out!r}"
     summary = json.loads(lines[0])
@@ -143,11 +149,7 @@ def test_run_flies_fig3_on_the_px4_like_mock_as_on_real_px4(tmp_path, launch, po
     # The default mock lags and mis-estimates like PX4: judged exactly as tests/px4 judges the
     # same mission on real PX4 SITL.
     mission_path = settling_fig3(tmp_path)
-    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
-    proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path),
-                           "--seed", "3"), run_dir)
-    code, out, err = proc.finish(RUN_TIMEOUT_S)
-    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    run_dir, truth_path, out = fly_to_exit_0(launch, port_bases, tmp_path, mission_path, "--seed", "3")
     assert (run_dir / "mock.cmd").read_text().split("--kinematics ")[1].startswith("px4 ")
     mission = load_mission(mission_path)
     # judge_fig3_run asserts the true clearance positive: the approach cap and the velocity-bias
@@ -504,12 +506,8 @@ def test_a_landing_that_stalls_is_force_disarmed_on_the_ground_and_reported(tmp_
                                                                              port_bases):
     # The mock's estimate sinks faster than PX4's land detector allows (MOCK_EKF_Z_DRIFT): on
     # the ground, PX4 would say "in the air" for ever. The agent forces the disarm and says so.
-    mission_path = pair_mission(tmp_path)
-    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
-    proc = launch(run_args(mission_path, run_dir, port_bases(2), "--truth", str(truth_path),
-                           "--mock-param", "MOCK_EKF_Z_DRIFT=0.5"), run_dir)
-    code, out, err = proc.finish(RUN_TIMEOUT_S)
-    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
+    run_dir, truth_path, out = fly_to_exit_0(launch, port_bases, tmp_path, pair_mission(tmp_path),
+                                             "--mock-param", "MOCK_EKF_Z_DRIFT=0.5")
     summary = json.loads(out)
     assert summary["ok"] is True
     assert summary["vehicles"] == {vid: {**LANDED, "forced_disarm": True} for vid in ("a", "b")}
