@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from .agent_view import AgentView
 from .clock import Clock, RateLoop
 from .control.law import LawParams, initial_blend
 from .control.motion import PositionMotion, VelocityBias
@@ -243,6 +244,9 @@ class Agent:
         self._near: tuple[str, ...] = self.others
         """Others within avoidance watch (refreshed each tick; see ``_near_others``)."""
         self._neighbour_set = frozenset(self.local.neighbours)
+        self.view = AgentView([o.center_ned_m for o in mission.obstacles],
+                              [o.radius_m for o in mission.obstacles])
+        """What this agent saw (its exit line's safety figures and final position)."""
         bus.wake_on(self.local.neighbours)
         log.info("agent %s: %d neighbours (%s)", vehicle_id,
                  len(self.local.neighbours), ", ".join(self.local.neighbours) or "none")
@@ -293,6 +297,7 @@ class Agent:
             "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
             "exit_code": self.exit_code,
             "forced_disarm": self.forced_disarm,
+            **self.view.exit_fields(),
         }
 
     def _phase_cpu(self) -> dict[str, float]:
@@ -832,14 +837,33 @@ class Agent:
             total += peers[vid].state.v_share
         return total
 
+    def _watch_others(self, peers: Mapping[str, ReceivedState]) -> None:
+        """Feed ``view`` our position and, each tick with agent avoidance (the vehicles within
+        its watch are the only ones that can be close) or else every digest period, the
+        others' last states."""
+        own = self.tel.pos_ned_m
+        self.view.own_position(own)
+        if self.agent_sphere_radius_m > 0:
+            ids = tuple(v for v in self._near if v in peers)
+        elif self._publishes % self.digest_every == 0:
+            ids = tuple(v for v in self.others if v in peers)
+        else:
+            return
+        if ids:
+            self.view.others(own, ids, np.array([peers[v].state.pos_ned_m for v in ids],
+                                                dtype=np.float64))
+
     def _publish(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         t = self.tel
         if not self._tel_known:
             return  # nothing true to say yet
         pos = t.pos_ned_m.tolist()
         vel = t.vel_ned_m_s.tolist()
-        if self.phase not in (Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING):
+        if self.phase not in _FLYING_FORMATION:
             self.v_share = self._local_share(peers)
+        else:
+            self.view.formation_step(t.pos_ned_m, self.v_share)
+        self._watch_others(peers)
         yaw = t.yaw_rad if math.isfinite(t.yaw_rad) else 0.0
         self.seq += 1
         self._publishes += 1

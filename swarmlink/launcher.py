@@ -72,6 +72,7 @@ from . import px4_sitl
 from .geo import GeodeticPoint, geodetic_from_ned
 from .mission import Mission
 from .processes import ChildProcess, ProcessRegistry, log_tail
+from .run_summary import MonitorGaps, MonitorView, agents_account, formation_time_s
 from .sim import Trajectory
 from .transport.px4_truth import TruthRecorder
 from .transport.zenoh_bus import PeerBus, Router, zenoh_config
@@ -830,6 +831,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
     stop = _Stop()
     kill_now = False
     landed_since_s: float | None = None
+    gaps = MonitorGaps(ids, stale_after_s)
     loop = RateLoop(MONITOR_RATE_HZ, clock)
 
     def converged_yet() -> bool:
@@ -860,6 +862,7 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             lyap: float | None = v_sum
         else:
             lyap = None
+        gaps.sample(now_s, snap, mono, bus, {vid: agents[vid].exit_code is None for vid in ids})
         if tail is not None:
             tail.update()
         vehicles = []
@@ -958,13 +961,13 @@ def _monitor(mission: Mission, options: RunOptions, view: RunView, bus: PeerBus,
             time.sleep(0.1)
     _stop_all(processes, 0.0 if kill_now else _stop_grace_s(mission, options))
     return _result(mission, metrics, agents, seen_phases, bus, stop, run_dir, options, truth,
-                   supervisor.restarted)
+                   supervisor.restarted, gaps.total_s)
 
 
 def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess],
             seen_phases: dict[str, dict[str, float]], bus: PeerBus, stop: _Stop,
             run_dir: Path, options: RunOptions, truth: Path,
-            restarted: Counter[str]) -> RunResult:
+            restarted: Counter[str], monitor_gaps_s: float) -> RunResult:
     ids = mission.ids
     sysids = [s for _, s in vehicle_endpoints(mission, options)]
     tracks = read_truth(truth) if options.vehicle_kind != "external" else None
@@ -975,9 +978,13 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
     landed = True
     failures: dict[str, str] = {}
     agents_in = Counter(id(c) for c in agents.values())
+    lines: dict[str, dict[str, Any]] = {}
+    entered_by_vehicle: dict[str, dict[str, float]] = {}
     for vid in ids:
         child = agents[vid]
         line = _agent_exit_line(child.out_path, vid)
+        if line is not None:
+            lines[vid] = line
         entered: dict[str, float] = dict(seen_phases[vid])
         final_phase = "unknown"
         if line is not None:
@@ -993,6 +1000,7 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
                 failures[vid] = str(line["failure"])
         elif seen_phases[vid]:
             final_phase = max(seen_phases[vid].items(), key=lambda kv: kv[1])[0]
+        entered_by_vehicle[vid] = entered
         for phase, t_s in entered.items():
             phases[phase] = max(phases.get(phase, -math.inf), round(t_s, 3))
         code = child.exit_code if child.exit_code is not None else -1
@@ -1017,27 +1025,23 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         all_converged = all_converged and "converged" in entered
         landed = landed and code == 0 and final_phase == "landed" and down is not False
 
-    converged = metrics.converged_at_s is not None or all_converged
-    start = metrics.formation_start_s
-    if start is None:
-        time_s = 0.0
-    elif metrics.converged_at_s is not None:
-        time_s = metrics.converged_at_s - start
-    else:
-        time_s = (metrics.formation_last_s or start) - start
-    final_pos = metrics.final_pos
-    final_v = next((v for v in (metrics.final_v, metrics.last_v) if math.isfinite(v)), None)
+    # The agents' own accounts first (their phase times, positions and the least clearance and
+    # separation each saw); the monitor's view only where an agent left none (it was killed).
+    converged = all_converged if lines else metrics.converged_at_s is not None or all_converged
+    own = agents_account(mission.ids, lines, MonitorView(
+        metrics.final_pos, metrics.final_v, metrics.last_v, metrics.clearance, metrics.min_pair))
     summary: dict[str, object] = {
         "converged": converged,
-        "time_s": round(time_s, 6),
-        "final_V": final_v,
-        "final_error_m": None if final_v is None else round(mission.formation_error_m(final_v), 6),
+        "time_s": round(formation_time_s(entered_by_vehicle, metrics.formation_last_s), 6),
+        "final_V": own.final_v,
+        "final_error_m": (None if own.final_v is None
+                          else round(mission.formation_error_m(own.final_v), 6)),
         "max_speed": metrics.max_speed,
-        "min_obstacle_clearance": metrics.clearance,
-        "min_inter_agent_distance": (metrics.min_pair if math.isfinite(metrics.min_pair)
-                                     else None),
-        "final_positions": ({vid: [float(x) for x in final_pos[i]] for i, vid in enumerate(ids)}
-                            if final_pos is not None else {}),
+        "min_obstacle_clearance": own.clearance_m,
+        "min_inter_agent_distance": own.separation_m,
+        "final_positions": own.final_positions,
+        "monitor_gaps_s": round(monitor_gaps_s, 1),
+        "no_exit_line": [vid for vid in ids if vid not in lines],
         "phases": dict(sorted(phases.items(), key=lambda kv: kv[1])),
         "dropped": dropped,
         "vehicles": vehicles,

@@ -320,6 +320,20 @@ def _open_session(config: zenoh.Config, who: str) -> zenoh.Session:
         raise BusConfigError(f"cannot open a zenoh session for {who}: {_zerror_text(exc)}") from exc
 
 
+def _quietly(action: Callable[[], object], what: str, logger: logging.Logger | logging.LoggerAdapter[logging.Logger]) -> None:
+    """Run one step of a close; a Zenoh error there is logged as a WARNING, never raised.
+
+    Closing sends a last message to every peer and waits for it to go out; on a lossy or cut
+    link that times out. Nothing is lost by then (the agent's own account is already written),
+    so a close must never turn a good flight into a failure.
+    """
+    try:
+        action()
+    except zenoh.ZError as exc:
+        logger.warning("%s: %s (the network is lossy or cut; nothing was lost)", what,
+                       _zerror_text(exc, location=False))
+
+
 # --- the bus ------------------------------------------------------------------------------
 
 
@@ -532,26 +546,27 @@ class PeerBus:
         return self._session
 
     def close(self) -> None:
-        """Undeclare the token, subscribers and publisher, then close the session. Idempotent."""
+        """Undeclare the token, subscribers and publisher, then close the session. Idempotent.
+
+        Never raises for Zenoh's sake: on a lossy or cut network Zenoh's close can time out
+        (``ZError: close operation timed out!``), and a vehicle that landed fine must not
+        report a failure for it. Such errors are logged as warnings (``_quietly``)."""
         if self._closed:
             return
         self._closed = True
-        # zenoh's stubs leave undeclare() and close() unannotated, hence the type: ignores.
-        try:
-            # The token first: peers should see us leave before our data stops.
-            if self._token is not None:
-                self._token.undeclare()  # type: ignore[no-untyped-call]
-            for subscriber in self._subscribers:
-                subscriber.undeclare()  # type: ignore[no-untyped-call]
-            for publisher in (self._publisher, self._digest_publisher):
-                if publisher is not None:
-                    publisher.undeclare()  # type: ignore[no-untyped-call]
-        finally:
-            if self._shared is not None:
-                self._shared._detach(self)  # the session is the SharedSession's to close
-            else:
-                self._session.close()  # type: ignore[no-untyped-call]
-            self._log.debug("peer bus closed")
+        # The token first: peers should see us leave before our data stops.
+        if self._token is not None:
+            _quietly(self._token.undeclare, "undeclaring our liveliness token", self._log)
+        for subscriber in self._subscribers:
+            _quietly(subscriber.undeclare, "undeclaring a subscriber", self._log)
+        for publisher in (self._publisher, self._digest_publisher):
+            if publisher is not None:
+                _quietly(publisher.undeclare, "undeclaring a publisher", self._log)
+        if self._shared is not None:
+            self._shared._detach(self)  # the session is the SharedSession's to close
+        else:
+            _quietly(self._session.close, "closing the zenoh session", self._log)
+        self._log.debug("peer bus closed")
 
     # -- sending --
 
@@ -864,7 +879,7 @@ class SharedSession:
         self._closed = True
         self._buses = ()
         with self._drain_lock:
-            self.session.close()  # type: ignore[no-untyped-call]
+            _quietly(self.session.close, "closing the shared zenoh session", log)
 
     def _attach(self, bus: PeerBus) -> None:
         with self._lock:
@@ -969,8 +984,8 @@ class Router:
         return self._session
 
     def close(self) -> None:
-        """Close the router. Idempotent."""
-        self._session.close()  # type: ignore[no-untyped-call]  # unannotated in the stubs
+        """Close the router. Idempotent; Zenoh's errors are logged, not raised (``_quietly``)."""
+        _quietly(self._session.close, "closing the zenoh router", log)
 
     def __enter__(self) -> Router:
         return self
