@@ -72,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p_sim)
     _add_run_parser(sub)
     _add_agent_parser(sub)
+    _add_router_parser(sub)
     return parser
 
 
@@ -117,6 +118,28 @@ def _add_agent_parser(sub: Any) -> None:
                    help="the flight log's t counts from this time.monotonic() (default 0)")
     p.add_argument("--land", action="store_true",
                    help="connect, land the vehicle if it is airborne, disarm, exit: no formation")
+    _add_common(p)
+
+
+ROUTER_DEFAULT_LISTEN = "tcp/[::]:7447"
+"""Zenoh's own default for a router: every interface, port 7447."""
+
+
+def _add_router_parser(sub: Any) -> None:
+    p = sub.add_parser("router", help="run a Zenoh router for a swarm spread over machines",
+                       description="Run a standalone Zenoh router: the meeting point of agents on "
+                       "other machines (a ground station, or several vehicles). Agents join with "
+                       "'swarmlink agent ... --zenoh-connect ENDPOINT'; routers join each other "
+                       "with --connect. Runs until Ctrl-C or SIGTERM.")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable; default {ROUTER_DEFAULT_LISTEN})")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to connect to, e.g. tcp/198.18.0.2:7447 (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE",
+                   help="a Zenoh JSON5 config applied first (TLS, access control); the flags "
+                   "replace its endpoints")
+    p.add_argument("--status-every", type=float, default=2.0, metavar="S",
+                   help="how often to check who is connected and report changes (default 2 s)")
     _add_common(p)
 
 
@@ -539,7 +562,56 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     return code
 
 
-_COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim, "run": _cmd_run, "agent": _cmd_agent}
+def _cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from .transport.zenoh_bus import BusConfigError, Router, zenoh_config
+
+    listen = args.listen or [ROUTER_DEFAULT_LISTEN]
+    if not (math.isfinite(args.status_every) and args.status_every > 0):
+        print(f"error: --status-every must be > 0 s; got {args.status_every}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        zenoh_config(args.connect, listen, args.zenoh_config, mode="router",
+                     flags=("--connect", "--listen"))  # bad input: exit 2
+    except BusConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    stopped = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        stopped.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        router = Router(listen, connect=args.connect, config_file=args.zenoh_config)
+    except BusConfigError as exc:
+        print(f"error: {exc}; is another router or program on that port? Choose another "
+              "--listen", file=sys.stderr)
+        return EXIT_FAILURE
+    with router:
+        print(f"swarmlink router: listening on {', '.join(router.endpoints)}"
+              + (f", connecting to {', '.join(args.connect)}" if args.connect else "")
+              + "; agents join with --zenoh-connect ENDPOINT (this machine's address); "
+              "Ctrl-C stops", file=sys.stderr, flush=True)
+        last: list[tuple[str, str]] | None = None
+        while not stopped.wait(args.status_every):
+            now = sorted(router.sessions())
+            if now != last:
+                kinds = {k: sum(1 for _, w in now if w == k) for k in ("peer", "client", "router")}
+                said = ", ".join(f"{n} {k}{'s' if n != 1 else ''}" for k, n in kinds.items() if n)
+                print(f"swarmlink router: {len(now)} session{'s' if len(now) != 1 else ''}"
+                      + (f" ({said})" if said else ""),
+                      file=sys.stderr, flush=True)
+                last = now
+    print("swarmlink router: stopped", file=sys.stderr, flush=True)
+    return EXIT_OK
+
+
+_COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim, "run": _cmd_run, "agent": _cmd_agent,
+             "router": _cmd_router}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -244,6 +244,8 @@ def zenoh_config(
     listen: Sequence[str],
     config_file: str | None,
     mode: str | None = None,
+    *,
+    flags: tuple[str, str] = ("--zenoh-connect", "--zenoh-listen"),
 ) -> zenoh.Config:
     """Build a session configuration from the ``--zenoh-*`` flags.
 
@@ -260,6 +262,7 @@ def zenoh_config(
         config_file: path of a Zenoh config (``.json5``, ``.json`` or ``.yaml``), or None.
         mode: ``"peer"``, ``"client"`` or ``"router"``; None keeps the file's mode, or Zenoh's
             default (peer) without a file.
+        flags: the command-line names of ``connect`` and ``listen``, for error messages.
 
     Returns:
         A config for ``PeerBus`` or ``zenoh.open``.
@@ -280,9 +283,9 @@ def zenoh_config(
     if mode is not None:
         _insert(config, "mode", mode, "zenoh mode")
     if connect:
-        _insert(config, "connect/endpoints", list(connect), "--zenoh-connect endpoint")
+        _insert(config, "connect/endpoints", list(connect), f"{flags[0]} endpoint")
     if listen:
-        _insert(config, "listen/endpoints", list(listen), "--zenoh-listen endpoint")
+        _insert(config, "listen/endpoints", list(listen), f"{flags[1]} endpoint")
     if connect or listen:
         _insert(config, "scouting/multicast/enabled", False, "scouting")
     return config
@@ -946,37 +949,57 @@ class SharedSession:
 
 
 class Router:
-    """A Zenoh session in router mode, for ``swarmlink run``: the swarm's meeting point.
+    """A Zenoh session in router mode: the swarm's meeting point (``swarmlink run`` embeds one;
+    ``swarmlink router`` runs one on its own, for the field).
 
     Agents connect to ``endpoints``; with Zenoh's gossip (on by default) peers learn each other
-    through the router and connect directly, and clients are relayed by it. The router's admin
-    space is enabled (read-only, Zenoh's default permissions) so that a listen port of 0 can
-    be resolved to the port the OS chose, with no free-port race.
+    through the router and connect directly, and clients are relayed by it. Routers may connect
+    to each other (``connect``), so that a swarm spread over several radios has more than one
+    meeting point. The router's admin space is enabled (read-only, Zenoh's default
+    permissions) so that a listen port of 0 can be resolved to the port the OS chose, with no
+    free-port race, and so that ``sessions`` can say who is connected.
 
     Args:
-        listen: the endpoint to listen on, e.g. ``"tcp/127.0.0.1:0"`` (any free loopback port).
+        listen: the endpoint(s) to listen on, e.g. ``"tcp/127.0.0.1:0"`` (any free loopback port).
+        connect: routers (or peers) to connect to, e.g. ``["tcp/198.18.0.2:7447"]``.
         config_file: an optional Zenoh config file applied first (see ``zenoh_config``).
         timeout_s: how long to wait for the admin space to report the bound endpoints [s].
 
     Raises:
-        BusConfigError: the endpoint or file is invalid, the port is in use, or the bound
+        BusConfigError: an endpoint or the file is invalid, the port is in use, or the bound
             endpoints could not be read within ``timeout_s``.
     """
 
     def __init__(
-        self, listen: str = "tcp/127.0.0.1:0", *, config_file: str | None = None,
-        timeout_s: float = 5.0,
+        self, listen: str | Sequence[str] = "tcp/127.0.0.1:0", *,
+        connect: Sequence[str] = (), config_file: str | None = None, timeout_s: float = 5.0,
     ) -> None:
-        config = zenoh_config([], [listen], config_file, mode="router")
+        endpoints = [listen] if isinstance(listen, str) else list(listen)
+        config = zenoh_config(list(connect), endpoints, config_file, mode="router")
         _insert(config, "adminspace/enabled", True, "adminspace")
-        self._session = _open_session(config, f"the router on {listen}")
+        self._session = _open_session(config, f"the router on {', '.join(endpoints) or 'its default endpoints'}")
         try:
             self.endpoints: tuple[str, ...] = _bound_locators(self._session, timeout_s)
             """The endpoints the router listens on, with real port numbers."""
         except BaseException:
-            self._session.close()  # type: ignore[no-untyped-call]  # unannotated in the stubs
+            self.close()
             raise
         log.info("zenoh router listening on %s", ", ".join(self.endpoints))
+
+    def sessions(self, timeout_s: float = 2.0) -> list[tuple[str, str]]:
+        """Who is connected now: (zid, "peer" | "client" | "router") per session, from the
+        admin space; empty if it did not answer within ``timeout_s``."""
+        selector = f"@/{self._session.zid()}/router"
+        for reply in self._session.get(selector, timeout=timeout_s):
+            sample = reply.ok
+            if sample is None:
+                continue
+            try:
+                listed = json.loads(sample.payload.to_bytes())["sessions"]
+                return [(str(x["peer"]), str(x["whatami"])) for x in listed]
+            except (ValueError, KeyError, TypeError):
+                continue
+        return []
 
     @property
     def session(self) -> zenoh.Session:

@@ -100,3 +100,65 @@ class Namespace:
     def heal(self) -> None:
         """Remove every fault rule."""
         self.exec(["nft", "flush", "chain", "inet", _TABLE, "input"])
+
+
+class Lan:
+    """Hosts on one Ethernet segment, each a ``Namespace`` with ``eth0`` at 198.18.0.<10+k>/24
+    (k in the order given), joined by veth links to a bridge in a switch namespace of its own.
+
+    ``partition(host)`` silences a host in both directions at the switch (nftables' bridge
+    family: the host's frames and the frames to it are dropped, and nobody is told), ``heal``
+    undoes it. 198.18.0.0/15 is reserved for benchmarking networks (RFC 2544): it never clashes
+    with a real one.
+    """
+
+    def __init__(self, hosts: Sequence[str]) -> None:
+        self.names = tuple(hosts)
+        self.hosts: dict[str, Namespace] = {}
+        self.address = {h: f"198.18.0.{10 + k}" for k, h in enumerate(self.names)}
+        self._switch = Namespace()
+
+    def __enter__(self) -> Lan:
+        try:
+            self._switch.__enter__()
+            sw = self._switch
+            sw.exec(["ip", "link", "add", "br0", "type", "bridge"])
+            sw.exec(["ip", "link", "set", "br0", "up"])
+            sw.exec(["nft", "add", "table", "bridge", _TABLE])
+            sw.exec(["nft", f"add chain bridge {_TABLE} forward {{ type filter hook forward priority 0; }}"])
+            tag = f"{os.getpid() % 100000}"
+            for k, name in enumerate(self.names):
+                host = Namespace().__enter__()
+                self.hosts[name] = host
+                inner, outer = f"h{tag}x{k}", f"s{tag}x{k}"
+                _run(["ip", "link", "add", inner, "type", "veth", "peer", "name", outer])
+                _run(["ip", "link", "set", inner, "netns", host.name])
+                _run(["ip", "link", "set", outer, "netns", sw.name])
+                host.exec(["ip", "link", "set", inner, "name", "eth0"])
+                host.exec(["ip", "addr", "add", f"{self.address[name]}/24", "dev", "eth0"])
+                host.exec(["ip", "link", "set", "eth0", "up"])
+                sw.exec(["ip", "link", "set", outer, "name", f"p{k}"])
+                sw.exec(["ip", "link", "set", f"p{k}", "master", "br0", "up"])
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Delete every namespace (the veth links go with them)."""
+        for host in self.hosts.values():
+            host.close()
+        self._switch.close()
+
+    def partition(self, name: str) -> None:
+        """Cut ``name`` off from every other host, both ways, silently."""
+        port = f"p{self.names.index(name)}"
+        self._switch.exec(["nft", f"add rule bridge {_TABLE} forward iifname {port} drop"])
+        self._switch.exec(["nft", f"add rule bridge {_TABLE} forward oifname {port} drop"])
+
+    def heal(self) -> None:
+        """End every partition."""
+        self._switch.exec(["nft", "flush", "chain", "bridge", _TABLE, "forward"])
