@@ -222,6 +222,10 @@ def _add_run_parser(sub: Any) -> None:
                        help="start an agent that died (killed, crashed) again over its airborne "
                        "vehicle up to N times (default 2; its neighbours hover meanwhile), then "
                        "land its vehicle and stop the run")
+    p_run.add_argument("--zenoh-config", metavar="FILE",
+                       help="a Zenoh JSON5 config for the embedded router, every agent and the "
+                       "monitor (TLS, access control, link settings); the run's loopback "
+                       "endpoints replace the file's")
     p_run.add_argument("--run-dir", metavar="DIR",
                        help="folder for the logs and pids.json (default: a new temporary one)")
     _add_common(p_run)
@@ -415,6 +419,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise MissionError(f"{args.run_dir}: cannot create the run folder: {exc.strerror}; "
                                "check the path and its permissions") from exc
+    if args.zenoh_config is not None:
+        from .transport.zenoh_bus import BusConfigError, zenoh_config
+        try:
+            zenoh_config([], [], args.zenoh_config)
+        except BusConfigError as exc:
+            raise MissionError(f"--zenoh-config: {exc}") from exc
     if args.truth:
         _open_output(args.truth, "truth file").close()
     trace_file = _open_output(args.trace, "trace") if args.trace else None
@@ -431,7 +441,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         gcs_port=args.gcs_port, mock_params=tuple(args.mock_param), truth_path=args.truth,
         run_dir=args.run_dir, record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
         vehicles_per_process=args.vehicles_per_process, px4_sitl=args.px4_sitl,
-        agent_restarts=args.agent_restarts,
+        agent_restarts=args.agent_restarts, zenoh_config=args.zenoh_config,
         kinematics=args.kinematics, seed=args.seed,
     )
     try:

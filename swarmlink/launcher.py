@@ -180,6 +180,9 @@ class RunOptions:
     vehicles_per_process: int = 1
     """How many vehicles each agent process flies (one thread each); 1 is one process per
     vehicle, as in the field. More is cheaper for large simulated swarms on one machine."""
+    zenoh_config: str | None = None
+    """A Zenoh JSON5 config for the embedded router, every agent and the monitor (TLS, access
+    control, link settings); the run's own endpoints replace the file's."""
     agent_restarts: int = 2
     """How often an agent process that died (no exit line: killed or crashed) is started again
     over its vehicles, which hold in the offboard-loss action meanwhile; after that many its
@@ -517,6 +520,8 @@ def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str
     for vehicle_id, url, sysid in group:
         argv += ["--vehicle", vehicle_id, "--mavlink", url, "--sysid", str(sysid)]
     argv += ["--zenoh-connect", router, "--zenoh-listen", "tcp/127.0.0.1:0"]
+    if options.zenoh_config is not None:
+        argv += ["--zenoh-config", os.path.abspath(options.zenoh_config)]
     # Flight logs beside the truth file's clock (s since launch): the two line up.
     argv += ["--flight-log-dir", str(run_dir), "--epoch", f"{t0_s:.6f}"]
     if options.backend is not None:
@@ -656,7 +661,7 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
     ids = mission.ids
     with _SignalFlag() as signals, contextlib.ExitStack() as stack:
         try:
-            with Router("tcp/127.0.0.1:0") as router:
+            with Router("tcp/127.0.0.1:0", config_file=options.zenoh_config) as router:
                 endpoint = router.endpoints[0]
                 view.event(f"zenoh router on {endpoint}; run folder {run_dir}")
                 vehicle_procs: list[ChildProcess] = []
@@ -678,7 +683,7 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                     agents.update((vid, child) for vid, _, _ in group)
                 view.event(f"started {len(agents)} agents" + (
                     f" in {len(groups)} processes" if len(groups) != len(agents) else ""))
-                monitor_config = zenoh_config([endpoint], ["tcp/127.0.0.1:0"], None)
+                monitor_config = zenoh_config([endpoint], ["tcp/127.0.0.1:0"], options.zenoh_config)
                 with PeerBus(mission.name, None, config=monitor_config, clock=clock,
                              peers=ids) as bus:
                     return _monitor(mission, options, view, bus, processes, agents,

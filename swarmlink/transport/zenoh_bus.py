@@ -119,6 +119,21 @@ DROP_LOG_INTERVAL_S: Final = 5.0
 
 MODES: Final = ("peer", "client", "router")
 
+LOSSY_LINK_SETTINGS: Final[dict[str, Any]] = {
+    "transport/link/tx/lease": 30_000,
+    "transport/link/tx/keep_alive": 10,
+    "connect/retry": {"period_init_ms": 250, "period_max_ms": 1_000, "period_increase_factor": 2},
+}
+"""Zenoh settings for radio links, applied wherever a config file leaves Zenoh's default.
+
+Measured with nftables loss in network namespaces (README "The swarm bus under loss"): with
+Zenoh's 10 s lease and 4 keep-alives per lease, 30 % random loss let links expire and
+liveliness tokens vanish (a neighbour "left" and everyone hovered); a 30 s lease with 10
+keep-alives (one every 3 s) kept every token. Shorter open/accept timeouts and a 0.25-1 s
+reconnect period bring a link back soon after a cut heals instead of up to 10 s later. A
+crashed agent's token then lingers up to 30 s, which costs nothing: its neighbours go by the
+age of its last state (``network.stale_after_s``) and hover at once."""
+
 _ROOT: Final = "swarmlink"
 _FORBIDDEN_CHARS: Final = frozenset("/*$#?")
 _MAX_LOG_BUCKETS: Final = 256
@@ -288,6 +303,10 @@ def zenoh_config(
         _insert(config, "listen/endpoints", list(listen), f"{flags[1]} endpoint")
     if connect or listen:
         _insert(config, "scouting/multicast/enabled", False, "scouting")
+    plain = zenoh.Config()
+    for path, value in LOSSY_LINK_SETTINGS.items():
+        if config.get_json(path) == plain.get_json(path):  # a value the file chose is kept
+            _insert(config, path, value, path)
     return config
 
 
@@ -323,18 +342,38 @@ def _open_session(config: zenoh.Config, who: str) -> zenoh.Session:
         raise BusConfigError(f"cannot open a zenoh session for {who}: {_zerror_text(exc)}") from exc
 
 
-def _quietly(action: Callable[[], object], what: str, logger: logging.Logger | logging.LoggerAdapter[logging.Logger]) -> None:
-    """Run one step of a close; a Zenoh error there is logged as a WARNING, never raised.
+CLOSE_TIMEOUT_S: Final = 12.0
+"""How long one step of a close may take before we stop waiting for it [s]: Zenoh gives up
+on its own after about 10 s (``ZError: close operation timed out!``), but under heavy loss a
+close was seen to hang for longer."""
+
+
+def _quietly(action: Callable[[], object], what: str,
+             logger: logging.Logger | logging.LoggerAdapter[logging.Logger]) -> None:
+    """Run one step of a close; a Zenoh error there is logged as a WARNING, never raised, and
+    a step that hangs past ``CLOSE_TIMEOUT_S`` is left behind (on a daemon thread).
 
     Closing sends a last message to every peer and waits for it to go out; on a lossy or cut
-    link that times out. Nothing is lost by then (the agent's own account is already written),
-    so a close must never turn a good flight into a failure.
+    link that times out. Nothing is lost by then (the flight is over), so a close must never
+    turn a good flight into a failure, nor keep its exit line from being printed.
     """
-    try:
-        action()
-    except zenoh.ZError as exc:
+    failure: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            action()
+        except zenoh.ZError as exc:
+            failure.append(exc)
+
+    worker = threading.Thread(target=run, name=f"zenoh close: {what}", daemon=True)
+    worker.start()
+    worker.join(CLOSE_TIMEOUT_S)
+    if worker.is_alive():
+        logger.warning("%s: still not done after %g s; going on without it (the network is "
+                       "lossy or cut; nothing was lost)", what, CLOSE_TIMEOUT_S)
+    elif failure:
         logger.warning("%s: %s (the network is lossy or cut; nothing was lost)", what,
-                       _zerror_text(exc, location=False))
+                       _zerror_text(failure[0], location=False))
 
 
 # --- the bus ------------------------------------------------------------------------------
@@ -474,16 +513,21 @@ class PeerBus:
             if own_state_key is not None and own_digest_key is not None and own_alive_key is not None:
                 # DROP, not BLOCK: a slow link must never stall the control loop, and the next
                 # tick's state supersedes a dropped one anyway. express: no batching delay.
+                # BEST_EFFORT: a lost state is never re-sent (the next one is newer); Zenoh
+                # carries it on a best-effort link (udp/...?rel=0) when there is one, else on
+                # the reliable one.
                 self._publisher = self._session.declare_publisher(
                     own_state_key,
                     encoding=zenoh.Encoding.APPLICATION_JSON,
                     congestion_control=zenoh.CongestionControl.DROP,
                     express=True,
+                    reliability=zenoh.Reliability.BEST_EFFORT,
                 )
                 self._digest_publisher = self._session.declare_publisher(
                     own_digest_key,
                     encoding=zenoh.Encoding.APPLICATION_JSON,
                     congestion_control=zenoh.CongestionControl.DROP,
+                    reliability=zenoh.Reliability.BEST_EFFORT,
                 )
                 self._token = self._session.liveliness().declare_token(own_alive_key)
         except zenoh.ZError as exc:

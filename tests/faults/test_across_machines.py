@@ -1,118 +1,81 @@
 """A swarm across machines: each vehicle's agent on its own "companion computer" (a network
-namespace with its own mock vehicle), joined over veth links to two routers on two other
-machines, flies paper-fig3 and lands although one router dies.
+namespace with its own mock vehicle), joined over veth links to two routers on two more
+machines (``_field.Field``).
 
-The ground router dies while the first agents wait at the start barrier and before the last
-agent starts: that agent can find the swarm only through the relay router, and the whole
-formation is flown without the ground router."""
+One flight shows three things:
+
+* the ground router dies while the first agents wait at the start barrier and before the last
+  agent starts: that agent can find the swarm only through the relay router, and the whole
+  formation is flown without the ground router;
+* one vehicle's machine is cut off for 2 s during the formation (silently, at the switch):
+  only it and its two ring neighbours hover, the others fly on;
+* after the heal it is heard again and everyone resumes within 2.5 s (TCP's retransmission
+  backoff sets that: README "The swarm bus under loss"), and the swarm converges and lands.
+"""
 
 from __future__ import annotations
 
-import json
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from _netns import Lan
-from judging import fig3_with
-from swarmlink.launcher import mission_home
+from _field import Field, flight_gaps, ring_mission, wait_for
 from swarmlink.mission import load_mission
 from swarmlink.truth import read_truth, truth_safety
 
 pytestmark = pytest.mark.faults
 
-ROUTER_PORT = 7447
 FLIGHT_TIMEOUT_S = 150.0
+CUT_S = 2.0
+RESUMED_WITHIN_S = 2.5
 
 
-def _wait_for(predicate, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(0.2)
-
-
-def test_a_swarm_over_five_machines_flies_on_when_one_of_two_routers_dies(tmp_path: Path) -> None:
-    mission_path = fig3_with(tmp_path, "{tolerance: 0.01, timeout_s: 60, hold_s: 0.5}", "fig3.yaml")
-    mission = load_mission(mission_path)
-    home = mission_home(mission)
-    home_arg = f"{home.lat_deg:.7f},{home.lon_deg:.7f},{home.alt_m:.7f}"
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-    files = []
-
-    def start(name: str, host, argv: list[str]) -> None:
-        out = open(tmp_path / f"{name}.out", "wb")
-        err = open(tmp_path / f"{name}.log", "wb")
-        files.extend((out, err))
-        procs[name] = host.popen(argv, stdout=out, stderr=err)
-
-    with Lan(["ground", "relay", *mission.ids]) as lan:
-        routers = [f"tcp/{lan.address[h]}:{ROUTER_PORT}" for h in ("ground", "relay")]
-        try:
-            start("router-ground", lan.hosts["ground"], [
-                sys.executable, "-m", "swarmlink", "router", "--listen", routers[0]])
-            start("router-relay", lan.hosts["relay"], [
-                sys.executable, "-m", "swarmlink", "router", "--listen", routers[1],
-                "--connect", routers[0]])
-            for k, vehicle in enumerate(mission.vehicles):
-                start(f"mock-{vehicle.id}", lan.hosts[vehicle.id], [
-                    sys.executable, "-m", "mock_vehicle", "--count", "1", "--sysid", str(k + 1),
-                    "--home", home_arg, "--spawn", f"{vehicle.start_ned_m[0]},{vehicle.start_ned_m[1]}",
-                    "--onboard-port", "14540", "--bind-port", "14580", "--no-gcs",
-                    "--kinematics", "ideal", "--truth", str(tmp_path / f"truth-{vehicle.id}.jsonl"),
-                    "--param", "MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"])
-
-            def start_agent(k: int) -> None:
-                vehicle_id = mission.ids[k]
-                start(f"agent-{vehicle_id}", lan.hosts[vehicle_id], [
-                    sys.executable, "-m", "swarmlink", "agent", "--mission", str(mission_path),
-                    "--vehicle", vehicle_id, "--mavlink", "udpin://0.0.0.0:14540",
-                    "--sysid", str(k + 1), "--origin", home_arg,
-                    "--zenoh-connect", routers[0], "--zenoh-connect", routers[1],
-                    "--zenoh-listen", f"tcp/{lan.address[vehicle_id]}:0"])
-
-            first = mission.ids[:-1]
-            for k in range(len(first)):
-                start_agent(k)
-            _wait_for(lambda: all("-> barrier" in (tmp_path / f"agent-{v}.log").read_text()
-                                  for v in first), 90.0, "the first agents to reach the barrier")
-            procs["router-ground"].send_signal(signal.SIGKILL)  # the ground station's router dies
-            procs["router-ground"].wait(timeout=10)
-            start_agent(len(mission.ids) - 1)
-            agents = [procs[f"agent-{v}"] for v in mission.ids]
-            _wait_for(lambda: all(p.poll() is not None for p in agents), FLIGHT_TIMEOUT_S,
-                      "every agent to land and exit")
-        finally:
-            for proc in procs.values():
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGINT)
-            for proc in procs.values():
-                try:
-                    proc.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(timeout=10)
-            for f in files:
-                f.close()
-    for vehicle_id in mission.ids:
-        log = (tmp_path / f"agent-{vehicle_id}.log").read_text()
-        assert procs[f"agent-{vehicle_id}"].returncode == 0, f"agent {vehicle_id}:\n{log[-3000:]}"
-        line = json.loads((tmp_path / f"agent-{vehicle_id}.out").read_text().strip().splitlines()[-1])
+def test_a_swarm_over_seven_machines_survives_a_dead_router_and_a_cut(tmp_path: Path) -> None:
+    path = tmp_path / "ring-5.yaml"
+    path.write_text(ring_mission(5, hold_s=4.0))
+    mission = load_mission(path)
+    ids = mission.ids  # v1..v5; v1's ring neighbours are v2 and v5
+    with Field(mission, tmp_path) as field:
+        field.start_routers()
+        for k in range(len(ids)):
+            field.start_vehicle(k)
+        for k in range(len(ids) - 1):
+            field.start_agent(k)
+        wait_for(lambda: all("-> barrier" in field.log(f"agent-{v}") for v in ids[:-1]), 90.0,
+                 "the first agents to reach the barrier")
+        ground = field.procs["router-ground"]
+        ground.send_signal(signal.SIGKILL)  # the ground station's router dies
+        ground.wait(timeout=10)
+        field.start_agent(len(ids) - 1)
+        wait_for(lambda: all("-> formation" in field.log(f"agent-{v}") for v in ids), 60.0,
+                 "the formation to start without the ground router")
+        time.sleep(1.0)
+        field.lan.partition("v1")
+        time.sleep(CUT_S)
+        field.lan.heal()
+        healed_s = time.monotonic() - field.epoch_s
+        wait_for(field.agents_done, FLIGHT_TIMEOUT_S, "every agent to land and exit")
+        lines = {v: field.exit_line(v) for v in ids}
+        codes = {v: field.procs[f"agent-{v}"].returncode for v in ids}
+    for vehicle_id, line in lines.items():
+        assert codes[vehicle_id] == 0, f"agent {vehicle_id}: {line}"
         assert line["final_phase"] == "landed" and line["failure"] is None
-        assert "converged" in line["phase_started_s"]
-        assert line["phase_started_s"]["converged"] > line["phase_started_s"]["formation"]
+        started = line["phase_started_s"]
+        assert "converged" in started and started["converged"] > started["formation"]
+    gaps = {v: flight_gaps(tmp_path / f"flight-{v}.csv") for v in ids}
+    for far in ("v3", "v4"):
+        assert gaps[far] == [], f"{far} is no neighbour of v1 but hovered: {gaps[far]}"
+    for near in ("v1", "v2", "v5"):
+        assert len(gaps[near]) == 1, f"{near} should hover once, while v1 was cut: {gaps[near]}"
+        (hover_from, hover_to), = gaps[near]
+        assert hover_from < healed_s - CUT_S + mission.network.stale_after_s + 0.5
+        assert healed_s <= hover_to + 0.1 and hover_to < healed_s + RESUMED_WITHIN_S, (
+            f"{near} resumed {hover_to - healed_s:.2f} s after the heal")
     tracks = {}
-    for vehicle_id in mission.ids:
+    for vehicle_id in ids:
         tracks.update(read_truth(tmp_path / f"truth-{vehicle_id}.jsonl"))
-    centers = [o.center_ned_m for o in mission.obstacles]
-    radii = [o.radius_m for o in mission.obstacles]
-    safety = truth_safety(tracks, list(range(1, len(mission.ids) + 1)),
-                          np.array(centers, dtype=float).reshape(-1, 3), np.array(radii, dtype=float))
-    assert safety["min_obstacle_clearance"] > 0.0
+    safety = truth_safety(tracks, list(range(1, len(ids) + 1)), np.zeros((0, 3)), np.zeros(0))
     assert safety["min_inter_agent_distance"] > 2 * mission.avoidance.agent_radius_m
