@@ -343,37 +343,36 @@ def _open_session(config: zenoh.Config, who: str) -> zenoh.Session:
 
 
 CLOSE_TIMEOUT_S: Final = 12.0
-"""How long one step of a close may take before we stop waiting for it [s]: Zenoh gives up
-on its own after about 10 s (``ZError: close operation timed out!``), but under heavy loss a
-close was seen to hang for longer."""
+"""How long a whole close may take before we stop waiting for it [s]: Zenoh gives up on its
+own after about 10 s (``ZError: close operation timed out!``), but under heavy loss a close
+was seen to hang for longer."""
+
+_Logger = logging.Logger | logging.LoggerAdapter[logging.Logger]
 
 
-def _quietly(action: Callable[[], object], what: str,
-             logger: logging.Logger | logging.LoggerAdapter[logging.Logger]) -> None:
-    """Run one step of a close; a Zenoh error there is logged as a WARNING, never raised, and
-    a step that hangs past ``CLOSE_TIMEOUT_S`` is left behind (on a daemon thread).
+def _quietly(what: str, steps: Sequence[tuple[Callable[[], object], str]], logger: _Logger) -> None:
+    """Run the steps of a close in order; a Zenoh error in one is logged as a WARNING (never
+    raised) and the next goes on, and steps still running after ``CLOSE_TIMEOUT_S`` in all are
+    left behind on a daemon thread.
 
     Closing sends a last message to every peer and waits for it to go out; on a lossy or cut
     link that times out. Nothing is lost by then (the flight is over), so a close must never
     turn a good flight into a failure, nor keep its exit line from being printed.
     """
-    failure: list[BaseException] = []
-
     def run() -> None:
-        try:
-            action()
-        except zenoh.ZError as exc:
-            failure.append(exc)
+        for action, what in steps:
+            try:
+                action()
+            except zenoh.ZError as exc:
+                logger.warning("%s: %s (the network is lossy or cut; nothing was lost)", what,
+                               _zerror_text(exc, location=False))
 
-    worker = threading.Thread(target=run, name=f"zenoh close: {what}", daemon=True)
+    worker = threading.Thread(target=run, name="zenoh close", daemon=True)
     worker.start()
     worker.join(CLOSE_TIMEOUT_S)
     if worker.is_alive():
         logger.warning("%s: still not done after %g s; going on without it (the network is "
                        "lossy or cut; nothing was lost)", what, CLOSE_TIMEOUT_S)
-    elif failure:
-        logger.warning("%s: %s (the network is lossy or cut; nothing was lost)", what,
-                       _zerror_text(failure[0], location=False))
 
 
 # --- the bus ------------------------------------------------------------------------------
@@ -602,17 +601,17 @@ class PeerBus:
             return
         self._closed = True
         # The token first: peers should see us leave before our data stops.
+        steps: list[tuple[Callable[[], object], str]] = []
         if self._token is not None:
-            _quietly(self._token.undeclare, "undeclaring our liveliness token", self._log)
-        for subscriber in self._subscribers:
-            _quietly(subscriber.undeclare, "undeclaring a subscriber", self._log)
-        for publisher in (self._publisher, self._digest_publisher):
-            if publisher is not None:
-                _quietly(publisher.undeclare, "undeclaring a publisher", self._log)
+            steps.append((self._token.undeclare, "undeclaring our liveliness token"))
+        steps += [(subscriber.undeclare, "undeclaring a subscriber") for subscriber in self._subscribers]
+        steps += [(publisher.undeclare, "undeclaring a publisher")
+                  for publisher in (self._publisher, self._digest_publisher) if publisher is not None]
+        if self._shared is None:  # else the session is the SharedSession's to close
+            steps.append((self._session.close, "closing the zenoh session"))
+        _quietly("closing the peer bus", steps, self._log)
         if self._shared is not None:
-            self._shared._detach(self)  # the session is the SharedSession's to close
-        else:
-            _quietly(self._session.close, "closing the zenoh session", self._log)
+            self._shared._detach(self)
         self._log.debug("peer bus closed")
 
     # -- sending --
@@ -926,7 +925,8 @@ class SharedSession:
         self._closed = True
         self._buses = ()
         with self._drain_lock:
-            _quietly(self.session.close, "closing the shared zenoh session", log)
+            _quietly("closing the shared zenoh session",
+                     [(self.session.close, "closing the shared zenoh session")], log)
 
     def _attach(self, bus: PeerBus) -> None:
         with self._lock:
@@ -1052,7 +1052,7 @@ class Router:
 
     def close(self) -> None:
         """Close the router. Idempotent; Zenoh's errors are logged, not raised (``_quietly``)."""
-        _quietly(self._session.close, "closing the zenoh router", log)
+        _quietly("closing the zenoh router", [(self._session.close, "closing the zenoh router")], log)
 
     def __enter__(self) -> Router:
         return self

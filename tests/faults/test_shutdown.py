@@ -16,7 +16,7 @@ pytestmark = pytest.mark.faults
 # publisher's close times out in Zenoh (measured: ZError "close operation timed out!" after
 # 10 s); the listener's is closed before the cut, so the test waits for one timeout only.
 _SCRIPT = textwrap.dedent("""
-    import logging, sys, time
+    import logging, os, sys, time
     from swarmlink.clock import MonotonicClock
     from swarmlink.messages import AgentState
     from swarmlink.transport.zenoh_bus import PeerBus, Router, zenoh_config
@@ -43,8 +43,9 @@ _SCRIPT = textwrap.dedent("""
         a.publish(AgentState(sender="a", seq=seq, stamp_s=clock.wall_s(), phase="landed",
                              pos_ned_m=(0.0, 0.0, 0.0), vel_ned_m_s=(0.0, 0.0, 0.0),
                              yaw_rad=0.0, v_share=0.0, degraded=False))
-    a.close(); router.close()
+    a.close()
     print("closed", flush=True)
+    os._exit(0)  # the router would wait out its own close on the cut network: not under test
 """)
 
 
