@@ -862,7 +862,7 @@ class Agent:
         if self.phase not in _FLYING_FORMATION:
             self.v_share = self._local_share(peers)
         else:
-            self.view.formation_step(t.pos_ned_m, self.v_share)
+            self.view.formation_step(t.pos_ned_m, self.v_share, t.vel_ned_m_s)
         self._watch_others(peers)
         yaw = t.yaw_rad if math.isfinite(t.yaw_rad) else 0.0
         self.seq += 1

@@ -43,6 +43,8 @@ class AgentView:
         """Our position at the last step of formation flight (formation, converged, holding)."""
         self.formation_v_share: float | None = None
         """Our share of V at that step."""
+        self.formation_max_speed_m_s: float | None = None
+        """The highest speed our vehicle reported in formation flight [m/s]."""
 
     def own_position(self, pos_ned_m: FloatArray) -> None:
         """A reported position of our vehicle (any phase: take-off and landing count too)."""
@@ -62,10 +64,13 @@ class AgentView:
             self.min_separation_m = float(dist[k])
             self.closest_vehicle = ids[k]
 
-    def formation_step(self, pos_ned_m: FloatArray, v_share: float) -> None:
-        """Where we were, and our share of V, at a step of formation flight."""
+    def formation_step(self, pos_ned_m: FloatArray, v_share: float, vel_ned_m_s: FloatArray) -> None:
+        """Where we were, our share of V and how fast we moved, at a step of formation flight."""
         self.formation_pos_ned_m = np.array(pos_ned_m, dtype=np.float64)
         self.formation_v_share = float(v_share)
+        speed = math.sqrt(float(np.dot(vel_ned_m_s, vel_ned_m_s)))
+        if self.formation_max_speed_m_s is None or speed > self.formation_max_speed_m_s:
+            self.formation_max_speed_m_s = speed
 
     def exit_fields(self) -> dict[str, object]:
         """The exit line's fields (None where nothing was seen: no obstacles, nobody heard)."""
@@ -73,6 +78,8 @@ class AgentView:
         return {
             "final_pos_ned_m": None if pos is None else [round(float(x), 4) for x in pos],
             "final_V_share": self.formation_v_share,
+            "max_speed_m_s": (None if self.formation_max_speed_m_s is None
+                              else round(self.formation_max_speed_m_s, 4)),
             "min_obstacle_clearance_m": _finite_or_none(self.min_obstacle_clearance_m),
             "min_separation_m": _finite_or_none(self.min_separation_m),
             "closest_vehicle": self.closest_vehicle,

@@ -1034,14 +1034,15 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
     # separation each saw); the monitor's view only where an agent left none (it was killed).
     converged = all_converged if lines else metrics.converged_at_s is not None or all_converged
     own = agents_account(mission.ids, lines, MonitorView(
-        metrics.final_pos, metrics.final_v, metrics.last_v, metrics.clearance, metrics.min_pair))
+        metrics.final_pos, metrics.final_v, metrics.last_v, metrics.clearance, metrics.min_pair,
+        metrics.max_speed))
     summary: dict[str, object] = {
         "converged": converged,
         "time_s": round(formation_time_s(entered_by_vehicle, metrics.formation_last_s), 6),
         "final_V": own.final_v,
         "final_error_m": (None if own.final_v is None
                           else round(mission.formation_error_m(own.final_v), 6)),
-        "max_speed": metrics.max_speed,
+        "max_speed": own.max_speed_m_s,
         "min_obstacle_clearance": own.clearance_m,
         "min_inter_agent_distance": own.separation_m,
         "final_positions": own.final_positions,

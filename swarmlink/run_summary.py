@@ -63,6 +63,8 @@ class MonitorView:
     last_v: float
     clearance_m: float | None
     min_pair_m: float
+    max_speed_m_s: float = 0.0
+    """Over its samples with every vehicle in formation flight."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,7 @@ class Account:
     final_positions: dict[str, list[float]]
     clearance_m: float | None
     separation_m: float | None
+    max_speed_m_s: float
 
 
 def agents_account(ids: Sequence[str], lines: Mapping[str, Mapping[str, Any]],
@@ -80,7 +83,7 @@ def agents_account(ids: Sequence[str], lines: Mapping[str, Mapping[str, Any]],
     Final V is the sum of the agents' last shares in formation flight when every agent gave
     one, else the monitor's. Positions are each agent's own, the monitor's for an agent
     without a line. The least clearance and separation are the least any agent or the monitor
-    saw.
+    saw, the highest speed in formation flight the highest any of them saw.
     """
     final_positions: dict[str, list[float]] = {}
     for i, vid in enumerate(ids):
@@ -102,9 +105,12 @@ def agents_account(ids: Sequence[str], lines: Mapping[str, Mapping[str, Any]],
             seen.append(float(seen_by_monitor))  # type: ignore[arg-type]
         return min(seen) if seen else None
 
+    speeds = [float(line["max_speed_m_s"]) for line in lines.values()
+              if _finite(line.get("max_speed_m_s"))]
     return Account(final_v, final_positions,
                    least("min_obstacle_clearance_m", monitor.clearance_m),
-                   least("min_separation_m", monitor.min_pair_m))
+                   least("min_separation_m", monitor.min_pair_m),
+                   max([monitor.max_speed_m_s, *speeds]))
 
 
 def formation_time_s(entered: Mapping[str, Mapping[str, float]],

@@ -19,16 +19,18 @@ def _blind_monitor() -> MonitorView:
                        min_pair_m=9.0)
 
 
-def _line(pos: list[float], share: float, clearance: float | None, separation: float) -> dict:
-    return {"final_pos_ned_m": pos, "final_V_share": share,
+def _line(pos: list[float], share: float, clearance: float | None, separation: float,
+          speed: float = 1.0) -> dict:
+    return {"final_pos_ned_m": pos, "final_V_share": share, "max_speed_m_s": speed,
             "min_obstacle_clearance_m": clearance, "min_separation_m": separation}
 
 
 def test_a_blind_monitor_does_not_decide_the_figures() -> None:
     lines = {"a": _line([0.0, 0.0, -5.0], 0.001, 0.50, 3.37),
              "b": _line([0.0, 4.0, -5.0], 0.002, 1.20, 3.37),
-             "c": _line([0.0, 8.0, -5.0], 0.003, None, 4.00)}
+             "c": _line([0.0, 8.0, -5.0], 0.003, None, 4.00, speed=1.2)}
     account = agents_account(IDS, lines, _blind_monitor())
+    assert account.max_speed_m_s == pytest.approx(1.2)  # the monitor saw no formation flight
     assert account.final_v == pytest.approx(0.006)
     assert account.final_positions == {"a": [0.0, 0.0, -5.0], "b": [0.0, 4.0, -5.0],
                                        "c": [0.0, 8.0, -5.0]}
@@ -77,12 +79,14 @@ def test_agent_view_measures_to_true_surfaces_and_names_the_closest() -> None:
     view.own_position(np.array([7.5, 0.0, -5.0]))
     view.others(np.array([7.5, 0.0, -5.0]), ("b", "c"),
                 np.array([[7.5, 3.0, -5.0], [7.5, -1.5, -5.0]]))
-    view.formation_step(np.array([7.5, 0.0, -5.0]), 0.25)
+    view.formation_step(np.array([7.5, 0.0, -5.0]), 0.25, np.array([0.6, 0.8, 0.0]))
+    view.formation_step(np.array([7.5, 0.0, -5.0]), 0.25, np.array([0.3, 0.0, 0.0]))
     fields = view.exit_fields()
     assert fields["min_obstacle_clearance_m"] == pytest.approx(0.5)
     assert fields["min_separation_m"] == pytest.approx(1.5)
     assert fields["closest_vehicle"] == "c"
     assert fields["final_pos_ned_m"] == [7.5, 0.0, -5.0] and fields["final_V_share"] == 0.25
+    assert fields["max_speed_m_s"] == pytest.approx(1.0)
 
 
 def test_agent_view_without_obstacles_or_others_says_none() -> None:
@@ -92,3 +96,4 @@ def test_agent_view_without_obstacles_or_others_says_none() -> None:
     fields = view.exit_fields()
     assert fields["min_obstacle_clearance_m"] is None and fields["min_separation_m"] is None
     assert fields["final_pos_ned_m"] is None and fields["final_V_share"] is None
+    assert fields["max_speed_m_s"] is None
