@@ -342,10 +342,12 @@ def _open_session(config: zenoh.Config, who: str) -> zenoh.Session:
         raise BusConfigError(f"cannot open a zenoh session for {who}: {_zerror_text(exc)}") from exc
 
 
-CLOSE_TIMEOUT_S: Final = 12.0
-"""How long a whole close may take before we stop waiting for it [s]: Zenoh gives up on its
-own after about 10 s (``ZError: close operation timed out!``), but under heavy loss a close
-was seen to hang for longer."""
+CLOSE_TIMEOUT_S: Final = 3.0
+"""How long a whole close may take before we stop waiting for it [s]. On a working link it
+takes milliseconds; on a lossy or cut one Zenoh waits about 10 s before it gives up (``ZError:
+close operation timed out!``), and under heavy loss a close was seen to hang for longer. By
+then the flight is over and its account written: the process exits and the OS closes the
+sockets (peers see the token go when its lease ends)."""
 
 _Logger = logging.Logger | logging.LoggerAdapter[logging.Logger]
 
