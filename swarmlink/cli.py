@@ -629,6 +629,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(list(argv) if argv is not None else None)
     _setup_logging(args)
+    if args.command not in ("run", "agent", "router"):
+        return _run_command(args)
+    from .transport.zenoh_bus import abandoned_closes, exit_if_a_close_was_abandoned
+    before = abandoned_closes()
+    code = _run_command(args)
+    # A Zenoh close left running on a cut network would abort Python's shutdown (exit -6).
+    exit_if_a_close_was_abandoned(code, since=before)
+    return code
+
+
+def _run_command(args: argparse.Namespace) -> int:
     try:
         return _COMMANDS[args.command](args)
     except MissionError as exc:

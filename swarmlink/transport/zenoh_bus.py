@@ -61,7 +61,9 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import re
+import sys
 import threading
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
@@ -373,8 +375,37 @@ def _quietly(what: str, steps: Sequence[tuple[Callable[[], object], str]], logge
     worker.start()
     worker.join(CLOSE_TIMEOUT_S)
     if worker.is_alive():
+        _abandoned_closes.append(what)
         logger.warning("%s: still not done after %g s; going on without it (the network is "
                        "lossy or cut; nothing was lost)", what, CLOSE_TIMEOUT_S)
+
+
+_abandoned_closes: list[str] = []
+
+
+def abandoned_closes() -> int:
+    """How many closes were left running so far in this process (``_quietly``)."""
+    return len(_abandoned_closes)
+
+
+def exit_if_a_close_was_abandoned(code: int, *, since: int = 0) -> None:
+    """End the process now with ``code`` if a close was left running (``_quietly``) after
+    ``since`` closes had been (``abandoned_closes()`` when the command began).
+
+    Python's shutdown would stop that thread inside Zenoh's native code, which aborts the
+    process (SIGABRT, "FATAL: exception not rethrown", measured): a vehicle that landed would
+    exit -6 instead of 0. So the process leaves without that shutdown, after flushing its
+    output; the OS closes the sockets. Call it last, once everything else is written.
+    """
+    if len(_abandoned_closes) <= since:
+        return
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    logging.shutdown()
+    os._exit(code)
 
 
 # --- the bus ------------------------------------------------------------------------------

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -13,13 +14,15 @@ from _netns import Namespace
 pytestmark = pytest.mark.faults
 
 # Inside the namespace: a router and two agents' buses. Once the test has cut the network, the
-# publisher's close times out in Zenoh (measured: ZError "close operation timed out!" after
-# 10 s); the listener's is closed before the cut, so the test waits for one timeout only.
+# publisher's close and the router's wait on Zenoh (measured: ZError "close operation timed
+# out!" after 10 s): each is left after 3 s, and the process must still exit 0 (Python's own
+# shutdown would abort it inside Zenoh's native code, -6).
 _SCRIPT = textwrap.dedent("""
-    import logging, os, sys, time
+    import logging, sys, time
     from swarmlink.clock import MonotonicClock
     from swarmlink.messages import AgentState
-    from swarmlink.transport.zenoh_bus import PeerBus, Router, zenoh_config
+    from swarmlink.transport.zenoh_bus import (PeerBus, Router, exit_if_a_close_was_abandoned,
+                                               zenoh_config)
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     clock = MonotonicClock()
@@ -45,11 +48,13 @@ _SCRIPT = textwrap.dedent("""
                              yaw_rad=0.0, v_share=0.0, degraded=False))
     a.close()
     print("closed", flush=True)
-    os._exit(0)  # the router would wait out its own close on the cut network: not under test
+    router.close()
+    exit_if_a_close_was_abandoned(0)  # what swarmlink's commands do last
+    sys.exit(0)
 """)
 
 
-def test_closing_on_a_cut_network_logs_and_returns() -> None:
+def test_closing_on_a_cut_network_logs_returns_and_the_process_exits_0() -> None:
     with Namespace() as ns:
         proc = ns.popen([sys.executable, "-c", _SCRIPT], stdin=subprocess.PIPE,
                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -59,7 +64,9 @@ def test_closing_on_a_cut_network_logs_and_returns() -> None:
             ns.cut()
             proc.stdin.write("go\n")
             proc.stdin.flush()
+            started = time.monotonic()
             out, err = proc.communicate(timeout=60)
+            took_s = time.monotonic() - started
         finally:
             if proc.poll() is None:
                 proc.kill()
@@ -68,3 +75,4 @@ def test_closing_on_a_cut_network_logs_and_returns() -> None:
     assert out.strip() == "closed"
     assert "Traceback" not in err
     assert "the network is lossy or cut; nothing was lost" in err
+    assert took_s < 10.0, f"closing took {took_s:.1f} s"
