@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -21,7 +21,7 @@ from _netns import Lan
 from swarmlink.launcher import mission_home
 from swarmlink.mission import Mission
 
-__all__ = ["Field", "flight_gaps", "ring_mission", "wait_for"]
+__all__ = ["Field", "flight_gaps", "ring_mission"]
 
 ROUTER_PORT = 7447
 FAST_LANDING = ("MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5")
@@ -51,18 +51,6 @@ def flight_gaps(flight_log: Path, longer_than_s: float = 0.25) -> list[tuple[flo
         times = [float(row["t"]) for row in csv.DictReader(f)
                  if row["phase"] in ("formation", "converged", "holding")]
     return [(a, b) for a, b in zip(times, times[1:]) if b - a > longer_than_s]
-
-
-def wait_for(predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
-    """Poll ``predicate`` every 0.1 s until truthy (returned); AssertionError at the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(0.1)
 
 
 class Field:

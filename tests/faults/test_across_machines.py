@@ -22,9 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from _field import Field, flight_gaps, ring_mission, wait_for
+from _field import Field, flight_gaps, ring_mission
 from swarmlink.mission import load_mission
 from swarmlink.truth import read_truth, truth_safety
+from waiting import wait_until
 
 pytestmark = pytest.mark.faults
 
@@ -44,20 +45,20 @@ def test_a_swarm_over_seven_machines_survives_a_dead_router_and_a_cut(tmp_path: 
             field.start_vehicle(k)
         for k in range(len(ids) - 1):
             field.start_agent(k)
-        wait_for(lambda: all("-> barrier" in field.log(f"agent-{v}") for v in ids[:-1]), 90.0,
-                 "the first agents to reach the barrier")
+        wait_until(lambda: all("-> barrier" in field.log(f"agent-{v}") for v in ids[:-1]), 90.0,
+                 "the first agents to reach the barrier", poll_s=0.1)
         ground = field.procs["router-ground"]
         ground.send_signal(signal.SIGKILL)  # the ground station's router dies
         ground.wait(timeout=10)
         field.start_agent(len(ids) - 1)
-        wait_for(lambda: all("-> formation" in field.log(f"agent-{v}") for v in ids), 60.0,
-                 "the formation to start without the ground router")
+        wait_until(lambda: all("-> formation" in field.log(f"agent-{v}") for v in ids), 60.0,
+                 "the formation to start without the ground router", poll_s=0.1)
         time.sleep(1.0)
         field.lan.partition("v1")
         time.sleep(CUT_S)
         field.lan.heal()
         healed_s = time.monotonic() - field.epoch_s
-        wait_for(field.agents_done, FLIGHT_TIMEOUT_S, "every agent to land and exit")
+        wait_until(field.agents_done, FLIGHT_TIMEOUT_S, "every agent to land and exit", poll_s=0.1)
         lines = {v: field.exit_line(v) for v in ids}
         codes = {v: field.procs[f"agent-{v}"].returncode for v in ids}
     for vehicle_id, line in lines.items():
