@@ -9,8 +9,9 @@ messages)::
                                   -> holding (until stopped) -> landing -> landed
 
 and the reactions to what goes wrong: a stale neighbour (older than ``network.stale_after_s``
-or its liveliness token gone) makes the agent hover (zero velocity) and report ``degraded``
-until the neighbour is fresh again; stale vehicle telemetry makes it stop streaming, so PX4's
+or its liveliness token gone) makes the agent hold its vehicle where it is (a position hold
+through the law's guard, ``formation_step.hold_step``; the barrier holds the same way) and
+report ``degraded`` until the neighbour is fresh again; stale vehicle telemetry makes it stop streaming, so PX4's
 offboard-loss failsafe (COM_OBL_RC_ACT, set before arming) takes over; a vehicle that has
 left OFFBOARD for good (a failsafe, a ground station, a pilot) ends the flight, failed, landed
 from an auto mode and left alone in a pilot's; a stop request
@@ -65,7 +66,7 @@ from .control.law import LawParams, initial_blend
 from .control.motion import PositionMotion, VelocityBias
 from .control.obstacles import SphereSet, obstacle_spheres
 from .flight_log import FlightLog
-from .formation_step import Star, formation_step, local_share, vehicle_spheres
+from .formation_step import Star, formation_step, hold_step, local_share, vehicle_spheres
 from .messages import AgentState
 from .mission import Mission
 from .phases import (
@@ -213,6 +214,9 @@ class Agent:
         self.forced_disarm = False
         """The landing stalled and the agent forced PX4 to disarm (summary, README Landing)."""
         self._landing_allowance_s: float | None = None
+        self._arm_at_stop: CommandHandle | None = None
+        """An arm sent before a stop came, which the landing phase makes sure is undone."""
+        self._disarm_at_stop: CommandHandle | None = None
         self._stalled_since_s: float | None = None
         """Land the vehicle as soon as it is connected, and fly nothing (``swarmlink agent
         --land``: how the launcher lands a vehicle whose agent kept dying)."""
@@ -235,6 +239,8 @@ class Agent:
         self._stream_gap_s: float | None = None
         """The last step at which no setpoint could go out (stale telemetry)."""
         self._plane_set = False
+        self._hold_ned_m: FloatArray | None = None
+        """Where a waiting vehicle is held (``_send_hold``); None: not holding."""
         self.motion = PositionMotion()
         self.correct_velocity_bias = mission.control.velocity_bias_correction
         self.velocity_bias = VelocityBias()
@@ -369,6 +375,7 @@ class Agent:
         self._phase_cpu_since_s = cpu_s
         self.phase = phase
         self.phase_since_s = now_s
+        self._hold_ned_m = None
         self.handle = None
         self._attempts = 0
         self._setpoints_in_phase = 0
@@ -391,10 +398,16 @@ class Agent:
         t = self.tel
         if self.phase in _STREAMING and self._telemetry_fresh(now_s):
             self._send_hover(now_s)  # brake before handing over to AUTO.LAND
-        if t.armed or self.phase is Phase.TAKEOFF:
+        # An arm already sent may yet be accepted, and PX4 tells "armed" in its 1 Hz HEARTBEAT
+        # only: a vehicle that looks disarmed now may be armed a moment later (CI saw one left
+        # armed on the ground when the run stopped as it armed).
+        arm = self.handle if self.phase is Phase.ARM and self.handle is not None else None
+        arming = arm is not None and not (arm.done and not arm.ok) and not t.armed
+        if t.armed or self.phase is Phase.TAKEOFF or arming:
             # Armed, even still on the ground (a take-off may be about to lift it): the landing
             # phase lands it, or disarms it once it is down, and only then reports landed.
             self._enter(Phase.LANDING, now_s, f"stop: {self.stop_requested}")
+            self._arm_at_stop = arm if arming else None
         elif self.phase is Phase.CONNECT:
             # Never connected: nothing is known of the vehicle, so this is no clean stop.
             self.failure = self.failure or (f"stopped ({self.stop_requested}) before the vehicle "
@@ -527,7 +540,7 @@ class Agent:
             self.handle = self.link.start_offboard(now_s)
 
     def _step_barrier(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
-        self._send_hover(now_s)
+        self._send_hold(now_s, peers)
         alive = self.bus.alive_ids()
         ready = [vid for vid in self.others if vid in peers and peers[vid].state.phase in _AT_START_WIRE
                  and self._fresh(vid, now_s, peers, alive)]
@@ -626,8 +639,30 @@ class Agent:
         there), or NaN."""
         return -float(self.tel.local_pos_ned_m[2])
 
+    def _undo_an_arm_in_flight(self) -> bool:
+        """After a stop in the arm phase: True while the arm sent before it is not yet known
+        undone (its verdict pending, or accepted and our disarm not yet accepted), and on the
+        step that learns it is (this step's telemetry predates that)."""
+        arm = self._arm_at_stop
+        if arm is None:
+            return False
+        if not arm.done:
+            return True
+        if arm.ok:
+            if self._disarm_at_stop is None:
+                self._disarm_at_stop = self.link.disarm()
+            if not self._disarm_at_stop.done:
+                return True
+            if not self._disarm_at_stop.ok:
+                self._disarm_at_stop = None  # refused: ask again next step
+                return True
+        self._arm_at_stop = self._disarm_at_stop = None
+        return True
+
     def _step_landing(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         t = self.tel
+        if self._undo_an_arm_in_flight() and self._elapsed(now_s) < self.timeouts.landing_s:
+            return
         if not t.armed and (t.landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED)
                             or self.forced_disarm):
             self._enter(Phase.LANDED, now_s, "disarmed on the ground" + (
@@ -677,6 +712,28 @@ class Agent:
         if self.params.unicycle:
             return self._send_body_velocity(0.0, 0.0, 0.0)
         return self._send_velocity(now_s, np.zeros(3))
+
+    def _send_hold(self, now_s: float, peers: Mapping[str, ReceivedState]) -> bool:
+        """Hold the vehicle where it began to wait, through the law's guard (``hold_step``):
+        on PX4 a zero-velocity hover drifts with the velocity estimate's error (0.3-0.4 m/s
+        measured), which took a vehicle waiting on stale neighbours into an obstacle. Unicycles
+        hover (a hold would turn them on the spot). Only on fresh telemetry, as ``_send_hover``."""
+        if self.params.unicycle:
+            return self._send_hover(now_s)
+        if not self._telemetry_fresh(now_s):
+            self._note_telemetry(lost=True, now_s=now_s)
+            return False
+        self._note_telemetry(lost=False, now_s=now_s)
+        self._hold_plane_above_own_ground()
+        own = self._own_position(now_s)
+        if self._hold_ned_m is None:
+            self._hold_ned_m = own.copy()
+        motion = self.motion.velocity()
+        cmd = hold_step(own, self._hold_ned_m, self.tel.yaw_rad, self._spheres(now_s, own, peers),
+                        self.params, self.blend, self.dt_s, motion)
+        self.blend = cmd.blend
+        # (no flight-log row: the log has one per formation step, and its gaps show the waits)
+        return self._send_velocity(now_s, cmd.vel_ned_m_s[0])
 
     def _send_velocity(self, now_s: float, vel_ned_m_s: FloatArray) -> bool:
         """A NED velocity setpoint for the vehicle to truly fly ``vel_ned_m_s``: PX4 flies its
@@ -739,11 +796,12 @@ class Agent:
             if not self.degraded:
                 log.warning("agent %s: neighbours stale (%s): hovering", self.vehicle_id, ", ".join(stale))
             self.degraded = True
-            self._send_hover(now_s)
+            self._send_hold(now_s, peers)
             return
         if self.degraded:
             log.warning("agent %s: neighbours fresh again: resuming the formation", self.vehicle_id)
         self.degraded = False
+        self._hold_ned_m = None
         self._hold_plane_above_own_ground()
         own = self._own_position(now_s)
         neighbour_pos = np.array([peers[v].state.pos_ned_m for v in self.local.neighbours],

@@ -9,6 +9,13 @@ eqs. 9-10 for unicycles). The simulator calls the same two modules on the whole 
 
 ``vehicle_spheres`` turns the other vehicles an agent knows of into the spheres it avoids
 (``avoidance.agent_radius``), each carried forward to now by its velocity over its age.
+
+``hold_step`` is what an agent flies while it waits (its neighbours stale, or the swarm not yet
+at the start): the same law on the flow of a position hold, so the guard, the approach cap and
+its push-back stay on. A zero-velocity hover is not a hold on a real vehicle: PX4 flies its
+velocity *estimate* to zero, and on PX4 SITL that estimate was 0.3-0.4 m/s off for seconds, so
+a vehicle hovering 2.4 s on stale neighbours truly drifted 0.8 m, into an obstacle (README
+"The swarm bus under loss").
 """
 
 from __future__ import annotations
@@ -23,7 +30,8 @@ from .control.law import Command, LawParams, compute_command
 from .control.obstacles import SphereSet, agent_spheres, concat_spheres, slice_at_altitude
 from .control.tasks import EdgeTerms, formation_gradient, prepare_edges
 
-__all__ = ["FormationStep", "Star", "formation_step", "local_share", "vehicle_spheres"]
+__all__ = ["FormationStep", "Star", "formation_step", "hold_gain_per_s", "hold_step", "local_share",
+           "vehicle_spheres"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -106,6 +114,51 @@ def formation_step(
         flow3, own_pos_ned_m[None, :], np.array([yaw]), blend, spheres, params, held_s,
         vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :])
     return FormationStep(command, share)
+
+
+#: Gain [1/s] of the position hold on a vehicle that follows its setpoint at once (tau = 0).
+IDEAL_HOLD_GAIN_PER_S = 1.0
+
+
+#: k (tau + dt) of the position hold on a lagging vehicle: a first-order lag tau under a
+#: proportional position loop k has damping ratio 1 / (2 sqrt(k tau)), 0.7 here (4 would be
+#: critical damping, the approach cap's horizon in law.py, but holds a 0.3 m/s drift only
+#: 0.8 m away).
+HOLD_LAG_PRODUCT = 0.5
+
+
+def hold_gain_per_s(params: LawParams) -> float:
+    """The position hold's gain: ``HOLD_LAG_PRODUCT / (tau + dt)`` on a vehicle that lags its
+    setpoint by ``response_time_s`` (0.77 /s for PX4's 0.6 s at 20 Hz: a 0.3 m/s drift is held
+    0.4 m away), else ``IDEAL_HOLD_GAIN_PER_S``."""
+    if params.response_time_s <= 0.0:
+        return IDEAL_HOLD_GAIN_PER_S
+    return HOLD_LAG_PRODUCT / (params.response_time_s + params.period_s)
+
+
+def hold_step(
+    own_pos_ned_m: FloatArray,
+    hold_pos_ned_m: FloatArray,
+    yaw_rad: float,
+    spheres: SphereSet,
+    params: LawParams,
+    blend: FloatArray,
+    held_s: float,
+    motion_ned_m_s: FloatArray | None = None,
+) -> Command:
+    """The command that holds an agent at ``hold_pos_ned_m`` (module docstring).
+
+    The flow is the gradient of V_hold = k |p - p_hold|^2 / 2, k = ``hold_gain_per_s``, so the
+    law's guarantees hold for it as for a formation's: h_i bends around a sphere ahead, no
+    velocity points into a sphere the agent is within the margin of, and the approach cap
+    pushes back against a drift toward one. Planar missions hold their plane (the law's
+    altitude hold), not ``hold_pos_ned_m``'s down. Arguments as ``formation_step``'s.
+    """
+    flow = hold_gain_per_s(params) * (np.asarray(hold_pos_ned_m, dtype=np.float64) - own_pos_ned_m)
+    yaw = yaw_rad if math.isfinite(yaw_rad) else 0.0
+    return compute_command(
+        flow[None, :], own_pos_ned_m[None, :], np.array([yaw]), blend, spheres, params, held_s,
+        vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :])
 
 
 def vehicle_spheres(

@@ -76,7 +76,7 @@ from .run_summary import MonitorGaps, MonitorView, agents_account, formation_tim
 from .sim import Trajectory
 from .transport.px4_truth import TruthRecorder
 from .transport.zenoh_bus import PeerBus, Router, zenoh_config
-from .truth import read_truth, truth_safety
+from .truth import read_truth, truth_breach, truth_safety
 
 __all__ = [
     "PX4_SITL_HOME",
@@ -1054,14 +1054,15 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         "truth": (truth_safety(tracks, sysids, metrics.centers, metrics.radii)
                   if tracks is not None else None),
     }
-    ok = converged and landed and not stop.failed
+    breach = truth_breach(summary["truth"], mission.avoidance.agent_radius_m)
+    ok = converged and landed and not stop.failed and breach is None
     # The run's verdict, as its exit code gives it: "converged" alone may be true on a run that
-    # failed later (a vehicle that did not land).
+    # failed later (a vehicle that did not land, or one the truth saw inside a sphere).
     summary["ok"] = ok
     failure = stop.reason
     if failure is None and not ok:
-        failure = ("the swarm did not converge" if not converged
-                   else "not every agent landed and exited 0")
+        failure = breach or ("the swarm did not converge" if not converged
+                             else "not every agent landed and exited 0")
     return RunResult(summary=summary, ok=ok, failure=failure, run_dir=run_dir,
                      trajectory=metrics.trajectory if options.record else None, landed=landed,
                      agent_failures=failures)

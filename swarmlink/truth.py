@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["TruthTrack", "read_truth", "truth_safety"]
+__all__ = ["TruthTrack", "read_truth", "truth_breach", "truth_safety"]
 
 FloatArray = npt.NDArray[np.float64]
 _PAIR_GRID_S = 0.1
@@ -105,3 +105,23 @@ def truth_safety(tracks: dict[int, TruthTrack], sysids: Sequence[int],
                 closest = min(closest, float(d.min()))
     return {"min_obstacle_clearance": clearance, "min_inter_agent_distance": closest,
             "samples": samples}
+
+
+def truth_breach(safety: object, agent_radius_m: float) -> str | None:
+    """What ``truth_safety``'s figures show that no flight may do, or None: a vehicle inside
+    an obstacle, or two vehicles closer than ``avoidance.agent_radius``. A run that did so
+    fails, whatever the agents believed (they judge on PX4's estimates, 0.1-0.5 m off)."""
+    if not isinstance(safety, dict):
+        return None  # no truth: nothing to judge on
+    clearance = safety.get("min_obstacle_clearance")
+    if isinstance(clearance, (int, float)) and clearance < 0:
+        return (f"by the ground truth a vehicle went {-clearance:.2f} m inside an obstacle "
+                "(summary truth.min_obstacle_clearance): the agents steer on the vehicles' "
+                "position estimates; give the mission more avoidance.margin or "
+                "avoidance.position_error")
+    closest = safety.get("min_inter_agent_distance")
+    if agent_radius_m > 0 and isinstance(closest, (int, float)) and closest < agent_radius_m:
+        return (f"by the ground truth two vehicles came within {closest:.2f} m of each other, "
+                f"inside avoidance.agent_radius {agent_radius_m:g} m (summary "
+                "truth.min_inter_agent_distance): give the mission more avoidance.margin")
+    return None

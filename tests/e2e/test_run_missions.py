@@ -1,7 +1,10 @@
 """Every kind of shipped mission flown through ``swarmlink run`` against mock vehicles.
 
 One test flies them all at once (each on its own ports, swarm name and mock fleet), so the
-suite pays for the longest flight, not the sum: one mission per task in 3-D, the crossing with
+suite pays for the longest flight, not the sum; three vehicles to an agent process
+(``--vehicles-per-process``): with 24 agent processes on CI's two cores one agent's
+telemetry went stale and its setpoint stream paused for over a second, and the mock's
+offboard-loss failsafe (PX4's) took its vehicle: one mission per task in 3-D, the crossing with
 obstacles and vehicle avoidance, and the paper's Fig. 5 unicycles. Each flight is judged on the
 mock's ground truth, and its held formation against ``swarmlink sim`` of the same mission, so
 the mock flies ideal (``--kinematics ideal``): what the simulator assumes.
@@ -24,6 +27,8 @@ from test_run import FAST_LANDING, RUN_TIMEOUT_S, assert_no_process_left, read_t
 pytestmark = pytest.mark.e2e
 
 MISSIONS = ["consensus-3d", "distance-3d", "bearing-3d", "crossing-3d", "paper-fig5"]
+#: Agents (threads) per agent process: 9 processes for the 24 vehicles instead of 24.
+VEHICLES_PER_PROCESS = 3
 #: The mock tracks velocity under PX4's acceleration limits: allow its transient over max_speed.
 TRACKING_SLACK_M_S = 0.2
 
@@ -84,8 +89,8 @@ def test_every_mission_kind_flies_to_the_simulated_formation_and_lands(tmp_path,
         onboard, bind = port_bases(len(mission.vehicles))
         proc = launch(["run", str(path), "--json", "--run-dir", str(run_dir),
                        "--mavlink-port-base", str(onboard), "--mock-bind-port-base", str(bind),
-                       "--truth", str(truth), "--kinematics", "ideal",
-                       "--mock-param", *FAST_LANDING], run_dir)
+                       "--truth", str(truth), "--kinematics", "ideal", "--vehicles-per-process",
+                       str(VEHICLES_PER_PROCESS), "--mock-param", *FAST_LANDING], run_dir)
         runs[name] = (mission, proc, run_dir, truth)
 
     failures = []

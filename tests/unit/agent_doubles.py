@@ -63,7 +63,8 @@ class ScriptedVehicle:
     (command names answered DENIED); ``descends`` (False: LAND hovers forever);
     ``detects_landing`` (False: the land detector never fires: at the ground PX4 still says it
     is landing, armed, the stall; on the ground it stays armed); ``preflight_ok`` (False:
-    UNINIT, not ready to arm).
+    UNINIT, not ready to arm); ``arm_verdict_later`` (an arm is answered, and takes effect,
+    only when the test calls ``answer_arm``).
 
     Every call is kept in ``calls`` and every setpoint in ``setpoints`` as (time, velocity).
     Positions live in the vehicle's local NED frame about its home (``home_ned_m`` of the
@@ -86,6 +87,8 @@ class ScriptedVehicle:
         self.descends = True
         self.detects_landing = True
         self.preflight_ok = True
+        self.arm_verdict_later = False
+        self.pending_arm: tuple[CommandHandle, bool] | None = None
         self.velocity_error = np.zeros(3)
         """What its velocity estimate reads above its true velocity in OFFBOARD [m/s; NED]."""
         self.calls: list[Call] = []
@@ -185,10 +188,23 @@ class ScriptedVehicle:
 
     def arm(self) -> CommandHandle:
         s = self.state
-        handle = self._answer("arm", s.landed is LandedState.ON_GROUND and self.preflight_ok
-                              and s.mode not in _NEEDS_RC)
+        ok = s.landed is LandedState.ON_GROUND and self.preflight_ok and s.mode not in _NEEDS_RC
+        if self.arm_verdict_later:
+            # The command is on its way: PX4 answers (and arms) when ``answer_arm`` says so.
+            self.calls.append(Call(self.clock.monotonic_s(), "arm"))
+            self.pending_arm = (CommandHandle("arm"), ok)
+            return self.pending_arm[0]
+        handle = self._answer("arm", ok)
         s.armed = s.armed or handle.ok
         return handle
+
+    def answer_arm(self) -> None:
+        """PX4 answers the arm in flight (``arm_verdict_later``): it arms if it may."""
+        assert self.pending_arm is not None, "no arm in flight"
+        handle, ok = self.pending_arm
+        self.pending_arm = None
+        self.state.armed = self.state.armed or ok
+        handle._finish(CommandResult.ACCEPTED if ok else CommandResult.DENIED)
 
     def disarm(self, force: bool = False) -> CommandHandle:
         s = self.state

@@ -19,6 +19,7 @@ import pytest
 from agent_doubles import FakePeers, ScriptedVehicle
 from swarmlink.agent import Agent
 from swarmlink.clock import ManualClock
+from swarmlink.formation_step import hold_gain_per_s
 from swarmlink.geo import GeodeticPoint
 from swarmlink.mission import Mission, load_mission
 from swarmlink.phases import (
@@ -377,7 +378,12 @@ def test_stale_neighbour_in_formation_makes_the_agent_hover_then_resume():
     fresh = rig.vehicle.setpoints_between(last_heard_s, last_heard_s + stale_after_s + EPS)
     stale = rig.vehicle.setpoints_between(last_heard_s + stale_after_s + EPS, rig.now)
     assert all(speed(v) > 0.1 for _, v in fresh)
-    assert stale and all(is_zero(v) for _, v in stale)
+    # Held where it was when r1 went stale: on this exact double the hold has nothing to
+    # correct, so it asks for float dust and the vehicle stays put.
+    assert stale and all(speed(v) < 1e-6 for _, v in stale)
+    held = rig.vehicle.state.local_pos.copy()
+    rig.run_for(1.0)
+    assert np.linalg.norm(rig.vehicle.state.local_pos - held) < 1e-6
     assert rig.peers.published[-1].degraded and rig.agent.degraded
     back_s = rig.now
     rig.peer("r1", v_share=1.0)
@@ -537,6 +543,23 @@ def test_stop_in_a_pre_flight_phase_lands_or_ends_safely(where):
         assert v.called("disarm")[0].t_s - rig.entered(P.LANDING) > 3.0
 
 
+def test_a_stop_while_an_arm_is_in_flight_disarms_the_vehicle_once_it_has_armed():
+    # The arm is sent, the stop comes before PX4's answer, then PX4 arms: the agent must not
+    # call the vehicle landed on what it saw before, and leave it armed on the ground.
+    rig = Rig()
+    rig.vehicle.arm_verdict_later = True
+    rig.run_until(lambda: rig.vehicle.pending_arm is not None, max_s=10.0, what="an arm in flight")
+    stop_s = rig.now
+    rig.stop()
+    rig.run_for(0.3)
+    assert rig.agent.phase is P.LANDING, rig.story()  # waits for the arm's verdict
+    rig.vehicle.answer_arm()
+    rig.finish()
+    assert rig.phases == PRE[:3] + [P.LANDING, P.LANDED], rig.story()
+    assert [c.name for c in rig.vehicle.calls if c.t_s >= stop_s] == ["disarm"]
+    assert not rig.vehicle.state.armed and rig.agent.exit_code == 0 and rig.agent.failure is None
+
+
 def test_enter_refuses_every_transition_not_in_the_table():
     agent = Rig().agent
     with pytest.raises(IllegalTransition, match="connect -> formation"):
@@ -638,26 +661,51 @@ def test_offboard_refused_fails_after_offboard_s_and_lands():
 
 
 @pytest.mark.parametrize("corrected", [True, False])
-def test_a_biased_velocity_estimate_is_corrected_so_the_vehicle_truly_hovers(corrected):
-    # At the barrier the law commands zero. A vehicle whose velocity estimate reads 0.3 m/s
-    # north and -0.2 east above the truth really drifts at (-0.3, 0.2) while PX4 holds its
-    # estimate at zero; the agent adds the bias it sees between the reported velocity and the
-    # motion of the reported positions, and the vehicle stops.
+def test_a_biased_velocity_estimate_cannot_make_a_waiting_vehicle_drift(corrected):
+    # At the barrier the agent holds the vehicle where it arrived. A vehicle whose velocity
+    # estimate reads 0.3 m/s north and -0.2 east above the truth really drifts at (-0.3, 0.2)
+    # while PX4 holds its estimate at a setpoint. The agent adds the bias it sees between the
+    # reported velocity and the motion of the reported positions (all but VelocityBias's noise
+    # floor, 0.05 m/s), and the position hold takes up what is left: either way the vehicle
+    # stops, with the correction where it arrived, without it error / k away.
     rig = Rig(timeouts=AgentTimeouts(barrier_s=30.0), velocity_bias_correction=corrected)
-    rig.vehicle.velocity_error = np.array([0.3, -0.2, 0.0])
+    error = np.array([0.3, -0.2, 0.0])
+    rig.vehicle.velocity_error = error
     rig.run_until(lambda: rig.agent.phase is P.BARRIER, max_s=20.0, what="the barrier")
-    rig.run_for(6.0)
+    arrived = rig.vehicle.state.local_pos.copy()
+    rig.run_for(8.0)
     start = rig.vehicle.state.local_pos.copy()
     rig.run_for(2.0)
     drift_m_s = np.linalg.norm(rig.vehicle.state.local_pos - start) / 2.0
-    last = np.array(rig.vehicle.setpoints[-1][1])
-    if corrected:  # all but VelocityBias's noise floor (0.05 m/s) of it
-        error = np.array([0.3, -0.2, 0.0])
-        assert drift_m_s < 0.05 + 0.01, drift_m_s
-        np.testing.assert_allclose(last, error * (1 - 0.05 / np.linalg.norm(error)), atol=0.02)
+    assert drift_m_s < 0.01, drift_m_s
+    # The vehicle truly stands still: PX4 is asked for the estimate's error.
+    np.testing.assert_allclose(rig.vehicle.setpoints[-1][1], error, atol=0.01)
+    offset_m = np.linalg.norm(rig.vehicle.state.local_pos - arrived)
+    k = hold_gain_per_s(rig.agent.params)
+    if corrected:
+        assert offset_m < 0.05 / k + 0.02, offset_m
     else:
-        assert drift_m_s == pytest.approx(np.hypot(0.3, 0.2), rel=1e-6)
-        assert np.all(last == 0.0)
+        assert offset_m == pytest.approx(np.linalg.norm(error) / k, rel=0.05)
+
+
+def test_a_vehicle_drifting_toward_an_obstacle_while_it_waits_is_held_clear_of_it(tmp_path):
+    # An obstacle 0.8 m east of r2's start (0.3 m inside the margin) and a velocity estimate
+    # 0.4 m/s off toward it, with the shipped velocity-bias correction on: until the correction
+    # has learnt the bias, and by its noise floor after, a zero-velocity hover truly drifts, and
+    # stopped 0.2 m inside the obstacle (measured before the hold). The position hold, through
+    # the law's guard, keeps it more than 0.3 m clear (0.54 m measured).
+    mission = variant(tmp_path, ("obstacles:\n  - {center: [-4.5, -2.0, -5.0], radius: 1.2}",
+                                 "obstacles:\n  - {center: [0.0, 1.6, -5.0], radius: 0.8}"))
+    rig = Rig(mission, timeouts=AgentTimeouts(barrier_s=30.0), velocity_bias_correction=True)
+    rig.vehicle.velocity_error = np.array([0.0, -0.4, 0.0])
+    rig.run_until(lambda: rig.agent.phase is P.BARRIER, max_s=20.0, what="the barrier")
+    clearance = []
+    for _ in range(round(10.0 / rig.dt)):
+        rig.tick()
+        north_east = rig.vehicle.state.local_pos[:2]  # r2 booted at the mission origin
+        clearance.append(float(np.linalg.norm(north_east - np.array([0.0, 1.6]))) - 0.8)
+    assert min(clearance) > 0.3, min(clearance)
+    assert rig.agent.phase is P.BARRIER and rig.agent.failure is None
 
 
 def test_a_unicycle_setpoint_carries_the_bias_correction_in_the_body_frame():

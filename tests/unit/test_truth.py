@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from swarmlink.truth import read_truth, truth_safety
+from swarmlink.truth import read_truth, truth_breach, truth_safety
 
 
 def line(t, sysid, n, e, d, armed=True, landed=False):
@@ -62,3 +62,18 @@ def test_without_obstacles_only_the_pair_is_given(tmp_path):
     got = truth_safety(tracks, [1, 2], np.zeros((0, 3)), np.zeros(0))
     assert got["min_obstacle_clearance"] is None
     assert math.isclose(got["min_inter_agent_distance"], 5.0)
+
+
+def test_a_breach_of_an_obstacle_or_of_agent_radius_on_the_truth_is_named():
+    clear = {"min_obstacle_clearance": 0.4, "min_inter_agent_distance": 1.5, "samples": 10}
+    assert truth_breach(clear, agent_radius_m=1.0) is None
+    assert truth_breach(None, agent_radius_m=1.0) is None  # no truth (vehicles out there)
+    inside = truth_breach(dict(clear, min_obstacle_clearance=-0.32), agent_radius_m=0.0)
+    assert inside is not None and "0.32 m inside an obstacle" in inside and "avoidance.margin" in inside
+    close = truth_breach(dict(clear, min_inter_agent_distance=0.8), agent_radius_m=1.0)
+    assert close is not None and "within 0.80 m" in close and "agent_radius 1 m" in close
+    # Without agent_radius vehicles are not kept apart by the law: nothing to breach.
+    assert truth_breach(dict(clear, min_inter_agent_distance=0.1), agent_radius_m=0.0) is None
+    # Figures the truth could not give (a vehicle without truth) are no breach.
+    assert truth_breach({"min_obstacle_clearance": None, "min_inter_agent_distance": None,
+                         "samples": 0}, agent_radius_m=1.0) is None
