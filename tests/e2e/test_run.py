@@ -280,31 +280,6 @@ convergence: {{tolerance: 0.01, timeout_s: 30, hold_s: 0.5}}
 """
 
 
-def test_run_with_several_vehicles_per_agent_process_flies_the_same_mission(tmp_path, launch,
-                                                                           port_bases):
-    mission_path = reduced_fig3(tmp_path)
-    mission = load_mission(mission_path)
-    run_dir = tmp_path / "run"
-    truth_path = tmp_path / "truth.jsonl"
-    proc = launch(run_args(mission_path, run_dir, port_bases(len(mission.vehicles)),
-                           "--truth", str(truth_path), "--vehicles-per-process", "2",
-                           "--kinematics", "ideal"), run_dir)
-    summary, _ = finished_summary(proc, mission.ids, code=0, converged=True)
-    assert_no_process_left(run_dir)
-    assert set(recorded_pids(run_dir)) == {"mock", "agents-r1..r2", "agent-r3"}
-    # The shared process prints one exit line per vehicle it flew, each its own.
-    shared = [json.loads(line) for line in (run_dir / "agents-r1..r2.out").read_text().splitlines()]
-    assert [x["vehicle"] for x in shared] == ["r1", "r2"]
-    assert all(x["final_phase"] == "landed" and x["exit_code"] == 0 and x["reactions"] > 0
-               for x in shared), shared
-    assert_all_landed_and_disarmed(truth_path, len(mission.vehicles))
-    final = np.array([summary["final_positions"][vid] for vid in mission.ids])
-    sim = simulate(mission)
-    simulated = np.array([sim.final_positions_ned_m[vid] for vid in mission.ids])
-    np.testing.assert_allclose(final - final.mean(axis=0), simulated - simulated.mean(axis=0),
-                               atol=0.5)
-
-
 def finished_summary(proc: Any, ids: tuple[str, ...], *, code: int, converged: bool,
                      restarts: dict[str, int] | None = None) -> tuple[dict[str, Any], str]:
     """Wait for a run to end; check its exit code, that it converged or not, and that every
@@ -362,14 +337,8 @@ def _sigterm_run(tmp_path: Path, launch: Any, port_bases: Any, mission_path: Pat
 
 def test_run_lands_everyone_and_fails_on_sigterm_in_formation_flight(tmp_path, launch,
                                                                     port_bases):
-    _sigterm_run(tmp_path, launch, port_bases, reduced_fig3(tmp_path),
-                 lambda truth: all(entries[-1]["mode"] == "OFFBOARD" for entries in truth.values()),
-                 "every vehicle in OFFBOARD")
-
-
-def test_run_lands_every_vehicle_of_a_shared_agent_process_on_sigterm(tmp_path, launch,
-                                                                     port_bases):
-    # r1 and r2 fly from one process: the signal reaches both of its vehicles.
+    # r1 and r2 fly from one process, r3 from its own: the signal reaches every vehicle of both
+    # kinds of agent process (one flight for both, to spare the suite a second).
     _sigterm_run(tmp_path, launch, port_bases, reduced_fig3(tmp_path),
                  lambda truth: all(entries[-1]["mode"] == "OFFBOARD" for entries in truth.values()),
                  "every vehicle in OFFBOARD", "--vehicles-per-process", "2")

@@ -12,6 +12,7 @@ the mock flies ideal (``--kinematics ideal``): what the simulator assumes.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -21,7 +22,7 @@ import pytest
 from swarmlink.mission import Mission, load_mission
 from swarmlink.sim import simulate
 
-from _e2e_harness import REPO
+from _e2e_harness import REPO, recorded_pids
 from test_run import FAST_LANDING, RUN_TIMEOUT_S, assert_no_process_left, read_truth
 
 pytestmark = pytest.mark.e2e
@@ -79,6 +80,22 @@ def assert_same_formation(mission: Mission, flown: np.ndarray) -> None:
                                    simulated - simulated.mean(axis=0), atol=0.5)
 
 
+def assert_each_shared_process_flew_its_vehicles(mission: Mission, run_dir: Path) -> None:
+    """The agent processes are the vehicles in groups of ``VEHICLES_PER_PROCESS``, in mission
+    order, and each printed one exit line per vehicle it flew: landed, exit 0, having reacted
+    to its neighbours' news."""
+    groups = [mission.ids[k:k + VEHICLES_PER_PROCESS]
+              for k in range(0, len(mission.ids), VEHICLES_PER_PROCESS)]
+    names = {f"agent-{g[0]}" if len(g) == 1 else f"agents-{g[0]}..{g[-1]}": g for g in groups}
+    assert set(recorded_pids(run_dir)) == {"mock", *names}, mission.name
+    for name, group in names.items():
+        lines = [json.loads(line) for line in (run_dir / f"{name}.out").read_text().splitlines()
+                 if line.startswith("{")]
+        assert [x["vehicle"] for x in lines] == list(group), (mission.name, name)
+        assert all(x["final_phase"] == "landed" and x["exit_code"] == 0 and x["reactions"] > 0
+                   for x in lines), (mission.name, lines)
+
+
 def test_every_mission_kind_flies_to_the_simulated_formation_and_lands(tmp_path, launch, port_bases):
     runs = {}
     for name in MISSIONS:
@@ -100,6 +117,7 @@ def test_every_mission_kind_flies_to_the_simulated_formation_and_lands(tmp_path,
             failures.append(f"{name}: exit {code}\n{err[-3000:]}")
             continue
         assert_no_process_left(run_dir)
+        assert_each_shared_process_flew_its_vehicles(mission, run_dir)
         truth = read_truth(truth_path)
         n = len(mission.vehicles)
         assert sorted(truth) == list(range(1, n + 1)), name

@@ -249,7 +249,10 @@ def _along_and_off(v: np.ndarray, direction: np.ndarray) -> tuple[float, float]:
     return along, math.degrees(math.atan2(float(unit[0] * v[1] - unit[1] * v[0]), along))
 
 
-@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+# The pymavlink backend only: the MAVSDK backend flies every phase on PX4 SITL, judged on
+# SIH's truth, in tests/px4/test_px4_run.py, and one more PX4 boot and flight here would cost
+# the suite 46 s of its 15 minutes.
+@pytest.mark.parametrize("backend", ["pymavlink"])
 def test_a_flight_on_real_px4_goes_north_then_east_on_truth_and_lands_disarmed(backend, px4_vehicle):
     vehicle = px4_vehicle(HOME, ORIGIN)
     mission = parse_mission(MISSION_YAML, "px4-one.yaml")
