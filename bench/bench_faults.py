@@ -3,18 +3,21 @@
     sudo python bench/bench_faults.py                       # paper-fig3 and ring-8, 0/10/30/50 %
     sudo python bench/bench_faults.py --missions paper-fig3 --loss 30 --runs 5
     sudo python bench/bench_faults.py --profiles swarmlink   # only the shipped settings
+    sudo python bench/bench_faults.py --missions paper-fig3 --loss 30 --profiles swarmlink \
+        --px4-sitl ../PX4-Autopilot/build/px4_sitl_default     # real PX4 SITL (SIH), judged on its truth
 
 Each run is a whole ``swarmlink run MISSION --kinematics ideal`` inside a fresh network
 namespace of its own (``tests/faults/_netns.py``), with nftables dropping N % of every packet
 that arrives on any socket there, except MAVLink's (UDP to or from 14540-14599, the mock's
 ports): all Zenoh traffic, in both directions (router, agents and monitor all inside). The
 ideal mock keeps the vehicles out of it, so every difference from the 0 % run is the bus's.
+With ``--px4-sitl DIR`` the vehicles are real PX4 SITL instances instead (``swarmlink run
+--px4-sitl``), and every PX4, MAVLink and SIH truth port is spared: still only Zenoh is lost.
 
 Two profiles, side by side:
 
 * ``swarmlink``: the settings the project ships (``zenoh_bus.LOSSY_LINK_SETTINGS``: 30 s
-  lease, 10 keep-alives per lease, 3 s open/accept timeouts, 0.25-1 s reconnect; best-effort
-  state publications);
+  lease, 10 keep-alives per lease, 0.25-1 s reconnect; best-effort state publications);
 * ``plain``: Zenoh's own defaults over the same TCP links (10 s lease, 4 keep-alives, 10 s
   open/accept timeouts, its reconnect schedule), passed with ``--zenoh-config``. A value equal
   to Zenoh's default counts as unset (swarmlink's would replace it), so this file sets them
@@ -46,6 +49,9 @@ from _field import flight_gaps, ring_mission  # noqa: E402  (shared with the fau
 from _netns import Namespace, unavailable  # noqa: E402
 
 MAVLINK_PORTS = (14540, 14599)
+#: Every UDP port range PX4 SITL instances and swarmlink's SIH truth recorder use on this
+#: machine (PX4's MAVLink links, SIH's, the truth's; ``swarmlink/px4_sitl.py``): spared.
+PX4_PORTS = [(13030, 13099), (14280, 14299), (14540, 14599), (18570, 18599), (19410, 19499)]
 HOVER_GAP_S = 0.25
 RUN_TIMEOUT_S = 600.0
 
@@ -80,18 +86,22 @@ def hover_s(run_dir: Path) -> float:
     return sum(b - a for log in run_dir.glob("flight-*.csv") for a, b in flight_gaps(log, HOVER_GAP_S))
 
 
-def fly(mission: Path, loss: int, profile: str, folder: Path) -> dict[str, object]:
+def fly(mission: Path, loss: int, profile: str, folder: Path,
+        px4_sitl: str | None = None) -> dict[str, object]:
     run_dir = folder / "run"
-    argv = [sys.executable, "-m", "swarmlink", "run", str(mission), "--json", "--kinematics",
-            "ideal", "--run-dir", str(run_dir), "--mock-param", "MPC_LAND_SPEED=1.5",
-            "COM_DISARM_LAND=0.5"]
+    argv = [sys.executable, "-m", "swarmlink", "run", str(mission), "--json", "--run-dir",
+            str(run_dir)]
+    if px4_sitl is not None:
+        argv += ["--px4-sitl", px4_sitl, "--truth", str(folder / "truth.jsonl")]
+    else:
+        argv += ["--kinematics", "ideal", "--mock-param", "MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
     if profile == "plain":
         config = folder / "plain.json5"
         config.write_text(PLAIN_ZENOH)
         argv += ["--zenoh-config", str(config)]
     with Namespace() as ns:
         if loss:
-            ns.lose(loss, spare_udp_ports=[MAVLINK_PORTS])
+            ns.lose(loss, spare_udp_ports=PX4_PORTS if px4_sitl is not None else [MAVLINK_PORTS])
         started = time.monotonic()
         proc = ns.popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
         try:
@@ -131,6 +141,8 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=1, help="runs per cell (default 1)")
     parser.add_argument("--stale-after", type=float, metavar="S",
                         help="set the missions' network.stale_after_s (default: theirs, 0.5 s)")
+    parser.add_argument("--px4-sitl", metavar="DIR",
+                        help="fly real PX4 SITL (SIH) from this build folder instead of the ideal mock")
     args = parser.parse_args()
     why_not = unavailable()
     if why_not is not None:
@@ -150,7 +162,7 @@ def main() -> int:
                         folder.mkdir()
                         print(f"bench_faults: {name} {profile} {loss} % run {run} ...",
                               file=sys.stderr, flush=True)
-                        r = fly(mission, loss, profile, folder)
+                        r = fly(mission, loss, profile, folder, args.px4_sitl)
                         t = r.get("time_s")
                         if loss == 0 and base is None and r.get("ok"):
                             base = float(t)  # type: ignore[arg-type]
@@ -163,7 +175,8 @@ def main() -> int:
     print("reproduce: sudo python bench/bench_faults.py --missions " + " ".join(args.missions)
           + " --loss " + " ".join(map(str, args.loss)) + " --profiles " + " ".join(args.profiles)
           + f" --runs {args.runs}"
-          + (f" --stale-after {args.stale_after:g}" if args.stale_after is not None else ""))
+          + (f" --stale-after {args.stale_after:g}" if args.stale_after is not None else "")
+          + (f" --px4-sitl {args.px4_sitl}" if args.px4_sitl is not None else ""))
     return 0
 
 
