@@ -11,7 +11,8 @@ namespace of its own (``tests/faults/_netns.py``), with nftables dropping N % of
 that arrives on any socket there, except MAVLink's (UDP to or from 14540-14599, the mock's
 ports): all Zenoh traffic, in both directions (router, agents and monitor all inside). The
 ideal mock keeps the vehicles out of it, so every difference from the 0 % run is the bus's.
-With ``--px4-sitl DIR`` the vehicles are real PX4 SITL instances instead (``swarmlink run
+With ``--tcp-tuned`` the namespace runs with the TCP re-send timers the README gives a machine
+on a lossy link (``swarmlink/transport/tcp_tuning.py``). With ``--px4-sitl DIR`` the vehicles are real PX4 SITL instances instead (``swarmlink run
 --px4-sitl``), and every PX4, MAVLink and SIH truth port is spared: still only Zenoh is lost.
 
 Two profiles, side by side:
@@ -87,7 +88,7 @@ def hover_s(run_dir: Path) -> float:
 
 
 def fly(mission: Path, loss: int, profile: str, folder: Path,
-        px4_sitl: str | None = None) -> dict[str, object]:
+        px4_sitl: str | None = None, tcp_tuned: bool = False) -> dict[str, object]:
     run_dir = folder / "run"
     argv = [sys.executable, "-m", "swarmlink", "run", str(mission), "--json", "--run-dir",
             str(run_dir)]
@@ -100,6 +101,8 @@ def fly(mission: Path, loss: int, profile: str, folder: Path,
         config.write_text(PLAIN_ZENOH)
         argv += ["--zenoh-config", str(config)]
     with Namespace() as ns:
+        if tcp_tuned:
+            ns.tune_tcp_for_loss()
         if loss:
             ns.lose(loss, spare_udp_ports=PX4_PORTS if px4_sitl is not None else [MAVLINK_PORTS])
         started = time.monotonic()
@@ -141,6 +144,9 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=1, help="runs per cell (default 1)")
     parser.add_argument("--stale-after", type=float, metavar="S",
                         help="set the missions' network.stale_after_s (default: theirs, 0.5 s)")
+    parser.add_argument("--tcp-tuned", action="store_true",
+                        help="run with the TCP re-send timers the README gives a lossy link "
+                             "(transport/tcp_tuning.py), set in the run's namespace only")
     parser.add_argument("--px4-sitl", metavar="DIR",
                         help="fly real PX4 SITL (SIH) from this build folder instead of the ideal mock")
     args = parser.parse_args()
@@ -162,7 +168,7 @@ def main() -> int:
                         folder.mkdir()
                         print(f"bench_faults: {name} {profile} {loss} % run {run} ...",
                               file=sys.stderr, flush=True)
-                        r = fly(mission, loss, profile, folder, args.px4_sitl)
+                        r = fly(mission, loss, profile, folder, args.px4_sitl, args.tcp_tuned)
                         t = r.get("time_s")
                         if loss == 0 and base is None and r.get("ok"):
                             base = float(t)  # type: ignore[arg-type]
@@ -176,6 +182,7 @@ def main() -> int:
           + " --loss " + " ".join(map(str, args.loss)) + " --profiles " + " ".join(args.profiles)
           + f" --runs {args.runs}"
           + (f" --stale-after {args.stale_after:g}" if args.stale_after is not None else "")
+          + (" --tcp-tuned" if args.tcp_tuned else "")
           + (f" --px4-sitl {args.px4_sitl}" if args.px4_sitl is not None else ""))
     return 0
 

@@ -557,6 +557,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         flight_log_dir=args.flight_log_dir, epoch_s=args.epoch, land_only=args.land,
     ) for k, vid in enumerate(vehicles)]
     stop_requested = lambda: stop[0] if stop else None  # noqa: E731
+    _warn_of_tcp_timers(args.zenoh_connect + args.zenoh_listen)
     if len(options) == 1:
         agent = run_agent(mission, options[0], MonotonicClock(), stop_requested=stop_requested)
         print(json.dumps(agent.summary()), flush=True)
@@ -570,6 +571,19 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             print(json.dumps(outcome.summary()), flush=True)
             code = max(code, outcome.exit_code)
     return code
+
+
+def _warn_of_tcp_timers(endpoints: list[str], say: Callable[[str], None] | None = None) -> None:
+    """Say once, at start, when this machine's TCP re-send timers would stall a bus that leaves
+    it (``transport/tcp_tuning.py``); a bus on loopback only (``swarmlink run``) is not told.
+    No endpoints at all means Zenoh's defaults: listening on every interface."""
+    from .transport.tcp_tuning import all_loopback, retransmit_advice
+
+    if endpoints and all_loopback(endpoints):
+        return
+    advice = retransmit_advice()
+    if advice is not None:
+        (say or logging.getLogger("swarmlink.agent").warning)(advice)
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
@@ -606,6 +620,8 @@ def _cmd_router(args: argparse.Namespace) -> int:
               + (f", connecting to {', '.join(args.connect)}" if args.connect else "")
               + "; agents join with --zenoh-connect ENDPOINT (this machine's address); "
               "Ctrl-C stops", file=sys.stderr, flush=True)
+        _warn_of_tcp_timers(list(listen) + list(args.connect), say=lambda text: print(
+            f"swarmlink router: warning: {text}", file=sys.stderr, flush=True))
         last: list[tuple[str, str]] | None = None
         while not stopped.wait(args.status_every):
             now = sorted(router.sessions())

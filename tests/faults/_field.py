@@ -64,15 +64,16 @@ class Field:
         routers: names of the router machines; the first is the ground station, every other
             one connects to it.
         kinematics: the mock vehicles' (``ideal`` or ``px4``).
+        tune_tcp_for_loss: every machine runs with the README's TCP timers for a lossy link.
     """
 
     def __init__(self, mission: Mission, out: Path, *, routers: Sequence[str] = ("ground", "relay"),
-                 kinematics: str = "ideal") -> None:
+                 kinematics: str = "ideal", tune_tcp_for_loss: bool = False) -> None:
         self.mission = mission
         self.out = out
         self.router_names = tuple(routers)
         self.kinematics = kinematics
-        self.lan = Lan([*self.router_names, *mission.ids])
+        self.lan = Lan([*self.router_names, *mission.ids], tune_tcp_for_loss=tune_tcp_for_loss)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._files: list[IO[bytes]] = []
         self.epoch_s = time.monotonic()

@@ -17,7 +17,10 @@ import os
 import shutil
 import subprocess
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 from typing import Any
+
+from swarmlink.transport.tcp_tuning import LOSSY_LINK_SYSCTLS
 
 __all__ = ["Namespace", "unavailable"]
 
@@ -78,6 +81,15 @@ class Namespace:
         """Start a process inside the namespace."""
         return subprocess.Popen(["ip", "netns", "exec", self.name, *argv], **kwargs)
 
+    def tune_tcp_for_loss(self) -> list[str]:
+        """Set the TCP re-send timers the README tells a machine on a lossy link to run with
+        (``tcp_tuning.LOSSY_LINK_SYSCTLS``; per namespace, so the host's own stay as they are),
+        those this kernel has (Linux 6.15+); returns their names."""
+        have = [k for k in LOSSY_LINK_SYSCTLS if (Path("/proc/sys") / k.replace(".", "/")).exists()]
+        if have:
+            self.exec(["sysctl", "-q", "-w", *(f"{k}={LOSSY_LINK_SYSCTLS[k]}" for k in have)])
+        return have
+
     def lose(self, percent: int, *, spare_udp_ports: Iterable[tuple[int, int]] = ()) -> None:
         """Drop ``percent`` % of the packets arriving on every socket (both directions, since
         both ends are inside), except UDP to or from the port ranges in ``spare_udp_ports``
@@ -112,8 +124,10 @@ class Lan:
     with a real one.
     """
 
-    def __init__(self, hosts: Sequence[str]) -> None:
+    def __init__(self, hosts: Sequence[str], *, tune_tcp_for_loss: bool = False) -> None:
         self.names = tuple(hosts)
+        self.tune_tcp = tune_tcp_for_loss
+        """Every host runs with the README's TCP timers for a lossy link (``Namespace``'s)."""
         self.hosts: dict[str, Namespace] = {}
         self.address = {h: f"198.18.0.{10 + k}" for k, h in enumerate(self.names)}
         self._switch = Namespace()
@@ -137,6 +151,8 @@ class Lan:
                 host.exec(["ip", "link", "set", inner, "name", "eth0"])
                 host.exec(["ip", "addr", "add", f"{self.address[name]}/24", "dev", "eth0"])
                 host.exec(["ip", "link", "set", "eth0", "up"])
+                if self.tune_tcp:
+                    host.tune_tcp_for_loss()
                 sw.exec(["ip", "link", "set", outer, "name", f"p{k}"])
                 sw.exec(["ip", "link", "set", f"p{k}", "master", "br0", "up"])
         except BaseException:

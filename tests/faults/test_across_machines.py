@@ -9,8 +9,10 @@ One flight shows three things:
   formation is flown without the ground router;
 * one vehicle's machine is cut off for 2 s during the formation (silently, at the switch):
   only it and its two ring neighbours hover, the others fly on;
-* after the heal it is heard again and everyone resumes within 2.5 s (TCP's retransmission
-  backoff sets that: README "The swarm bus under loss"), and the swarm converges and lands.
+* after the heal it is heard again and everyone resumes within 1.25 s, and the swarm
+  converges and lands. Every machine runs with the TCP re-send timers the README gives a lossy
+  link: the next re-send after the heal comes within their 1 s cap (the lowest the kernel
+  takes), where the kernel's own backoff made it 1.1-1.3 s (README "The swarm bus under loss").
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ pytestmark = pytest.mark.faults
 
 FLIGHT_TIMEOUT_S = 150.0
 CUT_S = 2.0
-RESUMED_WITHIN_S = 2.5
+RESUMED_WITHIN_S = 1.25
 
 
 def test_a_swarm_over_seven_machines_survives_a_dead_router_and_a_cut(tmp_path: Path) -> None:
@@ -39,7 +41,7 @@ def test_a_swarm_over_seven_machines_survives_a_dead_router_and_a_cut(tmp_path: 
     path.write_text(ring_mission(5, hold_s=4.0))
     mission = load_mission(path)
     ids = mission.ids  # v1..v5; v1's ring neighbours are v2 and v5
-    with Field(mission, tmp_path) as field:
+    with Field(mission, tmp_path, tune_tcp_for_loss=True) as field:
         field.start_routers()
         for k in range(len(ids)):
             field.start_vehicle(k)
