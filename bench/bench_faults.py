@@ -28,7 +28,8 @@ For each (mission, profile, loss, run) it prints the exit code, ``ok``, the form
 (``time_s``, from the agents' phase times) and its ratio to the 0 % run, the hover seconds
 (summed over the agents: gaps of more than 0.25 s in their flight logs during formation flight,
 where an agent sends no formation setpoint because a neighbour is stale), the monitor's blind
-seconds (``monitor_gaps_s``) and the true least clearance and pair distance. Needs root and
+seconds (``monitor_gaps_s``), the true least clearance and pair distance, and how many vehicles
+the truth shows landed and disarmed. Needs root and
 nftables; prints nothing it did not measure.
 """
 
@@ -120,7 +121,12 @@ def fly(mission: Path, loss: int, profile: str, folder: Path,
         result["error"] = (err.strip().splitlines() or ["no output"])[-1]
         return result
     truth = summary.get("truth") or {}
+    if proc.returncode:
+        result["error"] = next((ln for ln in reversed(err.splitlines()) if ln.startswith("error:")),
+                               "exit without an error line")
+    landed = [v.get("landed_disarmed") is True for v in summary["vehicles"].values()]
     result.update(ok=summary["ok"], time_s=summary["time_s"], gaps_s=summary["monitor_gaps_s"],
+                  landed=f"{sum(landed)}/{len(landed)}",
                   hover_s=hover_s(run_dir), clearance=truth.get("min_obstacle_clearance"),
                   pair=truth.get("min_inter_agent_distance"))
     return result
@@ -155,8 +161,8 @@ def main() -> int:
         print(f"bench_faults: {why_not}", file=sys.stderr)
         return 2
     print("| mission | profile | loss % | run | exit | ok | time s | x 0 % | hover s | monitor blind s "
-          "| true clearance m | closest true pair m | wall s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "| true clearance m | closest true pair m | landed | wall s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory(prefix="bench-faults-") as tmp:
         for name in args.missions:
             mission = mission_file(name, Path(tmp), args.stale_after)
@@ -176,7 +182,7 @@ def main() -> int:
                         print(f"| {name} | {profile} | {loss} | {run} | {r['rc']} | {fmt(r.get('ok'))} "
                               f"| {fmt(t)} | {fmt(ratio, 2)} | {fmt(r.get('hover_s'))} "
                               f"| {fmt(r.get('gaps_s'))} | {fmt(r.get('clearance'), 2)} "
-                              f"| {fmt(r.get('pair'), 2)} | {fmt(r['wall_s'], 0)} |"
+                              f"| {fmt(r.get('pair'), 2)} | {fmt(r.get('landed'))} | {fmt(r['wall_s'], 0)} |"
                               + (f" {r['error']}" if "error" in r else ""), flush=True)
     print("reproduce: sudo python bench/bench_faults.py --missions " + " ".join(args.missions)
           + " --loss " + " ".join(map(str, args.loss)) + " --profiles " + " ".join(args.profiles)
