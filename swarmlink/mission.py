@@ -156,6 +156,10 @@ class ControlConfig:
     velocity_bias_correction: bool = True
     """Add the velocity estimate's bias against the positions' motion to every setpoint, so
     the vehicle truly flies the law's velocity (agent.py ``_send_velocity``)."""
+    lag_compensation: bool = True
+    """Evaluate the flow at every agent's lead position p + tau v, tau =
+    ``avoidance.response_time`` (control/law.py, "Lead"), so a vehicle that lags its setpoint
+    does not overshoot the formation."""
 
 
 @dataclass(frozen=True)
@@ -331,7 +335,7 @@ class _VehicleLines:
 _TOP_KEYS = ("swarmlink", "name", "origin", "control", "graph", "vehicles", "obstacles",
              "avoidance", "convergence", "on_converged", "network", "failsafe")
 _CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rate_hz",
-                 "velocity_bias_correction")
+                 "velocity_bias_correction", "lag_compensation")
 _VEHICLE_KEYS = ("id", "start", "target", "heading", "mavlink", "sysid")
 _AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius", "response_time",
                    "position_error")
@@ -381,6 +385,7 @@ def _check_control(ck: Checker, root: LineDict) -> ControlConfig:
         max_yaw_rate_rad_s=ck.number(m, "max_yaw_rate", "control", 1.0, positive=True),
         rate_hz=ck.number(m, "rate_hz", "control", 20.0, positive=True),
         velocity_bias_correction=ck.boolean(m, "velocity_bias_correction", "control", True),
+        lag_compensation=ck.boolean(m, "lag_compensation", "control", True),
     )
 
 

@@ -370,6 +370,14 @@ def test_a_boolean_is_not_a_number() -> None:
         parse(edit(BASE, "max_speed: 1.0", "max_speed: yes"))
 
 
+def test_lag_compensation_is_on_unless_turned_off_and_must_be_a_boolean() -> None:
+    assert parse(BASE).control.lag_compensation is True
+    off = parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  lag_compensation: false"))
+    assert off.control.lag_compensation is False
+    with raises_at(6, "control.lag_compensation", r"must be true or false; got 'yes please'"):
+        parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  lag_compensation: yes please"))
+
+
 def test_velocity_bias_correction_is_on_unless_turned_off_and_must_be_a_boolean() -> None:
     assert parse(BASE).control.velocity_bias_correction is True
     off = parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  velocity_bias_correction: false"))
@@ -391,7 +399,8 @@ def test_wrong_types_are_named() -> None:
     with raises_at(5, "control.max_speed", r"must be a number; got null"):
         parse(edit(BASE, "max_speed: 1.0", "max_speed:"))
     with raises_at(3, "control", r"must be a mapping with keys task, kinematics, gain, max_speed, "
-                                 r"max_yaw_rate, rate_hz, velocity_bias_correction; got 'fast'"):
+                                 r"max_yaw_rate, rate_hz, velocity_bias_correction, lag_compensation; "
+                                 r"got 'fast'"):
         parse(edit(BASE, "control:\n  task: relative_position\n  max_speed: 1.0\n", "control: fast\n"))
     with raises_at(7, "vehicles", r"must be a list of vehicles \(- id: \.\.\., start: \[\.\.\.\], "
                                   r"target: \[\.\.\.\]\); got \{r1: 1\}"):
