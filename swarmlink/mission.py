@@ -205,8 +205,9 @@ class AvoidanceConfig:
     agent_radius_m: float = 0.0
     """Physical radius of one vehicle [m], >= 0; 0 treats vehicles as points."""
     response_time_s: float = 0.6
-    """The vehicle's velocity lag tau [s], >= 0, for the approach cap (control/law.py); PX4
-    multicopters: 0.6 (measured on PX4 SITL); 0 turns the cap off (an ideal integrator)."""
+    """The vehicle's velocity lag tau [s], >= 0, for the approach cap and the lead
+    (control/law.py); PX4 multicopters: 0.6 (measured on PX4 SITL); 0 turns both off (an
+    ideal integrator)."""
     position_error_m: float = 0.3
     """How far a vehicle's position estimate may be off the truth [m], >= 0 (PX4 SITL:
     0.2-0.3 m std in flight); the approach cap keeps this much room."""
@@ -679,6 +680,17 @@ def _approach_line(m: Mission) -> str:
             f"{needed_margin_m(c, a):.3g} m (position error + one control step)")
 
 
+def _lead_line(m: Mission) -> str:
+    """What the lead means for this mission, in the preflight summary."""
+    tau = m.avoidance.response_time_s
+    if not m.control.lag_compensation:
+        return "lead: off (control.lag_compensation false: the flow where the vehicles are)"
+    if tau <= 0:
+        return "lead: none (response_time 0: the flow where the vehicles are)"
+    return (f"lead: the flow at p + {tau:g} s x v, where a vehicle that lags its setpoint by "
+            "the response time comes to rest (control.lag_compensation)")
+
+
 def _abbreviate(ids: Sequence[str], limit: int = 8) -> str:
     if len(ids) <= limit:
         return ", ".join(ids)
@@ -947,6 +959,7 @@ def summarize_mission(m: Mission) -> list[str]:
         f"avoidance: trigger distance {a.trigger_distance_m:g} m, blend rate "
         f"{a.blend_rate_per_s:g} /s, margin {a.margin_m:g} m, agent radius {a.agent_radius_m:g} m",
         _approach_line(m),
+        _lead_line(m),
         f"convergence: V < {v.tolerance:.4g} (a formation error of "
         f"{m.formation_error_m(v.tolerance):.3g} m"
         + (f", convergence.tolerance_m {v.tolerance_m:g}" if v.tolerance_m is not None else "")

@@ -645,6 +645,8 @@ def test_summary_states_the_key_facts() -> None:
         "approach: speed toward an obstacle <= (room - 0.2 m) / 2.08 s (response time 0.5 s): "
         "slows from 4.36 m of its surface at max_speed; margin 0.25 m, needs 0.24 m (position "
         "error + one control step)",
+        "lead: the flow at p + 0.5 s x v, where a vehicle that lags its setpoint by the response "
+        "time comes to rest (control.lag_compensation)",
         "convergence: V < 0.001 (a formation error of 0.0258 m) within 60 s",
         "on converged: hold the formation 2 s, then land",
         "network: a neighbour is stale after 0.5 s (25 control periods)",
