@@ -61,6 +61,22 @@ def build_parser() -> argparse.ArgumentParser:
     p_validate.add_argument("mission", metavar="MISSION", help="mission YAML file")
     _add_common(p_validate)
 
+    p_cred = sub.add_parser(
+        "credentials", help="make a swarm's credentials: its own CA, and a certificate and key "
+        "for every vehicle, the router and the ground monitor")
+    p_cred.add_argument("mission", metavar="MISSION", help="mission YAML file (its vehicle ids)")
+    p_cred.add_argument("--out", required=True, metavar="DIR",
+                        help="the credentials folder to make (see 'Security' in the README)")
+    p_cred.add_argument("--valid-days", type=float, default=365.0, metavar="DAYS",
+                        help="how long the certificates are valid (default 365)")
+    p_cred.add_argument("--host", action="append", default=None, metavar="NAME_OR_IP",
+                        help="a name or IP address the swarm's machines are reached at, put in "
+                        "every certificate (repeatable; default localhost and 127.0.0.1)")
+    p_cred.add_argument("--force", action="store_true",
+                        help="replace the credentials already in DIR (every vehicle then needs "
+                        "its new files)")
+    _add_common(p_cred)
+
     p_sim = sub.add_parser("sim", help="fly a mission in the offline simulator (no network)")
     p_sim.add_argument("mission", metavar="MISSION", help="mission YAML file")
     p_sim.add_argument("--json", action="store_true",
@@ -270,6 +286,32 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     for line in summarize_mission(mission):
         print(line)
     print(f"ok: {args.mission} is a valid mission")
+    return EXIT_OK
+
+
+def _cmd_credentials(args: argparse.Namespace) -> int:
+    from .security.credentials import CredentialError, CredentialLayout, make_credentials
+    mission = load_mission(args.mission)
+    layout = CredentialLayout(Path(args.out))
+    if layout.ca_cert.exists() and not args.force:
+        raise CredentialError(
+            f"{layout.ca_cert}: credentials are already there; a new CA would lock out every "
+            "vehicle that holds the old files: pass --force to replace them, or choose another --out")
+    if not args.valid_days > 0:
+        raise CredentialError(f"--valid-days must be > 0; got {args.valid_days:g}")
+    hosts = tuple(args.host) if args.host else ("localhost", "127.0.0.1")
+    layout = make_credentials(layout.root, mission.name, mission.ids, valid_days=args.valid_days,
+                              hosts=hosts)
+    print(f"credentials for {mission.name} ({len(mission.ids)} vehicles) in {layout.root}, "
+          f"valid {args.valid_days:g} days:")
+    print(f"  {layout.ca_cert}   the swarm's CA certificate: copy it to every machine")
+    print(f"  {layout.ca_key}   the CA's private key: keep it here, never on a vehicle")
+    for vid in mission.ids[:3]:
+        print(f"  {layout.folder(vid)}/   vehicle {vid}'s certificate and key: copy to {vid} only")
+    if len(mission.ids) > 3:
+        print(f"  ... and {len(mission.ids) - 3} more under {layout.root / 'vehicles'}")
+    print(f"  {layout.folder('@router')}/   the router's")
+    print(f"  {layout.folder('@monitor')}/   the ground monitor's")
     return EXIT_OK
 
 
@@ -636,7 +678,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"validate": _cmd_validate, "sim": _cmd_sim, "run": _cmd_run, "agent": _cmd_agent,
+_COMMANDS = {"validate": _cmd_validate, "credentials": _cmd_credentials, "sim": _cmd_sim, "run": _cmd_run, "agent": _cmd_agent,
              "router": _cmd_router}
 
 

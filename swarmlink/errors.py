@@ -5,6 +5,7 @@ exception that means the same thing, so callers may catch either::
 
     SwarmlinkError(Exception)
       MissionError(SwarmlinkError, ValueError)      bad mission or config file (user-fixable)
+        CredentialError(MissionError)               bad credential file (security/credentials.py)
       PeerMessageError(SwarmlinkError, ValueError)  malformed data FROM another agent (remote)
       VehicleLinkError(SwarmlinkError)              the vehicle link failed at run time
         VehicleTimeoutError(VehicleLinkError, TimeoutError)

@@ -1,0 +1,1 @@
+"""Who may speak for a vehicle: the swarm's credentials (credentials.py)."""
