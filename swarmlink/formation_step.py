@@ -67,7 +67,8 @@ class FormationStep:
     command: Command
     """The law's command for this agent alone (every array's first axis has length 1)."""
     v_share: float
-    """This agent's share of V at the positions the step used."""
+    """This agent's share of V at the positions (not the lead positions: the formation is
+    judged where the vehicles are)."""
 
 
 def _gradient(star: Star, own_pos_ned_m: FloatArray, neighbour_pos_ned_m: FloatArray,
@@ -121,13 +122,15 @@ def formation_step(
             NED] the velocities the lead uses (each vehicle's best estimate of its true
             velocity); needed when ``lead_s`` > 0.
     """
-    flow_own, flow_neighbours = own_pos_ned_m, neighbour_pos_ned_m
     if lead_s > 0.0:
         if own_vel_ned_m_s is None or neighbour_vel_ned_m_s is None:
             raise ValueError("formation_step: a lead needs the velocities")
-        flow_own, flow_neighbours = lead_positions(own_pos_ned_m, own_vel_ned_m_s, lead_s), \
-            lead_positions(neighbour_pos_ned_m, neighbour_vel_ned_m_s, lead_s)
-    flow3, share = _gradient(star, flow_own, flow_neighbours, gain)
+        flow3, _ = _gradient(star, lead_positions(own_pos_ned_m, own_vel_ned_m_s, lead_s),
+                             lead_positions(neighbour_pos_ned_m, neighbour_vel_ned_m_s, lead_s), gain)
+        # Convergence is judged where the vehicles are, not where they will come to rest.
+        share = local_share(star, own_pos_ned_m, neighbour_pos_ned_m, gain)
+    else:
+        flow3, share = _gradient(star, own_pos_ned_m, neighbour_pos_ned_m, gain)
     yaw = yaw_rad if math.isfinite(yaw_rad) else 0.0
     command = compute_command(
         flow3, own_pos_ned_m[None, :], np.array([yaw]), blend, spheres, params, held_s,

@@ -10,7 +10,7 @@ import numpy as np
 from swarmlink.control.law import initial_blend
 from swarmlink.control.motion import LagModel
 from swarmlink.control.obstacles import empty_spheres
-from swarmlink.formation_step import Star, formation_step
+from swarmlink.formation_step import Star, formation_step, lead_positions, local_share
 from swarmlink.mission import load_mission
 from swarmlink.sim import law_params
 
@@ -71,12 +71,14 @@ def fly(mission_name: str, *, vehicle_lag_s: float, lead: bool, seconds: float =
             out = formation_step(star, pos[i], 0.0, pos[mine], none, params, mission.control.gain,
                                  blends[i], dt, lead_s=lead_s, own_vel_ned_m_s=model_vel[i],
                                  neighbour_vel_ned_m_s=model_vel[mine])
-            at_pos = formation_step(star, pos[i], 0.0, pos[mine], none, params,
-                                    mission.control.gain, blends[i], dt)
             blends[i] = out.command.blend
             cmds.append(out.command.vel_ned_m_s[0])
-            share_lead += out.v_share
-            share_pos += at_pos.v_share
+            share_lead += local_share(star, lead_positions(pos[i], model_vel[i], lead_s),
+                                      lead_positions(pos[mine], model_vel[mine], lead_s),
+                                      mission.control.gain)
+            # The step reports V where the vehicles are: convergence is judged there.
+            share_pos += out.v_share
+            assert out.v_share == local_share(star, pos[i], pos[mine], mission.control.gain)
         v_lead.append(share_lead)
         v_pos.append(share_pos)
         for i, c in enumerate(cmds):
