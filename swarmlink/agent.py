@@ -63,7 +63,7 @@ import numpy.typing as npt
 from .agent_view import AgentView
 from .clock import Clock, RateLoop
 from .control.law import LawParams, initial_blend
-from .control.motion import LagModel, PositionMotion, VelocityBias
+from .control.motion import PositionMotion, VelocityBias
 from .control.obstacles import SphereSet, obstacle_spheres
 from .flight_log import FlightLog
 from .formation_step import Star, formation_step, hold_step, local_share, vehicle_spheres
@@ -244,10 +244,6 @@ class Agent:
         self.motion = PositionMotion()
         self.correct_velocity_bias = mission.control.velocity_bias_correction
         self.velocity_bias = VelocityBias()
-        self.lead_s = self.params.response_time_s if mission.control.lag_compensation else 0.0
-        """tau of the lead the flow is evaluated at (formation_step; 0: none)."""
-        self.lag_model = LagModel(self.lead_s)
-        """The velocity our setpoints give a vehicle that lags them by ``lead_s``."""
         self.flight_log: FlightLog | None = None
         self._last_step_s: float | None = None
         self._publishes = 0
@@ -743,7 +739,6 @@ class Agent:
         """A NED velocity setpoint for the vehicle to truly fly ``vel_ned_m_s``: PX4 flies its
         velocity *estimate* to the setpoint, so the estimate's bias against the positions'
         motion is added (``control.velocity_bias_correction``, control/motion.py)."""
-        self.lag_model.command(now_s, vel_ned_m_s)
         if self.correct_velocity_bias:
             return self.link.send_velocity_ned(vel_ned_m_s + self.velocity_bias.bias())
         return self.link.send_velocity_ned(vel_ned_m_s)
@@ -811,8 +806,6 @@ class Agent:
         own = self._own_position(now_s)
         neighbour_pos = np.array([peers[v].state.pos_ned_m for v in self.local.neighbours],
                                  dtype=np.float64).reshape(-1, 3)
-        neighbour_vel = np.array([peers[v].state.vel_ned_m_s for v in self.local.neighbours],
-                                 dtype=np.float64).reshape(-1, 3)
         # c_i (eq. 6) decays over the time the previous command was actually held: one period
         # between ticks, less when a neighbour's news made us step in between.
         held_s = self.dt_s if self._last_step_s is None else min(max(now_s - self._last_step_s, 1e-4), self.dt_s)
@@ -820,9 +813,7 @@ class Agent:
         motion = self.motion.velocity()
         step = formation_step(self.local, own, self.tel.yaw_rad, neighbour_pos,
                               self._spheres(now_s, own, peers), self.params, self.gain,
-                              self.blend, held_s, motion, lead_s=self.lead_s,
-                              own_vel_ned_m_s=self.lag_model.velocity(now_s),
-                              neighbour_vel_ned_m_s=neighbour_vel)
+                              self.blend, held_s, motion)
         cmd = step.command
         self.v_share = step.v_share
         self.blend = cmd.blend
@@ -832,7 +823,6 @@ class Agent:
                                 cmd.vel_ned_m_s[0], float(cmd.blend[0]), bool(cmd.avoiding[0]),
                                 self.v_share, bias)
         if self.params.unicycle:
-            self.lag_model.command(now_s, cmd.vel_ned_m_s[0])
             self._send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
                                          float(cmd.yaw_rate_rad_s[0]))
         else:
@@ -926,10 +916,7 @@ class Agent:
         if not self._tel_known:
             return  # nothing true to say yet
         pos = t.pos_ned_m.tolist()
-        # In formation flight with the lead on, the others lead us by the velocity our own
-        # setpoints give (``lag_model``), as we do: every agent then evaluates each edge alike.
-        leading = self.lead_s > 0.0 and self.phase in _FLYING_FORMATION
-        vel = (self.lag_model.velocity(now_s) if leading else t.vel_ned_m_s).tolist()
+        vel = t.vel_ned_m_s.tolist()
         if self.phase not in _FLYING_FORMATION:
             self.v_share = self._local_share(peers)
         else:

@@ -7,11 +7,6 @@ vehicle, its neighbours' and the nearby vehicles' states from the bus, its blend
 the tasks of Section III), and ``control/law.py`` for h_i, sat and the approach cap (eqs. 5-8;
 eqs. 9-10 for unicycles). The simulator calls the same two modules on the whole swarm at once.
 
-With ``lead_s`` > 0 the flow is evaluated at every agent's lead position p + lead_s v (its
-own and its neighbours'), where a vehicle that lags its setpoint by lead_s will come to rest:
-the lead moves as the paper's single integrator of the command (control/law.py, "Lead"). The
-guard and the approach cap still act on where the vehicle is.
-
 ``vehicle_spheres`` turns the other vehicles an agent knows of into the spheres it avoids
 (``avoidance.agent_radius``), each carried forward to now by its velocity over its age.
 
@@ -35,8 +30,8 @@ from .control.law import Command, LawParams, compute_command
 from .control.obstacles import SphereSet, agent_spheres, concat_spheres, slice_at_altitude
 from .control.tasks import EdgeTerms, formation_gradient, prepare_edges
 
-__all__ = ["FormationStep", "Star", "formation_step", "hold_gain_per_s", "hold_step", "lead_positions",
-           "local_share", "vehicle_spheres"]
+__all__ = ["FormationStep", "Star", "formation_step", "hold_gain_per_s", "hold_step", "local_share",
+           "vehicle_spheres"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -67,8 +62,7 @@ class FormationStep:
     command: Command
     """The law's command for this agent alone (every array's first axis has length 1)."""
     v_share: float
-    """This agent's share of V at the positions (not the lead positions: the formation is
-    judged where the vehicles are)."""
+    """This agent's share of V at the positions the step used."""
 
 
 def _gradient(star: Star, own_pos_ned_m: FloatArray, neighbour_pos_ned_m: FloatArray,
@@ -97,10 +91,6 @@ def formation_step(
     blend: FloatArray,
     held_s: float,
     motion_ned_m_s: FloatArray | None = None,
-    *,
-    lead_s: float = 0.0,
-    own_vel_ned_m_s: FloatArray | None = None,
-    neighbour_vel_ned_m_s: FloatArray | None = None,
 ) -> FormationStep:
     """The command for one agent from what it knows now.
 
@@ -117,31 +107,13 @@ def formation_step(
         held_s: > 0 how long the previous command was held (drives c_i, eq. 6).
         motion_ned_m_s: (3,) [m/s; NED] how the vehicle actually moves (``control/motion.py``),
             for the approach cap's push-back; None: as commanded.
-        lead_s: tau >= 0 of the lead (module docstring); 0: the flow at the positions.
-        own_vel_ned_m_s, neighbour_vel_ned_m_s: (3,) and like ``neighbour_pos_ned_m`` [m/s;
-            NED] the velocities the lead uses (each vehicle's best estimate of its true
-            velocity); needed when ``lead_s`` > 0.
     """
-    if lead_s > 0.0:
-        if own_vel_ned_m_s is None or neighbour_vel_ned_m_s is None:
-            raise ValueError("formation_step: a lead needs the velocities")
-        flow3, _ = _gradient(star, lead_positions(own_pos_ned_m, own_vel_ned_m_s, lead_s),
-                             lead_positions(neighbour_pos_ned_m, neighbour_vel_ned_m_s, lead_s), gain)
-        # Convergence is judged where the vehicles are, not where they will come to rest.
-        share = local_share(star, own_pos_ned_m, neighbour_pos_ned_m, gain)
-    else:
-        flow3, share = _gradient(star, own_pos_ned_m, neighbour_pos_ned_m, gain)
+    flow3, share = _gradient(star, own_pos_ned_m, neighbour_pos_ned_m, gain)
     yaw = yaw_rad if math.isfinite(yaw_rad) else 0.0
     command = compute_command(
         flow3, own_pos_ned_m[None, :], np.array([yaw]), blend, spheres, params, held_s,
         vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :])
     return FormationStep(command, share)
-
-
-def lead_positions(pos_ned_m: FloatArray, vel_ned_m_s: FloatArray, lead_s: float) -> FloatArray:
-    """z = p + tau v [m; NED]: where a vehicle whose velocity lags its setpoint by tau comes to
-    rest if the setpoint went to zero now (control/law.py, "Lead")."""
-    return np.asarray(pos_ned_m, dtype=np.float64) + lead_s * np.asarray(vel_ned_m_s, dtype=np.float64)
 
 
 #: Gain [1/s] of the position hold on a vehicle that follows its setpoint at once (tau = 0).

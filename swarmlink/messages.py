@@ -95,9 +95,7 @@ class AgentState:
     pos_ned_m: tuple[float, float, float]
     """Position [m; mission frame NED]."""
     vel_ned_m_s: tuple[float, float, float]
-    """Velocity [m/s; mission frame NED]: the vehicle's reported one, or in formation flight
-    with ``control.lag_compensation`` the one the sender's setpoints give its vehicle (the
-    lead's, control/law.py)."""
+    """Velocity [m/s; mission frame NED]."""
     yaw_rad: float
     """Heading [rad; from north, positive towards east]."""
     v_share: float

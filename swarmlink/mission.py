@@ -156,10 +156,6 @@ class ControlConfig:
     velocity_bias_correction: bool = True
     """Add the velocity estimate's bias against the positions' motion to every setpoint, so
     the vehicle truly flies the law's velocity (agent.py ``_send_velocity``)."""
-    lag_compensation: bool = True
-    """Evaluate the flow at every agent's lead position p + tau v, tau =
-    ``avoidance.response_time`` (control/law.py, "Lead"), so a vehicle that lags its setpoint
-    does not overshoot the formation."""
 
 
 @dataclass(frozen=True)
@@ -205,9 +201,8 @@ class AvoidanceConfig:
     agent_radius_m: float = 0.0
     """Physical radius of one vehicle [m], >= 0; 0 treats vehicles as points."""
     response_time_s: float = 0.6
-    """The vehicle's velocity lag tau [s], >= 0, for the approach cap and the lead
-    (control/law.py); PX4 multicopters: 0.6 (measured on PX4 SITL); 0 turns both off (an
-    ideal integrator)."""
+    """The vehicle's velocity lag tau [s], >= 0, for the approach cap (control/law.py); PX4
+    multicopters: 0.6 (measured on PX4 SITL); 0 turns the cap off (an ideal integrator)."""
     position_error_m: float = 0.3
     """How far a vehicle's position estimate may be off the truth [m], >= 0 (PX4 SITL:
     0.2-0.3 m std in flight); the approach cap keeps this much room."""
@@ -336,7 +331,7 @@ class _VehicleLines:
 _TOP_KEYS = ("swarmlink", "name", "origin", "control", "graph", "vehicles", "obstacles",
              "avoidance", "convergence", "on_converged", "network", "failsafe")
 _CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rate_hz",
-                 "velocity_bias_correction", "lag_compensation")
+                 "velocity_bias_correction")
 _VEHICLE_KEYS = ("id", "start", "target", "heading", "mavlink", "sysid")
 _AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius", "response_time",
                    "position_error")
@@ -386,7 +381,6 @@ def _check_control(ck: Checker, root: LineDict) -> ControlConfig:
         max_yaw_rate_rad_s=ck.number(m, "max_yaw_rate", "control", 1.0, positive=True),
         rate_hz=ck.number(m, "rate_hz", "control", 20.0, positive=True),
         velocity_bias_correction=ck.boolean(m, "velocity_bias_correction", "control", True),
-        lag_compensation=ck.boolean(m, "lag_compensation", "control", True),
     )
 
 
@@ -680,17 +674,6 @@ def _approach_line(m: Mission) -> str:
             f"{needed_margin_m(c, a):.3g} m (position error + one control step)")
 
 
-def _lead_line(m: Mission) -> str:
-    """What the lead means for this mission, in the preflight summary."""
-    tau = m.avoidance.response_time_s
-    if not m.control.lag_compensation:
-        return "lead: off (control.lag_compensation false: the flow where the vehicles are)"
-    if tau <= 0:
-        return "lead: none (response_time 0: the flow where the vehicles are)"
-    return (f"lead: the flow at p + {tau:g} s x v, where a vehicle that lags its setpoint by "
-            "the response time comes to rest (control.lag_compensation)")
-
-
 def _abbreviate(ids: Sequence[str], limit: int = 8) -> str:
     if len(ids) <= limit:
         return ", ".join(ids)
@@ -959,7 +942,6 @@ def summarize_mission(m: Mission) -> list[str]:
         f"avoidance: trigger distance {a.trigger_distance_m:g} m, blend rate "
         f"{a.blend_rate_per_s:g} /s, margin {a.margin_m:g} m, agent radius {a.agent_radius_m:g} m",
         _approach_line(m),
-        _lead_line(m),
         f"convergence: V < {v.tolerance:.4g} (a formation error of "
         f"{m.formation_error_m(v.tolerance):.3g} m"
         + (f", convergence.tolerance_m {v.tolerance_m:g}" if v.tolerance_m is not None else "")

@@ -56,29 +56,6 @@ and the final rescale to nu_max is a factor in (0, 1]. So an agent whose flow po
 sphere it is drifting into is stopped, not pushed out: the guarantee of V is kept before the
 clearance, and the clearance then rests on the cap having slowed it in time.
 
-Lead (beyond the paper: vehicles that lag). A vehicle whose velocity follows its setpoint
-like a first-order lag, tau v' = u - v, overshoots a flow evaluated where it is: it still
-covers tau |v| after the flow says stop, and on PX4 SITL (tau about 0.6 s) paper-fig5 rang for
-seconds past its triangle. Its lead position z = p + tau v is where it comes to rest if the
-setpoint went to zero now, and z moves exactly as the paper's single integrator of the
-command::
-
-    z' = p' + tau v' = v + (u - v) = u
-
-So the agents evaluate f_i at the lead positions of themselves and their neighbours
-(``formation_step``) and fly u_i = h_i sat(h_i^T f_i(z)): eq. 5 on z, and every argument
-above holds for z unchanged, V(z)' = -sum_i kappa_i |f_i(z)|^2 cos^2(phi_i) <= 0 (eq. 3; the
-guard and the cap only scale or project u_i with f_i(z)^T u_i >= 0, wherever they look). The
-vehicles follow z: p = z - tau v and v -> 0 as u -> 0. The velocity in z is the one the
-setpoints give such a vehicle (``motion.LagModel``), not a measured one: it has no noise, it
-is 0 when the commands have been (so the rest points are the law's own, whatever the model
-gets wrong in between), and on a vehicle that lags less than tau a measured velocity closes
-a loop through the command within one step (gain tau |df/dp|; fig3's 1.2 oscillated at
-+-1 m/s on a lag-free vehicle) while the model's stays stable. The guard and the approach cap
-act on p, where the vehicle is. PX4's response is close to a first-order lag (0.2 s dead
-time, then 63 % at 0.7 s: README "How PX4 follows a velocity setpoint"), so on PX4 z' = u
-holds only nearly: measured, not proved. An ideal integrator has tau = 0 and z = p.
-
 Unicycle (paper eqs. 8-11, plus the saturation the paper leaves open)::
 
     h_i = (cos th_i, sin th_i),  h_i^perp = (-sin th_i, cos th_i)      north/east

@@ -15,7 +15,7 @@ from collections import deque
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["LagModel", "PositionMotion", "VelocityBias"]
+__all__ = ["PositionMotion", "VelocityBias"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -108,36 +108,3 @@ class VelocityBias:
         if norm <= self.noise_floor_m_s:
             return np.zeros(3)
         return self._bias * (min(norm - self.noise_floor_m_s, self.max_m_s) / norm)
-
-
-class LagModel:
-    """The velocity of a vehicle that follows its setpoints like a first-order lag tau.
-
-    tau v' = u - v with each setpoint u held until the next (solved exactly over the hold).
-    The agent leads its flow by it (control/law.py, "Lead"): it needs no measurement, so its
-    noise is zero, it is 0 whenever the commands have been 0 for a few tau (the formation's
-    rest points are the law's own), and unlike a measured velocity it cannot close a loop from
-    the command back to itself within a step on a vehicle that lags less than tau.
-    """
-
-    def __init__(self, tau_s: float) -> None:
-        self.tau_s = tau_s
-        self._vel = np.zeros(3)
-        self._held = np.zeros(3)
-        self._since_s: float | None = None
-
-    def _advanced(self, time_s: float) -> FloatArray:
-        if self._since_s is None or self.tau_s <= 0.0:
-            return self._held.copy()
-        decay = float(np.exp(-max(time_s - self._since_s, 0.0) / self.tau_s))
-        return self._held + (self._vel - self._held) * decay
-
-    def command(self, time_s: float, vel_ned_m_s: FloatArray) -> None:
-        """A setpoint [m/s; NED] sent at ``time_s``, held until the next."""
-        self._vel = self._advanced(time_s)
-        self._held = np.array(vel_ned_m_s, dtype=np.float64)
-        self._since_s = time_s
-
-    def velocity(self, time_s: float) -> FloatArray:
-        """[m/s; NED] the model's velocity at ``time_s`` (zeros before any setpoint)."""
-        return self._advanced(time_s) if self._since_s is not None else np.zeros(3)

@@ -370,14 +370,6 @@ def test_a_boolean_is_not_a_number() -> None:
         parse(edit(BASE, "max_speed: 1.0", "max_speed: yes"))
 
 
-def test_lag_compensation_is_on_unless_turned_off_and_must_be_a_boolean() -> None:
-    assert parse(BASE).control.lag_compensation is True
-    off = parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  lag_compensation: false"))
-    assert off.control.lag_compensation is False
-    with raises_at(6, "control.lag_compensation", r"must be true or false; got 'yes please'"):
-        parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  lag_compensation: yes please"))
-
-
 def test_velocity_bias_correction_is_on_unless_turned_off_and_must_be_a_boolean() -> None:
     assert parse(BASE).control.velocity_bias_correction is True
     off = parse(edit(BASE, "max_speed: 1.0", "max_speed: 1.0\n  velocity_bias_correction: false"))
@@ -399,8 +391,7 @@ def test_wrong_types_are_named() -> None:
     with raises_at(5, "control.max_speed", r"must be a number; got null"):
         parse(edit(BASE, "max_speed: 1.0", "max_speed:"))
     with raises_at(3, "control", r"must be a mapping with keys task, kinematics, gain, max_speed, "
-                                 r"max_yaw_rate, rate_hz, velocity_bias_correction, lag_compensation; "
-                                 r"got 'fast'"):
+                                 r"max_yaw_rate, rate_hz, velocity_bias_correction; got 'fast'"):
         parse(edit(BASE, "control:\n  task: relative_position\n  max_speed: 1.0\n", "control: fast\n"))
     with raises_at(7, "vehicles", r"must be a list of vehicles \(- id: \.\.\., start: \[\.\.\.\], "
                                   r"target: \[\.\.\.\]\); got \{r1: 1\}"):
@@ -645,8 +636,6 @@ def test_summary_states_the_key_facts() -> None:
         "approach: speed toward an obstacle <= (room - 0.2 m) / 2.08 s (response time 0.5 s): "
         "slows from 4.36 m of its surface at max_speed; margin 0.25 m, needs 0.24 m (position "
         "error + one control step)",
-        "lead: the flow at p + 0.5 s x v, where a vehicle that lags its setpoint by the response "
-        "time comes to rest (control.lag_compensation)",
         "convergence: V < 0.001 (a formation error of 0.0258 m) within 60 s",
         "on converged: hold the formation 2 s, then land",
         "network: a neighbour is stale after 0.5 s (25 control periods)",
