@@ -205,6 +205,10 @@ class Agent:
         self.phase = Phase.CONNECT
         self.phase_since_s = clock.monotonic_s()
         self.started_s = self.phase_since_s
+        self.epoch_s: float | None = None
+        """The launcher's clock origin (``--epoch``, on the same monotonic clock), if given: the
+        exit line then says when this agent started on it, so its phase times can be put on
+        the run's clock (the truth's and the flight logs')."""
         self.blend = initial_blend(1)
         self.seq = 0
         self.v_share = 0.0
@@ -292,6 +296,8 @@ class Agent:
             "final_phase": self.phase.value,
             "failure": self.failure,
             "phase_started_s": dict(self.stats.phase_started_s),
+            "started_since_epoch_s": (None if self.epoch_s is None
+                                      else round(self.started_s - self.epoch_s, 3)),
             "dropped": dict(self.bus.dropped),
             "ticks": self.stats.ticks,
             "late_ticks": self.stats.late_ticks,
@@ -1050,6 +1056,7 @@ def run_agent(
         agent = Agent(mission, options.vehicle_id, link, bus, clock,
                       origin_alt_m=mission_origin(mission, options)[2], timeouts=options.timeouts)
         agent.land_only = options.land_only
+        agent.epoch_s = options.epoch_s if options.epoch_s else None
         if options.flight_log_dir is not None:
             agent.flight_log = FlightLog(
                 Path(options.flight_log_dir) / f"flight-{options.vehicle_id}.csv", options.epoch_s)

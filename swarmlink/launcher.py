@@ -994,8 +994,14 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         final_phase = "unknown"
         if line is not None:
             started = line.get("phase_started_s")
+            # The agent's phase times count from its own start, which comes after its imports
+            # and set-up (0.5-1.5 s after the launcher spawned it): put them on the run's clock
+            # by the start it reports on it, as the truth and the flight logs are.
+            base = line.get("started_since_epoch_s")
+            base_s = float(base) if isinstance(base, (int, float)) and not isinstance(base, bool) \
+                and math.isfinite(base) else child.started_s
             if isinstance(started, dict):
-                entered = {str(p): child.started_s + float(s) for p, s in started.items()
+                entered = {str(p): base_s + float(s) for p, s in started.items()
                            if isinstance(s, (int, float))}
             for reason, count in (line.get("dropped") or {}).items():
                 if isinstance(count, int):

@@ -110,9 +110,20 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
     assert all(isinstance(n, int) and n >= 0 for n in summary["dropped"].values())
     assert_no_process_left(run_dir)
 
+    # The summary's phase times are on the run's clock, as the truth and the flight logs are:
+    # the last vehicle into formation flight logged its first formation step within a tick of
+    # the summary's formation time (an agent's own start comes 0.5-1.5 s after its spawn).
+    first_formation_row = [
+        next(float(row.split(",")[0]) for row in (run_dir / f"flight-{vid}.csv").read_text().splitlines()[1:]
+             if row.split(",")[1] == "formation")
+        for vid in mission.ids]
+    assert max(first_formation_row) == pytest.approx(phases["formation"], abs=0.1), \
+        (first_formation_row, phases)
+
     # Each agent stepped on its neighbours' news between ticks, and says what it cost.
     for vid in mission.ids:
         line = json.loads((run_dir / f"agent-{vid}.out").read_text().strip().splitlines()[-1])
+        assert line["started_since_epoch_s"] > 0.0, line
         assert line["reactions"] > 0 and line["setpoints"] > 0, line
         assert line["phase_cpu_s"]["formation"] > 0.0 and line["max_rss_mb"] > 10.0, line
         assert 0 <= line["late_ticks"] <= line["ticks"], line
