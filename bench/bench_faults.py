@@ -48,7 +48,7 @@ sys.path.insert(0, str(REPO / "tests"))
 sys.path.insert(0, str(REPO / "tests" / "faults"))
 
 from _field import flight_gaps, ring_mission  # noqa: E402  (shared with the fault tests)
-from _netns import Namespace, unavailable  # noqa: E402
+from _netns import Namespace, parse_bench_args  # noqa: E402
 
 MAVLINK_PORTS = (14540, 14599)
 #: Every UDP port range PX4 SITL instances and swarmlink's SIH truth recorder use on this
@@ -150,15 +150,10 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=1, help="runs per cell (default 1)")
     parser.add_argument("--stale-after", type=float, metavar="S",
                         help="set the missions' network.stale_after_s (default: theirs, 0.5 s)")
-    parser.add_argument("--tcp-tuned", action="store_true",
-                        help="run with the TCP re-send timers the README gives a lossy link "
-                             "(transport/tcp_tuning.py), set in the run's namespace only")
     parser.add_argument("--px4-sitl", metavar="DIR",
                         help="fly real PX4 SITL (SIH) from this build folder instead of the ideal mock")
-    args = parser.parse_args()
-    why_not = unavailable()
-    if why_not is not None:
-        print(f"bench_faults: {why_not}", file=sys.stderr)
+    args = parse_bench_args(parser, "bench_faults")
+    if args is None:
         return 2
     print("| mission | profile | loss % | run | exit | ok | time s | x 0 % | hover s | monitor blind s "
           "| true clearance m | closest true pair m | landed | wall s |")

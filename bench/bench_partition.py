@@ -28,7 +28,7 @@ sys.path.insert(0, str(REPO / "tests"))
 sys.path.insert(0, str(REPO / "tests" / "faults"))
 
 from _field import Field, flight_gaps, ring_mission  # noqa: E402  (shared with the fault tests)
-from _netns import unavailable  # noqa: E402
+from _netns import parse_bench_args  # noqa: E402
 from swarmlink.mission import load_mission  # noqa: E402
 from waiting import wait_until  # noqa: E402
 
@@ -72,12 +72,8 @@ def main() -> int:
     parser.add_argument("--cut", nargs="+", type=float, default=[2.0, 10.0], help="cut lengths, s")
     parser.add_argument("--runs", type=int, default=3, help="runs per cut (default 3)")
     parser.add_argument("--vehicles", type=int, default=6, help="ring size (default 6)")
-    parser.add_argument("--tcp-tuned", action="store_true",
-                        help="every machine with the README's TCP re-send timers for a lossy link")
-    args = parser.parse_args()
-    why_not = unavailable()
-    if why_not is not None:
-        print(f"bench_partition: {why_not}", file=sys.stderr)
+    args = parse_bench_args(parser, "bench_partition")
+    if args is None:
         return 2
     print("| cut s | run | v1 heard again s after the heal | its neighbours resumed s | waited | exit codes |")
     print("| --- | --- | --- | --- | --- | --- |")

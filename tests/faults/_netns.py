@@ -12,17 +12,19 @@ says in one line why these tests cannot run here, for ``pytest.skip``.
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 from swarmlink.transport.tcp_tuning import LOSSY_LINK_SYSCTLS
 
-__all__ = ["Namespace", "unavailable"]
+__all__ = ["Namespace", "parse_bench_args", "unavailable"]
 
 _TABLE = "swarmlink_faults"
 _counter = itertools.count()
@@ -43,6 +45,20 @@ def unavailable() -> str | None:
     finally:
         probe.close()
     return None
+
+
+def parse_bench_args(parser: argparse.ArgumentParser, prog: str) -> argparse.Namespace | None:
+    """A fault bench's command line: ``parser``'s own flags plus ``--tcp-tuned``; None (after
+    saying why on stderr, for exit code 2) where ``unavailable()`` says namespaces cannot be made."""
+    parser.add_argument("--tcp-tuned", action="store_true",
+                        help="run with the TCP re-send timers the README gives a lossy link "
+                             "(transport/tcp_tuning.py), set in the run's namespaces only")
+    args = parser.parse_args()
+    why_not = unavailable()
+    if why_not is not None:
+        print(f"{prog}: {why_not}", file=sys.stderr)
+        return None
+    return args
 
 
 def _run(argv: Sequence[str]) -> None:
