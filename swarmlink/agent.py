@@ -56,6 +56,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -84,6 +85,9 @@ from .phases import (
 from .sim import agent_reach_m, law_params
 from .transport.vehicle_link import CommandHandle, FlightMode, LandedState, VehicleLink
 from .transport.zenoh_bus import PeerBus, ReceivedState, SharedSession
+
+if TYPE_CHECKING:  # a plain bus does not load the certificate code
+    from .transport.zenoh_security import BusSecurity
 
 __all__ = [
     "DEFAULT_ORIGIN",
@@ -973,6 +977,9 @@ class AgentOptions:
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
     zenoh_config: str | None = None
+    security: BusSecurity | None = None
+    """Who this vehicle is on a secure bus (``transport/zenoh_security.resolve_security``);
+    None: a plain bus."""
     timeouts: AgentTimeouts = AgentTimeouts()
     flight_log_dir: Path | None = None
     """Write ``flight-<id>.csv`` here (flight_log.py); None: no flight log."""
@@ -1049,7 +1056,8 @@ def run_agent(
     from .transport.zenoh_bus import zenoh_config
 
     config = None if shared is not None else zenoh_config(
-        list(options.zenoh_connect), list(options.zenoh_listen), options.zenoh_config)
+        list(options.zenoh_connect), list(options.zenoh_listen), options.zenoh_config,
+        security=options.security)
     with open_vehicle_link(mission, options, clock) as link, \
             PeerBus(mission.name, options.vehicle_id, config=config, shared=shared, clock=clock,
                     peers=mission.ids, watch=graph_neighbours(mission, options.vehicle_id)) as bus:
@@ -1074,6 +1082,7 @@ def run_agents(
     clock: Clock,
     *,
     stop_requested: Callable[[], str | None],
+    group_security: BusSecurity | None = None,
 ) -> list[Agent | Exception]:
     """Fly several vehicles from this process, each ``run_agent`` in a thread of its own.
 
@@ -1088,6 +1097,10 @@ def run_agents(
     Must be called from the main thread: it waits in short slices, so that signal handlers
     (which only run there) can set ``stop_requested`` for every agent.
 
+    Args:
+        group_security: on a secure bus, the shared session's identity: the process group's
+            certificate that speaks for exactly these vehicles (``zenoh_security.process_group``).
+
     Returns:
         In the order of ``options``: each finished ``Agent``, or the exception that kept it
         from flying (its link or bus could not be opened).
@@ -1100,7 +1113,8 @@ def run_agents(
     if len(options) > 1 and len(settings) == 1:
         connect, listen, config_file = settings.pop()
         try:
-            shared = SharedSession(zenoh_config(list(connect), list(listen), config_file),
+            shared = SharedSession(zenoh_config(list(connect), list(listen), config_file,
+                                                security=group_security),
                                    swarm=mission.name,
                                    who=f"agents {', '.join(o.vehicle_id for o in options)}")
         except Exception as exc:  # noqa: BLE001 - every vehicle reports it, as one would alone

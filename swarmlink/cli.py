@@ -127,6 +127,10 @@ def _add_agent_parser(sub: Any) -> None:
     p.add_argument("-l", "--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on (repeatable)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (TLS, access control)")
+    p.add_argument("--credentials", metavar="DIR",
+                   help="the swarm's credentials folder (default: the mission's "
+                   "security.credentials): every Zenoh link is then mutual TLS as this vehicle, "
+                   "with tls/ endpoints (README 'Security')")
     p.add_argument("--flight-log-dir", metavar="DIR", type=Path,
                    help="write each vehicle's flight log (what it believed and commanded, per "
                    "formation tick) to DIR/flight-<id>.csv")
@@ -154,6 +158,13 @@ def _add_router_parser(sub: Any) -> None:
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="a Zenoh JSON5 config applied first (TLS, access control); the flags "
                    "replace its endpoints")
+    p.add_argument("--mission", metavar="FILE",
+                   help="the mission whose swarm this router serves: with its credentials "
+                   "(security.credentials, or --credentials) every link is mutual TLS and only "
+                   "a vehicle's own certificate may speak for it")
+    p.add_argument("--credentials", metavar="DIR",
+                   help="the swarm's credentials folder (needs --mission); default: the "
+                   "mission's security.credentials")
     p.add_argument("--status-every", type=float, default=2.0, metavar="S",
                    help="how often to check who is connected and report changes (default 2 s)")
     _add_common(p)
@@ -242,6 +253,13 @@ def _add_run_parser(sub: Any) -> None:
                        help="a Zenoh JSON5 config for the embedded router, every agent and the "
                        "monitor (TLS, access control, link settings); the run's loopback "
                        "endpoints replace the file's")
+    secure = p_run.add_mutually_exclusive_group()
+    secure.add_argument("--credentials", metavar="DIR",
+                        help="the swarm's credentials folder (default: the mission's "
+                        "security.credentials, else throw-away ones made in the run folder)")
+    secure.add_argument("--insecure", action="store_true",
+                        help="fly on a plain bus: no TLS, no access control (refused when the "
+                        "mission sets security.required)")
     p_run.add_argument("--run-dir", metavar="DIR",
                        help="folder for the logs and pids.json (default: a new temporary one)")
     _add_common(p_run)
@@ -285,8 +303,46 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     for line in summarize_mission(mission):
         print(line)
+    if mission.security.credentials is not None:
+        for line in _credential_lines(mission):
+            print(line)
     print(f"ok: {args.mission} is a valid mission")
     return EXIT_OK
+
+
+_EXPIRY_WARNING_DAYS = 14
+
+
+def _credential_lines(mission: Mission) -> list[str]:
+    """What ``validate`` says of the mission's credentials folder (its problems exit 2)."""
+    import datetime as dt
+
+    from .security.credentials import (
+        MONITOR_IDENTITY,
+        ROUTER_IDENTITY,
+        CredentialError,
+        survey_credentials,
+    )
+
+    assert mission.security.credentials is not None
+    identities = (*mission.ids, ROUTER_IDENTITY, MONITOR_IDENTITY)
+    try:
+        layout, missing, expiry = survey_credentials(mission.security.credentials, identities)
+    except CredentialError as exc:
+        raise CredentialError(f"{mission.source}: security.credentials: {exc}") from exc
+    present = [i for i in identities if i not in missing]
+    lines = [f"credentials: {layout.root}: CA and {len(present)} of {len(identities)} "
+             f"identities checked (signed by the swarm's CA, common names, keys 0600), valid "
+             f"until {expiry:%Y-%m-%d %H:%M} UTC"]
+    if missing:
+        lines.append(f"credentials: not in this folder: {', '.join(missing)} (fine on a "
+                     "vehicle's computer, which holds only its own)")
+    left = expiry - dt.datetime.now(dt.timezone.utc)
+    if left < dt.timedelta(days=_EXPIRY_WARNING_DAYS):
+        lines.append(f"warning: credentials expire in {left.total_seconds() / 86400:.1f} days: "
+                     "make new ones with 'swarmlink credentials MISSION --out DIR --force' and "
+                     "deploy them before then")
+    return lines
 
 
 def _cmd_credentials(args: argparse.Namespace) -> int:
@@ -484,7 +540,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         run_dir=args.run_dir, record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
         vehicles_per_process=args.vehicles_per_process, px4_sitl=args.px4_sitl,
         agent_restarts=args.agent_restarts, zenoh_config=args.zenoh_config,
-        kinematics=args.kinematics, seed=args.seed,
+        kinematics=args.kinematics, seed=args.seed, credentials=args.credentials,
+        insecure=args.insecure,
     )
     try:
         check_options(mission, options)
@@ -537,6 +594,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     dropped = summary["dropped"]
     lost = {k: v for k, v in dropped.items() if v}
     print(f"  dropped messages     {lost if lost else 'none'}")
+    security = summary.get("security") or {}
+    print("  swarm bus            " + (
+        "plain (--insecure): no TLS, no access control" if security.get("bus") == "plain" else
+        f"mutual TLS, access control per vehicle ({'throw-away ' if security.get('throwaway') else ''}"
+        f"credentials in {security.get('credentials')})"))
     vehicles = summary["vehicles"]
     for vid, info in vehicles.items():
         why = result.agent_failures.get(vid)
@@ -583,6 +645,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     if len(vehicles) > 1 and args.backend == "mavsdk":
         raise MissionError("--backend mavsdk flies one vehicle per process; name one --vehicle, "
                            "or use the pymavlink backend to fly several")
+    securities, group_security, listen = _agent_security(args, mission, vehicles)
     stop: list[str] = []
 
     def on_signal(signum: int, frame: object) -> None:
@@ -595,7 +658,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         mavlink_url=args.mavlink[k] if args.mavlink else None,
         sysid=args.sysid[k] if args.sysid else None,
         origin=args.origin, zenoh_connect=tuple(args.zenoh_connect),
-        zenoh_listen=tuple(args.zenoh_listen), zenoh_config=args.zenoh_config,
+        zenoh_listen=tuple(listen), zenoh_config=args.zenoh_config, security=securities[k],
         flight_log_dir=args.flight_log_dir, epoch_s=args.epoch, land_only=args.land,
     ) for k, vid in enumerate(vehicles)]
     stop_requested = lambda: stop[0] if stop else None  # noqa: E731
@@ -605,7 +668,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         print(json.dumps(agent.summary()), flush=True)
         return agent.exit_code
     code = EXIT_OK
-    for outcome in run_agents(mission, options, MonotonicClock(), stop_requested=stop_requested):
+    for outcome in run_agents(mission, options, MonotonicClock(), stop_requested=stop_requested,
+                              group_security=group_security):
         if isinstance(outcome, Exception):
             print(f"error: {type(outcome).__name__}: {outcome}", file=sys.stderr)
             code = max(code, EXIT_FAILURE)
@@ -613,6 +677,33 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             print(json.dumps(outcome.summary()), flush=True)
             code = max(code, outcome.exit_code)
     return code
+
+
+def _agent_security(args: argparse.Namespace, mission: Mission, vehicles: list[str]) -> tuple[
+        list[Any], Any, list[str]]:
+    """Each vehicle's bus security, the shared session's (several vehicles), and the listen
+    endpoints; checked before anything starts (bad files or endpoints exit 2)."""
+    from .transport.zenoh_security import check_secure_endpoints, process_group, resolve_security
+
+    folder = args.credentials or mission.security.credentials
+    source = "--credentials" if args.credentials else args.mission
+    securities = [resolve_security(folder, mission.security.required, vid, mission.name,
+                                   mission.ids, source=source) for vid in vehicles]
+    listen = list(args.zenoh_listen)
+    log = logging.getLogger("swarmlink.agent")
+    if securities[0] is None:
+        log.warning("the swarm bus is plain (no credentials): anyone who reaches it can speak "
+                    "for any vehicle; make credentials with 'swarmlink credentials MISSION --out "
+                    "DIR' and pass --credentials DIR")
+        return securities, None, listen
+    assert folder is not None
+    check_secure_endpoints(args.zenoh_connect, "--zenoh-connect", folder)
+    check_secure_endpoints(listen, "--zenoh-listen", folder)
+    listen = listen or ["tls/[::]:0"]  # Zenoh's own default would be plain tcp/[::]:0
+    group = process_group(securities[0], vehicles) if len(vehicles) > 1 else None
+    log.info("the swarm bus is mutual TLS as %s (credentials in %s)",
+             group.identity if group is not None else vehicles[0], folder)
+    return securities, group, listen
 
 
 def _warn_of_tcp_timers(endpoints: list[str], say: Callable[[str], None] | None = None) -> None:
@@ -634,13 +725,29 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
     from .transport.zenoh_bus import BusConfigError, Router, zenoh_config
 
-    listen = args.listen or [ROUTER_DEFAULT_LISTEN]
     if not (math.isfinite(args.status_every) and args.status_every > 0):
         print(f"error: --status-every must be > 0 s; got {args.status_every}", file=sys.stderr)
         return EXIT_USAGE
+    security = None
+    if args.credentials and not args.mission:
+        raise MissionError("--credentials needs --mission FILE: the router's access control "
+                           "names the mission's swarm and vehicles")
+    if args.mission:
+        from .security.credentials import ROUTER_IDENTITY
+        from .transport.zenoh_security import check_secure_endpoints, resolve_security
+        mission = load_mission(args.mission)
+        folder = args.credentials or mission.security.credentials
+        security = resolve_security(folder, mission.security.required, ROUTER_IDENTITY,
+                                    mission.name, mission.ids,
+                                    source="--credentials" if args.credentials else args.mission)
+        if folder is not None:
+            check_secure_endpoints(args.listen, "--listen", folder)
+            check_secure_endpoints(args.connect, "--connect", folder)
+    listen = args.listen or [ROUTER_DEFAULT_LISTEN if security is None
+                             else ROUTER_DEFAULT_LISTEN.replace("tcp/", "tls/", 1)]
     try:
         zenoh_config(args.connect, listen, args.zenoh_config, mode="router",
-                     flags=("--connect", "--listen"))  # bad input: exit 2
+                     flags=("--connect", "--listen"), security=security)  # bad input: exit 2
     except BusConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -652,7 +759,8 @@ def _cmd_router(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     try:
-        router = Router(listen, connect=args.connect, config_file=args.zenoh_config)
+        router = Router(listen, connect=args.connect, config_file=args.zenoh_config,
+                        security=security)
     except BusConfigError as exc:
         print(f"error: {exc}; is another router or program on that port? Choose another "
               "--listen", file=sys.stderr)
@@ -660,6 +768,9 @@ def _cmd_router(args: argparse.Namespace) -> int:
     with router:
         print(f"swarmlink router: listening on {', '.join(router.endpoints)}"
               + (f", connecting to {', '.join(args.connect)}" if args.connect else "")
+              + ("; mutual TLS, access control of swarm " + security.swarm if security else
+                 "; plain TCP: anyone who reaches it can speak for any vehicle (--mission with "
+                 "credentials makes it secure)")
               + "; agents join with --zenoh-connect ENDPOINT (this machine's address); "
               "Ctrl-C stops", file=sys.stderr, flush=True)
         _warn_of_tcp_timers(list(listen) + list(args.connect), say=lambda text: print(

@@ -75,7 +75,15 @@ from .processes import ChildProcess, ProcessRegistry, log_tail
 from .run_summary import MonitorGaps, MonitorView, agents_account, formation_time_s
 from .sim import Trajectory
 from .transport.px4_truth import TruthRecorder
+from .security.credentials import (
+    MONITOR_IDENTITY,
+    ROUTER_IDENTITY,
+    CredentialLayout,
+    check_credentials,
+    make_credentials,
+)
 from .transport.zenoh_bus import PeerBus, Router, zenoh_config
+from .transport.zenoh_security import BusSecurity
 from .truth import read_truth, truth_breach, truth_safety
 
 __all__ = [
@@ -183,6 +191,12 @@ class RunOptions:
     zenoh_config: str | None = None
     """A Zenoh JSON5 config for the embedded router, every agent and the monitor (TLS, access
     control, link settings); the run's own endpoints replace the file's."""
+    credentials: str | None = None
+    """The swarm's credentials folder (``swarmlink credentials``); None: the mission's
+    ``security.credentials``, else throw-away credentials made in the run folder."""
+    insecure: bool = False
+    """Fly on a plain bus (no TLS, no access control), as before credentials existed; refused
+    when the mission's ``security.required`` is true."""
     agent_restarts: int = 2
     """How often an agent process that died (no exit line: killed or crashed) is started again
     over its vehicles, which hold in the offboard-loss action meanwhile; after that many its
@@ -515,11 +529,14 @@ class _AgentSupervisor:
 
 
 def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str, str, int]],
-                router: str, run_dir: Path, t0_s: float) -> list[str]:
+                router: str, run_dir: Path, t0_s: float,
+                credentials: CredentialLayout | None) -> list[str]:
     argv = [options.python, "-m", "swarmlink", "agent", "--mission", os.path.abspath(mission.source)]
     for vehicle_id, url, sysid in group:
         argv += ["--vehicle", vehicle_id, "--mavlink", url, "--sysid", str(sysid)]
-    argv += ["--zenoh-connect", router, "--zenoh-listen", "tcp/127.0.0.1:0"]
+    argv += ["--zenoh-connect", router, "--zenoh-listen", _loopback(credentials)]
+    if credentials is not None:
+        argv += ["--credentials", str(credentials.root.resolve())]
     if options.zenoh_config is not None:
         argv += ["--zenoh-config", os.path.abspath(options.zenoh_config)]
     # Flight logs beside the truth file's clock (s since launch): the two line up.
@@ -549,6 +566,33 @@ def _mock_argv(mission: Mission, options: RunOptions, truth: Path, t0_s: float) 
     return argv
 
 
+def _loopback(credentials: CredentialLayout | None) -> str:
+    """Any free loopback port, on a TLS link when the bus is secure."""
+    return "tcp/127.0.0.1:0" if credentials is None else "tls/127.0.0.1:0"
+
+
+def run_credentials(mission: Mission, options: RunOptions, run_dir: Path) -> CredentialLayout | None:
+    """The credentials the run's sessions use (None: a plain bus, ``--insecure``).
+
+    The folder of ``--credentials`` or the mission's ``security.credentials``, checked for every
+    vehicle, the router and the monitor; else new throw-away ones in ``run_dir/credentials``
+    (with a process-group certificate per agent process that flies several vehicles), valid for
+    two days, so that the default run is as secure as the field.
+
+    Raises:
+        CredentialError: a file of the named folder is missing or breaks a rule.
+    """
+    if options.insecure:
+        return None
+    identities = (*mission.ids, ROUTER_IDENTITY, MONITOR_IDENTITY)
+    folder = options.credentials or mission.security.credentials
+    if folder is not None:
+        return check_credentials(folder, identities)
+    groups = [[vid for vid, _, _ in g] for g in _agent_groups(mission, options) if len(g) > 1]
+    return make_credentials(run_dir / "credentials", mission.name, mission.ids, valid_days=2.0,
+                            groups=groups)
+
+
 def check_options(mission: Mission, options: RunOptions) -> None:
     """Refuse options that cannot work for ``mission`` before anything starts.
 
@@ -558,6 +602,16 @@ def check_options(mission: Mission, options: RunOptions) -> None:
             kinematics, or PX4 SITL asked for more than it can fly (ports fixed by PX4).
         px4_sitl.Px4BuildError: the PX4 SITL folder is not a build (also a usage error).
     """
+    if options.insecure and mission.security.required:
+        raise RunOptionsError(f"--insecure: {mission.source} sets security.required, so no "
+                              "session of this swarm may run without credentials")
+    if (options.vehicles_per_process > 1 and not options.insecure
+            and (options.credentials or mission.security.credentials)):
+        raise RunOptionsError(
+            "--vehicles-per-process with your own credentials: an agent process that flies "
+            "several vehicles needs a process-group certificate, which only the run's own "
+            "throw-away credentials have; drop --credentials (and security.credentials) for a "
+            "simulated swarm, or fly one vehicle per process")
     n = len(mission.vehicles)
     if options.vehicle_kind == "external" and mission.origin is None:
         # Real vehicles each have their own home: with no origin the mission frame would be
@@ -661,9 +715,16 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
     ids = mission.ids
     with _SignalFlag() as signals, contextlib.ExitStack() as stack:
         try:
-            with Router("tcp/127.0.0.1:0", config_file=options.zenoh_config) as router:
+            credentials = run_credentials(mission, options, run_dir)
+            security = (lambda identity: None) if credentials is None else (
+                lambda identity: BusSecurity.of(credentials, identity, mission.name, ids))
+            with Router(_loopback(credentials), config_file=options.zenoh_config,
+                        security=security(ROUTER_IDENTITY)) as router:
                 endpoint = router.endpoints[0]
                 view.event(f"zenoh router on {endpoint}; run folder {run_dir}")
+                view.event("plain bus (--insecure): anyone on this machine could speak for a "
+                           "vehicle" if credentials is None else
+                           f"mutual TLS and access control; credentials in {credentials.root}")
                 vehicle_procs: list[ChildProcess] = []
                 if options.vehicle_kind == "mock":
                     vehicle_procs.append(_start_mock(mission, options, processes, truth, view,
@@ -678,17 +739,26 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                 for group in groups:
                     child = supervisor.start(_agent_process_name(group),
                                              _agent_argv(mission, options, group, endpoint,
-                                                         run_dir, t0),
+                                                         run_dir, t0, credentials),
                                              [vid for vid, _, _ in group])
                     agents.update((vid, child) for vid, _, _ in group)
                 view.event(f"started {len(agents)} agents" + (
                     f" in {len(groups)} processes" if len(groups) != len(agents) else ""))
-                monitor_config = zenoh_config([endpoint], ["tcp/127.0.0.1:0"], options.zenoh_config)
+                monitor_config = zenoh_config([endpoint], [_loopback(credentials)],
+                                              options.zenoh_config,
+                                              security=security(MONITOR_IDENTITY))
                 with PeerBus(mission.name, None, config=monitor_config, clock=clock,
                              peers=ids) as bus:
-                    return _monitor(mission, options, view, bus, processes, agents,
-                                    vehicle_procs, truth, signals, should_stop, t0, run_dir,
-                                    supervisor)
+                    result = _monitor(mission, options, view, bus, processes, agents,
+                                      vehicle_procs, truth, signals, should_stop, t0, run_dir,
+                                      supervisor)
+                    result.summary["security"] = {
+                        "bus": "plain" if credentials is None else "mutual_tls",
+                        "credentials": None if credentials is None else str(credentials.root),
+                        "throwaway": credentials is not None
+                        and not (options.credentials or mission.security.credentials),
+                    }
+                    return result
         finally:
             _stop_all(processes, options.stop_grace_s)
 

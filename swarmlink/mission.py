@@ -76,6 +76,7 @@ __all__ = [
     "ConvergenceConfig",
     "NetworkConfig",
     "FailsafeConfig",
+    "SecurityConfig",
     "Mission",
     "load_mission",
     "parse_mission",
@@ -242,6 +243,18 @@ class FailsafeConfig:
 
 
 @dataclass(frozen=True)
+class SecurityConfig:
+    """Who may speak on the swarm bus (README "Security"; ``security/credentials.py``)."""
+
+    credentials: str | None = None
+    """The credentials folder (``swarmlink credentials``), relative paths resolved against the
+    mission file's folder; None: none named (``swarmlink run`` makes throw-away ones)."""
+    required: bool = False
+    """True: no session of this swarm runs without valid credentials (an agent, router or run
+    without them exits 2); False: an agent without credentials joins a plain bus, warned."""
+
+
+@dataclass(frozen=True)
 class Mission:
     """A fully validated mission. Build it with ``load_mission`` or ``parse_mission``."""
 
@@ -269,6 +282,8 @@ class Mission:
     """Neighbour staleness."""
     failsafe: FailsafeConfig = field(default=FailsafeConfig(), kw_only=True)
     """Autopilot failsafe settings the agents apply."""
+    security: SecurityConfig = field(default=SecurityConfig(), kw_only=True)
+    """Credentials of the swarm bus."""
     planar: bool
     """True when all targets (for consensus: all starts) share one down value."""
     source: str
@@ -329,7 +344,7 @@ class _VehicleLines:
 
 
 _TOP_KEYS = ("swarmlink", "name", "origin", "control", "graph", "vehicles", "obstacles",
-             "avoidance", "convergence", "on_converged", "network", "failsafe")
+             "avoidance", "convergence", "on_converged", "network", "failsafe", "security")
 _CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rate_hz",
                  "velocity_bias_correction")
 _VEHICLE_KEYS = ("id", "start", "target", "heading", "mavlink", "sysid")
@@ -338,6 +353,7 @@ _AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius", "
 _CONVERGENCE_KEYS = ("tolerance", "tolerance_m", "timeout_s", "hold_s")
 _NETWORK_KEYS = ("stale_after_s",)
 _FAILSAFE_KEYS = ("offboard_loss",)
+_SECURITY_KEYS = ("credentials", "required")
 
 
 def _check_version(ck: Checker, root: LineDict) -> int:
@@ -656,6 +672,24 @@ def _check_failsafe(ck: Checker, root: LineDict) -> FailsafeConfig:
         offboard_loss=ck.choice(m, "offboard_loss", "failsafe", OFFBOARD_LOSS, d.offboard_loss))
 
 
+def _check_security(ck: Checker, root: LineDict, source: str) -> SecurityConfig:
+    m = ck.optional_mapping(root, "security", _SECURITY_KEYS)
+    if m is None:
+        return SecurityConfig()
+    credentials = None
+    if m.get("credentials") is not None:
+        folder = ck.string(m, "credentials", "security")
+        if not folder.strip():
+            ck.fail(m.key_lines["credentials"], "security.credentials",
+                    "must name a folder (made by 'swarmlink credentials MISSION --out DIR')",
+                    show(folder))
+        credentials = os.path.join(os.path.dirname(source), os.path.expanduser(folder))
+    # Naming credentials asks for them: a vehicle that cannot find its files must not quietly
+    # join a plain bus.
+    required = ck.boolean(m, "required", "security", default=credentials is not None)
+    return SecurityConfig(credentials=credentials, required=required)
+
+
 # --------------------------------------------------------------------------------------------
 # Layer 3: whole-mission checks.
 
@@ -672,6 +706,17 @@ def _approach_line(m: Mission) -> str:
             f"{horizon_s:.3g} s (response time {a.response_time_s:g} s): slows from "
             f"{slow_m:.3g} m of its surface at max_speed; margin {a.margin_m:g} m, needs "
             f"{needed_margin_m(c, a):.3g} m (position error + one control step)")
+
+
+def _security_line(sec: SecurityConfig) -> str:
+    """What the bus's security means for this mission (the files are checked by the CLI)."""
+    if sec.credentials is None:
+        return ("security: no credentials named: 'swarmlink run' makes throw-away ones for its "
+                "run; an agent " + ("refuses to fly without --credentials" if sec.required
+                                    else "without --credentials joins a plain, open bus"))
+    return (f"security: mutual TLS with the credentials in {sec.credentials}"
+            + ("; required" if sec.required else "; not required (agents without them join "
+               "a plain bus)"))
 
 
 def _abbreviate(ids: Sequence[str], limit: int = 8) -> str:
@@ -829,6 +874,7 @@ def parse_mission(text: str, source: str) -> Mission:
     on_converged = ck.choice(root, "on_converged", "", ON_CONVERGED, "land")
     network = _check_network(ck, root, control)
     failsafe = _check_failsafe(ck, root)
+    security = _check_security(ck, root, source)
     planar = _check_formation(ck, root, control, specs, lines, edges, obstacles, obstacle_lines,
                               avoidance)
     _check_margin_step(ck, root, control, avoidance, bool(obstacles))
@@ -842,7 +888,7 @@ def parse_mission(text: str, source: str) -> Mission:
         schema_version=version, name=name, origin=origin, control=control, edges=edges,
         vehicles=tuple(specs), obstacles=tuple(obstacles), avoidance=avoidance,
         convergence=convergence, on_converged=on_converged, network=network, failsafe=failsafe,
-        planar=planar, source=source, warnings=tuple(ck.warnings),
+        security=security, planar=planar, source=source, warnings=tuple(ck.warnings),
     )
 
 
@@ -951,6 +997,7 @@ def summarize_mission(m: Mission) -> list[str]:
         f"({stale * c.rate_hz:.3g} control periods)",
         f"failsafe: on offboard loss PX4 does {_FAILSAFE_WORDS[m.failsafe.offboard_loss]} "
         "(COM_OBL_RC_ACT)",
+        _security_line(m.security),
         mavlink,
         f"sampled loop: gain*lambda_max/rate_hz = {loop:.3g} ({verdict}; lambda_max "
         f"{lam:.4g}; oscillates from 1, diverges from 2)",

@@ -14,6 +14,15 @@ Layout of a credentials folder (``swarmlink credentials MISSION --out DIR``)::
     DIR/vehicles/<id>/key.pem        its private key
     DIR/router/cert.pem, key.pem     the router's (common name ``@router``)
     DIR/monitor/cert.pem, key.pem    the ground monitor's (common name ``@monitor``)
+    DIR/groups/<k>/cert.pem, key.pem one agent process that flies several vehicles
+                                     (``--vehicles-per-process``; common name ``@group-<k>``)
+
+An agent process that flies several vehicles holds one Zenoh session for all of them, and a
+session has one TLS identity, so such a process needs a certificate of its own that may speak
+for exactly its vehicles. The vehicles it may speak for are in the certificate itself (subject
+alternative names ``urn:swarmlink:vehicle:<id>``), signed by the CA like everything else, so
+no unsigned file can widen what a group may say. Only ``swarmlink run`` makes groups, for its
+own simulated swarms; a field vehicle has one agent and its own certificate.
 
 Vehicle ids are ``[A-Za-z0-9_-]{1,64}`` (messages.py), so the ``@`` of the router's and the
 monitor's common names keeps them apart from any vehicle. Each swarm gets its own CA, so another
@@ -44,11 +53,14 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from swarmlink.errors import MissionError
 
 __all__ = [
+    "GROUP_PREFIX",
     "MONITOR_IDENTITY",
     "ROUTER_IDENTITY",
     "CredentialError",
     "CredentialLayout",
     "check_credentials",
+    "group_vehicles",
+    "survey_credentials",
     "make_credentials",
 ]
 
@@ -56,6 +68,9 @@ ROUTER_IDENTITY: Final = "@router"
 """Common name of the router's certificate."""
 MONITOR_IDENTITY: Final = "@monitor"
 """Common name of the ground monitor's certificate."""
+GROUP_PREFIX: Final = "@group-"
+"""Common names of process groups: ``@group-<k>`` (module docstring)."""
+_VEHICLE_URN: Final = "urn:swarmlink:vehicle:"
 
 DEFAULT_VALID_DAYS: Final = 365
 _CLOCK_SKEW: Final = dt.timedelta(minutes=5)
@@ -87,7 +102,17 @@ class CredentialLayout:
             return self.root / "router"
         if identity == MONITOR_IDENTITY:
             return self.root / "monitor"
+        if identity.startswith(GROUP_PREFIX):
+            return self.root / "groups" / identity[len(GROUP_PREFIX):]
         return self.root / "vehicles" / identity
+
+    def group_identities(self) -> tuple[str, ...]:
+        """The process groups' common names whose certificates are in this folder, sorted."""
+        folder = self.root / "groups"
+        if not folder.is_dir():
+            return ()
+        return tuple(sorted(f"{GROUP_PREFIX}{p.name}" for p in folder.iterdir()
+                            if (p / "cert.pem").is_file()))
 
     def cert(self, identity: str) -> Path:
         return self.folder(identity) / "cert.pem"
@@ -132,6 +157,7 @@ def make_credentials(
     valid_days: float = DEFAULT_VALID_DAYS,
     now: dt.datetime | None = None,
     hosts: Sequence[str] = ("localhost", "127.0.0.1"),
+    groups: Sequence[Sequence[str]] = (),
 ) -> CredentialLayout:
     """Make a new CA and a certificate and key for every vehicle, the router and the monitor.
 
@@ -143,6 +169,7 @@ def make_credentials(
         now: when they start (UTC); None: now.
         hosts: names and IP addresses put in every certificate's subject alternative names,
             for TLS stacks that check the name of the host they connect to.
+        groups: the vehicles of each agent process that flies several (``@group-1``, ...).
     """
     start = (now or dt.datetime.now(dt.timezone.utc)) - _CLOCK_SKEW
     end = start + _CLOCK_SKEW + dt.timedelta(days=valid_days)
@@ -172,7 +199,11 @@ def make_credentials(
             sans.append(x509.IPAddress(ipaddress.ip_address(host)))
         except ValueError:
             sans.append(x509.DNSName(host))
-    for identity in (*vehicle_ids, ROUTER_IDENTITY, MONITOR_IDENTITY):
+    speaks_for: dict[str, Sequence[str]] = {
+        f"{GROUP_PREFIX}{k}": group for k, group in enumerate(groups, start=1)}
+    for identity in (*vehicle_ids, ROUTER_IDENTITY, MONITOR_IDENTITY, *speaks_for):
+        names = sans + [x509.UniformResourceIdentifier(f"{_VEHICLE_URN}{vid}")
+                        for vid in speaks_for.get(identity, ())]
         key = ec.generate_private_key(ec.SECP256R1())
         cert = (
             x509.CertificateBuilder()
@@ -188,7 +219,7 @@ def make_credentials(
             # Every identity is both a TLS server (it listens) and a client (it connects).
             .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
                                                   ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-            .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+            .add_extension(x509.SubjectAlternativeName(names), critical=False)
             .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
                            critical=False)
             .sign(ca_key, hashes.SHA256())
@@ -219,6 +250,21 @@ def _load_cert(path: Path, what: str) -> x509.Certificate:
 def _common_name(cert: x509.Certificate) -> str | None:
     names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
     return str(names[0].value) if names else None
+
+
+def group_vehicles(layout: CredentialLayout, identity: str) -> tuple[str, ...]:
+    """The vehicles a process group's certificate may speak for (module docstring).
+
+    Raises:
+        CredentialError: the certificate is missing or unreadable.
+    """
+    cert = _load_cert(layout.cert(identity), f"{identity}'s certificate")
+    try:
+        sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:
+        return ()
+    return tuple(uri[len(_VEHICLE_URN):] for uri in sans.get_values_for_type(
+        x509.UniformResourceIdentifier) if uri.startswith(_VEHICLE_URN))
 
 
 def _check_validity(path: Path, cert: x509.Certificate, now: dt.datetime) -> None:
@@ -286,3 +332,29 @@ def check_credentials(
                                                serialization.PublicFormat.SubjectPublicKeyInfo):
             raise CredentialError(f"{key_path}: the key does not match {cert_path}")
     return layout
+
+
+def survey_credentials(
+    root: str | os.PathLike[str],
+    identities: Sequence[str],
+    *,
+    now: dt.datetime | None = None,
+) -> tuple[CredentialLayout, tuple[str, ...], dt.datetime]:
+    """Check the identities whose files are in ``root`` (``check_credentials``), and say which
+    are not there: a ground station holds them all, a vehicle's companion computer only its own.
+
+    Returns:
+        The layout, the identities whose files are missing, and when the first certificate
+        checked expires (UTC).
+
+    Raises:
+        CredentialError: the folder or the CA certificate is missing, or a file that is there
+            breaks a rule.
+    """
+    now = now or dt.datetime.now(dt.timezone.utc)
+    layout = check_credentials(root, (), now=now)
+    present = [i for i in identities if layout.cert(i).exists() or layout.key(i).exists()]
+    check_credentials(root, present, now=now)
+    expiry = min(_load_cert(path, "certificate").not_valid_after_utc
+                 for path in (layout.ca_cert, *(layout.cert(i) for i in present)))
+    return layout, tuple(i for i in identities if i not in present), expiry

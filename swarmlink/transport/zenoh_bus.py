@@ -71,6 +71,8 @@ from typing import Any, Final
 
 import zenoh
 
+from typing import TYPE_CHECKING
+
 from swarmlink.clock import Clock
 from swarmlink.errors import SwarmlinkError
 from swarmlink.messages import (
@@ -100,6 +102,9 @@ __all__ = [
     "sender_from_state_key",
     "sender_from_alive_key",
 ]
+
+if TYPE_CHECKING:  # a plain bus does not load the certificate code
+    from swarmlink.transport.zenoh_security import BusSecurity
 
 log = logging.getLogger(__name__)
 
@@ -263,6 +268,7 @@ def zenoh_config(
     mode: str | None = None,
     *,
     flags: tuple[str, str] = ("--zenoh-connect", "--zenoh-listen"),
+    security: BusSecurity | None = None,
 ) -> zenoh.Config:
     """Build a session configuration from the ``--zenoh-*`` flags.
 
@@ -280,6 +286,9 @@ def zenoh_config(
         mode: ``"peer"``, ``"client"`` or ``"router"``; None keeps the file's mode, or Zenoh's
             default (peer) without a file.
         flags: the command-line names of ``connect`` and ``listen``, for error messages.
+        security: who this session is on a secure bus (``zenoh_security.BusSecurity``): mutual
+            TLS links only and the swarm's access control, over the file's settings; its
+            endpoints must then be ``tls/``. None: the file's settings (or plain TCP).
 
     Returns:
         A config for ``PeerBus`` or ``zenoh.open``.
@@ -309,6 +318,11 @@ def zenoh_config(
     for path, value in LOSSY_LINK_SETTINGS.items():
         if config.get_json(path) == plain.get_json(path):  # a value the file chose is kept
             _insert(config, path, value, path)
+    if security is not None:
+        try:
+            security.apply(config)
+        except zenoh.ZError as exc:
+            raise BusConfigError(f"secure bus settings: {_zerror_text(exc)}") from exc
     return config
 
 
@@ -1040,6 +1054,7 @@ class Router:
         listen: the endpoint(s) to listen on, e.g. ``"tcp/127.0.0.1:0"`` (any free loopback port).
         connect: routers (or peers) to connect to, e.g. ``["tcp/198.18.0.2:7447"]``.
         config_file: an optional Zenoh config file applied first (see ``zenoh_config``).
+        security: the router's identity on a secure bus (see ``zenoh_config``); None: plain.
         timeout_s: how long to wait for the admin space to report the bound endpoints [s].
 
     Raises:
@@ -1049,10 +1064,12 @@ class Router:
 
     def __init__(
         self, listen: str | Sequence[str] = "tcp/127.0.0.1:0", *,
-        connect: Sequence[str] = (), config_file: str | None = None, timeout_s: float = 5.0,
+        connect: Sequence[str] = (), config_file: str | None = None,
+        security: BusSecurity | None = None, timeout_s: float = 5.0,
     ) -> None:
         endpoints = [listen] if isinstance(listen, str) else list(listen)
-        config = zenoh_config(list(connect), endpoints, config_file, mode="router")
+        config = zenoh_config(list(connect), endpoints, config_file, mode="router",
+                              security=security)
         _insert(config, "adminspace/enabled", True, "adminspace")
         self._session = _open_session(config, f"the router on {', '.join(endpoints) or 'its default endpoints'}")
         try:

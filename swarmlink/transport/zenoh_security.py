@@ -31,19 +31,56 @@ and router mode):
 
 from __future__ import annotations
 
+import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
 
+from swarmlink.errors import MissionError
 from swarmlink.security.credentials import (
     MONITOR_IDENTITY,
     ROUTER_IDENTITY,
+    CredentialError,
     CredentialLayout,
+    check_credentials,
+    group_vehicles,
 )
 
-__all__ = ["access_control", "secure_config", "tls_settings"]
+__all__ = ["SECURE_SCHEMES", "BusSecurity", "access_control", "check_secure_endpoints",
+           "process_group", "resolve_security", "secure_config", "tls_settings"]
+
+SECURE_SCHEMES = ("tls/",)
+"""Endpoint schemes a secure session may use (``transport/link/protocols`` below)."""
+
+
+@dataclass(frozen=True)
+class BusSecurity:
+    """Who a session is on a secure bus, and the swarm whose rules it applies."""
+
+    layout: CredentialLayout
+    """The credentials folder (checked by ``security/credentials.check_credentials``)."""
+    identity: str
+    """The common name this session presents: a vehicle id, ``@router``, ``@monitor`` or a
+    process group's ``@group-<k>``."""
+    swarm: str
+    vehicle_ids: tuple[str, ...]
+    groups: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    """Process groups this session accepts, and the vehicles each may speak for."""
+
+    @classmethod
+    def of(cls, layout: CredentialLayout, identity: str, swarm: str,
+           vehicle_ids: Sequence[str]) -> BusSecurity:
+        """The security of ``identity``, with the process groups found in ``layout``."""
+        groups = {g: group_vehicles(layout, g) for g in layout.group_identities()}
+        return cls(layout, identity, swarm, tuple(vehicle_ids), groups)
+
+    def apply(self, config: zenoh.Config) -> zenoh.Config:
+        """``config`` with mutual TLS as ``identity`` and the swarm's access control."""
+        return secure_config(config, self.layout, self.identity, self.swarm, self.vehicle_ids,
+                             self.groups)
 
 _READ = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query")
 _DELIVER = ("put", "delete", "declare_subscriber", "liveliness_token",
@@ -67,8 +104,13 @@ def tls_settings(layout: CredentialLayout, identity: str) -> dict[str, Any]:
     }
 
 
-def access_control(swarm: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
-    """The ``access_control`` block every session of swarm ``swarm`` applies (module docstring)."""
+def access_control(swarm: str, vehicle_ids: Sequence[str],
+                   groups: Mapping[str, Sequence[str]] | None = None) -> dict[str, Any]:
+    """The ``access_control`` block every session of swarm ``swarm`` applies (module docstring).
+
+    ``groups`` maps a process group's common name to the vehicles it may speak for (each of
+    them must be one of ``vehicle_ids``; others are ignored)."""
+    groups = groups or {}
     root = f"swarmlink/{swarm}"
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
@@ -83,6 +125,15 @@ def access_control(swarm: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
         subjects.append({"id": f"vehicle-{vid}", "cert_common_names": [vid]})
         policies.append({"id": f"speak-{vid}", "rules": [f"own-{vid}", f"alive-{vid}"],
                          "subjects": [f"vehicle-{vid}"]})
+    known = set(vehicle_ids)
+    for k, (group, members) in enumerate(sorted(groups.items())):
+        own = [vid for vid in members if vid in known]
+        if not own:
+            continue
+        subjects.append({"id": f"group-{k}", "cert_common_names": [group]})
+        policies.append({"id": f"group-{k}-speaks",
+                         "rules": [r for vid in own for r in (f"own-{vid}", f"alive-{vid}")],
+                         "subjects": [f"group-{k}"]})
     rules += [
         {"id": "read", "messages": list(_READ), "flows": ["ingress"], "permission": "allow",
          "key_exprs": [f"{root}/**"]},
@@ -94,7 +145,8 @@ def access_control(swarm: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
          "permission": "allow", "key_exprs": [f"{root}/alive/**"]},
     ]
     subjects += [
-        {"id": "members", "cert_common_names": [*vehicle_ids, ROUTER_IDENTITY, MONITOR_IDENTITY]},
+        {"id": "members", "cert_common_names": [*vehicle_ids, *sorted(groups), ROUTER_IDENTITY,
+                                                MONITOR_IDENTITY]},
         {"id": "routers", "cert_common_names": [ROUTER_IDENTITY]},
     ]
     policies += [
@@ -106,9 +158,72 @@ def access_control(swarm: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
 
 
 def secure_config(config: zenoh.Config, layout: CredentialLayout, identity: str, swarm: str,
-                  vehicle_ids: Sequence[str]) -> zenoh.Config:
+                  vehicle_ids: Sequence[str],
+                  groups: Mapping[str, Sequence[str]] | None = None) -> zenoh.Config:
     """``config`` with mutual TLS as ``identity`` and the swarm's access control (in place)."""
     for key, value in tls_settings(layout, identity).items():
         config.insert_json5(f"transport/link/{key}", json.dumps(value))
-    config.insert_json5("access_control", json.dumps(access_control(swarm, vehicle_ids)))
+    config.insert_json5("access_control", json.dumps(access_control(swarm, vehicle_ids, groups)))
     return config
+
+
+def resolve_security(folder: str | None, required: bool, identity: str, swarm: str,
+                     vehicle_ids: Sequence[str], *, source: str) -> BusSecurity | None:
+    """The security of a session of ``identity``, checked before anything starts.
+
+    Args:
+        folder: the credentials folder (a flag's, else the mission's ``security.credentials``),
+            or None.
+        required: the mission's ``security.required``.
+        source: where ``folder`` and ``required`` came from, for the message (the mission
+            file, or a flag).
+
+    Returns:
+        None when no folder is named and security is not required (a plain bus).
+
+    Raises:
+        MissionError: security is required and no folder is named.
+        CredentialError: a file of ``identity`` or the CA is missing or breaks a rule.
+    """
+    if folder is None:
+        if required:
+            raise MissionError(
+                f"{source}: security.required is true, so every session needs the swarm's "
+                "credentials: pass --credentials DIR (made by 'swarmlink credentials MISSION "
+                "--out DIR'), or set security.credentials")
+        return None
+    layout = check_credentials(folder, [identity])
+    return BusSecurity.of(layout, identity, swarm, vehicle_ids)
+
+
+def process_group(security: BusSecurity, vehicles: Sequence[str]) -> BusSecurity:
+    """The security of one session that flies ``vehicles``: the process group's certificate
+    that speaks for exactly them (``security/credentials.py``).
+
+    Raises:
+        CredentialError: the folder has no such group, or its files break a rule.
+    """
+    wanted = set(vehicles)
+    for group, members in security.groups.items():
+        if set(members) == wanted:
+            check_credentials(security.layout.root, [group])
+            return dataclasses.replace(security, identity=group)
+    raise CredentialError(
+        f"{security.layout.root / 'groups'}: no process-group certificate speaks for exactly "
+        f"{', '.join(vehicles)}; one agent process flies several vehicles on a secure bus only "
+        "with one ('swarmlink run --vehicles-per-process K' makes them for its own run): fly "
+        "one vehicle per process")
+
+
+def check_secure_endpoints(endpoints: Sequence[str], flag: str, folder: str) -> None:
+    """Refuse a plain endpoint on a secure session, naming the flag (a usage error).
+
+    Raises:
+        MissionError: an endpoint that is not ``tls/...``.
+    """
+    for endpoint in endpoints:
+        if not endpoint.startswith(SECURE_SCHEMES):
+            scheme, _, rest = endpoint.partition("/")
+            raise MissionError(
+                f"{flag} {endpoint}: the swarm's bus is secure (credentials in {folder}), so "
+                f"every link is mutual TLS: use tls/{rest or 'HOST:PORT'}")
