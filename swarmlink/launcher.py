@@ -24,6 +24,12 @@ PIDs are kept in ``pids.json`` of the run folder, next to their logs (``mock.log
 ``agent-ID.log`` with stderr, ``agent-ID.out`` with the agent's JSON exit line); the registry
 that does this is ``processes.py``.
 
+The bus is secure by default: the router, every agent and the monitor hold certificates of the
+run's own throw-away CA (``credentials/`` in the run folder; or the mission's or
+``--credentials`` folder), every link is mutual TLS, and each vehicle's certificate may speak
+only for it (``transport/zenoh_security.py``). ``bus.json`` in the run folder says where the
+router listens and where the credentials are, for a tool of your own to join.
+
 What the summary measures (the reported positions, not ground truth, except ``truth``):
 
 - ``converged``: V (the sum of every agent's latest ``v_share``) fell below the tolerance while
@@ -40,6 +46,8 @@ What the summary measures (the reported positions, not ground truth, except ``tr
   or SIH's), or None when the vehicles give no truth (``mock=False``).
 - ``ok``: the run's verdict, as the exit code says it (converged, every agent landed and exited 0,
   nothing failed).
+- ``security``: ``bus`` (``mutual_tls`` or ``plain``), ``credentials`` (the folder, or None) and
+  ``throwaway`` (the run made them).
 """
 
 from __future__ import annotations
@@ -571,6 +579,16 @@ def _loopback(credentials: CredentialLayout | None) -> str:
     return "tcp/127.0.0.1:0" if credentials is None else "tls/127.0.0.1:0"
 
 
+def _write_bus_file(run_dir: Path, endpoint: str, credentials: CredentialLayout | None) -> None:
+    """``bus.json`` in the run folder: where a tool may join the run's bus (a monitor of your
+    own, with the run's ``@monitor`` credentials), written before any agent starts."""
+    data = {"router": endpoint, "security": "plain" if credentials is None else "mutual_tls",
+            "credentials": None if credentials is None else str(credentials.root.resolve())}
+    tmp = run_dir / "bus.json.tmp"
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.replace(run_dir / "bus.json")
+
+
 def run_credentials(mission: Mission, options: RunOptions, run_dir: Path) -> CredentialLayout | None:
     """The credentials the run's sessions use (None: a plain bus, ``--insecure``).
 
@@ -722,6 +740,7 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                         security=security(ROUTER_IDENTITY)) as router:
                 endpoint = router.endpoints[0]
                 view.event(f"zenoh router on {endpoint}; run folder {run_dir}")
+                _write_bus_file(run_dir, endpoint, credentials)
                 view.event("plain bus (--insecure): anyone on this machine could speak for a "
                            "vehicle" if credentials is None else
                            f"mutual TLS and access control; credentials in {credentials.root}")

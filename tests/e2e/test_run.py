@@ -30,7 +30,8 @@ pytestmark = pytest.mark.e2e
 
 SUMMARY_KEYS = {"converged", "time_s", "final_V", "final_error_m", "max_speed",
                 "min_obstacle_clearance", "min_inter_agent_distance", "final_positions", "phases",
-                "dropped", "vehicles", "truth", "ok", "monitor_gaps_s", "no_exit_line"}
+                "dropped", "vehicles", "truth", "ok", "monitor_gaps_s", "no_exit_line",
+                "security"}
 # Faster landing and disarm than PX4's defaults keep the test short; speeds stay within
 # max_speed + 0.5 m/s (take-off climbs at MPC_TKO_SPEED 1.5 m/s).
 FAST_LANDING = ["MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
@@ -89,6 +90,11 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
     assert len(lines) == 1, f"--json must print exactly one line; got {out!r}"
     summary = json.loads(lines[0])
     assert set(summary) == SUMMARY_KEYS
+    # The default run is secure: its own throw-away CA in the run folder, mutual TLS links.
+    assert summary["security"] == {"bus": "mutual_tls", "throwaway": True,
+                                   "credentials": str(run_dir / "credentials")}
+    bus = json.loads((run_dir / "bus.json").read_text())
+    assert bus["router"].startswith("tls/127.0.0.1:") and bus["security"] == "mutual_tls"
     assert summary["converged"] is True and summary["ok"] is True
     assert summary["no_exit_line"] == [] and summary["monitor_gaps_s"] == 0.0
     assert summary["final_V"] < mission.convergence.tolerance

@@ -640,6 +640,8 @@ def test_summary_states_the_key_facts() -> None:
         "on converged: hold the formation 2 s, then land",
         "network: a neighbour is stale after 0.5 s (25 control periods)",
         "failsafe: on offboard loss PX4 does hold (COM_OBL_RC_ACT)",
+        "security: no credentials named: 'swarmlink run' makes throw-away ones for its run; an "
+        "agent without --credentials joins a plain, open bus",
         "mavlink: no vehicle sets mavlink or sysid (the launcher's defaults)",
         "sampled loop: gain*lambda_max/rate_hz = 0.09 (stable; lambda_max 3; oscillates from 1, "
         "diverges from 2)",
