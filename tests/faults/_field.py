@@ -1,7 +1,12 @@
 """A swarm laid out as in the field, on one machine: every vehicle's agent and mock vehicle on
 a "companion computer" of its own (a network namespace), routers on machines of their own, all
 joined by veth links into one bridge (``_netns.Lan``). Used by the fault tests and
-``bench/bench_faults.py``.
+``bench/bench_partition.py``.
+
+The bus is deployed as the README's "Security" says: one ``swarmlink credentials`` folder on
+the "ground station" (here ``out/credentials``), and on each machine a folder with only the
+swarm's CA certificate and that machine's own certificate and key (``out/creds-NAME``); every
+link is mutual TLS.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import IO, Any
 from _netns import Lan
 from swarmlink.launcher import mission_home
 from swarmlink.mission import Mission
+from swarmlink.security.credentials import ROUTER_IDENTITY, CredentialLayout, make_credentials
 
 __all__ = ["Field", "flight_gaps", "ring_mission"]
 
@@ -42,6 +48,17 @@ def ring_mission(n: int, *, hold_s: float = 2.0) -> str:
     lines.append("avoidance: {agent_radius: 0.5}")
     lines.append(f"convergence: {{tolerance_m: 0.05, timeout_s: 120, hold_s: {hold_s:g}}}")
     return "\n".join(lines) + "\n"
+
+
+def deploy(ground: CredentialLayout, identity: str, to: Path) -> CredentialLayout:
+    """What one machine gets of the ground station's credentials: the CA certificate and its
+    own folder (never the CA's key, nor anyone else's key), in the same layout."""
+    machine = CredentialLayout(to)
+    to.mkdir(parents=True, exist_ok=True)
+    subprocess.run(["cp", "-a", "--parents", str(ground.ca_cert.relative_to(ground.root)),
+                    str(ground.folder(identity).relative_to(ground.root)), str(to.resolve())],
+                   cwd=ground.root, check=True)
+    return machine
 
 
 def flight_gaps(flight_log: Path, longer_than_s: float = 0.25) -> list[tuple[float, float]]:
@@ -82,7 +99,12 @@ class Field:
 
     def __enter__(self) -> Field:
         self.lan.__enter__()
-        self.routers = [f"tcp/{self.lan.address[h]}:{ROUTER_PORT}" for h in self.router_names]
+        self.routers = [f"tls/{self.lan.address[h]}:{ROUTER_PORT}" for h in self.router_names]
+        ground = make_credentials(self.out / "credentials", self.mission.name, self.mission.ids)
+        self.credentials = {name: deploy(ground, ROUTER_IDENTITY, self.out / f"creds-{name}")
+                            for name in self.router_names}
+        self.credentials.update((vid, deploy(ground, vid, self.out / f"creds-{vid}"))
+                                for vid in self.mission.ids)
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -99,7 +121,9 @@ class Field:
 
     def start_routers(self) -> None:
         for k, name in enumerate(self.router_names):
-            argv = [sys.executable, "-m", "swarmlink", "router", "--listen", self.routers[k]]
+            argv = [sys.executable, "-m", "swarmlink", "router", "--listen", self.routers[k],
+                    "--mission", str(self.mission.source),
+                    "--credentials", str(self.credentials[name].root)]
             if k:
                 argv += ["--connect", self.routers[0]]
             self.start(f"router-{name}", name, argv)
@@ -120,7 +144,8 @@ class Field:
         argv = [sys.executable, "-m", "swarmlink", "agent", "--mission", str(self.mission.source),
                 "--vehicle", vehicle_id, "--mavlink", "udpin://0.0.0.0:14540",
                 "--sysid", str(k + 1), "--origin", self.home_arg,
-                "--zenoh-listen", f"tcp/{self.lan.address[vehicle_id]}:0",
+                "--zenoh-listen", f"tls/{self.lan.address[vehicle_id]}:0",
+                "--credentials", str(self.credentials[vehicle_id].root),
                 "--flight-log-dir", str(self.out), "--epoch", f"{self.epoch_s:.6f}"]
         for endpoint in (self.routers if routers is None else routers):
             argv += ["--zenoh-connect", endpoint]
