@@ -549,6 +549,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     view = _RunView(sys.stderr, enabled=not args.json and not args.quiet)
+    _report_refused_peers()
     try:
         result = run_mission(mission, options, view=view)
         if trace_file is not None and result.trajectory is not None:
@@ -663,6 +664,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     ) for k, vid in enumerate(vehicles)]
     stop_requested = lambda: stop[0] if stop else None  # noqa: E731
     _warn_of_tcp_timers(args.zenoh_connect + args.zenoh_listen)
+    _report_refused_peers()
     if len(options) == 1:
         agent = run_agent(mission, options[0], MonotonicClock(), stop_requested=stop_requested)
         print(json.dumps(agent.summary()), flush=True)
@@ -704,6 +706,15 @@ def _agent_security(args: argparse.Namespace, mission: Mission, vehicles: list[s
     log.info("the swarm bus is mutual TLS as %s (credentials in %s)",
              group.identity if group is not None else vehicles[0], folder)
     return securities, group, listen
+
+
+def _report_refused_peers() -> None:
+    """Zenoh's own refusals (a peer without this swarm's credentials) into our log, once per
+    source and reason a minute (``transport/zenoh_log.py``); called once the command's input
+    is checked and before its first session opens."""
+    from .transport.zenoh_log import install_zenoh_log_bridge
+
+    install_zenoh_log_bridge(window_s=60.0)
 
 
 def _warn_of_tcp_timers(endpoints: list[str], say: Callable[[str], None] | None = None) -> None:
@@ -758,6 +769,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    _report_refused_peers()
     try:
         router = Router(listen, connect=args.connect, config_file=args.zenoh_config,
                         security=security)

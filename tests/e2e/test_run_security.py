@@ -37,11 +37,12 @@ pytestmark = pytest.mark.e2e
 
 
 def rogue_config(endpoint: str, layout: CredentialLayout | None, identity: str, swarm: str,
-                 ids: tuple[str, ...]) -> zenoh.Config:
+                 ids: tuple[str, ...], mode: str = "client") -> zenoh.Config:
     config = zenoh.Config()
-    config.insert_json5("mode", json.dumps("client"))
+    config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("connect/endpoints", json.dumps([endpoint]))
     config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")  # a peer's default, tcp/, is no TLS link
     if layout is not None:
         secure_config(config, layout, identity, swarm, ids)
     return config
@@ -100,8 +101,10 @@ def test_rogues_on_the_bus_during_a_flight_change_nothing(tmp_path, launch, port
         Rogue("r1 as r2", rogue_config(endpoint, creds, "r1", name, ids), name, forged),
         Rogue("monitor as r2", rogue_config(endpoint, creds, MONITOR_IDENTITY, name, ids), name,
               forged),
-        Rogue("another swarm's CA", rogue_config(endpoint, foreign, "r2", name, ids), name, forged),
-        Rogue("plain tcp", rogue_config(plain, None, "", name, ids), name, forged),
+        # Peers keep dialling the whole flight; the router logs each kind of refusal once.
+        Rogue("another swarm's CA", rogue_config(endpoint, foreign, "r2", name, ids, "peer"),
+              name, forged),
+        Rogue("plain tcp", rogue_config(plain, None, "", name, ids, "peer"), name, forged),
     ]
     stop = threading.Event()
     threads = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in rogues]
@@ -123,8 +126,16 @@ def test_rogues_on_the_bus_during_a_flight_change_nothing(tmp_path, launch, port
     for rogue in members:  # authorised sessions: linked, hearing the swarm, putting all along
         assert rogue.error is None and rogue.puts > 100, (rogue.name, rogue.error, rogue.puts)
         assert any(k.endswith("/agent/r1/state") for k in rogue.heard), rogue.name
-    for rogue in outsiders:  # refused at the handshake: no session, or one with nobody
-        assert rogue.error is not None or not rogue.heard, rogue.name
+    for rogue in outsiders:  # refused at the handshake: no session, or one that hears no one
+        others = [k for k in rogue.heard if not k.endswith("/agent/r2/state")]  # not its own
+        assert rogue.error is not None or not others, (rogue.name, others[:3])
+    refusals = [line for line in err.splitlines() if "refused a link from a peer" in line]
+    # The router shows its certificate first, so the foreign peer is the one that refuses.
+    assert any("trusts another CA" in line or "not signed by this swarm's CA" in line
+               for line in refusals), err[-3000:]
+    assert any("does not speak TLS" in line for line in refusals), err[-3000:]
+    warned = [line for line in refusals if line.startswith("WARNING")]
+    assert len(warned) == len(set(warned)) <= 3, warned  # once per reason, never per attempt
 
     # As if they were not there: the simulator's time and shape, nothing dropped, nobody stale.
     sim = simulate(mission)
