@@ -6,7 +6,7 @@ embedded ``Router`` the launcher runs. It must not run the control law, read the
 or talk MAVLink; ``agent.py`` decides what a stale neighbour means. It reads time only through
 an injected ``Clock``.
 
-Key expressions (STYLE.md §2)::
+Key expressions::
 
     swarmlink/{swarm}/agent/{agent_id}/state    one AgentState per tick (messages.py format)
     swarmlink/{swarm}/agent/{agent_id}/digest   the same AgentState at a few Hz (see below)
@@ -26,11 +26,17 @@ decodes, checks the sender against the key, and stores the newest state per send
 behind a lock, then sets ``wake`` or, given ``act_on_news``, lets the agent act on it right
 there. The agent's loop reads copies (``snapshot``, ``neighbours``) when it ticks. Buses on one
 ``SharedSession`` (several vehicles in one process) hand their states to each other
-in-process. The callback never raises: a bad message is counted under ``dropped[reason]`` and logged at most
-once per sender every ``DROP_LOG_INTERVAL_S`` (STYLE.md §4: remote errors are counted, not
-raised). Its only allocations beyond the decode are the key string Zenoh hands over and the
-stored ``ReceivedState``, because this path sits inside the reaction latency (a neighbour
-publishes -> our setpoint leaves the socket).
+in-process. "Newest" is judged against the state kept from that sender, and no single message
+may lock the real sender out (see ``PeerBus``): a stamp from the future is never kept, a seq
+may move only as far as a sender could count since the kept state arrived, a newer seq with a
+much older stamp is a replay, a sender whose liveliness token comes back is followed from its
+next state whatever its seq, and a sender all of whose states have been dropped for
+``RESYNC_AFTER_S`` while agreeing among themselves is followed again. The callback never
+raises: a bad message is counted under ``dropped[reason]`` and logged at most once per sender
+every ``DROP_LOG_INTERVAL_S`` (remote errors are counted, not raised). Its only allocations
+beyond the decode are the key string Zenoh hands over and the stored ``ReceivedState`` (and a
+drop's log text), because this path sits inside the reaction latency (a neighbour publishes ->
+our setpoint leaves the socket).
 
 Facts about zenoh-python 1.10 this module relies on:
 
@@ -87,6 +93,11 @@ from swarmlink.messages import (
 __all__ = [
     "DROP_REASONS",
     "DROP_LOG_INTERVAL_S",
+    "MAX_SEQ_RATE_HZ",
+    "MAX_STAMP_AHEAD_S",
+    "MAX_STAMP_BACK_S",
+    "RESYNC_AFTER_S",
+    "RESYNC_MIN_STATES",
     "BusConfigError",
     "ReceivedState",
     "PeerBus",
@@ -109,17 +120,74 @@ if TYPE_CHECKING:  # a plain bus does not load the certificate code
 log = logging.getLogger(__name__)
 
 DROP_REASONS: Final = (
-    *REJECT_REASONS, "stale_seq", "own_id", "unknown_sender", "bad_key", "internal"
+    *REJECT_REASONS, "stale_seq", "future_stamp", "seq_jump", "replayed", "own_id",
+    "unknown_sender", "bad_key", "internal"
 )
 """Keys of ``PeerBus.dropped``. Those of ``messages.REJECT_REASONS`` come from
-``decode_state``; the bus adds:
+``decode_state``; the bus adds (the rules are in ``PeerBus``'s docstring):
 
-- ``stale_seq``: a seq not newer than the last one kept from that sender (reordered, duplicate);
+- ``stale_seq``: a seq not newer than the last one kept from that sender (reordered, duplicate,
+  or a restarted sender not recognised yet);
+- ``future_stamp``: a stamp more than ``MAX_STAMP_AHEAD_S`` ahead of our wall clock (a forgery,
+  or a sender whose clock is far off); never kept;
+- ``seq_jump``: a seq further past the kept one than the sender could have counted since that
+  arrived (``MAX_SEQ_RATE_HZ``): a forgery;
+- ``replayed``: a newer seq whose stamp is more than ``MAX_STAMP_BACK_S`` older than the kept
+  one's: states captured before the sender restarted, played back (or its clock stepped back);
 - ``own_id``: another session publishes under our own agent id (two agents share an id);
 - ``unknown_sender``: a valid message from an id outside ``PeerBus(peers=...)``;
 - ``bad_key``: a sample on a key that does not name a valid agent id;
 - ``internal``: an unexpected exception in our callback (a bug; logged with its traceback).
+
+A sender's ``stale_seq``, ``seq_jump`` and ``replayed`` drops can end in a resynchronisation
+(``RESYNC_AFTER_S``), after which its states are kept again.
 """
+
+MAX_STAMP_AHEAD_S: Final = 5.0
+"""A state stamped more than this ahead of our wall clock is dropped as ``future_stamp`` [s].
+
+Field clocks are GPS or NTP disciplined, within milliseconds of each other, so 5 s is only ever
+passed by a forgery or a broken clock. Such a state must never be kept: every genuine state
+after it would look like a replay (``MAX_STAMP_BACK_S``). The price is that a vehicle whose
+clock runs more than 5 s ahead of ours is not heard at all (each drop is logged)."""
+
+MAX_SEQ_RATE_HZ: Final = 1000.0
+"""The fastest a sender's seq can grow [1/s]: a seq more than ``MAX_SEQ_RATE_HZ * (t + 1 s)``
+past the kept one, ``t`` after that one arrived, is a ``seq_jump``.
+
+Agents count one seq per tick (``control.rate_hz``, 20 Hz by default, 100 Hz at most in
+practice), so this is ten times the fastest real sender; the allowance grows with the time
+since the kept state, so a sender heard again after any partition passes (60 s at 20 Hz is
+1200 seqs against 61 000 allowed), while one message cannot move the seq to 2**52 and lock the
+real sender's lower seqs out. The 1 s covers states taken in at a read (``ReceivedState``)."""
+
+MAX_STAMP_BACK_S: Final = 1.0
+"""A newer seq with a stamp more than this older than the kept state's is ``replayed`` [s].
+
+Within one sender process seq and wall clock both go forward, so a newer seq with a clearly
+older stamp is a capture from an earlier process played back after the sender restarted with
+seq 1; 1 s leaves room for a clock that is slewed or stepped back a little (a larger step is
+resynchronised, ``RESYNC_AFTER_S``)."""
+
+RESYNC_AFTER_S: Final = 1.0
+"""How long a sender's states may all be dropped before the newest of them is kept [s].
+
+The rules above judge each state against the one kept, so a kept state that is wrong (a forged
+first message, or the last one before a restart or a clock step we did not recognise) would
+otherwise lock the real sender out for good. When every state from a sender for this long
+(and at least ``RESYNC_MIN_STATES`` of them) was dropped as ``stale_seq``, ``seq_jump`` or
+``replayed``, and those states agree among themselves (each seq and stamp later than the one's
+before, as far as one sender could have moved them: ``PeerBus`` rule 7), they are one live
+sender's stream, and the bus follows it again. A sender whose states are kept never gets here,
+so a forger or a replay cannot use this while the real sender is heard. 1 s is two digest
+periods (agent.py ``DIGEST_RATE_HZ``); a kept state unrefreshed goes stale before that
+(``network.stale_after_s``, 0.5 s by default), so neighbours hover for the rest of the wait
+rather than fly on a forged state."""
+
+RESYNC_MIN_STATES: Final = 3
+"""The fewest dropped states that can resynchronise a sender (``RESYNC_AFTER_S``): a sender
+heard only by digest (2 Hz) sends 3 in 1 s, and two stray messages a second apart are no
+stream."""
 
 DROP_LOG_INTERVAL_S: Final = 5.0
 """At most one WARNING about dropped messages per sender in this many seconds."""
@@ -435,6 +503,23 @@ class _DropLog:
         self.counts: dict[str, int] = {}
 
 
+class _DroppedRun:
+    """The states of one sender dropped since its last kept one, as far as they agree among
+    themselves (``RESYNC_AFTER_S``); one per sender for the bus's life, reset in place."""
+
+    __slots__ = ("count", "since_s", "last", "last_s")
+
+    def __init__(self) -> None:
+        self.count = 0
+        """States in the run; 0: none since the last kept state."""
+        self.since_s = 0.0
+        """Our ``monotonic_s()`` when its first state arrived [s]."""
+        self.last: AgentState | None = None
+        """Its newest state (the one a resynchronisation keeps)."""
+        self.last_s = 0.0
+        """Our ``monotonic_s()`` when ``last`` arrived [s]."""
+
+
 class PeerBus:
     """One Zenoh session for one agent (or a monitor): publish our state, keep the others'.
 
@@ -451,16 +536,47 @@ class PeerBus:
             fresh = bus.neighbours(clock.monotonic_s(), stale_after_s=1.0)
 
     Messages from our own session never come back to us (the subscriber takes remote samples
-    only); on a ``SharedSession`` the other buses' messages reach us in-process instead. A
-    lower seq from a sender is accepted only when its ``stamp_s`` is later than the kept one's,
-    which is what a restarted sender looks like; anything else not newer is ``stale_seq``.
+    only); on a ``SharedSession`` the other buses' messages reach us in-process instead.
+
+    Which state of a sender is kept. Each is judged against the one kept from that sender
+    (its seq and stamp, messages.py), in this order:
+
+    1. a stamp more than ``MAX_STAMP_AHEAD_S`` ahead of ``clock.wall_s()``: ``future_stamp``;
+    2. the sender's first state, or its first since its liveliness token came back after going
+       (a new session: a restarted agent counts from seq 1, and its clock may have stepped):
+       kept whatever its seq, logged at INFO;
+    3. a seq not above the kept one: ``stale_seq``;
+    4. a seq more than ``MAX_SEQ_RATE_HZ * (t + 1 s)`` above it, ``t`` after it arrived:
+       ``seq_jump``;
+    5. a stamp more than ``MAX_STAMP_BACK_S`` before the kept one's: ``replayed``;
+    6. anything else is kept;
+    7. a state dropped by 3-5 is kept after all ("resynchronised", a WARNING naming both seqs)
+       when it ends a run of such drops since the last kept state that spans
+       ``RESYNC_AFTER_S`` and ``RESYNC_MIN_STATES`` states, each one's seq and stamp later than
+       the one's before it, by no more than rules 4 and 5 allow for the time between them
+       (``MAX_SEQ_RATE_HZ * (t + 1 s)`` seqs, ``t + MAX_STAMP_BACK_S`` seconds); a dropped
+       state that does not continue the run starts a new one, except a copy of the kept state
+       (same seq), which is ignored.
+
+    Rules 1 and 3-5 bound what one message can do to the sender's kept state; rule 7 bounds
+    what a wrong kept state can do to the sender: a forged first message, or the last state
+    before a restart or clock step that rule 2 did not see (a token that never went), locks
+    the sender out for about ``RESYNC_AFTER_S``. A forged or replayed message amid the real
+    stream costs nothing: each real state kept ends the run, which is also why reordering
+    never resynchronises. A plausible forgery (a seq a little ahead, a current stamp), or a
+    replay of the last second before a restart, cannot be told from the sender and is kept,
+    after which rule 7 recovers as above. Whoever can keep publishing under a vehicle's key
+    (its credentials) can always speak for it, and each message that breaks the run puts rule
+    7 off by up to ``RESYNC_AFTER_S``; keeping others off that key is access control's job
+    (zenoh_security.py).
 
     Args:
         swarm: the swarm (mission) name, a key segment.
         agent_id: our agent id, or None for a monitor.
         config: the configuration of a session of our own (see ``zenoh_config``); or
         shared: a ``SharedSession`` to use instead (exactly one of the two).
-        clock: where ``received_monotonic_s`` and the drop-log rate limit read time.
+        clock: where ``received_monotonic_s``, the drop-log rate limit and the rules above read
+            time (the wall clock only for rule 1).
         subscribe: whether to receive states and liveliness (an agent that only publishes, or
             a test sender, may pass False).
         peers: if given, the only agent ids whose states and tokens are kept (the mission's
@@ -502,6 +618,11 @@ class PeerBus:
         self._lock = threading.Lock()
         self._states: dict[str, ReceivedState] = {}
         self._alive: set[str] = set()
+        # Per sender with a kept state (so bounded like _states): its dropped run (rule 7), and
+        # whether its token went (_gone) and came back (_reborn: take its next state, rule 2).
+        self._runs: dict[str, _DroppedRun] = {}
+        self._gone: set[str] = set()
+        self._reborn: set[str] = set()
         self._dropped: dict[str, int] = dict.fromkeys(DROP_REASONS, 0)
         self._received = 0
         self._drop_logs: dict[str, _DropLog] = {}
@@ -837,32 +958,96 @@ class PeerBus:
             self._keep(state)
 
     def _keep(self, state: AgentState, *, from_zenoh: bool = False) -> None:
-        """Store ``state`` if it is newer than the kept one of its sender; wake if we should
+        """Store ``state`` if the rules in the class docstring keep it; wake if we should
         (``from_zenoh``: on Zenoh's callback thread, where ``act_on_news`` may act at once)."""
-        sender = state.sender
+        sender, seq, stamp_s = state.sender, state.seq, state.stamp_s
         now_s = self._clock.monotonic_s()
+        ahead_s = stamp_s - self._clock.wall_s()
+        if ahead_s > MAX_STAMP_AHEAD_S:  # rule 1: not even rule 2 or 7 may keep it
+            self._drop("future_stamp", sender,
+                       f"stamp {stamp_s:.3f} is {ahead_s:.1f} s ahead of our wall clock (more "
+                       f"than MAX_STAMP_AHEAD_S = {MAX_STAMP_AHEAD_S:g} s)")
+            return
+        verdict = "newer"  # or "restarted" (rule 2), or why it is dropped (3-5)
+        resync = False
+        run_count, run_s = 0, 0.0
         with self._lock:
             kept = self._states.get(sender)
-            if kept is None or state.seq > kept.state.seq:
-                verdict = "newer"
-            elif state.seq < kept.state.seq and state.stamp_s > kept.state.stamp_s:
-                verdict = "restarted"  # seq went back but the sender's clock went on
+            if kept is None:
+                keep = True
             else:
-                verdict = "stale"
-            if verdict != "stale":
+                old = kept.state
+                if sender in self._reborn:
+                    self._reborn.discard(sender)
+                    verdict = "restarted"
+                elif seq <= old.seq:
+                    verdict = "stale_seq"
+                elif seq - old.seq > MAX_SEQ_RATE_HZ * (now_s - kept.received_monotonic_s + 1.0):
+                    verdict = "seq_jump"
+                elif stamp_s < old.stamp_s - MAX_STAMP_BACK_S:
+                    verdict = "replayed"
+                keep = verdict == "newer" or verdict == "restarted"
+                run = self._runs.get(sender)
+                # A copy of the kept state (seq equal) is neither for nor against it: a forger
+                # repeating its one message must not hold the real sender's run back.
+                if not keep and seq != old.seq:
+                    if run is None:
+                        run = self._runs[sender] = _DroppedRun()
+                    last = run.last
+                    # One sender's next state: its seq and its clock went on, but no further
+                    # than rules 4 and 5 allow since the one before, so that a forger's one
+                    # message (seq 2**52, a stamp ahead) cannot pass for it.
+                    since_last_s = now_s - run.last_s
+                    if (run.count and last is not None and seq > last.seq
+                            and seq - last.seq <= MAX_SEQ_RATE_HZ * (since_last_s + 1.0)
+                            and last.stamp_s <= stamp_s
+                            <= last.stamp_s + since_last_s + MAX_STAMP_BACK_S):
+                        run.count += 1
+                    else:
+                        # Starting afresh on anything that does not fit keeps one stray message
+                        # (a forger's, or a reordered one) from holding the run back for longer
+                        # than one RESYNC_AFTER_S.
+                        run.count, run.since_s = 1, now_s
+                    run.last, run.last_s = state, now_s
+                    run_count, run_s = run.count, now_s - run.since_s
+                    keep = resync = run_count >= RESYNC_MIN_STATES and run_s >= RESYNC_AFTER_S
+                if keep and run is not None:
+                    run.count = 0
+            if keep:
                 self._states[sender] = ReceivedState(state, now_s)
                 self._received += 1
-        if verdict != "stale" and sender in self._wake_on:
+        if keep and sender in self._wake_on:
             handler = self._on_news
             if handler is None or not from_zenoh or not handler():
                 self.wake.set()
-        if verdict == "stale":
-            assert kept is not None
-            self._drop(
-                "stale_seq", sender, f"seq {state.seq} is not newer than {kept.state.seq}"
-            )
+        if kept is None or verdict == "newer":
+            return
+        old = kept.state
+        if resync:
+            self._log.warning(
+                "neighbour %r resynchronised: kept its seq %d (stamp %.3f) in place of seq %d "
+                "(stamp %.3f) after dropping %d of its states over %.1f s, each following on the "
+                "one before (the last as %s); the replaced state was forged, or the sender "
+                "restarted or stepped its clock", sender, seq, stamp_s, old.seq, old.stamp_s,
+                run_count, run_s, verdict)
         elif verdict == "restarted":
-            self._log.info("neighbour %r restarted (seq went back to %d)", sender, state.seq)
+            self._log.info("neighbour %r restarted (its liveliness token came back): following its "
+                           "seq %d in place of %d", sender, seq, old.seq)
+        elif verdict == "stale_seq":
+            self._drop(verdict, sender, f"seq {seq} is not newer than {old.seq}")
+        elif verdict == "seq_jump":
+            elapsed_s = now_s - kept.received_monotonic_s
+            self._drop(verdict, sender,
+                       f"seq {seq} is {seq - old.seq} past the kept {old.seq}, more than the "
+                       f"{MAX_SEQ_RATE_HZ * (elapsed_s + 1.0):.0f} a sender can count "
+                       f"{elapsed_s:.1f} s after it (MAX_SEQ_RATE_HZ = {MAX_SEQ_RATE_HZ:g}/s, "
+                       f"plus 1 s)")
+        else:
+            self._drop(verdict, sender,
+                       f"seq {seq} is newer than the kept {old.seq} but its stamp {stamp_s:.3f} is "
+                       f"{old.stamp_s - stamp_s:.1f} s older than that one's (more than "
+                       f"MAX_STAMP_BACK_S = {MAX_STAMP_BACK_S:g} s): a replay from before a "
+                       f"restart?")
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -874,15 +1059,28 @@ class PeerBus:
             if self._peers is not None and agent not in self._peers and agent != self.agent_id:
                 return  # not ours to track; its states are dropped as unknown_sender
             joined = sample.kind == zenoh.SampleKind.PUT
+            reborn = False
             with self._lock:
                 changed = (agent in self._alive) != joined
                 if joined:
                     self._alive.add(agent)
+                    # Zenoh reports a key's token once per coming and going, so a PUT after a
+                    # DELETE is a new session: its seq starts over (rule 2 of the class docstring).
+                    if agent in self._gone:
+                        self._gone.discard(agent)
+                        reborn = agent in self._states
+                        if reborn:
+                            self._reborn.add(agent)
                 else:
                     self._alive.discard(agent)
+                    if agent != self.agent_id:
+                        self._gone.add(agent)
             if changed and agent in self._wake_on:
                 self.wake.set()
-            if changed and agent != self.agent_id:
+            if reborn:
+                self._log.info("neighbour %r joined again: a new session, whose next state is "
+                               "followed whatever its seq", agent)
+            elif changed and agent != self.agent_id:
                 self._log.info("neighbour %r %s", agent, "joined" if joined else "left")
         except Exception:  # noqa: BLE001  # a callback that raises is lost inside Zenoh
             self._drop("internal", None, "unexpected error in the liveliness callback")

@@ -160,7 +160,8 @@ def test_r1s_credentials_cannot_speak_for_r2_at_a_peer(swarm):
     rogue_put_until_good_delivered(swarm, victim, rogue, "r2", r2)
     got = victim.snapshot()["r2"].state
     assert got.pos_ned_m != (99.0, 99.0, -5.0) and got.seq < 2**52
-    assert victim.dropped["stale_seq"] == 0  # the forgery never reached the bus
+    dropped = victim.dropped  # the forgery never reached the bus, under any rule of its own
+    assert all(dropped[r] == 0 for r in ("stale_seq", "future_stamp", "seq_jump", "replayed"))
     assert "r1" in links_of(victim.session)  # it had a link: refused by the rules, not TLS
 
 

@@ -227,7 +227,9 @@ def test_a_late_monitor_sees_existing_tokens_and_a_closed_session_disappears(net
 
 
 def test_a_neighbour_goes_stale_when_its_last_state_is_older_than_stale_after(net: Net):
-    clock = ManualClock(start_monotonic_s=100.0)
+    # Its wall clock stands a minute ahead of the senders' real stamps, which the bus would
+    # otherwise drop as from the future (MAX_STAMP_AHEAD_S) once real time passed it.
+    clock = ManualClock(start_monotonic_s=100.0, start_wall_s=time.time() + 60.0)
     a = net.hub("a", clock=clock)
     b = net.bus("b")
     send_b = Sender(b)
@@ -250,7 +252,9 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
     net: Net, caplog: pytest.LogCaptureFixture
 ):
     caplog.set_level(logging.WARNING, logger="swarmlink.transport.zenoh_bus")
-    clock = ManualClock()  # frozen: the drop-log rate limit is exact
+    # Frozen: the drop-log rate limit is exact. Its wall clock stands a minute ahead of the
+    # senders' real stamps, which the bus would otherwise drop as from the future.
+    clock = ManualClock(start_wall_s=time.time() + 60.0)
     a = net.hub("a", clock=clock)
     b = net.bus("b", subscribe=False)
     send_b = Sender(b)
@@ -339,6 +343,9 @@ def test_a_restarted_sender_is_accepted_although_its_seq_starts_over(net: Net):
     wait_until(lambda: "b" not in a.alive_ids(), what="the first b left")
 
     second = net.bus("b", subscribe=False)
+    # Its token coming back is what tells a that b restarted (PeerBus rule 2); a state that
+    # reached a before it would be judged against the first b's, as stale_seq.
+    wait_until(lambda: "b" in a.alive_ids(), what="the restarted b's token reaches a")
     restarted = Sender(second)
     wait_until(lambda: restarted() and a.snapshot()["b"].state.seq < 100,
                what="a takes the restarted b's low seq")
