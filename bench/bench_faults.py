@@ -24,7 +24,11 @@ Two profiles, side by side:
   to Zenoh's default counts as unset (swarmlink's would replace it), so this file sets them
   1 ms off.
 
-For each (mission, profile, loss, run) it prints the exit code, ``ok``, the formation time
+And two buses (``--bus``): ``secure``, what ``swarmlink run`` flies by default (mutual TLS
+with the run's throw-away credentials and per-vehicle access control, README "Security"), and
+``plain`` (``swarmlink run --insecure``: Zenoh over TCP, as before credentials existed).
+
+For each (mission, profile, bus, loss, run) it prints the exit code, ``ok``, the formation time
 (``time_s``, from the agents' phase times) and its ratio to the 0 % run, the hover seconds
 (summed over the agents: gaps of more than 0.25 s in their flight logs during formation flight,
 where an agent sends no formation setpoint because a neighbour is stale), the monitor's blind
@@ -89,10 +93,11 @@ def hover_s(run_dir: Path) -> float:
 
 
 def fly(mission: Path, loss: int, profile: str, folder: Path,
-        px4_sitl: str | None = None, tcp_tuned: bool = False) -> dict[str, object]:
+        px4_sitl: str | None = None, tcp_tuned: bool = False,
+        bus: str = "secure") -> dict[str, object]:
     run_dir = folder / "run"
     argv = [sys.executable, "-m", "swarmlink", "run", str(mission), "--json", "--run-dir",
-            str(run_dir)]
+            str(run_dir)] + (["--insecure"] if bus == "plain" else [])
     if px4_sitl is not None:
         argv += ["--px4-sitl", px4_sitl, "--truth", str(folder / "truth.jsonl")]
     else:
@@ -147,6 +152,9 @@ def main() -> int:
     parser.add_argument("--loss", nargs="+", type=int, default=[0, 10, 30, 50], help="loss rates, %%")
     parser.add_argument("--profiles", nargs="+", choices=("swarmlink", "plain"),
                         default=["swarmlink", "plain"])
+    parser.add_argument("--bus", nargs="+", choices=("secure", "plain"), default=["secure"],
+                        help="secure (mutual TLS, swarmlink run's default) and/or plain "
+                        "(--insecure); default secure")
     parser.add_argument("--runs", type=int, default=1, help="runs per cell (default 1)")
     parser.add_argument("--stale-after", type=float, metavar="S",
                         help="set the missions' network.stale_after_s (default: theirs, 0.5 s)")
@@ -155,32 +163,33 @@ def main() -> int:
     args = parse_bench_args(parser, "bench_faults")
     if args is None:
         return 2
-    print("| mission | profile | loss % | run | exit | ok | time s | x 0 % | hover s | monitor blind s "
-          "| true clearance m | closest true pair m | landed | wall s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| mission | profile | bus | loss % | run | exit | ok | time s | x 0 % | hover s "
+          "| monitor blind s | true clearance m | closest true pair m | landed | wall s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory(prefix="bench-faults-") as tmp:
         for name in args.missions:
             mission = mission_file(name, Path(tmp), args.stale_after)
-            for profile in args.profiles:
+            for profile, bus in ((p, b) for p in args.profiles for b in args.bus):
                 base: float | None = None
                 for loss in args.loss:
                     for run in range(1, args.runs + 1):
-                        folder = Path(tmp) / f"{name}-{profile}-{loss}-{run}"
+                        folder = Path(tmp) / f"{name}-{profile}-{bus}-{loss}-{run}"
                         folder.mkdir()
-                        print(f"bench_faults: {name} {profile} {loss} % run {run} ...",
+                        print(f"bench_faults: {name} {profile} {bus} {loss} % run {run} ...",
                               file=sys.stderr, flush=True)
-                        r = fly(mission, loss, profile, folder, args.px4_sitl, args.tcp_tuned)
+                        r = fly(mission, loss, profile, folder, args.px4_sitl, args.tcp_tuned, bus)
                         t = r.get("time_s")
                         if loss == 0 and base is None and r.get("ok"):
                             base = float(t)  # type: ignore[arg-type]
                         ratio = (float(t) / base) if (base and isinstance(t, (int, float))) else None  # type: ignore[arg-type]
-                        print(f"| {name} | {profile} | {loss} | {run} | {r['rc']} | {fmt(r.get('ok'))} "
+                        print(f"| {name} | {profile} | {bus} | {loss} | {run} | {r['rc']} | {fmt(r.get('ok'))} "
                               f"| {fmt(t)} | {fmt(ratio, 2)} | {fmt(r.get('hover_s'))} "
                               f"| {fmt(r.get('gaps_s'))} | {fmt(r.get('clearance'), 2)} "
                               f"| {fmt(r.get('pair'), 2)} | {fmt(r.get('landed'))} | {fmt(r['wall_s'], 0)} |"
                               + (f" {r['error']}" if "error" in r else ""), flush=True)
     print("reproduce: sudo python bench/bench_faults.py --missions " + " ".join(args.missions)
           + " --loss " + " ".join(map(str, args.loss)) + " --profiles " + " ".join(args.profiles)
+          + " --bus " + " ".join(args.bus)
           + f" --runs {args.runs}"
           + (f" --stale-after {args.stale_after:g}" if args.stale_after is not None else "")
           + (" --tcp-tuned" if args.tcp_tuned else "")

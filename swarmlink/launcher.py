@@ -619,12 +619,15 @@ def check_options(mission: Mission, options: RunOptions) -> None:
             vehicles_per_process is below 1 or above 1 with the mavsdk backend, an unknown mock
             kinematics, or PX4 SITL asked for more than it can fly (ports fixed by PX4).
         px4_sitl.Px4BuildError: the PX4 SITL folder is not a build (also a usage error).
+        CredentialError: a file of the named credentials folder is missing or breaks a rule.
     """
     if options.insecure and mission.security.required:
         raise RunOptionsError(f"--insecure: {mission.source} sets security.required, so no "
                               "session of this swarm may run without credentials")
-    if (options.vehicles_per_process > 1 and not options.insecure
-            and (options.credentials or mission.security.credentials)):
+    folder = options.credentials or mission.security.credentials
+    if folder is not None and not options.insecure:
+        check_credentials(folder, (*mission.ids, ROUTER_IDENTITY, MONITOR_IDENTITY))
+    if options.vehicles_per_process > 1 and not options.insecure and folder is not None:
         raise RunOptionsError(
             "--vehicles-per-process with your own credentials: an agent process that flies "
             "several vehicles needs a process-group certificate, which only the run's own "

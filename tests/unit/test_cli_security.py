@@ -173,4 +173,12 @@ def test_a_secure_router_needs_its_mission_and_tls_endpoints(tmp_path, capsys):
     os.chmod(layout.key(ROUTER_IDENTITY), 0o640)
     assert main(["router", "--mission", str(FIG3), "--credentials", str(layout.root)]) == 2
     assert f"{layout.key(ROUTER_IDENTITY)}: a private key must be readable" in capsys.readouterr().err
-    assert MONITOR_IDENTITY  # the monitor's files are not the router's business
+
+
+def test_run_checks_named_credentials_before_anything_starts(tmp_path, capsys):
+    layout = make_credentials(tmp_path / "creds", "paper-fig3", load_mission(FIG3).ids)
+    layout.key(MONITOR_IDENTITY).unlink()
+    run_dir = tmp_path / "run"
+    assert main(["run", str(FIG3), "--credentials", str(layout.root), "--run-dir", str(run_dir)]) == 2
+    assert f"{layout.key(MONITOR_IDENTITY)}: @monitor's private key is missing" in capsys.readouterr().err
+    assert list(run_dir.iterdir()) == []  # no router, no vehicle, no agent
