@@ -131,6 +131,9 @@ def _add_agent_parser(sub: Any) -> None:
                    help="the swarm's credentials folder (default: the mission's "
                    "security.credentials): every Zenoh link is then mutual TLS as this vehicle, "
                    "with tls/ endpoints (README 'Security')")
+    p.add_argument("--insecure", action="store_true",
+                   help="join a plain bus even though the mission names credentials (refused "
+                   "when it sets security.required)")
     p.add_argument("--flight-log-dir", metavar="DIR", type=Path,
                    help="write each vehicle's flight log (what it believed and commanded, per "
                    "formation tick) to DIR/flight-<id>.csv")
@@ -687,7 +690,12 @@ def _agent_security(args: argparse.Namespace, mission: Mission, vehicles: list[s
     endpoints; checked before anything starts (bad files or endpoints exit 2)."""
     from .transport.zenoh_security import check_secure_endpoints, process_group, resolve_security
 
-    folder = args.credentials or mission.security.credentials
+    if args.insecure and args.credentials:
+        raise MissionError("--insecure and --credentials: choose one")
+    if args.insecure and mission.security.required:
+        raise MissionError(f"--insecure: {args.mission} sets security.required, so no session "
+                           "of this swarm may run without credentials")
+    folder = None if args.insecure else args.credentials or mission.security.credentials
     source = "--credentials" if args.credentials else args.mission
     securities = [resolve_security(folder, mission.security.required, vid, mission.name,
                                    mission.ids, source=source) for vid in vehicles]

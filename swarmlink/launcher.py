@@ -543,8 +543,8 @@ def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str
     for vehicle_id, url, sysid in group:
         argv += ["--vehicle", vehicle_id, "--mavlink", url, "--sysid", str(sysid)]
     argv += ["--zenoh-connect", router, "--zenoh-listen", _loopback(credentials)]
-    if credentials is not None:
-        argv += ["--credentials", str(credentials.root.resolve())]
+    argv += (["--insecure"] if credentials is None
+             else ["--credentials", str(credentials.root.resolve())])
     if options.zenoh_config is not None:
         argv += ["--zenoh-config", os.path.abspath(options.zenoh_config)]
     # Flight logs beside the truth file's clock (s since launch): the two line up.

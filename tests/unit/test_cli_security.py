@@ -182,3 +182,13 @@ def test_run_checks_named_credentials_before_anything_starts(tmp_path, capsys):
     assert main(["run", str(FIG3), "--credentials", str(layout.root), "--run-dir", str(run_dir)]) == 2
     assert f"{layout.key(MONITOR_IDENTITY)}: @monitor's private key is missing" in capsys.readouterr().err
     assert list(run_dir.iterdir()) == []  # no router, no vehicle, no agent
+
+
+def test_an_agent_may_fly_insecure_only_where_the_mission_allows(tmp_path, capsys):
+    path = fig3_with_security(tmp_path, "security:\n  credentials: creds")  # required by default
+    assert main(["agent", "--mission", str(path), "--vehicle", "r1", *ORIGIN, "--insecure"]) == 2
+    err = capsys.readouterr().err
+    assert "--insecure: " in err and "sets security.required" in err
+    assert main(["agent", "--mission", str(FIG3), "--vehicle", "r1", *ORIGIN, "--insecure",
+                 "--credentials", str(tmp_path)]) == 2
+    assert "--insecure and --credentials: choose one" in capsys.readouterr().err
