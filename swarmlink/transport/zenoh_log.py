@@ -189,18 +189,22 @@ class _Reason:
     advice: str
 
 
+# The peer's certificate is out of date, whichever side of the link we are on.
+_EXPIRED: Final = _Reason(
+    "expired", ("certificate expired",), "its certificate has expired",
+    f"check that peer's credentials: {_VALIDATE} on its machine; {_NEW_CREDENTIALS}")
+_NOT_YET_VALID: Final = _Reason(
+    "not-yet-valid", ("not valid yet", "NotValidYet"), "its certificate is not valid yet",
+    f"check both machines' clocks, then that peer's credentials: {_VALIDATE} on its machine")
+
 # First match wins, so the specific texts come before the general ones ("invalid peer
 # certificate: certificate expired" before "invalid peer certificate").
 _INBOUND: Final = (
     _Reason("no-certificate", ("peer sent no certificates",), "it presented no certificate",
             "if it is one of this swarm's, start it with the swarm's credentials "
             f"(--credentials DIR) and check them: {_VALIDATE} on its machine"),
-    _Reason("expired", ("certificate expired",), "its certificate has expired",
-            f"check that peer's credentials: {_VALIDATE} on its machine; {_NEW_CREDENTIALS}"),
-    _Reason("not-yet-valid", ("not valid yet", "NotValidYet"),
-            "its certificate is not valid yet",
-            f"check both machines' clocks, then that peer's credentials: {_VALIDATE} on its "
-            "machine"),
+    _EXPIRED,
+    _NOT_YET_VALID,
     _Reason("foreign-certificate", ("invalid peer certificate",),
             "its certificate is not signed by this swarm's CA (another swarm's, or made by "
             "another 'swarmlink credentials' run)",
@@ -231,12 +235,8 @@ _OUTBOUND: Final = (
             "it refused this session's certificate as expired",
             f"check this machine's clock and credentials: {_VALIDATE}; if they have expired, "
             f"{_NEW_CREDENTIALS}"),
-    _Reason("expired", ("certificate expired",), "its certificate has expired",
-            f"check that peer's credentials: {_VALIDATE} on its machine; {_NEW_CREDENTIALS}"),
-    _Reason("not-yet-valid", ("not valid yet", "NotValidYet"),
-            "its certificate is not valid yet",
-            f"check both machines' clocks, then that peer's credentials: {_VALIDATE} on its "
-            "machine"),
+    _EXPIRED,
+    _NOT_YET_VALID,
     _Reason("foreign-certificate", ("invalid peer certificate",),
             "its certificate is not signed by this swarm's CA",
             "check that the endpoint is one of this swarm's, then that peer's credentials: "
