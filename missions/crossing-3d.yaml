@@ -20,5 +20,9 @@ obstacles:
   - {center: [-5.0, -4.0, -5.5], radius: 1.0}   # on the a1/b1 lane
   - {center: [5.0, 0.0, -6.5], radius: 1.0}     # on the a2/b2 lane
   - {center: [0.0, 4.3, -7.5], radius: 1.0}     # on the a3/b3 lane, where they meet
-avoidance: {trigger_distance: 3.0, blend_rate: 3.0, margin: 0.5, agent_radius: 0.7}
+# position_error / vertical_position_error: how far PX4 SITL's estimates were measured off the
+# truth (99th percentiles, README "What holds on real PX4"); margin covers the larger one plus
+# a control step, as validate asks (spheres are met from any direction in 3-D).
+avoidance: {trigger_distance: 3.0, blend_rate: 3.0, margin: 1.3, agent_radius: 0.7,
+            position_error: 0.75, vertical_position_error: 1.25}
 convergence: {tolerance_m: 0.1, timeout_s: 150}   # 10 cm of RMS edge error

@@ -18,5 +18,9 @@ vehicles:
   - {id: r3, start: [9.0, 0.0, -5.0],  target: [0.0, 4.0, -5.0]}
 obstacles:
   - {center: [-4.5, -2.0, -5.0], radius: 1.2}
-avoidance: {trigger_distance: 3.0, blend_rate: 3.0, margin: 0.5, agent_radius: 0.0}
+# position_error / vertical_position_error: how far PX4 SITL's estimates were measured off the
+# truth (99th percentiles, README "What holds on real PX4"); margin covers the horizontal one
+# plus a control step, as validate asks (the obstacle is centred on the plane flown).
+avoidance: {trigger_distance: 3.0, blend_rate: 3.0, margin: 0.8, agent_radius: 0.0,
+            position_error: 0.75, vertical_position_error: 1.25}
 convergence: {tolerance: 0.01, timeout_s: 120}

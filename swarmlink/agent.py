@@ -136,6 +136,7 @@ _AUTO_MODES = frozenset({FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL, Fligh
                          FlightMode.TAKEOFF, FlightMode.PRECLAND})
 #: Phases in which a vehicle has left the formation for good.
 _ENDED_WIRE = frozenset(p.value for p in (Phase.LANDING, Phase.LANDED, Phase.ABORTED))
+_CONVERGED_WIRE = frozenset(p.value for p in (Phase.CONVERGED, Phase.HOLDING))
 #: Phases in which the agent streams setpoints itself.
 _STREAMING = frozenset({Phase.OFFBOARD, Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED,
                         Phase.HOLDING})
@@ -614,10 +615,25 @@ class Agent:
             return
         self._fly_formation_if_due(now_s, peers)
         swarm_v = self._swarm_lyapunov(now_s, peers)
-        if swarm_v is not None and swarm_v < self.tolerance:
-            self.converged_since_s = now_s
-            self._above_band_since_s = None
-            self._enter(Phase.CONVERGED, now_s, f"V = {swarm_v:.4g} < {self.tolerance:g}")
+        if swarm_v is None:
+            return
+        joined = [vid for vid in self.others
+                  if vid in peers and peers[vid].state.phase in _CONVERGED_WIRE]
+        if swarm_v < self.tolerance:
+            why = f"V = {swarm_v:.4g} < {self.tolerance:g}"
+        elif joined and swarm_v < CONVERGED_HYSTERESIS * self.tolerance:
+            # Another agent saw V below the tolerance and holds; V is inside the band that keeps
+            # a converged agent converged, so this one agrees. Each agent reads the same sum at
+            # its own instants, and with noisy estimates V hovers about the tolerance: without
+            # this, on PX4 SITL crossing-3d, the agents that caught one sample below it held
+            # and landed while the others never caught one (the run failed, "not converged").
+            why = (f"V = {swarm_v:.4g} within {CONVERGED_HYSTERESIS:g} x the tolerance, and "
+                   f"{', '.join(joined)} converged")
+        else:
+            return
+        self.converged_since_s = now_s
+        self._above_band_since_s = None
+        self._enter(Phase.CONVERGED, now_s, why)
 
     def _step_converged(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         if self._formation_ended_by_another(now_s, peers):

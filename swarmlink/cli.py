@@ -592,6 +592,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"  true clearance       {_format_float(truth['min_obstacle_clearance'], 'm')}, "
               f"closest true pair {_format_float(truth['min_inter_agent_distance'], 'm') if truth['min_inter_agent_distance'] is not None else 'n/a'} "
               f"({truth['samples']} true states)")
+        errors = {vid: e for vid, e in (truth.get("estimate_error") or {}).items() if e}
+        if errors:
+            h = max(errors, key=lambda vid: errors[vid]["horizontal_p99"])
+            v = max(errors, key=lambda vid: errors[vid]["vertical_p99"])
+            print(f"  estimate vs truth    off by up to {errors[h]['horizontal_p99']:.2f} m "
+                  f"horizontally ({h}), {errors[v]['vertical_p99']:.2f} m vertically ({v}) "
+                  f"(99th percentiles; avoidance.position_error "
+                  f"{mission.avoidance.position_error_m:g} m)")
+        if truth.get("estimate_warning"):
+            print(f"  WARNING: {truth['estimate_warning']}")
     phases = summary["phases"]
     print("  phases (s from launch, last vehicle) "
           + ", ".join(f"{p} {t:.1f}" for p, t in phases.items()))

@@ -20,7 +20,7 @@ from typing import TextIO
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["FLIGHT_LOG_COLUMNS", "FlightLog"]
+__all__ = ["FLIGHT_LOG_COLUMNS", "FlightLog", "read_positions"]
 
 log = logging.getLogger(__name__)
 
@@ -76,3 +76,27 @@ class FlightLog:
             except OSError as exc:
                 log.warning("flight log %s: %s", self.path, exc)
             self._file = None
+
+
+def read_positions(path: Path) -> tuple[FloatArray, FloatArray]:
+    """The believed positions of a flight log: ``(times_s (T,), pos_ned_m (T, 3))``, in file
+    order, on the truth file's clock. Rows that do not parse (a log still being written, a
+    torn last line) are skipped; a missing or unreadable file gives empty arrays."""
+    times: list[float] = []
+    rows: list[tuple[float, float, float]] = []
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        lines = []
+    for line in lines[1:]:
+        fields = line.split(",")
+        if len(fields) != len(FLIGHT_LOG_COLUMNS):
+            continue
+        try:
+            t, n, e, d = float(fields[0]), float(fields[2]), float(fields[3]), float(fields[4])
+        except ValueError:
+            continue
+        if np.isfinite([t, n, e, d]).all():
+            times.append(t)
+            rows.append((n, e, d))
+    return np.array(times, dtype=np.float64), np.array(rows, dtype=np.float64).reshape(-1, 3)

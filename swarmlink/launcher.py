@@ -92,7 +92,8 @@ from .security.credentials import (
 )
 from .transport.zenoh_bus import PeerBus, Router, zenoh_config
 from .transport.zenoh_security import BusSecurity
-from .truth import read_truth, truth_breach, truth_safety
+from .flight_log import read_positions
+from .truth import estimate_error, estimate_warning, read_truth, truth_breach, truth_safety
 
 __all__ = [
     "PX4_SITL_HOME",
@@ -1152,6 +1153,18 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         "truth": (truth_safety(tracks, sysids, metrics.centers, metrics.radii)
                   if tracks is not None else None),
     }
+    if isinstance(summary["truth"], dict):
+        # What the agents steered on against where the vehicles were: the guard's margin holds
+        # only while the estimates err by less than avoidance.position_error.
+        errors = {vid: estimate_error(tracks[sysids[mission.index_of(vid)]],
+                                      *read_positions(run_dir / f"flight-{vid}.csv"))
+                  if sysids[mission.index_of(vid)] in tracks else None for vid in ids}
+        summary["truth"]["estimate_error"] = errors
+        guarded = bool(mission.obstacles) or mission.avoidance.agent_radius_m > 0
+        summary["truth"]["estimate_warning"] = estimate_warning(
+            errors, mission.avoidance.position_error_m, planar=mission.spheres_met_level(),
+            vertical_position_error_m=mission.avoidance.vertical_position_error_m
+        ) if guarded else None
     breach = truth_breach(summary["truth"], mission.avoidance.agent_radius_m)
     ok = converged and landed and not stop.failed and breach is None
     # The run's verdict, as its exit code gives it: "converged" alone may be true on a run that

@@ -205,8 +205,18 @@ class AvoidanceConfig:
     """The vehicle's velocity lag tau [s], >= 0, for the approach cap (control/law.py); PX4
     multicopters: 0.6 (measured on PX4 SITL); 0 turns the cap off (an ideal integrator)."""
     position_error_m: float = 0.3
-    """How far a vehicle's position estimate may be off the truth [m], >= 0 (PX4 SITL:
-    0.2-0.3 m std in flight); the approach cap keeps this much room."""
+    """How far a vehicle's position estimate may be off the truth horizontally [m], >= 0; the
+    approach cap keeps this much room. PX4 SITL SIH: up to 0.75 m (99th percentile, README
+    "What holds on real PX4"); the run summary's ``truth.estimate_error`` measures it."""
+    vertical_position_error_m: float | None = None
+    """The same for height [m], >= 0; None: ``position_error_m``. GNSS and barometers err more
+    in height (SIH: up to 1.2 m); the cap uses the error along the direction to each sphere."""
+
+    @property
+    def vertical_error_m(self) -> float:
+        """The vertical error bound in force (``position_error_m`` when none is given)."""
+        return (self.position_error_m if self.vertical_position_error_m is None
+                else self.vertical_position_error_m)
 
 
 @dataclass(frozen=True)
@@ -300,6 +310,19 @@ class Mission:
         """Start positions: (n, 3) float64 [m; mission-frame NED], a fresh array."""
         return np.array([v.start_ned_m for v in self.vehicles], dtype=np.float64).reshape(-1, 3)
 
+    def plane_down_m(self) -> float | None:
+        """The down value a planar mission's vehicles hold [m; mission frame]: that of the
+        targets (a consensus mission's starts: its targets are ignored); None in 3-D."""
+        if not self.planar:
+            return None
+        reference = self.starts_ned_m() if self.control.task == "consensus" else self.targets_ned_m()
+        return float(reference[0, 2])
+
+    def spheres_met_level(self) -> bool:
+        """Every obstacle is centred on the plane the vehicles fly in (``spheres_met_level``)."""
+        plane = self.plane_down_m()
+        return plane is not None and spheres_met_level(True, plane, self.obstacles)
+
     def targets_ned_m(self) -> _FloatArray:
         """Targets: (n, 3) float64 [m; mission-frame NED], a fresh array.
 
@@ -349,7 +372,7 @@ _CONTROL_KEYS = ("task", "kinematics", "gain", "max_speed", "max_yaw_rate", "rat
                  "velocity_bias_correction")
 _VEHICLE_KEYS = ("id", "start", "target", "heading", "mavlink", "sysid")
 _AVOIDANCE_KEYS = ("trigger_distance", "blend_rate", "margin", "agent_radius", "response_time",
-                   "position_error")
+                   "position_error", "vertical_position_error")
 _CONVERGENCE_KEYS = ("tolerance", "tolerance_m", "timeout_s", "hold_s")
 _NETWORK_KEYS = ("stale_after_s",)
 _FAILSAFE_KEYS = ("offboard_loss",)
@@ -568,19 +591,36 @@ def _check_obstacles(ck: Checker, root: LineDict) -> tuple[list[Obstacle], list[
     return obstacles, list(items.item_lines)
 
 
-def needed_margin_m(control: ControlConfig, avoidance: AvoidanceConfig) -> float:
-    """The margin a mission needs: the position error, plus one control step at max_speed
-    (the distance a vehicle covers before the law sees it has crossed into the margin)."""
-    return avoidance.position_error_m + control.max_speed_m_s / control.rate_hz
+def governing_error_m(avoidance: AvoidanceConfig, *, level: bool) -> float:
+    """The position error a sphere can be approached with: the horizontal one when every
+    sphere is met level (a planar mission whose obstacles are centred on its plane: the
+    direction to each centre has no down part), else the larger of the two."""
+    if level:
+        return avoidance.position_error_m
+    return max(avoidance.position_error_m, avoidance.vertical_error_m)
+
+
+def needed_margin_m(control: ControlConfig, avoidance: AvoidanceConfig, *,
+                    level: bool = False) -> float:
+    """The margin a mission needs: the position error (``governing_error_m``), plus one
+    control step at max_speed (the distance a vehicle covers before the law sees it has
+    crossed into the margin)."""
+    return governing_error_m(avoidance, level=level) + control.max_speed_m_s / control.rate_hz
+
+
+def spheres_met_level(planar: bool, plane_down_m: float, obstacles: Sequence[Obstacle]) -> bool:
+    """Every sphere a vehicle can meet lies centred on the plane it flies in."""
+    return planar and all(abs(o.center_ned_m[2] - plane_down_m) <= _PLANAR_TOL_M
+                          for o in obstacles)
 
 
 def _check_margin_step(ck: Checker, root: LineDict, control: ControlConfig,
-                       avoidance: AvoidanceConfig, has_obstacles: bool) -> None:
+                       avoidance: AvoidanceConfig, has_obstacles: bool, level: bool) -> None:
     """Warn when the margin is thinner than the position error plus one sampled step."""
     if not has_obstacles and avoidance.agent_radius_m <= 0:
         return
     step = control.max_speed_m_s / control.rate_hz
-    needed = needed_margin_m(control, avoidance)
+    needed = needed_margin_m(control, avoidance, level=level)
     if avoidance.margin_m >= needed:
         return
     section = root.get("avoidance")
@@ -590,10 +630,17 @@ def _check_margin_step(ck: Checker, root: LineDict, control: ControlConfig,
         line = root.key_lines.get("avoidance", root.key_lines.get("control", 1))
     ck.warn(line, "avoidance.margin",
             f"{avoidance.margin_m:g} m is less than this mission needs: avoidance."
-            f"position_error {avoidance.position_error_m:g} m + one control step "
+            f"{_error_name(avoidance, level)} "
+            f"{governing_error_m(avoidance, level=level):g} m + one control step "
             f"(max_speed/rate_hz = {step:.3g} m) = {needed:.3g} m, so a vehicle whose estimate "
             f"is that far off may touch an obstacle; raise margin to {needed:.3g} m, or lower "
-            "max_speed or position_error")
+            f"max_speed or {_error_name(avoidance, level)}")
+
+
+def _error_name(avoidance: AvoidanceConfig, level: bool) -> str:
+    """The key that sets ``governing_error_m``."""
+    return ("vertical_position_error" if not level
+            and avoidance.vertical_error_m > avoidance.position_error_m else "position_error")
 
 
 def _check_avoidance(ck: Checker, root: LineDict) -> AvoidanceConfig:
@@ -612,6 +659,9 @@ def _check_avoidance(ck: Checker, root: LineDict) -> AvoidanceConfig:
                                   nonneg=True),
         position_error_m=ck.number(m, "position_error", "avoidance", d.position_error_m,
                                    nonneg=True),
+        vertical_position_error_m=(ck.number(m, "vertical_position_error", "avoidance",
+                                             nonneg=True)
+                                   if "vertical_position_error" in m else None),
     )
 
 
@@ -701,11 +751,15 @@ def _approach_line(m: Mission) -> str:
         return ("approach: no cap (response_time 0: vehicles taken to follow setpoints at once; "
                 "real multicopters lag about 0.6 s)")
     horizon_s = 4.0 * (a.response_time_s + 1.0 / c.rate_hz)
-    slow_m = horizon_s * c.max_speed_m_s + a.position_error_m
-    return (f"approach: speed toward an obstacle <= (room - {a.position_error_m:g} m) / "
+    level = m.spheres_met_level()
+    error = governing_error_m(a, level=level)
+    slow_m = horizon_s * c.max_speed_m_s + error
+    errors = (f"{a.position_error_m:g} m" if a.vertical_error_m == a.position_error_m else
+              f"{a.position_error_m:g} m horizontally, {a.vertical_error_m:g} m vertically")
+    return (f"approach: speed toward an obstacle <= (room - {errors}) / "
             f"{horizon_s:.3g} s (response time {a.response_time_s:g} s): slows from "
             f"{slow_m:.3g} m of its surface at max_speed; margin {a.margin_m:g} m, needs "
-            f"{needed_margin_m(c, a):.3g} m (position error + one control step)")
+            f"{needed_margin_m(c, a, level=level):.3g} m (position error + one control step)")
 
 
 def _security_line(sec: SecurityConfig) -> str:
@@ -877,7 +931,12 @@ def parse_mission(text: str, source: str) -> Mission:
     security = _check_security(ck, root, source)
     planar = _check_formation(ck, root, control, specs, lines, edges, obstacles, obstacle_lines,
                               avoidance)
-    _check_margin_step(ck, root, control, avoidance, bool(obstacles))
+    # The plane the law holds (sim.law_params): the targets', or a consensus mission's starts.
+    plane_ref = specs[0].start_ned_m if control.task == "consensus" or specs[0].target_ned_m \
+        is None else specs[0].target_ned_m
+    plane_down_m = float(plane_ref[2])
+    _check_margin_step(ck, root, control, avoidance, bool(obstacles),
+                       spheres_met_level(planar, plane_down_m, obstacles))
     if convergence.tolerance_m is not None:
         targets = [v.start_ned_m if v.target_ned_m is None else v.target_ned_m for v in specs]
         weight = error_weight(control.task, np.array(targets, dtype=np.float64),

@@ -107,18 +107,16 @@ def law_params(mission: Mission) -> LawParams:
     """The law's constants for a mission."""
     c = mission.control
     a = mission.avoidance
-    # The plane of a consensus mission is that of its starts (its targets are ignored).
-    reference = mission.starts_ned_m() if c.task == "consensus" else mission.targets_ned_m()
-    plane = float(reference[0, 2]) if mission.planar else None
     return LawParams(
         max_speed_m_s=c.max_speed_m_s,
         trigger_distance_m=a.trigger_distance_m,
         blend_rate_per_s=a.blend_rate_per_s,
         unicycle=c.kinematics == "unicycle",
         max_yaw_rate_rad_s=c.max_yaw_rate_rad_s,
-        plane_down_m=plane,
+        plane_down_m=mission.plane_down_m(),
         response_time_s=a.response_time_s,
         position_error_m=a.position_error_m,
+        vertical_position_error_m=a.vertical_error_m,
         period_s=1.0 / c.rate_hz,
     )
 

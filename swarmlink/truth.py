@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["TruthTrack", "read_truth", "truth_breach", "truth_safety"]
+__all__ = ["TruthTrack", "estimate_error", "estimate_warning", "read_truth", "truth_breach",
+           "truth_safety"]
 
 FloatArray = npt.NDArray[np.float64]
 _PAIR_GRID_S = 0.1
@@ -125,3 +126,61 @@ def truth_breach(safety: object, agent_radius_m: float) -> str | None:
                 f"inside avoidance.agent_radius {agent_radius_m:g} m (summary "
                 "truth.min_inter_agent_distance): give the mission more avoidance.margin")
     return None
+
+
+def estimate_error(track: TruthTrack, times_s: FloatArray, believed_ned_m: FloatArray
+                   ) -> dict[str, float | int] | None:
+    """How far one vehicle's position estimate (what its agent steered on: its flight log) was
+    from the truth, horizontally and vertically: ``{"horizontal_p99", "horizontal_max",
+    "vertical_p99", "vertical_max": m, "samples": n}``, or None when no estimate falls within
+    the truth's time span.
+
+    The truth is interpolated at each estimate's time (both files count s since the launch).
+    The truth is stamped when it arrives (SIH: 25 Hz), so at speed v the figures include up to
+    v / 25 s of sampling offset; the 99th percentile is the figure to set
+    ``avoidance.position_error`` from, the maximum what the worst moment was."""
+    if len(track.times_s) < 2 or not len(times_s):
+        return None
+    inside = (times_s >= track.times_s[0]) & (times_s <= track.times_s[-1])
+    if not np.any(inside):
+        return None
+    t = times_s[inside]
+    true = np.column_stack([np.interp(t, track.times_s, track.pos_ned_m[:, a]) for a in range(3)])
+    off = believed_ned_m[inside] - true
+    horizontal = np.hypot(off[:, 0], off[:, 1])
+    vertical = np.abs(off[:, 2])
+    return {"horizontal_p99": round(float(np.percentile(horizontal, 99)), 3),
+            "horizontal_max": round(float(horizontal.max()), 3),
+            "vertical_p99": round(float(np.percentile(vertical, 99)), 3),
+            "vertical_max": round(float(vertical.max()), 3),
+            "samples": int(len(t))}
+
+
+def estimate_warning(errors: dict[str, dict[str, float | int] | None], position_error_m: float,
+                     *, planar: bool, vertical_position_error_m: float | None = None) -> str | None:
+    """A warning when a vehicle's estimate was further off the truth (99th percentile) than
+    ``avoidance.position_error`` (horizontally) or ``vertical_position_error`` (in height),
+    which the guard assumes it never is, or None. The vertical error counts only on 3-D
+    missions: on a planar one every obstacle is met on the plane (validate), so an error off it
+    only moves a vehicle away from a sphere's centre."""
+    bounds = {"horizontal": position_error_m}
+    if not planar:
+        bounds["vertical"] = (position_error_m if vertical_position_error_m is None
+                              else vertical_position_error_m)
+    worst: tuple[float, str, str] | None = None
+    for vid, e in errors.items():
+        if e is None:
+            continue
+        for axis, bound in bounds.items():
+            value = float(e[f"{axis}_p99"])
+            if value > bound and (worst is None or value - bound > worst[0] - bounds[worst[2]]):
+                worst = (value, vid, axis)
+    if worst is None:
+        return None
+    value, vid, axis = worst
+    key = "position_error" if axis == "horizontal" else "vertical_position_error"
+    return (f"by the ground truth {vid}'s position estimate was {value:.2f} m off {axis}ly "
+            f"(99th percentile; summary truth.estimate_error), more than avoidance.{key} "
+            f"{bounds[axis]:g} m, which the obstacle and vehicle guard assume it never is: set "
+            f"{key} to at least {math.ceil(value * 10) / 10:g} m (and margin above it, as "
+            "validate says) for these vehicles")

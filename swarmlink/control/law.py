@@ -38,7 +38,12 @@ Why 4 tau: a first-order lag tau v' = v_cmd - v closing a distance d with v_cmd 
 tau d'' + d' + d / T = 0, which is critically damped at T = 4 tau: d then decays to zero
 without ever crossing it, from any state on the cap (d' = -d / T). The control period dt is
 added to the lag because the command is held that long. Two vehicles approaching each other
-each take half the room and each may be off by e. Scaling by s_i >= 0 keeps the direction h_i,
+each take half the room and each may be off by e. The error need not be the same in every
+direction (GNSS and barometers err more in height than across the ground): with estimates
+within the ellipsoid diag(e_h, e_h, e_v) of the truth, e above is the ellipsoid's support
+function along u_hat, e(u) = sqrt(e_h^2 (u_n^2 + u_e^2) + e_v^2 u_d^2), and the truth keeps
+what the cap keeps: |c - p_true| >= u_hat^T (c - p_true) = |c - p| + u_hat^T (p - p_true)
+>= |c - p| - e(u_hat) (Cauchy-Schwarz, then the support function's definition). Scaling by s_i >= 0 keeps the direction h_i,
 so f_i^T p_i' >= 0 and V' <= 0 hold as before (s_i is one more admissible kappa_i factor;
 s_i = 0 only stops the agent, V' = 0 for it). tau = 0 (an ideal integrator) turns the cap off.
 The room also loses tau times the vehicle's present inward speed (what it will still cover
@@ -107,6 +112,8 @@ __all__ = [
     "TRACKING_PUSHBACK",
     "approach_reach_m",
     "approach_speed_cap",
+    "largest_position_error_m",
+    "position_error_toward_m",
     "LawParams",
     "Command",
     "compute_command",
@@ -148,7 +155,10 @@ class LawParams:
     response_time_s: float = 0.0
     """tau >= 0 of the approach cap: the vehicle's velocity lag; 0 turns the cap off."""
     position_error_m: float = 0.0
-    """e >= 0 of the approach cap: how far a vehicle's position may be off the truth."""
+    """e_h >= 0 of the approach cap: how far a vehicle's position may be off the truth
+    horizontally (north/east)."""
+    vertical_position_error_m: float | None = None
+    """e_v >= 0: the same for down; None: e_h (one bound in every direction)."""
     period_s: float = 0.05
     """dt > 0: how long each command is held (1 / rate_hz)."""
 
@@ -159,15 +169,34 @@ def approach_speed_cap(room_m: npt.ArrayLike, params: LawParams) -> FloatArray:
     return np.maximum(np.asarray(room_m, dtype=np.float64), 0.0) / horizon_s
 
 
+def largest_position_error_m(params: LawParams) -> float:
+    """max(e_h, e_v): the error in the worst direction."""
+    vertical = params.vertical_position_error_m
+    return params.position_error_m if vertical is None else max(params.position_error_m, vertical)
+
+
+def position_error_toward_m(u_hat: FloatArray, params: LawParams) -> FloatArray:
+    """Per unit vector u (rows of ``u_hat``, NED), the most an estimate within the error
+    ellipsoid diag(e_h, e_h, e_v) can overstate a distance measured along u: the ellipsoid's
+    support function sqrt(e_h^2 (u_n^2 + u_e^2) + e_v^2 u_d^2) (module docstring: approach cap)."""
+    e_h = params.position_error_m
+    e_v = e_h if params.vertical_position_error_m is None else params.vertical_position_error_m
+    if e_v == e_h:
+        return np.full(len(u_hat), e_h)
+    down2 = np.square(u_hat[:, 2])
+    return np.sqrt(e_h * e_h * (1.0 - down2) + e_v * e_v * down2)
+
+
 def approach_reach_m(params: LawParams, *, moving: bool) -> float:
     """Distance from a sphere's true surface beyond which the approach cap never binds at
     max_speed (0 when the cap is off): spheres farther than this need not be listed."""
     if params.response_time_s <= 0.0:
         return 0.0
     horizon_s = APPROACH_DAMPING * (params.response_time_s + params.period_s)
+    e = largest_position_error_m(params)
     if moving:
-        return 2.0 * horizon_s * params.max_speed_m_s + 2.0 * params.position_error_m
-    return horizon_s * params.max_speed_m_s + params.position_error_m
+        return 2.0 * horizon_s * params.max_speed_m_s + 2.0 * e
+    return horizon_s * params.max_speed_m_s + e
 
 
 @dataclass(frozen=True)
@@ -261,10 +290,11 @@ def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams) -> tuple[Flo
     """Per sphere row: the unit vector toward its centre and the room the approach cap leaves."""
     u = spheres.center_ned_m - np.take(pos, spheres.agent, axis=0)
     dist = np.sqrt(np.einsum("ij,ij->i", u, u))
-    e = params.position_error_m
+    u_hat = u / np.maximum(dist, _EPS)[:, None]
+    e = position_error_toward_m(u_hat, params)
     room = np.where(spheres.moving_rows(), 0.5 * (dist - spheres.keep_out() - 2.0 * e),
                     dist - spheres.keep_out() - e)
-    return u / np.maximum(dist, _EPS)[:, None], room
+    return u_hat, room
 
 
 def _limit_inward(

@@ -174,12 +174,15 @@ def test_run_flies_fig3_on_the_px4_like_mock_as_on_real_px4(tmp_path, launch, po
     # correction keep the lagging, mis-estimating mock out of the true obstacle.
     judge_fig3_run(mission, json.loads(out), truth_path)
     assert_no_process_left(run_dir)
-    assert_flight_logs_line_up_with_the_truth(mission, run_dir, truth_path)
+    assert_flight_logs_line_up_with_the_truth(mission, run_dir, truth_path, json.loads(out))
 
 
-def assert_flight_logs_line_up_with_the_truth(mission: Any, run_dir: Path, truth_path: Path) -> None:
+def assert_flight_logs_line_up_with_the_truth(mission: Any, run_dir: Path, truth_path: Path,
+                                              summary: dict[str, Any]) -> None:
     """Each vehicle's flight log: formation ticks, commands within the limit, and what the agent
-    believed within a metre of the truth at the same t (the two clocks agree)."""
+    believed within a metre of the truth at the same t (the two clocks agree); the summary's
+    ``truth.estimate_error`` says the same, and warns exactly when it exceeds the mission's
+    position_error (the mock mis-estimates as PX4 does)."""
     from swarmlink.flight_log import FLIGHT_LOG_COLUMNS
     from swarmlink.truth import read_truth as read_tracks
 
@@ -203,6 +206,15 @@ def assert_flight_logs_line_up_with_the_truth(mission: Any, run_dir: Path, truth
         assert track.times_s[0] < t[0] and t[-1] < track.times_s[-1]
         true = np.column_stack([np.interp(t, track.times_s, track.pos_ned_m[:, j]) for j in range(3)])
         assert np.percentile(np.linalg.norm(believed - true, axis=1), 95) < 1.0
+        said = summary["truth"]["estimate_error"][vid]
+        assert said["samples"] == len(rows)
+        horizontal = np.percentile(np.hypot(*(believed - true)[:, :2].T), 99)
+        assert said["horizontal_p99"] == pytest.approx(horizontal, abs=2e-3)
+        assert said["vertical_max"] == pytest.approx(np.abs(believed - true)[:, 2].max(), abs=2e-3)
+        assert said["horizontal_p99"] > 0.0  # the PX4-like mock's estimates are off
+    worst = max(e["horizontal_p99"] for e in summary["truth"]["estimate_error"].values())
+    over = worst > mission.avoidance.position_error_m
+    assert (summary["truth"]["estimate_warning"] is not None) == over, summary["truth"]
 
 
 def test_run_refuses_an_invalid_mission_before_starting_anything(tmp_path, launch, port_bases):

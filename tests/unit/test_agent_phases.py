@@ -302,6 +302,30 @@ def test_converged_returns_to_formation_when_v_stays_above_the_band(tmp_path):
     assert rig.phases == PRE + [P.FORMATION, P.CONVERGED, P.FORMATION, P.CONVERGED], rig.story()
 
 
+def test_an_agent_joins_a_neighbours_convergence_while_v_is_inside_the_band(tmp_path):
+    # V hovers above the tolerance, inside the band: r2 alone never converges ...
+    rig = Rig(variant(tmp_path, HOLD_ON_CONVERGED))
+    tol = rig.agent.tolerance
+    rig.peer("r1", v_share=(CONVERGED_HYSTERESIS - 1.0) * tol)
+    rig.peer("r3")
+    rig.run_to(P.FORMATION)
+    rig.run_for(2.0)
+    assert rig.phases == PRE + [P.FORMATION], rig.story()
+    # ... until r3, which caught V below it, says it converged: r2 agrees at once.
+    rig.peer("r3", phase="converged")
+    said_s = rig.now
+    rig.run_to(P.CONVERGED, max_s=2 * rig.dt)
+    assert rig.entered(P.CONVERGED) - said_s <= rig.dt + EPS
+    assert "r3 converged" in rig.transitions[-1][3], rig.story()
+    # Above the band a neighbour's word is not enough.
+    rig = Rig(variant(tmp_path, HOLD_ON_CONVERGED))
+    rig.peer("r1", v_share=(CONVERGED_HYSTERESIS + 1.0) * tol)
+    rig.peer("r3", phase="converged")
+    rig.run_to(P.FORMATION)
+    rig.run_for(2.0)
+    assert rig.phases == PRE + [P.FORMATION], rig.story()
+
+
 def test_converged_returns_to_formation_at_once_when_a_neighbour_goes_stale(tmp_path):
     rig = converged_rig(variant(tmp_path, HOLD_ON_CONVERGED))
     rig.run_for(0.5)

@@ -3,6 +3,8 @@ read (control/motion.py), on cases worked out by hand and on a lagging vehicle."
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -124,3 +126,53 @@ def test_position_motion_is_the_slope_over_its_window():
     motion.add(1.0, np.zeros(3))
     motion.add(1.05, np.ones(3))
     assert motion.velocity() is None  # spans less than min_span_s
+
+
+TALL = LawParams(max_speed_m_s=1.0, trigger_distance_m=3.0, blend_rate_per_s=3.0,
+                 response_time_s=0.6, position_error_m=0.3, vertical_position_error_m=0.9,
+                 period_s=0.05)
+
+
+def test_the_room_loses_the_error_along_the_direction_to_the_sphere():
+    # The same sphere 2 m of surface away, met from the side (room 2 - e_h) and from above
+    # (room 2 - e_v): GNSS and barometers err more in height.
+    spheres = obstacle_spheres(1, [[0.0, 0.0, 0.0]], [1.0], margin_m=0.5)
+    side = one([-5.0, 0.0, 0.0], [3.0, 0.0, 0.0], spheres, TALL, blend=np.ones(1))
+    above = one([0.0, 0.0, 5.0], [0.0, 0.0, -3.0], spheres, TALL, blend=np.ones(1))
+    assert -side.vel_ned_m_s[0, 0] == pytest.approx((2.0 - 0.3) / HORIZON_S, rel=1e-9)
+    assert above.vel_ned_m_s[0, 2] == pytest.approx((2.0 - 0.9) / HORIZON_S, rel=1e-9)
+    # At 45 degrees: the ellipsoid's support function, sqrt(e_h^2 / 2 + e_v^2 / 2).
+    slant = np.array([3.0, 0.0, -3.0]) / np.sqrt(2.0)
+    cmd = one(-5.0 * slant, slant, spheres, TALL, blend=np.ones(1))
+    inward = float(-cmd.vel_ned_m_s[0] @ (slant / np.linalg.norm(slant)))
+    assert inward == pytest.approx((2.0 - np.sqrt(0.045 + 0.405)) / HORIZON_S, rel=1e-9)
+    # Unset, the vertical error is the horizontal one.
+    assert approach_reach_m(TALL, moving=False) == pytest.approx(HORIZON_S + 0.9)
+    assert approach_reach_m(CAPPED, moving=False) == pytest.approx(HORIZON_S + 0.3)
+
+
+def drop_onto_a_sphere(params: LawParams) -> float:
+    """Fly straight down at a sphere's centre (first-order lag 0.6 s) for 30 s: the least
+    distance from its true surface."""
+    centre = np.zeros(3)
+    # No margin and a tiny trigger distance: nothing but the cap slows it (no rim to turn to).
+    spheres = obstacle_spheres(1, [centre], [1.0], margin_m=0.0)
+    params = dataclasses.replace(params, trigger_distance_m=1e-3)
+    pos, vel, blend, dt = np.array([[0.0, 0.0, -6.0]]), np.zeros((1, 3)), initial_blend(1), 0.05
+    least = np.inf
+    for _ in range(int(30.0 / dt)):
+        flow = np.array([[0.0, 0.0, 3.0]])
+        cmd = compute_command(flow, pos, np.zeros(1), blend, spheres, params, dt, vel)
+        blend = cmd.blend
+        vel = vel + (cmd.vel_ned_m_s - vel) * dt / 0.6
+        pos = pos + vel * dt
+        least = min(least, float(np.linalg.norm(pos[0] - centre)) - 1.0)
+    return least
+
+
+def test_a_lagging_vehicle_dropping_onto_a_sphere_keeps_its_vertical_error():
+    # By its own estimate it stays at least e_v above the true surface, so an estimate that far
+    # off in height keeps the truth out; with one (horizontal) error it comes lower.
+    tall = drop_onto_a_sphere(TALL)
+    assert tall >= 0.9 - 1e-6
+    assert 0.3 - 1e-6 <= drop_onto_a_sphere(CAPPED) < 0.9

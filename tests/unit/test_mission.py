@@ -338,7 +338,7 @@ def test_unknown_keys_suggest_the_closest_known_key() -> None:
         parse(BASE + "obstacle: []\n")
     with raises_at(18, "avoidance",
                    r"unknown key 'zzz'; known keys: trigger_distance, blend_rate, margin, "
-                   r"agent_radius, response_time, position_error"):
+                   r"agent_radius, response_time, position_error, vertical_position_error"):
         parse(BASE + "avoidance:\n  zzz: 1\n")
     text = edit(BASE, "    target: [0.0, 0.0, -5.0]", "    targte: [0.0, 0.0, -5.0]")
     with raises_at(13, "vehicles[1]", r"unknown key 'targte'; did you mean 'target'\?"):
@@ -713,6 +713,26 @@ def test_a_margin_thinner_than_the_position_error_plus_one_step_is_warned() -> N
     assert not any("avoidance.margin" in w for w in parse(BASE).warnings)
     ideal = parse(edit(doc, "margin: 0.4", "margin: 0.25, position_error: 0.0"))
     assert not any("avoidance.margin" in w for w in ideal.warnings)
+
+
+
+def test_the_vertical_position_error_governs_the_margin_only_where_a_sphere_is_met_off_level() -> None:
+    text = BASE.replace("max_speed: 1.0", "max_speed: 4.0")
+    errors = "avoidance: {margin: 0.5, vertical_position_error: 0.9}\n"
+    level = parse(text + "obstacles:\n  - {center: [30.0, 30.0, -5.0], radius: 1.0}\n" + errors)
+    assert level.avoidance.vertical_error_m == 0.9 and level.avoidance.position_error_m == 0.3
+    # Centred on the plane flown: the direction to the centre is level, the horizontal error counts.
+    assert not any("avoidance.margin" in w for w in level.warnings)
+    assert "(room - 0.3 m horizontally, 0.9 m vertically)" in "\n".join(summarize_mission(level))
+    above = parse(text + "obstacles:\n  - {center: [30.0, 30.0, -6.0], radius: 1.0}\n" + errors)
+    assert [w for w in above.warnings if "avoidance.margin" in w] == [
+        "m.yaml:19: avoidance.margin: 0.5 m is less than this mission needs: avoidance."
+        "vertical_position_error 0.9 m + one control step (max_speed/rate_hz = 0.2 m) = 1.1 m, "
+        "so a vehicle whose estimate is that far off may touch an obstacle; raise margin to "
+        "1.1 m, or lower max_speed or vertical_position_error"]
+    assert parse(BASE).avoidance.vertical_error_m == parse(BASE).avoidance.position_error_m
+    with raises_at(17, "avoidance.vertical_position_error", r"must be >= 0; got -0.1"):
+        parse(BASE + "avoidance: {vertical_position_error: -0.1}\n")
 
 
 # --- issue 4: hold, on_converged, network, failsafe, per-vehicle MAVLink ------------------------

@@ -77,3 +77,40 @@ def test_a_breach_of_an_obstacle_or_of_agent_radius_on_the_truth_is_named():
     # Figures the truth could not give (a vehicle without truth) are no breach.
     assert truth_breach({"min_obstacle_clearance": None, "min_inter_agent_distance": None,
                          "samples": 0}, agent_radius_m=1.0) is None
+
+
+def test_the_estimate_error_is_the_believed_position_against_the_truth_at_its_time(tmp_path):
+    from swarmlink.flight_log import FLIGHT_LOG_COLUMNS, read_positions
+    from swarmlink.truth import estimate_error, estimate_warning
+
+    # The truth flies north at 1 m/s from t = 0 (25 Hz); the agent believed it 0.4 m east and
+    # 0.9 m lower than it was, sampling at other instants than the truth (20 Hz, offset).
+    truth = write(tmp_path / "t.jsonl", [line(0.04 * k, 1, 0.04 * k, 0.0, -5.0) for k in range(251)])
+    log = tmp_path / "flight-r1.csv"
+    rows = [",".join(FLIGHT_LOG_COLUMNS)]
+    for k in range(180):
+        t = 0.013 + 0.05 * k
+        rows.append(",".join([f"{t:.3f}", "formation", f"{t:.4f}", "0.4000", "-4.1000"]
+                             + ["0"] * (len(FLIGHT_LOG_COLUMNS) - 5)))
+    rows.append("9.1,formation,9.1")  # a torn last line
+    log.write_text("\n".join(rows) + "\n")
+    times, believed = read_positions(log)
+    assert len(times) == 180 and believed.shape == (180, 3)
+    e = estimate_error(read_truth(truth)[1], times, believed)
+    assert e["samples"] == 180
+    assert e["horizontal_p99"] == pytest.approx(0.4, abs=2e-3)
+    assert e["vertical_max"] == pytest.approx(0.9, abs=2e-3)
+    # Estimates outside the truth's time span are not judged; none at all: None.
+    assert estimate_error(read_truth(truth)[1], times + 100.0, believed) is None
+    assert read_positions(tmp_path / "none.csv")[0].shape == (0,)
+
+    # The warning names the vehicle, the axis and what to set; the vertical counts in 3-D only.
+    errors = {"r1": e, "r2": None}
+    said = estimate_warning(errors, 0.3, planar=False)
+    assert "r1's position estimate was 0.90 m off vertically" in said
+    assert "set position_error to at least 0.9 m" not in said
+    assert "vertical_position_error to at least 0.9 m" in said
+    said = estimate_warning(errors, 0.3, planar=True)
+    assert "0.40 m off horizontally" in said and "position_error to at least 0.4 m" in said
+    assert estimate_warning(errors, 0.5, planar=True) is None
+    assert estimate_warning(errors, 0.5, vertical_position_error_m=1.0, planar=False) is None
