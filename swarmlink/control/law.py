@@ -56,8 +56,10 @@ on the command is then lowered by that surplus (TRACKING_PUSHBACK times it), whi
 negative, i.e. outward. The vehicle's motion comes from its positions (``motion.py``), not
 its reported velocity. On an ideal integrator the motion is the last command, which met the
 bound, so the push-back is zero up to the bound's change over one period. V' <= 0 still
-holds: whatever the projections give is kept only if f_i^T p_i' > 0, else the agent stops,
-and the final rescale to nu_max is a factor in (0, 1]. So an agent whose flow points into the
+holds: whatever the projections give is kept only if f_i^T p_i' > 0, else the agent stops;
+where the projections leave a bound broken, the velocity is scaled by a factor in [0, 1]
+that meets them all (the sign of f_i^T p_i' is kept), and the final rescale to nu_max is a
+factor in (0, 1]. So an agent whose flow points into the
 sphere it is drifting into is stopped, not pushed out: the guarantee of V is kept before the
 clearance, and the clearance then rests on the cap having slowed it in time.
 
@@ -307,9 +309,10 @@ def _limit_inward(
     cap (module docstring), lowered by the push-back (possibly below 0: outward) when
     ``actual`` says the vehicle already moves inward faster. Each pass removes, per agent, the
     excess inward component of its most violated sphere (a projection onto that half-space); an
-    agent still violating one after the passes stops, and so does one whose velocity the
-    projections turned to 90 deg or more from its flow (Theorem 1(b) needs less), so
-    f_i^T p_i' >= 0 always.
+    agent still violating one after the passes is slowed by the largest factor in [0, 1] that
+    meets every bound (it stops where none does: an outward bound it breaks), and one whose
+    velocity the projections turned to 90 deg or more from its flow (Theorem 1(b) needs less)
+    stops, so f_i^T p_i' >= 0 always.
     """
     k = len(spheres)
     if not k or (hits is None or not np.any(hits.inside)) and not (cap and params.response_time_s > 0):
@@ -360,7 +363,27 @@ def _limit_inward(
     size = np.sqrt(np.einsum("ij,ij->i", out_m, out_m) * np.einsum("ij,ij->i", flow_m, flow_m))
     stop = np.zeros(len(vel), dtype=bool)
     stop[moved[(power <= 1e-9 * size) & (size > 0.0)]] = True
-    stop[agents[excess > 1e-9]] = True
+    # Still over a bound after the passes: alternating projections between two spheres that
+    # both bind converge slowly (a vehicle between two neighbours: on PX4 SITL crossing-3d one
+    # stopped for two minutes with room to move). Scale the velocity down until every bound
+    # holds instead; a factor s in [0, 1] keeps f_i^T p_i' >= 0. A bound over 0 caps s from
+    # above; a bound below 0 (a push-back outward) that the velocity meets floors it (less
+    # speed would break it), and one it breaks cannot be met by scaling: that agent stops, as
+    # does one whose floor is above its cap.
+    left = excess > 1e-9
+    if np.any(left):
+        inward = np.einsum("ij,ij->i", np.take(out, agents, axis=0), u_hat)
+        cap_rows = left & (allowed > 0.0)
+        floor_rows = ~left & (allowed < 0.0) & (inward < 0.0)
+        upper = np.ones(len(vel))
+        np.minimum.at(upper, agents[cap_rows], allowed[cap_rows] / inward[cap_rows])
+        lower = np.zeros(len(vel))
+        np.maximum.at(lower, agents[floor_rows], allowed[floor_rows] / inward[floor_rows])
+        scaled = np.zeros(len(vel), dtype=bool)
+        scaled[agents[left]] = True
+        stop[agents[left & (allowed <= 0.0)]] = True
+        stop |= scaled & (upper < lower)
+        out[scaled] *= upper[scaled, None]
     out[stop] = 0.0
     # A push-back on top of a full-speed tangential velocity may exceed nu_max: scale it back
     # (a factor in (0, 1], which keeps every sign above).

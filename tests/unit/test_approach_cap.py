@@ -176,3 +176,25 @@ def test_a_lagging_vehicle_dropping_onto_a_sphere_keeps_its_vertical_error():
     tall = drop_onto_a_sphere(TALL)
     assert tall >= 0.9 - 1e-6
     assert 0.3 - 1e-6 <= drop_onto_a_sphere(CAPPED) < 0.9
+
+
+def test_a_vehicle_between_two_neighbours_that_both_bind_slows_instead_of_stopping():
+    # The state of a PX4 SITL crossing-3d run (a2 between a1 and a3, errors 0.75 m / 1.25 m):
+    # the full-speed step breaks both neighbours' caps, and alternating projections do not meet
+    # both within their passes. It used to stop there for two minutes; now it slows until both
+    # hold, still along its flow.
+    params = LawParams(max_speed_m_s=1.0, trigger_distance_m=3.0, blend_rate_per_s=3.0,
+                       response_time_s=0.6, position_error_m=0.75,
+                       vertical_position_error_m=1.25, period_s=0.05)
+    own = np.array([4.13, -4.06, -4.43])
+    others = np.array([[7.45, -7.72, -4.57], [7.66, 0.35, -6.65]])
+    spheres = agent_spheres(np.array([0, 0]), others, np.array([0, 1]), 2.0, keep_out_m=0.7)
+    flow = np.array([8.613, 0.711, -2.891])
+    cmd = one(flow, own, spheres, params)
+    vel = cmd.vel_ned_m_s[0]
+    assert vel @ flow > 0.5 * np.linalg.norm(flow)  # moving, along its flow
+    for centre in others:
+        u = (centre - own) / np.linalg.norm(centre - own)
+        e = np.sqrt(0.75 ** 2 * (1.0 - u[2] ** 2) + 1.25 ** 2 * u[2] ** 2)
+        room = 0.5 * (np.linalg.norm(centre - own) - 0.7 - 2.0 * e)
+        assert vel @ u <= room / HORIZON_S + 1e-9  # and within each cap
