@@ -234,8 +234,9 @@ def _add_run_parser(sub: Any) -> None:
                        help="the mock's random seed: its estimator errors (default 0)")
     p_run.add_argument("--mavlink-port-base", type=_port, default=14540, metavar="ONBOARD",
                        help="vehicle k's onboard link sends to ONBOARD+k (default 14540, PX4 SITL)")
-    p_run.add_argument("--mock-bind-port-base", type=_port, default=14580, metavar="BIND",
-                       help="the mock's vehicle k listens on BIND+k (default 14580, PX4 SITL)")
+    p_run.add_argument("--mock-bind-port-base", type=_port, default=None, metavar="BIND",
+                       help="the mock's vehicle k listens on BIND+k (default 14580, PX4 SITL's, "
+                            "or right after the onboard ports when the swarm reaches it)")
     p_run.add_argument("--gcs-port", type=_port, metavar="PORT",
                        help="the mock's GCS links send to PORT (QGroundControl: 14550); "
                        "default: no GCS links")

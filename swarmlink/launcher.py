@@ -99,6 +99,7 @@ __all__ = [
     "PX4_SITL_HOME",
     "ONBOARD_PORT_BASE",
     "MOCK_BIND_PORT_BASE",
+    "mock_bind_base",
     "MONITOR_RATE_HZ",
     "MOCK_KINEMATICS",
     "LaunchError",
@@ -168,8 +169,8 @@ class RunOptions:
     """``--backend`` for the agents (``pymavlink`` or ``mavsdk``); None: the agent's default."""
     onboard_port_base: int = ONBOARD_PORT_BASE
     """Vehicle k's onboard link sends to this + k (the agent's udpin port)."""
-    mock_bind_port_base: int = MOCK_BIND_PORT_BASE
-    """The mock's vehicle k listens on this + k."""
+    mock_bind_port_base: int | None = None
+    """The mock's vehicle k listens on this + k; None: ``mock_bind_base`` chooses."""
     gcs_port: int | None = None
     """The mock's GCS links send here (QGroundControl); None: ``--no-gcs``."""
     mock_params: tuple[str, ...] = ()
@@ -558,13 +559,25 @@ def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str
     return argv + list(options.agent_args)
 
 
+def mock_bind_base(options: RunOptions, n_vehicles: int) -> int:
+    """Where the mock's vehicles listen: the base asked for, else MOCK_BIND_PORT_BASE (14580,
+    PX4 SITL's own) while the onboard ports end below it, else right after the onboard ports,
+    so the default layout fits any swarm up to the sysid limit (254 vehicles)."""
+    if options.mock_bind_port_base is not None:
+        return options.mock_bind_port_base
+    onboard = options.onboard_port_base
+    if onboard + n_vehicles <= MOCK_BIND_PORT_BASE or onboard > MOCK_BIND_PORT_BASE + n_vehicles:
+        return MOCK_BIND_PORT_BASE
+    return onboard + n_vehicles
+
+
 def _mock_argv(mission: Mission, options: RunOptions, truth: Path, t0_s: float) -> list[str]:
     home = mission_home(mission)
     argv = [options.python, "-m", "mock_vehicle", "--count", str(len(mission.vehicles)),
             "--sysid", "1", "--home", f"{home.lat_deg:.7f},{home.lon_deg:.7f},{home.alt_m:.7f}",
             "--spawn", *[f"{v.start_ned_m[0]:.4f},{v.start_ned_m[1]:.4f}" for v in mission.vehicles],
             "--onboard-port", str(options.onboard_port_base),
-            "--bind-port", str(options.mock_bind_port_base),
+            "--bind-port", str(mock_bind_base(options, len(mission.vehicles))),
             "--kinematics", ("unicycle" if mission.control.kinematics == "unicycle"
                              else options.kinematics),
             "--seed", str(options.seed), "--truth", str(truth),
@@ -664,16 +677,18 @@ def check_options(mission: Mission, options: RunOptions) -> None:
                               "backend with --vehicles-per-process, or leave it at 1")
     bases = [("onboard port base", options.onboard_port_base)]
     if options.vehicle_kind == "mock":
-        bases.append(("mock bind port base", options.mock_bind_port_base))
+        bases.append(("mock bind port base", mock_bind_base(options, n)))
     for what, base in bases:
         if not 1 <= base <= _MAX_PORT - n + 1:
             raise RunOptionsError(f"{what} must leave room for {n} ports (1..{_MAX_PORT - n + 1}); "
                               f"got {base}")
     if options.vehicle_kind == "mock":
-        a, b = options.onboard_port_base, options.mock_bind_port_base
+        a, b = options.onboard_port_base, mock_bind_base(options, n)
         if abs(a - b) < n:
             raise RunOptionsError(f"the onboard ports {a}..{a + n - 1} and the mock's bind ports "
-                              f"{b}..{b + n - 1} overlap; choose bases at least {n} apart")
+                              f"{b}..{b + n - 1} overlap; choose bases at least {n} apart "
+                              "(--mavlink-port-base, --mock-bind-port-base), or leave "
+                              "--mock-bind-port-base out to have one chosen")
 
 
 class _SignalFlag:

@@ -783,6 +783,31 @@ def _count(k: int, noun: str) -> str:
     return f"{k} {noun}" if k == 1 else f"{k} {noun}s"
 
 
+def close_pairs(points: _FloatArray, within_m: float) -> list[tuple[int, int, float]]:
+    """Every pair (i, j, distance), i < j, of ``points`` (n, 3) closer than ``within_m``, in
+    (i, j) order. A sweep along the axis the points spread most on: only pairs within
+    ``within_m`` on that axis are measured, so a swarm costs O(n log n) unless its vehicles
+    crowd into one slab that thin."""
+    n = len(points)
+    if n < 2:
+        return []
+    axis = int(np.argmax(np.ptp(points, axis=0)))
+    order = np.argsort(points[:, axis], kind="stable")
+    along = points[order, axis]
+    reach = np.searchsorted(along, along + within_m, side="left")  # candidates: order[a+1:reach[a]]
+    counts = np.maximum(reach - np.arange(n) - 1, 0)
+    if not counts.sum():
+        return []
+    a = np.repeat(np.arange(n), counts)
+    b = a + 1 + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+    i, j = order[a], order[b]
+    gap = np.linalg.norm(points[i] - points[j], axis=1)
+    keep = gap < within_m
+    i, j, gap = np.minimum(i, j)[keep], np.maximum(i, j)[keep], gap[keep]
+    first = np.lexsort((j, i))
+    return [(int(i[k]), int(j[k]), float(gap[k])) for k in first]
+
+
 def _check_formation(
     ck: Checker, root: LineDict, control: ControlConfig, specs: Sequence[VehicleSpec],
     lines: Sequence[_VehicleLines], edges: tuple[tuple[int, int], ...],
@@ -866,10 +891,7 @@ def _check_formation(
                 f"about the target before settling; {fix}")
 
     spacing = max(_MIN_START_SPACING_M, 2.0 * avoidance.agent_radius_m)
-    close: list[tuple[int, int, float]] = []
-    for i in range(n - 1):  # one row at a time: O(n) memory for large swarms
-        row = np.linalg.norm(starts[i + 1:] - starts[i], axis=1)
-        close += [(i, i + 1 + int(j), float(row[j])) for j in np.flatnonzero(row < spacing)]
+    close = close_pairs(starts, spacing)
     for i, j, gap in close[:_MAX_LISTED]:
         why = (f"closer than 2*avoidance.agent_radius = {2 * avoidance.agent_radius_m:g} m, "
                "so the vehicles overlap" if gap < 2 * avoidance.agent_radius_m

@@ -15,6 +15,8 @@ is infinitesimally bearing rigid (Example 4). Without it the swarm can stop in a
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import numpy.typing as npt
 
@@ -179,7 +181,7 @@ def hessian_max_eigenvalue(
     planar: bool,
     *,
     max_iterations: int = 3000,
-    rtol: float = 1e-7,
+    rtol: float = 1e-5,
 ) -> float:
     """Largest eigenvalue of the Hessian of V at the target formation (control gain excluded).
 
@@ -188,7 +190,7 @@ def hessian_max_eigenvalue(
     overshoots when it exceeds 1. Saturation only lowers the effective gain, so this test is
     conservative.
 
-    The Hessian is never formed: power iteration on the PSD operator H, with the matrix-vector
+    The Hessian is never formed: Lanczos iteration on the PSD operator H, with the matrix-vector
     product computed edge by edge, costs O(m) per iteration and works for thousands of agents.
     For consensus and relative position H = L ⊗ I does not depend on positions; for those tasks
     ``targets_ned_m`` may be the starts.
@@ -208,18 +210,58 @@ def hessian_max_eigenvalue(
     if len(e) == 0:
         return 0.0
     terms = prepare_edges(task, p, e)
-    rng = np.random.default_rng(12345)
-    x = rng.standard_normal(p.shape)
-    x /= np.linalg.norm(x)
+    x = np.random.default_rng(12345).standard_normal(p.shape)
+    return _lanczos_max(lambda v: hessian_vector_product(terms, p, v), x,
+                        min(max_iterations, x.size), rtol)
+
+
+def _lanczos_max(matvec: Callable[[FloatArray], FloatArray], start: FloatArray, steps: int,
+                 rtol: float) -> float:
+    """The largest eigenvalue of a symmetric PSD operator: Lanczos with full
+    reorthogonalisation, stopped when a step raises the largest Ritz value (which only grows
+    toward lambda_max) by less than ``rtol`` of it, or the Krylov space is invariant (then it
+    is exact).
+
+    Why not power iteration: its error shrinks like (lambda_2 / lambda_1)^k, and a ring of a
+    thousand vehicles has lambda_2 / lambda_1 = 0.99999: power iteration took 1 632 products
+    (0.15 s of a 1000-vehicle mission's validation) to 3.99942, Lanczos takes 50 to 3.99905
+    (lambda_max is 4), because the Ritz value converges at the Chebyshev rate, sqrt(gap)
+    instead of the gap."""
+    basis = np.empty((steps + 1, start.size))
+    norm = float(np.linalg.norm(start))
+    if norm == 0.0:
+        return 0.0
+    basis[0] = start.ravel() / norm
+    alphas: list[float] = []
+    betas: list[float] = []
     estimate = 0.0
-    for _ in range(max_iterations):
-        y = hessian_vector_product(terms, p, x)
-        norm_y = float(np.linalg.norm(y))
-        if norm_y == 0.0:
-            return 0.0
-        rayleigh = float(np.sum(x * y))
-        x = y / norm_y
-        if abs(rayleigh - estimate) <= rtol * max(abs(rayleigh), 1e-300):
-            return rayleigh
-        estimate = rayleigh
-    return estimate
+    for j in range(steps):
+        w = matvec(basis[j].reshape(start.shape)).ravel()
+        alpha = float(basis[j] @ w)
+        alphas.append(alpha)
+        # Full reorthogonalisation, twice (Gram-Schmidt's second pass keeps the basis
+        # orthonormal to rounding, so no spurious copies of lambda_max appear).
+        for _ in range(2):
+            w -= basis[:j + 1].T @ (basis[:j + 1] @ w)
+        beta = float(np.linalg.norm(w))
+        ritz = _tridiagonal_max(alphas, betas)
+        if beta <= 1e-12 * max(abs(ritz), 1e-300):
+            return max(ritz, 0.0)  # an invariant subspace: ritz is an eigenvalue exactly
+        # The Ritz value only grows toward lambda_max; stop once a step adds less than rtol.
+        if j > 0 and ritz - estimate <= rtol * max(abs(ritz), 1e-300):
+            return max(ritz, 0.0)
+        estimate = ritz
+        betas.append(beta)
+        basis[j + 1] = w / beta
+    return max(estimate, 0.0)
+
+
+def _tridiagonal_max(alphas: list[float], betas: list[float]) -> float:
+    """The largest eigenvalue of the symmetric tridiagonal matrix with diagonal ``alphas`` and
+    off-diagonal ``betas`` (one shorter)."""
+    k = len(alphas)
+    t = np.diag(np.asarray(alphas))
+    if k > 1:
+        off = np.asarray(betas[:k - 1])
+        t += np.diag(off, 1) + np.diag(off, -1)
+    return float(np.linalg.eigvalsh(t)[-1])

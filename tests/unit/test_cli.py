@@ -145,3 +145,17 @@ def test_run_refuses_fewer_than_one_vehicle_per_process(capsys):
         else:
             raise AssertionError(f"--vehicles-per-process {value} was accepted")
         assert "--vehicles-per-process: must be a whole number >= 1" in capsys.readouterr().err
+
+
+def test_the_default_port_layout_fits_any_swarm_up_to_the_sysid_limit():
+    from swarmlink.launcher import (MOCK_BIND_PORT_BASE, ONBOARD_PORT_BASE, RunOptions,
+                                    mock_bind_base)
+
+    for n in (2, 40, 41, 100, 254):
+        bind = mock_bind_base(RunOptions(), n)
+        onboard = range(ONBOARD_PORT_BASE, ONBOARD_PORT_BASE + n)
+        assert not set(onboard) & set(range(bind, bind + n)), n
+        assert bind == (MOCK_BIND_PORT_BASE if n <= 40 else ONBOARD_PORT_BASE + n)
+    assert mock_bind_base(RunOptions(mock_bind_port_base=20000), 254) == 20000  # asked for
+    # An onboard base far above 14580 keeps the default bind base, if the ranges miss.
+    assert mock_bind_base(RunOptions(onboard_port_base=30000), 100) == MOCK_BIND_PORT_BASE

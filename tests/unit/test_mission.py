@@ -1012,3 +1012,21 @@ def test_tolerance_and_tolerance_m_together_are_refused() -> None:
         parse(text)
     with raises_at(17, "convergence.tolerance_m", r"must be > 0.*"):
         parse(BASE + "convergence: {tolerance_m: 0}\n")
+
+
+def test_close_pairs_of_starts_are_every_pair_a_brute_force_finds_in_the_same_order() -> None:
+    from swarmlink.mission import close_pairs
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n = int(rng.integers(0, 60))
+        points = rng.uniform(0.0, float(rng.choice([0.5, 3.0, 20.0])), (n, 3))
+        if rng.random() < 0.3:
+            points[:, 1:] = [0.0, -5.0]  # on one line: the sweep's axis is the only spread
+        within = float(rng.choice([0.2, 0.5, 1.0]))
+        brute = [(i, j, float(np.linalg.norm(points[i] - points[j])))
+                 for i in range(n) for j in range(i + 1, n)
+                 if np.linalg.norm(points[i] - points[j]) < within]
+        got = close_pairs(points, within)
+        assert [(i, j) for i, j, _ in got] == [(i, j) for i, j, _ in brute]
+        np.testing.assert_allclose([g for *_, g in got], [g for *_, g in brute])

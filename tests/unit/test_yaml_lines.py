@@ -1,0 +1,91 @@
+"""YAML that remembers lines (``swarmlink/yaml_lines.py``): libyaml's parser and PyYAML's own
+give the same containers, lines and duplicates, and every error is PyYAML's message."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from swarmlink import yaml_lines
+from swarmlink.errors import MissionError
+from swarmlink.yaml_lines import LineDict, LineList, LineLoader, load_yaml
+
+REPO = Path(__file__).resolve().parents[2]
+
+TRICKY = """\
+# anchors, merge keys, a duplicate, YAML 1.2 floats, flow and block styles
+base: &base {gain: 1.0, max_speed: 1e0}
+control:
+  <<: *base
+  gain: 2.0
+  rate_hz: 2e1
+vehicles:
+  - {id: a, start: [0.0, -1.5e-1, -5.0]}
+  -
+    id: b
+    start:
+      - 1
+      - 2
+      - -5
+name: x
+name: y
+empty:
+quoted: '1e3'
+"""
+
+
+def pure(text: str) -> Any:
+    loader = LineLoader(text)
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
+
+
+def shape(value: Any) -> Any:
+    """Everything the validator reads of a loaded document, containers and lines included."""
+    if isinstance(value, LineDict):
+        return ("map", value.line, sorted(value.key_lines.items(), key=repr),
+                sorted(value.value_lines.items(), key=repr), value.duplicates,
+                {repr(k): shape(v) for k, v in value.items()})
+    if isinstance(value, LineList):
+        return ("seq", value.line, value.item_lines, [shape(v) for v in value])
+    return (type(value).__name__, value)
+
+
+@pytest.mark.skipif(yaml_lines.CParser is None, reason="PyYAML here has no libyaml")
+@pytest.mark.parametrize("text", [TRICKY, *(p.read_text() for p in sorted((REPO / "missions").glob("*.yaml")))])
+def test_libyaml_and_pyyaml_load_the_same_document_with_the_same_lines(text):
+    fast = yaml_lines._load_fast(text)
+    assert fast is not None  # libyaml read it
+    assert shape(fast) == shape(pure(text))
+
+
+def test_the_tricky_document_reads_as_a_user_means_it():
+    doc = load_yaml(TRICKY, "m.yaml")
+    assert doc["control"] == {"gain": 2.0, "max_speed": 1.0, "rate_hz": 20.0}
+    assert doc["vehicles"][0]["start"] == [0.0, -0.15, -5.0]
+    assert doc["vehicles"].item_lines == [8, 10]
+    assert doc.duplicates == [("name", 16, 15)] and doc["name"] == "y"
+    assert doc["quoted"] == "1e3" and doc["empty"] is None
+
+
+@pytest.mark.parametrize("text, message", [
+    ("a: [1, 2\nb: 3\n", r"^m\.yaml:2: yaml: expected ',' or '\]', but got ':' \(while parsing a "
+                        r"flow sequence on line 1\)$"),
+    ("a: 1\n  b: 2\n", r"^m\.yaml:2: yaml: mapping values are not allowed here$"),
+    ("a: 1\n---\nb: 2\n", r"^m\.yaml:2: yaml: expected a single document in the stream \(line 1\), "
+                           r"but found another document$"),
+    ("a: \x07\n", r"^m\.yaml:1: yaml: unacceptable character #x0007: special characters are "
+                  r"not allowed$"),
+])
+def test_errors_are_pyyamls_messages_with_the_line(text, message, monkeypatch):
+    with pytest.raises(MissionError, match=message) as fast:
+        load_yaml(text, "m.yaml")
+    monkeypatch.setattr(yaml_lines, "CParser", None)  # PyYAML alone
+    with pytest.raises(MissionError) as alone:
+        load_yaml(text, "m.yaml")
+    assert str(fast.value) == str(alone.value)
