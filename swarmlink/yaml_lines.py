@@ -101,8 +101,35 @@ LineLoader.add_implicit_resolver(
     re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
     list("-+0123456789"),
 )
+_PLAIN_INT = re.compile(r"[-+]?(?:0|[1-9][0-9]*)")
+
+
+def _construct_float(loader: LineLoader, node: yaml.ScalarNode) -> float:
+    """PyYAML's float, without its string surgery for the common case: a value with no '_'
+    or ':' (YAML 1.1's digit separators and base 60) that Python reads is the same number
+    (PyYAML ends in float() too); '.inf', '.nan' and the rest take PyYAML's way."""
+    value = node.value
+    if "_" not in value and ":" not in value:
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    return yaml.constructor.SafeConstructor.construct_yaml_float(loader, node)
+
+
+def _construct_int(loader: LineLoader, node: yaml.ScalarNode) -> int:
+    """PyYAML's int, likewise: plain decimals go straight to int(); a leading 0 (YAML 1.1's
+    octal), 0x, 0b, '_' and base 60 take PyYAML's way."""
+    value = node.value
+    if _PLAIN_INT.fullmatch(value):
+        return int(value)
+    return yaml.constructor.SafeConstructor.construct_yaml_int(loader, node)
+
+
 LineLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
 LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)
+LineLoader.add_constructor("tag:yaml.org,2002:float", _construct_float)
+LineLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 
 try:
     from yaml.cyaml import CParser

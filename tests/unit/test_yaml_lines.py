@@ -89,3 +89,29 @@ def test_errors_are_pyyamls_messages_with_the_line(text, message, monkeypatch):
     with pytest.raises(MissionError) as alone:
         load_yaml(text, "m.yaml")
     assert str(fast.value) == str(alone.value)
+
+
+NUMBERS = ["1.5", "-0.0", "+.5", "1e3", "1.0e-3", "1_000.5", ".inf", "-.Inf", ".NaN",
+           "190:20:30.15", "0", "012", "0x1f", "-17", "+3", "1_000", "0b101", "190:20:30", "3.",
+           "-1E+2", "'7'", "true"]
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_numbers_read_exactly_as_pyyamls_own_constructors_read_them(fast, monkeypatch):
+    import math
+
+    class PyYamlAlone(yaml.SafeLoader):
+        """PyYAML's constructors under our resolvers (YAML 1.2 floats such as 1e3)."""
+
+    PyYamlAlone.yaml_implicit_resolvers = LineLoader.yaml_implicit_resolvers
+    if not fast:
+        monkeypatch.setattr(yaml_lines, "CParser", None)
+    text = "\n".join(f"k{i}: {value}" for i, value in enumerate(NUMBERS)) + "\n"
+    ours, theirs = load_yaml(text, "m.yaml"), yaml.load(text, Loader=PyYamlAlone)
+    for i, value in enumerate(NUMBERS):
+        a, b = ours[f"k{i}"], theirs[f"k{i}"]
+        assert type(a) is type(b), value
+        if isinstance(a, float) and math.isnan(a):
+            assert math.isnan(b), value
+        else:
+            assert a == b and (not isinstance(a, float) or math.copysign(1, a) == math.copysign(1, b)), value
