@@ -600,7 +600,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"  estimate vs truth    off by up to {errors[h]['horizontal_p99']:.2f} m "
                   f"horizontally ({h}), {errors[v]['vertical_p99']:.2f} m vertically ({v}) "
                   f"(99th percentiles; avoidance.position_error "
-                  f"{mission.avoidance.position_error_m:g} m)")
+                  f"{mission.avoidance.position_error_m:g} m, vertical_position_error "
+                  f"{mission.avoidance.vertical_error_m:g} m)")
         if truth.get("estimate_warning"):
             print(f"  WARNING: {truth['estimate_warning']}")
     phases = summary["phases"]
