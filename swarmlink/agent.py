@@ -67,12 +67,15 @@ from .control.law import LawParams, initial_blend
 from .control.motion import PositionMotion, VelocityBias
 from .control.obstacles import SphereSet, obstacle_spheres
 from .flight_log import FlightLog
-from .formation_step import Star, formation_step, hold_step, local_share, vehicle_spheres
+from .formation_step import (Star, formation_step, hold_step, landing_spot, local_share,
+                             vehicle_spheres)
 from .messages import AgentState
 from .mission import Mission
 from .phases import (
     CONVERGED_CANCEL_AFTER_S,
     CONVERGED_HYSTERESIS,
+    LANDING_SPOT_TIMEOUT_S,
+    LANDING_SPOT_TOLERANCE_M,
     LANDING_STALL_HEIGHT_M,
     LANDING_STALL_S,
     PX4_LAND_SPEED_M_S,
@@ -250,6 +253,9 @@ class Agent:
         self._plane_set = False
         self._hold_ned_m: FloatArray | None = None
         """Where a waiting vehicle is held (``_send_hold``); None: not holding."""
+        self._landing_spot_decided = False
+        self._landing_spot_ned_m: FloatArray | None = None
+        """Where a landing vehicle flies before AUTO.LAND (``_fly_to_landing_spot``)."""
         self.motion = PositionMotion()
         self.correct_velocity_bias = mission.control.velocity_bias_correction
         self.velocity_bias = VelocityBias()
@@ -685,9 +691,52 @@ class Agent:
         self._arm_at_stop = self._disarm_at_stop = None
         return True
 
+    def _fly_to_landing_spot(self, now_s: float, peers: Mapping[str, ReceivedState]) -> bool:
+        """True while the vehicle flies, before AUTO.LAND, to a spot no other vehicle lands on
+        (``formation_step.landing_spot``); False once it is there, or needs not move.
+
+        Only on the way down after a formation (no failure, no stop: those land at once), in
+        OFFBOARD on fresh telemetry, with vehicle avoidance on (its radius says how far apart
+        vehicles must stay) and a single integrator (a unicycle would turn on the spot). The
+        spot is chosen once, from where every vehicle is as the landing starts, and flown to
+        through the law's guard (``_send_hold``); after LANDING_SPOT_TIMEOUT_S it lands anyway.
+        """
+        t = self.tel
+        if not self._landing_spot_decided:
+            self._landing_spot_decided = True
+            av = self.mission.avoidance
+            if (self.failure is None and self.stop_requested is None and av.agent_radius_m > 0
+                    and not self.params.unicycle and t.mode is FlightMode.OFFBOARD
+                    and self._telemetry_fresh(now_s)):
+                known = [v for v in self.others if v in peers]
+                others = np.array([peers[v].state.pos_ned_m for v in known],
+                                  dtype=np.float64).reshape(-1, 3)
+                # What the guard keeps between two vehicles: agent_radius, each estimate off by
+                # up to position_error (``law._room_m``); AUTO.LAND holds estimated positions.
+                clearance = av.agent_radius_m + 2.0 * av.position_error_m
+                self._landing_spot_ned_m = landing_spot(
+                    self._own_position(now_s), self.vehicle_id, others, tuple(known), clearance)
+                if self._landing_spot_ned_m is not None:
+                    log.info("agent %s: landing spot %s, %.2f m across the ground from here, "
+                             "keeps %.2f m from every other vehicle's", self.vehicle_id,
+                             np.round(self._landing_spot_ned_m, 2).tolist(), float(np.linalg.norm(
+                                 self._landing_spot_ned_m[:2] - t.pos_ned_m[:2])), clearance)
+        spot = self._landing_spot_ned_m
+        if spot is None:
+            return False
+        off = float(np.linalg.norm(self._own_position(now_s)[:2] - spot[:2]))
+        if (off <= LANDING_SPOT_TOLERANCE_M or self._elapsed(now_s) >= LANDING_SPOT_TIMEOUT_S
+                or t.mode is not FlightMode.OFFBOARD or self.stop_requested is not None):
+            self._landing_spot_ned_m = None
+            return False
+        self._hold_ned_m = spot
+        return self._send_hold(now_s, peers) or True
+
     def _step_landing(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         t = self.tel
         if self._undo_an_arm_in_flight() and self._elapsed(now_s) < self.timeouts.landing_s:
+            return
+        if t.armed and self._fly_to_landing_spot(now_s, peers):
             return
         if not t.armed and (t.landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED)
                             or self.forced_disarm):

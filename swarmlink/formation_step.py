@@ -30,8 +30,8 @@ from .control.law import Command, LawParams, compute_command
 from .control.obstacles import SphereSet, agent_spheres, concat_spheres, slice_at_altitude
 from .control.tasks import EdgeTerms, formation_gradient, prepare_edges
 
-__all__ = ["FormationStep", "Star", "formation_step", "hold_gain_per_s", "hold_step", "local_share",
-           "vehicle_spheres"]
+__all__ = ["FormationStep", "Star", "formation_step", "hold_gain_per_s", "hold_step", "landing_spot",
+           "local_share", "vehicle_spheres"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -159,6 +159,44 @@ def hold_step(
     return compute_command(
         flow[None, :], own_pos_ned_m[None, :], np.array([yaw]), blend, spheres, params, held_s,
         vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :])
+
+
+def landing_spot(
+    own_pos_ned_m: FloatArray,
+    own_id: str,
+    others_pos_ned_m: FloatArray,
+    others_ids: tuple[str, ...],
+    clearance_m: float,
+) -> FloatArray | None:
+    """Where to go down so that no other vehicle lands on the same spot, or None (here is fine).
+
+    AUTO.LAND descends straight down, so two vehicles closer than ``clearance_m`` across the
+    ground (one above another in a 3-D formation) would meet there. Each such pair is pushed
+    apart across the ground by half of what it lacks, away from each other; every agent works
+    this out from the same positions, so the two halves add up. Vehicles exactly above one
+    another part along north, the lower id going north. Height is kept.
+
+    Args:
+        own_pos_ned_m: (3,) [m; NED] this vehicle; others_pos_ned_m: (k, 3) the others'.
+        clearance_m: > 0, the least distance across the ground two landing spots may have.
+    """
+    if not len(others_pos_ned_m):
+        return None
+    offset = own_pos_ned_m[None, :2] - np.asarray(others_pos_ned_m, dtype=np.float64)[:, :2]
+    apart = np.sqrt(np.einsum("ij,ij->i", offset, offset))
+    short = np.flatnonzero(apart < clearance_m)
+    if not short.size:
+        return None
+    shift = np.zeros(2)
+    for k in short.tolist():
+        if apart[k] > 1e-3:
+            away = offset[k] / apart[k]
+        else:
+            away = np.array([1.0, 0.0]) if own_id < others_ids[k] else np.array([-1.0, 0.0])
+        shift += 0.5 * (clearance_m - apart[k]) * away
+    spot = np.array(own_pos_ned_m, dtype=np.float64)
+    spot[:2] += shift
+    return spot
 
 
 def vehicle_spheres(

@@ -29,6 +29,8 @@ __all__ = [
     "CONVERGED_HYSTERESIS",
     "IllegalTransition",
     "LANDING_STALL_HEIGHT_M",
+    "LANDING_SPOT_TIMEOUT_S",
+    "LANDING_SPOT_TOLERANCE_M",
     "LANDING_STALL_S",
     "PX4_LAND_SPEED_M_S",
     "Phase",
@@ -101,6 +103,15 @@ LANDING_STALL_HEIGHT_M = 0.3
 #: SITL the estimate reads 0.6-0.7 m *below* the ground at touchdown, so a 5 s wait forced
 #: three of four disarms that PX4 would have done itself.
 LANDING_STALL_S = 15.0
+
+
+#: Before AUTO.LAND a vehicle that another is above or beside (closer across the ground than
+#: avoidance.agent_radius + 2 position_error) first flies, in OFFBOARD through the
+#: law's guard, to a landing spot apart from it (``formation_step.landing_spot``): within this
+#: many metres of it counts as there ...
+LANDING_SPOT_TOLERANCE_M = 0.2
+#: ... and after this long [s] it lands wherever it is (a neighbour's guard may hold it off).
+LANDING_SPOT_TIMEOUT_S = 10.0
 
 
 def landing_allowance_s(height_m: float, base_s: float = 20.0) -> float:

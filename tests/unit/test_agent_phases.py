@@ -816,3 +816,44 @@ def test_a_vehicle_held_by_the_offboard_loss_failsafe_is_landed_where_it_is():
     assert rig.phases == PRE + [P.FORMATION, P.LANDING, P.LANDED], rig.story()
     assert a.failure is not None and "left OFFBOARD for HOLD: PX4's offboard-loss failsafe" in a.failure and a.exit_code == 1
     assert rig.vehicle.called("land")
+
+
+# ---------------------------------------------------------------------------- landing spots
+
+
+def test_a_vehicle_with_another_below_it_moves_apart_across_the_ground_before_auto_land(tmp_path):
+    # r1 hovers right under r2 (3 m lower) as r3's landing ends the formation: AUTO.LAND goes
+    # straight down, so r2 first flies (OFFBOARD, through the guard) half the clearance south
+    # (the higher id), then lands there.
+    mission = variant(tmp_path, ("agent_radius: 0.0", "agent_radius: 0.5"))
+    av = mission.avoidance
+    clearance = av.agent_radius_m + 2.0 * av.position_error_m
+    rig = Rig(mission)
+    rig.peer("r1")
+    rig.peer("r3")
+    rig.run_to(P.FORMATION)
+    rig.run_for(0.5)
+    start = rig.agent.tel.pos_ned_m.copy()
+    rig.peers.keep_sending("r1", rig.now, phase="formation", pos_ned_m=(start[0], start[1], -2.0))
+    rig.peer("r3", phase="landing")
+    rig.run_to(P.LANDING, max_s=1.0)
+    rig.run_to(P.LANDED, max_s=40.0)
+    land_s = rig.vehicle.called("land")[0].t_s
+    assert land_s - rig.entered(P.LANDING) > 1.0, rig.story()  # it moved first ...
+    landed = rig.agent.tel.pos_ned_m
+    moved = landed[:2] - start[:2]
+    assert moved[0] == pytest.approx(-0.5 * clearance, abs=0.25)  # ... south, half the clearance
+    assert abs(moved[1]) < 0.1
+    assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
+
+
+def test_a_vehicle_with_room_below_it_lands_at_once(tmp_path):
+    mission = variant(tmp_path, ("agent_radius: 0.0", "agent_radius: 0.5"))
+    rig = Rig(mission)
+    rig.peer("r1")
+    rig.peer("r3")
+    rig.run_to(P.FORMATION)
+    rig.run_for(0.5)
+    rig.peer("r3", phase="landing")  # r1 and r3 are 4 m away across the ground
+    rig.run_to(P.LANDED, max_s=40.0)
+    assert rig.vehicle.called("land")[0].t_s - rig.entered(P.LANDING) <= rig.dt + EPS, rig.story()

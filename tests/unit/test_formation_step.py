@@ -125,3 +125,28 @@ def test_without_agent_radius_other_vehicles_are_not_spheres():
     pos = mission.starts_ned_m()
     spheres = agent_view_spheres(mission, model, pos, 0)
     assert len(spheres) == len(mission.obstacles)
+
+
+def test_landing_spots_of_every_pair_too_close_across_the_ground_end_the_clearance_apart():
+    from swarmlink.formation_step import landing_spot
+
+    # a above b (same north/east), c beside them 1 m east, d far: each works out its own spot
+    # from the same positions.
+    ids = ("a", "b", "c", "d")
+    pos = np.array([[0.0, 0.0, -8.0], [0.0, 0.0, -5.0], [0.0, 5.0, -6.0], [30.0, 0.0, -5.0]])
+    clearance = 2.0
+    spots = []
+    for k, vid in enumerate(ids):
+        others = [j for j in range(4) if j != k]
+        spot = landing_spot(pos[k], vid, pos[others], tuple(ids[j] for j in others), clearance)
+        spots.append(pos[k] if spot is None else spot)
+        if spot is not None:
+            assert spot[2] == pos[k, 2]  # height kept
+    spots = np.array(spots)
+    # The stacked pair parts along north (the lower id north), by the whole clearance.
+    assert spots[0, 0] == pytest.approx(1.0) and spots[1, 0] == pytest.approx(-1.0)
+    assert np.linalg.norm(spots[0, :2] - spots[1, :2]) == pytest.approx(clearance)
+    # c and d were clear of everyone: they land where they are.
+    np.testing.assert_array_equal(spots[2:], pos[2:])
+    assert landing_spot(pos[3], "d", pos[:3], ids[:3], clearance) is None
+    assert landing_spot(pos[0], "a", np.zeros((0, 3)), (), clearance) is None
