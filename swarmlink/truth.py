@@ -179,7 +179,9 @@ def estimate_warning(errors: dict[str, dict[str, float | int] | None], position_
         return None
     value, vid, axis = worst
     key = "position_error" if axis == "horizontal" else "vertical_position_error"
-    return (f"by the ground truth {vid}'s position estimate was {value:.2f} m off {axis}ly "
+    # Centimetres, unless that rounds the excess away (0.753 against 0.75 says "0.753").
+    shown = f"{value:.2f}" if round(value, 2) > bounds[axis] else f"{value:.3f}"
+    return (f"by the ground truth {vid}'s position estimate was {shown} m off {axis}ly "
             f"(99th percentile; summary truth.estimate_error), more than avoidance.{key} "
             f"{bounds[axis]:g} m, which the obstacle and vehicle guard assume it never is: set "
             f"{key} to at least {math.ceil(value * 10) / 10:g} m (and margin above it, as "

@@ -113,4 +113,6 @@ def test_the_estimate_error_is_the_believed_position_against_the_truth_at_its_ti
     said = estimate_warning(errors, 0.3, planar=True)
     assert "0.40 m off horizontally" in said and "position_error to at least 0.4 m" in said
     assert estimate_warning(errors, 0.5, planar=True) is None
+    just_over = {"r1": {**e, "horizontal_p99": 0.753}}
+    assert "was 0.753 m off horizontally" in estimate_warning(just_over, 0.75, planar=True)
     assert estimate_warning(errors, 0.5, vertical_position_error_m=1.0, planar=False) is None
