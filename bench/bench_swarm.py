@@ -6,6 +6,7 @@ Run by hand; prints figures, asserts nothing:
     python bench/bench_swarm.py --sizes 50,75,100
     python bench/bench_swarm.py --sizes 50 --no-avoidance
     python bench/bench_swarm.py --sizes 50,55,60 --vehicles-per-process 10
+    python bench/bench_swarm.py --sizes 30 --runs 3     # median and worst of three
 
 Each size is a real ``swarmlink run`` (one mock-vehicle process hosting every vehicle, one agent
 process per vehicle or per K with ``--vehicles-per-process K``, the launcher with its Zenoh router and monitor) of a generated mission
@@ -15,7 +16,8 @@ relative-position task over a ring graph at 20 Hz, with vehicle-to-vehicle avoid
 
 Figures, per size:
 
-* late:     ticks whose work ended after the next tick was due, over every tick of every agent
+* late:     ticks whose work ended after the next tick was due, in formation flight (formation and
+            converged) and over the whole flight, of every agent
             (the agents' exit lines; ticks never run because an agent fell a period behind count
             too), and the worst lateness of any tick;
 * cpu:      CPU of one agent (all its threads) while it flew the formation, as % of one core
@@ -51,7 +53,7 @@ def mission_yaml(n: int, avoidance: bool) -> str:
     lines = [
         "swarmlink: 1",
         f"name: bench-swarm-{n}",
-        "control: {task: relative_position, gain: 2.0, max_speed: 2.0, rate_hz: 20}",
+        "control: {task: relative_position, gain: 1.0, max_speed: 2.0, rate_hz: 20}",
         "graph: ring",
         "vehicles:",
     ]
@@ -63,7 +65,7 @@ def mission_yaml(n: int, avoidance: bool) -> str:
                      f"target: [{target[0]:.3f}, {target[1]:.3f}, -10.0]}}")
     if avoidance:
         lines.append("avoidance: {trigger_distance: 2.0, blend_rate: 3.0, margin: 0.5, agent_radius: 0.5}")
-    lines.append("convergence: {tolerance: 0.01, timeout_s: 200}")
+    lines.append("convergence: {tolerance_m: 0.25, timeout_s: 200}")
     return "\n".join(lines) + "\n"
 
 
@@ -148,6 +150,9 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
         lines += [{**x, "sharing": len(exits)} for x in exits]
     ticks = sum(int(x.get("ticks", 0)) for x in lines)
     late = sum(int(x.get("late_ticks", 0)) for x in lines)
+    formation_ticks = sum(int(x.get("phase_ticks", {}).get(p, 0)) for x in lines for p in FORMATION_PHASES)
+    formation_late = sum(int(x.get("phase_late_ticks", {}).get(p, 0)) for x in lines
+                         for p in FORMATION_PHASES)
     cpu_pct = []
     for x in lines:
         started = x.get("phase_started_s", {})
@@ -174,6 +179,8 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
         "converged": summary.get("converged"), "time_s": summary.get("time_s"),
         "agents_reported": len(lines), "ticks": ticks, "late": late,
         "late_pct": 100.0 * late / ticks if ticks else math.nan,
+        "formation_late": formation_late,
+        "formation_late_pct": 100.0 * formation_late / formation_ticks if formation_ticks else math.nan,
         "worst_tick_ms": max((float(x.get("worst_tick_ms", 0.0)) for x in lines), default=math.nan),
         "agent_cpu_pct": statistics.median(cpu_pct) if cpu_pct else math.nan,
         "agent_rss_mb": statistics.median(float(x.get("max_rss_mb", 0.0)) / x["sharing"] for x in lines)
@@ -191,29 +198,51 @@ def main() -> None:
     parser.add_argument("--no-avoidance", action="store_true", help="no vehicle-to-vehicle avoidance")
     parser.add_argument("--vehicles-per-process", type=int, default=1, metavar="K",
                         help="vehicles each agent process flies (swarmlink run's flag; default 1)")
+    parser.add_argument("--runs", type=int, default=1, metavar="R",
+                        help="runs per size: each is printed, then the median and worst (default 1)")
     args = parser.parse_args()
+    if args.runs < 1:
+        parser.error(f"--runs must be at least 1; got {args.runs}")
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     results = []
     for n in sizes:
-        print(f"flying {n} vehicles ...", flush=True)
-        r = fly(n, not args.no_avoidance, args.vehicles_per_process)
-        results.append(r)
-        if r["exit"] != 0:
-            print(f"  exit {r['exit']}: {' / '.join(r['stderr_tail'])}  (run folder {r['run_dir']})")
+        for run in range(args.runs):
+            print(f"flying {n} vehicles (run {run + 1} of {args.runs}) ...", flush=True)
+            r = fly(n, not args.no_avoidance, args.vehicles_per_process)
+            results.append(r)
+            if r["exit"] != 0:
+                print(f"  exit {r['exit']}: {' / '.join(r['stderr_tail'])}  (run folder {r['run_dir']})")
 
     def fmt(v: object, spec: str) -> str:
         return format(v, spec) if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)) else "-"
 
     print(f"# swarm size, {os.cpu_count()} cores, python {sys.version.split()[0]}, 20 Hz, ring graph, "
           f"{'no ' if args.no_avoidance else ''}agent avoidance, {args.vehicles_per_process} vehicle(s) per agent process")
-    print(" vehicles  exit  converged  formation_s  late_ticks        worst_ms  agent_cpu%  mock_cpu%  "
-          "launcher_cpu%  busy%  agent_rss_MB  agent_pss_MB")
+    print(" vehicles  exit  converged  formation_s  late in formation  late whole flight  worst_ms  "
+          "agent_cpu%  mock_cpu%  launcher_cpu%  busy%  agent_rss_MB  agent_pss_MB")
     for r in results:
         print(f" {r['n']:8d}  {r['exit']:4d}  {str(r['converged']):9s}  {fmt(r['time_s'], '11.1f')}  "
-              f"{r['late']:6d} {fmt(r['late_pct'], '6.2f')}%  {fmt(r['worst_tick_ms'], '9.1f')}  "
+              f"{r['formation_late']:8d} {fmt(r['formation_late_pct'], '6.2f')}%  "
+              f"{r['late']:8d} {fmt(r['late_pct'], '6.2f')}%  {fmt(r['worst_tick_ms'], '8.1f')}  "
               f"{fmt(r['agent_cpu_pct'], '10.2f')}  {fmt(r['mock_cpu_pct'], '9.1f')}  "
               f"{fmt(r['launcher_cpu_pct'], '13.1f')}  "
               f"{fmt(r['busy_pct'], '5.0f')}  {fmt(r['agent_rss_mb'], '12.0f')}  {fmt(r['agent_pss_mb'], '12.0f')}")
+    if args.runs > 1:
+        print("# per size over its runs: median (worst) late %, in formation and whole flight; exits")
+        for n in sizes:
+            mine = [r for r in results if r["n"] == n]
+            spread = {}
+            for key in ("formation_late_pct", "late_pct"):
+                values = [r[key] for r in mine if not math.isnan(r[key])]
+                spread[key] = (f"{statistics.median(values):.2f} ({max(values):.2f})" if values else "-")
+            print(f" {n:8d}  in formation {spread['formation_late_pct']}%  whole flight {spread['late_pct']}%"
+                  f"  exits {','.join(str(r['exit']) for r in mine)}")
+    argv = ["python", "bench/bench_swarm.py", "--sizes", ",".join(map(str, sizes)), "--runs", str(args.runs)]
+    if args.no_avoidance:
+        argv.append("--no-avoidance")
+    if args.vehicles_per_process != 1:
+        argv += ["--vehicles-per-process", str(args.vehicles_per_process)]
+    print("reproduce: " + " ".join(argv))
 
 
 if __name__ == "__main__":

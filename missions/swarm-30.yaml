@@ -5,7 +5,10 @@ swarmlink: 1
 name: swarm-30
 control:
   task: relative_position
-  gain: 2.0          # 1/s; gain*lambda_max/rate_hz = 0.4 on a ring
+  # 1/s. On a ring lambda_max is 4, so gain*lambda_max/rate_hz = 0.2 (the sampled loop) and,
+  # behind PX4's 0.6 s lag, gain*lambda_max*(response_time + 1/rate_hz) = 2.6 (validate's
+  # "lagged loop"): at 2.0 (5.2) a ring flew a limit cycle at max_speed on the PX4-like mock.
+  gain: 1.0
   max_speed: 2.0
   rate_hz: 20
 graph: ring
@@ -41,4 +44,6 @@ vehicles:
   - {id: s29, start: [7.308, -12.202, -10.0], target: [18.271, -8.135, -10.0]}
   - {id: s30, start: [7.825, -6.237, -10.0], target: [19.563, -4.158, -10.0]}
 avoidance: {trigger_distance: 2.0, blend_rate: 3.0, margin: 0.5, agent_radius: 0.5}
-convergence: {tolerance: 0.01, timeout_s: 200}
+# 25 cm of RMS formation error: a V of 0.01 (2.6 cm) was below what PX4's position estimates
+# (tenths of a metre off, README "What holds on real PX4") let a ring of 30 hold.
+convergence: {tolerance_m: 0.25, timeout_s: 200}

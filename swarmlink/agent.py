@@ -155,6 +155,15 @@ class _Stats:
     """Ticks whose work ended after the next tick was due (a missed deadline)."""
     worst_tick_ms: float = 0.0
     """The latest any tick's work ended after its scheduled time [ms]."""
+    phase_ticks: dict[str, int] = field(default_factory=dict)
+    """Ticks due per phase (the phase each began in), ticks never run included."""
+    phase_late_ticks: dict[str, int] = field(default_factory=dict)
+    """``late_ticks`` per phase, so that formation flight can be told from the rest."""
+
+    def count_tick(self, phase: str, late: bool, skipped: int) -> None:
+        """One tick run in ``phase`` (late or not), and ``skipped`` never run before it."""
+        self.phase_ticks[phase] = self.phase_ticks.get(phase, 0) + 1 + skipped
+        self.phase_late_ticks[phase] = self.phase_late_ticks.get(phase, 0) + int(late) + skipped
 
 
 class Agent:
@@ -312,6 +321,8 @@ class Agent:
             "dropped": dict(self.bus.dropped),
             "ticks": self.stats.ticks,
             "late_ticks": self.stats.late_ticks,
+            "phase_ticks": dict(self.stats.phase_ticks),
+            "phase_late_ticks": dict(self.stats.phase_late_ticks),
             "worst_tick_ms": round(self.stats.worst_tick_ms, 3),
             "reactions": self.stats.reactions,
             "setpoints": self.link.setpoints_sent,
@@ -1217,7 +1228,8 @@ def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None])
     setpoint. A lock keeps that reaction and the loop's own steps from overlapping; when the
     loop is busy the callback sets ``wake`` instead, and the tick reacts between its stages.
 
-    A tick whose work ends after the next one was due counts in ``stats.late_ticks``.
+    A tick whose work ends after the next one was due counts in ``stats.late_ticks``, and per
+    phase (the one it began in) in ``stats.phase_late_ticks``.
     """
     # What exists now (modules, the mission, links) lives as long as the process: keep it out
     # of the collector's scans, so that an occasional full collection in flight stays short.
@@ -1241,6 +1253,7 @@ def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None])
         return True
 
     agent.bus.act_on_news(act_on_news)
+    skipped_seen = 0
     try:
         while not agent.done:
             due_s = loop.wait_next_or(wake)
@@ -1253,12 +1266,16 @@ def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None])
             reason = stop_requested()
             if reason is not None:
                 agent.request_stop(reason)
+            phase = agent.phase.value
             with stepping:
                 agent.tick(clock.monotonic_s())
             behind_s = clock.monotonic_s() - due_s
             agent.stats.worst_tick_ms = max(agent.stats.worst_tick_ms, behind_s * 1e3)
-            if behind_s > loop.period_s:
+            late = behind_s > loop.period_s
+            if late:
                 agent.stats.late_ticks += 1
+            agent.stats.count_tick(phase, late, loop.skipped_ticks - skipped_seen)
+            skipped_seen = loop.skipped_ticks
     finally:
         agent.bus.act_on_news(None)
     agent.stats.late_ticks += loop.skipped_ticks  # ticks never run are late too

@@ -744,6 +744,35 @@ def _check_security(ck: Checker, root: LineDict, source: str) -> SecurityConfig:
 # Layer 3: whole-mission checks.
 
 
+#: gain*lambda_max*(response_time + 1/rate_hz) from which ``validate`` warns. The stiffest mode
+#: of the flow, K = gain*lambda_max, behind a first-order lag tau (PX4's response, plus one
+#: control period) is tau s^2 + s + K = 0: damping ratio 1 / (2 sqrt(K tau)), 0.22 here. The
+#: limit is where the measurements put it, on the PX4-like mock: a 10-vehicle relative-position
+#: ring (lambda_max 4, tau 0.65 s) held its formation with commands of 0.10, 0.16 and 0.35 m/s
+#: (median, last 10 s) at 1.3, 2.6 and 3.9, and flew a limit cycle at max_speed (2 m/s) for
+#: over two minutes at 5.2; paper-fig5's unicycles (4.87) converge in 4.5-5.5 s, and on PX4
+#: SITL a lower gain (3.9) did not make them faster (12.5-20.4 s against 8.1-17.3 s).
+LAGGED_LOOP_RINGS = 5.0
+
+
+def lagged_damping_ratio(lagged_loop: float) -> float:
+    """The damping ratio of the flow's stiffest mode behind the vehicle's lag, from
+    K tau = gain*lambda_max*(response_time + 1/rate_hz) (``LAGGED_LOOP_RINGS``)."""
+    return 1.0 / (2.0 * math.sqrt(lagged_loop)) if lagged_loop > 0 else math.inf
+
+
+def _lagged_line(m: Mission, lam: float) -> str:
+    """What the vehicles' lag does to the flow's stiffest mode, in the preflight summary."""
+    a, c = m.avoidance, m.control
+    if a.response_time_s <= 0:
+        return "lagged loop: none (response_time 0)"
+    lagged = c.gain * lam * (a.response_time_s + 1.0 / c.rate_hz)
+    verdict = "rings" if lagged >= LAGGED_LOOP_RINGS else "settles"
+    return (f"lagged loop: gain*lambda_max*(response_time + 1/rate_hz) = {lagged:.3g} "
+            f"({verdict}; damping ratio {lagged_damping_ratio(lagged):.2f}; rings from "
+            f"{LAGGED_LOOP_RINGS:g})")
+
+
 def _approach_line(m: Mission) -> str:
     """What the approach cap means for this mission, in the preflight summary."""
     a, c = m.avoidance, m.control
@@ -889,6 +918,16 @@ def _check_formation(
         ck.warn(gain_line, "control.gain",
                 f"the sampled control loop overshoots: {said} >= 1, so vehicles oscillate "
                 f"about the target before settling; {fix}")
+    lag_s = avoidance.response_time_s + 1.0 / control.rate_hz
+    lagged = control.gain * lam * lag_s
+    if avoidance.response_time_s > 0 and lagged >= LAGGED_LOOP_RINGS:
+        ck.warn(gain_line, "control.gain",
+                f"on vehicles that lag their setpoints by avoidance.response_time the formation "
+                f"rings about its target: gain*lambda_max*(response_time + 1/rate_hz) = "
+                f"{control.gain:g}*{lam:.4g}*{lag_s:.3g} = {lagged:.3g} >= {LAGGED_LOOP_RINGS:g} "
+                f"(damping ratio {lagged_damping_ratio(lagged):.2f}; on the PX4-like mock a "
+                f"ring at 5.2 flew a limit cycle at max_speed); to settle, lower gain under "
+                f"{LAGGED_LOOP_RINGS / (lam * lag_s):.3g}")
 
     spacing = max(_MIN_START_SPACING_M, 2.0 * avoidance.agent_radius_m)
     close = close_pairs(starts, spacing)
@@ -1082,5 +1121,6 @@ def summarize_mission(m: Mission) -> list[str]:
         mavlink,
         f"sampled loop: gain*lambda_max/rate_hz = {loop:.3g} ({verdict}; lambda_max "
         f"{lam:.4g}; oscillates from 1, diverges from 2)",
+        _lagged_line(m, lam),
         *(f"warning: {w}" for w in m.warnings),
     ]

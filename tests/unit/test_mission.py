@@ -557,13 +557,31 @@ def test_sampled_loop_that_diverges_is_an_error_and_one_that_overshoots_a_warnin
                                       r"approach \(below 1\) lower gain under 6\.67 or raise rate_hz "
                                       r"over 42; got gain 14"):
         parse(text)
-    m = parse(edit(text, "gain: 14", "gain: 8"))
+    # (response_time 0: vehicles that follow at once, so only the sampled loop is judged here)
+    m = parse(edit(text, "gain: 14", "gain: 8") + "avoidance: {response_time: 0}\n")
     assert m.warnings == (
         "m.yaml:6: control.gain: the sampled control loop overshoots: "
         "gain*lambda_max/rate_hz = 8*3/20 = 1.2 >= 1, so vehicles oscillate about the target "
         "before settling; for a monotone approach (below 1) lower gain under 6.67 or raise "
         "rate_hz over 24",
     )
+
+
+def test_a_gain_that_rings_behind_the_vehicles_lag_is_a_warning() -> None:
+    # Complete graph on 3 vehicles: lambda_max 3; behind 0.6 s of lag at 20 Hz, tau = 0.65 s.
+    text = edit(BASE, "  max_speed: 1.0", "  max_speed: 1.0\n  gain: 2.6\n  rate_hz: 20")
+    assert parse(text).warnings == (
+        "m.yaml:6: control.gain: on vehicles that lag their setpoints by avoidance.response_time "
+        "the formation rings about its target: gain*lambda_max*(response_time + 1/rate_hz) = "
+        "2.6*3*0.65 = 5.07 >= 5 (damping ratio 0.22; on the PX4-like mock a ring at 5.2 flew a "
+        "limit cycle at max_speed); to settle, lower gain under 2.56",
+    )
+    assert parse(edit(text, "gain: 2.6", "gain: 2.5")).warnings == ()  # 4.875
+    # A vehicle that follows its setpoint at once (response_time 0) does not ring.
+    assert parse(text + "avoidance: {response_time: 0}\n").warnings == ()
+    lines = summarize_mission(parse(text))
+    assert ("lagged loop: gain*lambda_max*(response_time + 1/rate_hz) = 5.07 (rings; damping "
+            "ratio 0.22; rings from 5)") in lines
 
 
 # --- warnings ----------------------------------------------------------------------------------
@@ -645,6 +663,8 @@ def test_summary_states_the_key_facts() -> None:
         "mavlink: no vehicle sets mavlink or sysid (the launcher's defaults)",
         "sampled loop: gain*lambda_max/rate_hz = 0.09 (stable; lambda_max 3; oscillates from 1, "
         "diverges from 2)",
+        "lagged loop: gain*lambda_max*(response_time + 1/rate_hz) = 2.34 (settles; damping "
+        "ratio 0.33; rings from 5)",
     ]
 
 
