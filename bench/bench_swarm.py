@@ -154,6 +154,7 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
     formation_late = sum(int(x.get("phase_late_ticks", {}).get(p, 0)) for x in lines
                          for p in FORMATION_PHASES)
     cpu_pct = []
+    parts_pct: dict[str, list[float]] = {}
     for x in lines:
         started = x.get("phase_started_s", {})
         cpu = x.get("phase_cpu_s", {})
@@ -165,6 +166,8 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
         used = sum(float(cpu.get(p, 0.0)) for p in FORMATION_PHASES) / x["sharing"]
         if spent > 1.0:
             cpu_pct.append(100.0 * used / spent)
+            for part, part_s in x.get("formation_part_cpu_s", {}).items():
+                parts_pct.setdefault(part, []).append(100.0 * float(part_s) / spent)
     phases = summary.get("phases", {}) if isinstance(summary, dict) else {}
     f0, f1 = phases.get("formation"), phases.get("landing")
     busy_pct = mock_pct = launcher_pct = None
@@ -187,6 +190,7 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
         if lines else math.nan,
         "agent_pss_mb": statistics.median(statistics.median(v) for v in pss.values()) / per_process
         if pss else math.nan,
+        "parts_pct": {part: statistics.median(v) for part, v in sorted(parts_pct.items())},
         "mock_cpu_pct": mock_pct, "launcher_cpu_pct": launcher_pct, "busy_pct": busy_pct,
         "stderr_tail": err.strip().splitlines()[-3:] if proc.returncode else [],
     }
@@ -227,6 +231,17 @@ def main() -> None:
               f"{fmt(r['agent_cpu_pct'], '10.2f')}  {fmt(r['mock_cpu_pct'], '9.1f')}  "
               f"{fmt(r['launcher_cpu_pct'], '13.1f')}  "
               f"{fmt(r['busy_pct'], '5.0f')}  {fmt(r['agent_rss_mb'], '12.0f')}  {fmt(r['agent_pss_mb'], '12.0f')}")
+    print("# where one vehicle's CPU goes in formation flight, % of a core (agents: median over them;"
+          " rest = Zenoh's threads and the agent's bookkeeping; mock and launcher: their process / N)")
+    print(" vehicles  mavlink_in     law  mavlink_out  bus_publish    rest  | mock  launcher")
+    for r in results:
+        parts = r["parts_pct"]
+        rest = r["agent_cpu_pct"] - sum(parts.values()) if parts else math.nan
+        per = [None if v is None else v / r["n"] for v in (r["mock_cpu_pct"], r["launcher_cpu_pct"])]
+        print(f" {r['n']:8d}  {fmt(parts.get('mavlink_in', math.nan), '10.2f')}  "
+              f"{fmt(parts.get('law', math.nan), '6.2f')}  {fmt(parts.get('mavlink_out', math.nan), '11.2f')}  "
+              f"{fmt(parts.get('bus_publish', math.nan), '11.2f')}  {fmt(rest, '6.2f')}  | "
+              f"{fmt(per[0], '4.2f')}  {fmt(per[1], '8.2f')}")
     if args.runs > 1:
         print("# per size over its runs: median (worst) late %, in formation and whole flight; exits")
         for n in sizes:

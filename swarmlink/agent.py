@@ -160,6 +160,16 @@ class _Stats:
     phase_late_ticks: dict[str, int] = field(default_factory=dict)
     """``late_ticks`` per phase, so that formation flight can be told from the rest."""
 
+    formation_part_cpu_s: dict[str, float] = field(default_factory=dict)
+    """CPU seconds of the thread that did it, per part of the work in formation flight
+    (formation, converged, holding): ``mavlink_in`` (reading the vehicle's telemetry),
+    ``law`` (the formation step), ``mavlink_out`` (sending the setpoint) and ``bus_publish``
+    (encoding and putting our state on Zenoh). The rest of the process's CPU is Zenoh's own
+    threads and the agent's bookkeeping (``bench/bench_swarm.py`` prints both)."""
+
+    def add_part(self, part: str, cpu_s: float) -> None:
+        self.formation_part_cpu_s[part] = self.formation_part_cpu_s.get(part, 0.0) + cpu_s
+
     def count_tick(self, phase: str, late: bool, skipped: int) -> None:
         """One tick run in ``phase`` (late or not), and ``skipped`` never run before it."""
         self.phase_ticks[phase] = self.phase_ticks.get(phase, 0) + 1 + skipped
@@ -323,6 +333,8 @@ class Agent:
             "late_ticks": self.stats.late_ticks,
             "phase_ticks": dict(self.stats.phase_ticks),
             "phase_late_ticks": dict(self.stats.phase_late_ticks),
+            "formation_part_cpu_s": {k: round(v, 4) for k, v in
+                                     sorted(self.stats.formation_part_cpu_s.items())},
             "worst_tick_ms": round(self.stats.worst_tick_ms, 3),
             "reactions": self.stats.reactions,
             "setpoints": self.link.setpoints_sent,
@@ -344,8 +356,12 @@ class Agent:
     def tick(self, now_s: float) -> None:
         """One control period: read, decide, command, publish."""
         self.stats.ticks += 1
+        flying = self.phase in _FLYING_FORMATION
+        started_cpu_s = time.thread_time() if flying else 0.0
         self.link.poll(now_s)
         self._read_vehicle()
+        if flying:
+            self.stats.add_part("mavlink_in", time.thread_time() - started_cpu_s)
         self._react_to_news()
         peers = self.bus.snapshot()
         if self.land_only and self.stop_requested is None and self.phase is not Phase.CONNECT:
@@ -897,9 +913,12 @@ class Agent:
         held_s = self.dt_s if self._last_step_s is None else min(max(now_s - self._last_step_s, 1e-4), self.dt_s)
         self._last_step_s = now_s
         motion = self.motion.velocity()
+        started_cpu_s = time.thread_time()
         step = formation_step(self.local, own, self.tel.yaw_rad, neighbour_pos,
                               self._spheres(now_s, own, peers), self.params, self.gain,
                               self.blend, held_s, motion)
+        sent_cpu_s = time.thread_time()
+        self.stats.add_part("law", sent_cpu_s - started_cpu_s)
         cmd = step.command
         self.v_share = step.v_share
         self.blend = cmd.blend
@@ -908,11 +927,13 @@ class Agent:
             self.flight_log.row(now_s, self.phase.value, own, self.tel.vel_ned_m_s, motion,
                                 cmd.vel_ned_m_s[0], float(cmd.blend[0]), bool(cmd.avoiding[0]),
                                 self.v_share, bias)
+        sent_cpu_s = time.thread_time()
         if self.params.unicycle:
             self._send_body_velocity(float(cmd.forward_speed_m_s[0]), float(cmd.vel_ned_m_s[0, 2]),
                                          float(cmd.yaw_rate_rad_s[0]))
         else:
             self._send_velocity(now_s, cmd.vel_ned_m_s[0])
+        self.stats.add_part("mavlink_out", time.thread_time() - sent_cpu_s)
 
     def _hold_plane_above_own_ground(self) -> None:
         """Planar missions: hold the plane's height above this vehicle's own ground, as the
@@ -1011,12 +1032,15 @@ class Agent:
         yaw = t.yaw_rad if math.isfinite(t.yaw_rad) else 0.0
         self.seq += 1
         self._publishes += 1
+        started_cpu_s = time.thread_time()
         self.bus.publish(AgentState(
             sender=self.vehicle_id, seq=self.seq, stamp_s=self.clock.wall_s(), phase=self.phase.value,
             pos_ned_m=(float(pos[0]), float(pos[1]), float(pos[2])),
             vel_ned_m_s=(float(vel[0]), float(vel[1]), float(vel[2])), yaw_rad=float(yaw),
             v_share=max(self.v_share, 0.0), degraded=self.degraded,
         ), digest=self._publishes % self.digest_every == 1 or self.digest_every == 1)
+        if self.phase in _FLYING_FORMATION:
+            self.stats.add_part("bus_publish", time.thread_time() - started_cpu_s)
 
 
 _FLYING_FORMATION = frozenset({Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
