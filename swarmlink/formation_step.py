@@ -67,7 +67,7 @@ class FormationStep:
 
 def _gradient(star: Star, own_pos_ned_m: FloatArray, neighbour_pos_ned_m: FloatArray,
               gain: float) -> tuple[FloatArray, float]:
-    local = np.vstack([own_pos_ned_m[None, :], neighbour_pos_ned_m.reshape(-1, 3)])
+    local = np.concatenate([own_pos_ned_m.reshape(1, 3), neighbour_pos_ned_m.reshape(-1, 3)])
     flow, share = formation_gradient(star.terms, local[:, : star.dim], gain)
     flow3 = np.zeros((1, 3))
     flow3[0, : star.dim] = flow[0]
@@ -184,7 +184,7 @@ def landing_spot(
         return None
     offset = own_pos_ned_m[None, :2] - np.asarray(others_pos_ned_m, dtype=np.float64)[:, :2]
     apart = np.sqrt(np.einsum("ij,ij->i", offset, offset))
-    short = np.flatnonzero(apart < clearance_m)
+    short = (apart < clearance_m).nonzero()[0]
     if not short.size:
         return None
     shift = np.zeros(2)
@@ -224,15 +224,15 @@ def vehicle_spheres(
         reach_m: farther than this a sphere cannot matter this step (``sim.agent_reach_m``).
         planar: slice every sphere at the agent's altitude (planar missions).
     """
-    spheres = obstacles
+    # Planar: the obstacles are sliced at the agent's altitude; the other vehicles' spheres are
+    # already centred there (vertical cylinders), which slicing would leave as they are.
+    spheres = slice_at_altitude(obstacles, own_pos_ned_m[None, :]) if planar else obstacles
     if sphere_radius_m > 0 and len(others_pos_ned_m):
         other_pos = others_pos_ned_m + others_vel_ned_m_s * ages_s[:, None]
         offset = other_pos - own_pos_ned_m
-        near = np.flatnonzero(np.einsum("ij,ij->i", offset, offset) < reach_m ** 2)
+        near = (np.einsum("ij,ij->i", offset, offset) < reach_m ** 2).nonzero()[0]
         if near.size:
             spheres = concat_spheres(spheres, agent_spheres(
                 np.zeros(near.size, np.int64), other_pos, near, sphere_radius_m,
                 keep_out_m=keep_out_m, query_down_m=own_pos_ned_m[None, 2] if planar else None))
-    if not len(spheres) or not planar:
-        return spheres
-    return slice_at_altitude(spheres, own_pos_ned_m[None, :])
+    return spheres

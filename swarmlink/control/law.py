@@ -237,7 +237,7 @@ def _unit(v: FloatArray) -> tuple[FloatArray, FloatArray]:
 def _nearest_ahead(n: int, spheres: SphereSet, hits: RimHits) -> IntArray:
     """Per agent, the row of the nearest sphere ahead (by surface distance), or -1."""
     chosen = np.full(n, -1, dtype=np.int64)
-    rows = np.flatnonzero(hits.ahead)
+    rows = hits.ahead.nonzero()[0]
     if rows.size == 0:
         return chosen
     agents = spheres.agent[rows]
@@ -271,7 +271,7 @@ def _blended_direction(
     ahead = chosen >= 0
     new_blend = np.where(ahead, blend * decay, 1.0 - (1.0 - blend) * decay)
     h = f_hat.copy()
-    if np.any(ahead):
+    if ahead.any():
         rows = chosen[ahead]
         c = np.where(hits.inside[rows], 0.0, new_blend[ahead])
         new_blend[ahead] = c
@@ -290,7 +290,7 @@ not allowed (a lagging vehicle's): that surplus, times this, is commanded outwar
 
 def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams) -> tuple[FloatArray, FloatArray]:
     """Per sphere row: the unit vector toward its centre and the room the approach cap leaves."""
-    u = spheres.center_ned_m - np.take(pos, spheres.agent, axis=0)
+    u = spheres.center_ned_m - pos.take(spheres.agent, axis=0)
     dist = np.sqrt(np.einsum("ij,ij->i", u, u))
     u_hat = u / np.maximum(dist, _EPS)[:, None]
     e = position_error_toward_m(u_hat, params)
@@ -315,7 +315,7 @@ def _limit_inward(
     stops, so f_i^T p_i' >= 0 always.
     """
     k = len(spheres)
-    if not k or (hits is None or not np.any(hits.inside)) and not (cap and params.response_time_s > 0):
+    if not k or (hits is None or not hits.inside.any()) and not (cap and params.response_time_s > 0):
         return vel
     allowed = np.full(k, np.inf)
     if hits is not None:
@@ -324,27 +324,29 @@ def _limit_inward(
     if cap and params.response_time_s > 0.0:
         if actual is not None:
             # What the vehicle's present inward speed will still cover before it responds.
-            coming = np.einsum("ij,ij->i", np.take(actual, spheres.agent, axis=0), u_hat)
+            coming = np.einsum("ij,ij->i", actual.take(spheres.agent, axis=0), u_hat)
             room = room - params.response_time_s * np.maximum(coming, 0.0)
         allowed = np.minimum(allowed, approach_speed_cap(room, params))
-    rows = np.flatnonzero(np.isfinite(allowed))
+    rows = np.isfinite(allowed).nonzero()[0]
     if not rows.size:
         return vel
-    agents = spheres.agent[rows]
-    u_hat = np.take(u_hat, rows, axis=0)
-    allowed = allowed[rows]
+    agents = spheres.agent
+    if rows.size < k:  # (with the cap on every row is bounded: nothing to select)
+        agents = agents[rows]
+        u_hat = u_hat.take(rows, axis=0)
+        allowed = allowed[rows]
     if actual is not None:
         # A vehicle already moving inward faster than allowed (it lags its setpoint) is told
         # to move out by as much: it then reaches the allowed speed instead of settling on it.
-        surplus = np.einsum("ij,ij->i", np.take(actual, agents, axis=0), u_hat) - allowed
+        surplus = np.einsum("ij,ij->i", actual.take(agents, axis=0), u_hat) - allowed
         allowed = allowed - TRACKING_PUSHBACK * np.maximum(surplus, 0.0)
-    excess = np.einsum("ij,ij->i", np.take(vel, agents, axis=0), u_hat) - allowed
-    if not np.any(excess > 0.0):
+    excess = np.einsum("ij,ij->i", vel.take(agents, axis=0), u_hat) - allowed
+    if not (excess > 0.0).any():
         return vel  # the usual case: nothing near, or moving away
     out = vel.copy()
     touched = np.zeros(len(vel), dtype=bool)
     for _ in range(_PROJECTION_PASSES):
-        bad = np.flatnonzero(excess > 1e-12)
+        bad = (excess > 1e-12).nonzero()[0]
         if not bad.size:
             break
         worst = np.full(len(vel), -np.inf)
@@ -355,10 +357,10 @@ def _limit_inward(
         pick = pick[first]
         out[agents[pick]] -= excess[pick, None] * u_hat[pick]
         touched[agents[pick]] = True
-        excess = np.einsum("ij,ij->i", np.take(out, agents, axis=0), u_hat) - allowed
-    moved = np.flatnonzero(touched)
-    out_m = np.take(out, moved, axis=0)
-    flow_m = np.take(flow, moved, axis=0)
+        excess = np.einsum("ij,ij->i", out.take(agents, axis=0), u_hat) - allowed
+    moved = touched.nonzero()[0]
+    out_m = out.take(moved, axis=0)
+    flow_m = flow.take(moved, axis=0)
     power = np.einsum("ij,ij->i", out_m, flow_m)
     size = np.sqrt(np.einsum("ij,ij->i", out_m, out_m) * np.einsum("ij,ij->i", flow_m, flow_m))
     stop = np.zeros(len(vel), dtype=bool)
@@ -371,8 +373,8 @@ def _limit_inward(
     # speed would break it), and one it breaks cannot be met by scaling: that agent stops, as
     # does one whose floor is above its cap.
     left = excess > 1e-9
-    if np.any(left):
-        inward = np.einsum("ij,ij->i", np.take(out, agents, axis=0), u_hat)
+    if left.any():
+        inward = np.einsum("ij,ij->i", out.take(agents, axis=0), u_hat)
         cap_rows = left & (allowed > 0.0)
         floor_rows = ~left & (allowed < 0.0) & (inward < 0.0)
         upper = np.ones(len(vel))
@@ -389,7 +391,7 @@ def _limit_inward(
     # (a factor in (0, 1], which keeps every sign above).
     speed = np.sqrt(np.einsum("ij,ij->i", out, out))
     over = speed > params.max_speed_m_s * _CAP_SHAVE
-    if np.any(over):
+    if over.any():
         out[over] *= (params.max_speed_m_s * _CAP_SHAVE / speed[over])[:, None]
     return out
 
@@ -402,9 +404,9 @@ def _approach_scale(vel: FloatArray, pos: FloatArray, spheres: SphereSet,
     if params.response_time_s <= 0.0 or not len(spheres):
         return scale
     u_hat, room = _room_m(pos, spheres, params)
-    inward = np.einsum("ij,ij->i", np.take(vel, spheres.agent, axis=0), u_hat)
+    inward = np.einsum("ij,ij->i", vel.take(spheres.agent, axis=0), u_hat)
     cap = approach_speed_cap(room, params)
-    over = np.flatnonzero(inward > cap)
+    over = (inward > cap).nonzero()[0]
     if over.size:
         np.minimum.at(scale, spheres.agent[over], cap[over] / inward[over])
     return scale
@@ -455,6 +457,8 @@ def compute_command(
     """
     f = np.asarray(flow_ned, dtype=np.float64)
     pos = np.asarray(pos_ned_m, dtype=np.float64)
+    if vel_actual_ned is not None:
+        vel_actual_ned = np.asarray(vel_actual_ned, dtype=np.float64)
     n = len(f)
     vmax = params.max_speed_m_s
     planar = params.plane_down_m is not None

@@ -110,7 +110,7 @@ def agent_spheres(
     """
     center = np.take(np.asarray(other_pos_ned_m, dtype=np.float64), other_index, axis=0)
     if query_down_m is not None:
-        center[:, 2] = np.take(query_down_m, query_index)
+        center[:, 2] = np.asarray(query_down_m, dtype=np.float64).take(query_index)
     k = len(query_index)
     return SphereSet(
         np.asarray(query_index, dtype=np.int64), center, np.full(k, float(radius_m)),
@@ -143,7 +143,7 @@ def slice_at_altitude(spheres: SphereSet, pos_ned_m: FloatArray) -> SphereSet:
     """
     if not len(spheres):
         return spheres
-    own_down = np.take(pos_ned_m[:, 2], spheres.agent)
+    own_down = np.asarray(pos_ned_m, dtype=np.float64)[:, 2].take(spheres.agent)
     dz = spheres.center_ned_m[:, 2] - own_down
     keep = np.abs(dz) < spheres.radius_m
     center = np.compress(keep, spheres.center_ned_m, axis=0)
@@ -211,7 +211,7 @@ def pairs_within(
     # Position within each run: a global arange minus the run's starting offset.
     run_start = np.repeat(np.cumsum(counts) - counts, counts)
     ib = order[np.repeat(start, counts) + np.arange(total) - run_start]
-    diff = np.take(a, ia, axis=0) - np.take(b, ib, axis=0)
+    diff = a.take(ia, axis=0) - b.take(ib, axis=0)
     dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     keep = dist < cutoff_m
     if half:
@@ -265,34 +265,36 @@ def rim_hits(
         per-row ``RimHits``.
     """
     k = len(spheres)
-    u = spheres.center_ned_m - np.take(pos_ned_m, spheres.agent, axis=0)
+    pos_ned_m = np.asarray(pos_ned_m, dtype=np.float64)
+    direction = np.asarray(direction, dtype=np.float64)
+    u = spheres.center_ned_m - pos_ned_m.take(spheres.agent, axis=0)
     dist = np.sqrt(np.einsum("ij,ij->i", u, u))
     surface = dist - spheres.radius_m
     ahead = np.zeros(k, dtype=bool)
     # The rim bearing is only filled for rows that are ahead: the law never reads the others.
     rim = np.zeros((k, 3))
     inside = surface <= 0.0
-    idx = np.flatnonzero(surface < trigger_distance_m)
+    idx = (surface < trigger_distance_m).nonzero()[0]
     if idx.size:
-        d = np.take(direction, np.take(spheres.agent, idx), axis=0)
+        d = direction.take(spheres.agent.take(idx), axis=0)
         d_norm = np.sqrt(np.einsum("ij,ij->i", d, d))
         inv_dist = 1.0 / np.maximum(dist[idx], _EPS)
         # cos(angle(d, u)) > cos(alpha)  <=>  d.u / (|d| |u|) > sqrt(1 - (R/|u|)^2)
-        u_near = np.take(u, idx, axis=0)
+        u_near = u.take(idx, axis=0)
         cos_angle = np.einsum("ij,ij->i", d, u_near) * inv_dist / np.where(d_norm > _EPS, d_norm, 1.0)
         sin_alpha = np.minimum(spheres.radius_m[idx] * inv_dist, 1.0)
         cos_alpha = np.sqrt(1.0 - sin_alpha * sin_alpha)
         hit = (d_norm > _EPS) & (cos_angle > cos_alpha)
-        sel = np.flatnonzero(hit)
+        sel = hit.nonzero()[0]
         if sel.size:
             rows = idx[sel]
             ahead[rows] = True
-            u_hat = np.take(u_near, sel, axis=0) * inv_dist[sel, None]
-            d_hat = np.take(d, sel, axis=0) / d_norm[sel, None]
+            u_hat = u_near.take(sel, axis=0) * inv_dist[sel, None]
+            d_hat = d.take(sel, axis=0) / d_norm[sel, None]
             w = d_hat - cos_angle[sel, None] * u_hat
             w_norm = np.sqrt(np.einsum("ij,ij->i", w, w))
             w_hat = w / np.maximum(w_norm, 1e-300)[:, None]
-            straight = np.flatnonzero(w_norm <= 1e-9)
+            straight = (w_norm <= 1e-9).nonzero()[0]
             if straight.size:
                 # Straight at the centre: turn right in the horizontal plane, i.e. down x u.
                 u_s = u_hat[straight]

@@ -134,7 +134,7 @@ def prepare_edges(task: str, targets: npt.ArrayLike, edges: npt.ArrayLike) -> Ed
         length_sq = np.einsum("ij,ij->i", delta_star, delta_star)
     elif task == "bearing":
         norms = np.linalg.norm(delta_star, axis=1)
-        if np.any(norms == 0.0):
+        if (norms == 0.0).any():
             k = int(np.argmax(norms == 0.0))
             raise ValueError(f"bearing edge {tuple(e[k].tolist())} joins coincident targets")
         g = delta_star / norms[:, None]
@@ -147,8 +147,8 @@ def _edge_deltas(terms: EdgeTerms, pos: FloatArray) -> FloatArray:
     if terms.incidence is not None and terms.incidence.shape[1] == len(pos):
         return terms.incidence @ pos
     e = terms.edges
-    # np.take on rows is several times faster than fancy indexing (hot path).
-    return np.take(pos, e[:, 0], axis=0) - np.take(pos, e[:, 1], axis=0)
+    # ndarray.take on rows is several times faster than fancy indexing (hot path).
+    return pos.take(e[:, 0], axis=0) - pos.take(e[:, 1], axis=0)
 
 
 def _edge_force_and_energy(terms: EdgeTerms, pos: FloatArray) -> tuple[FloatArray, FloatArray]:
