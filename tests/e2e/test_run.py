@@ -133,6 +133,20 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
         assert line["reactions"] > 0 and line["setpoints"] > 0, line
         assert line["phase_cpu_s"]["formation"] > 0.0 and line["max_rss_mb"] > 10.0, line
         assert 0 <= line["late_ticks"] <= line["ticks"], line
+        # Per phase (what bench/bench_swarm.py reports for formation flight), the counts add up
+        # to the totals: every late tick is in the phase it began in, and the ticks beyond those
+        # run are the skipped ones, which are late too.
+        assert sum(line["phase_late_ticks"].values()) == line["late_ticks"], line
+        beyond = sum(line["phase_ticks"].values()) - line["ticks"]
+        assert 0 <= beyond <= line["late_ticks"], line
+        assert line["phase_ticks"]["formation"] > 0, line
+        # What each part of formation flight cost, on the threads that did it: within what the
+        # whole process spent in those phases.
+        parts = line["formation_part_cpu_s"]
+        assert sorted(parts) == ["bus_publish", "law", "mavlink_in", "mavlink_out"], line
+        assert all(v > 0.0 for v in parts.values()), line
+        flying_cpu_s = sum(line["phase_cpu_s"].get(p, 0.0) for p in ("formation", "converged", "holding"))
+        assert sum(parts.values()) <= flying_cpu_s + 0.01, line
 
     # Ground truth (the mock's home is the mission origin, so its NED is the mission frame).
     truth = read_truth(truth_path)
