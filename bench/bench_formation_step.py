@@ -16,10 +16,8 @@ trigger distance).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
-import platform
 import statistics
 import sys
 import time
@@ -29,6 +27,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
 
+from bench_args import machine, sizes_parser  # noqa: E402
 from bench_swarm import mission_yaml  # noqa: E402
 
 from swarmlink.control.law import initial_blend  # noqa: E402
@@ -77,13 +76,10 @@ def time_steps(n: int, cap: bool, steps: int, repeats: int) -> tuple[float, int]
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--sizes", type=int, nargs="+", default=[50])
-    p.add_argument("--steps", type=int, default=2000)
-    p.add_argument("--repeats", type=int, default=5)
+    p = sizes_parser(__doc__, [50], 5)
+    p.add_argument("--steps", type=int, default=2000, help="steps per repeat (default 2000)")
     args = p.parse_args()
-    print(f"# python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} cores; "
-          f"median of {args.repeats} x {args.steps} steps")
+    print(f"# {machine()}, numpy {np.__version__}; median of {args.repeats} x {args.steps} steps")
     print(f"{'vehicles':>8} {'case':<13} {'spheres':>7} {'us/step':>9}")
     for n in args.sizes:
         for cap in (True, False):

@@ -19,10 +19,7 @@ Targets (issue 15, 1000 vehicles): load under 0.15 s; sim at least 100x real tim
 
 from __future__ import annotations
 
-import argparse
 import math
-import os
-import platform
 import random
 import statistics
 import subprocess
@@ -33,7 +30,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
 
+from bench_args import machine, sizes_parser  # noqa: E402
 from swarmlink.mission import load_mission  # noqa: E402
 
 
@@ -73,13 +72,11 @@ def spread(values: list[float]) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--sizes", type=int, nargs="+", default=[100, 1000])
-    p.add_argument("--sim-seconds", type=float, default=60.0)
-    p.add_argument("--repeats", type=int, default=5)
+    p = sizes_parser(__doc__, [100, 1000], 5)
+    p.add_argument("--sim-seconds", type=float, default=60.0,
+                   help="simulated seconds per sim run (default 60)")
     args = p.parse_args()
-    print(f"# python {platform.python_version()}, {os.cpu_count()} cores; median (worst) of "
-          f"{args.repeats}; sim flies {args.sim_seconds:g} s")
+    print(f"# {machine()}; median (worst) of {args.repeats}; sim flies {args.sim_seconds:g} s")
     print(f"{'vehicles':>8} {'load s':>16} {'validate s':>16} {'sim s':>16} {'x real time':>12}")
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
