@@ -67,8 +67,8 @@ from .control.law import LawParams, initial_blend
 from .control.motion import PositionMotion, VelocityBias
 from .control.obstacles import SphereSet, obstacle_spheres
 from .flight_log import FlightLog
-from .formation_step import (Star, formation_step, hold_step, landing_spot, local_share,
-                             vehicle_spheres)
+from .formation_step import (Star, formation_step, hold_step, landing_clearance_m, landing_spot,
+                             local_share, vehicle_spheres)
 from .messages import AgentState
 from .mission import Mission
 from .phases import (
@@ -738,9 +738,8 @@ class Agent:
                 known = [v for v in self.others if v in peers]
                 others = np.array([peers[v].state.pos_ned_m for v in known],
                                   dtype=np.float64).reshape(-1, 3)
-                # What the guard keeps between two vehicles: agent_radius, each estimate off by
-                # up to position_error (``law._room_m``); AUTO.LAND holds estimated positions.
-                clearance = av.agent_radius_m + 2.0 * av.position_error_m
+                clearance = landing_clearance_m(av.agent_radius_m, av.position_error_m,
+                                                LANDING_SPOT_TOLERANCE_M)
                 self._landing_spot_ned_m = landing_spot(
                     self._own_position(now_s), self.vehicle_id, others, tuple(known), clearance)
                 if self._landing_spot_ned_m is not None:
@@ -754,6 +753,13 @@ class Agent:
         off = float(np.linalg.norm(self._own_position(now_s)[:2] - spot[:2]))
         if (off <= LANDING_SPOT_TOLERANCE_M or self._elapsed(now_s) >= LANDING_SPOT_TIMEOUT_S
                 or t.mode is not FlightMode.OFFBOARD or self.stop_requested is not None):
+            if off > LANDING_SPOT_TOLERANCE_M:
+                log.warning("agent %s: landing %.2f m short of its landing spot (%s): AUTO.LAND "
+                            "keeps no distance, so it may come closer to another vehicle than "
+                            "the guard keeps", self.vehicle_id, off,
+                            "stopped" if self.stop_requested is not None
+                            else f"left OFFBOARD for {t.mode.value}" if t.mode is not FlightMode.OFFBOARD
+                            else f"not reached in {LANDING_SPOT_TIMEOUT_S:g} s")
             self._landing_spot_ned_m = None
             return False
         self._hold_ned_m = spot

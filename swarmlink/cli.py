@@ -229,7 +229,8 @@ def _add_run_parser(sub: Any) -> None:
                        help="how the mock flies a multicopter: px4 (default) follows setpoints "
                        "with PX4's velocity control and reports positions with estimator errors; "
                        "ideal is a perfect single integrator with exact positions, as 'swarmlink "
-                       "sim' assumes")
+                       "sim' assumes; a unicycle mission flies px4's quadcopter steered by forward "
+                       "speed and yaw rate, as on PX4 SITL, or with ideal the mock's ideal unicycle")
     p_run.add_argument("--seed", type=int, default=0, metavar="N",
                        help="the mock's random seed: its estimator errors (default 0)")
     p_run.add_argument("--mavlink-port-base", type=_port, default=14540, metavar="ONBOARD",

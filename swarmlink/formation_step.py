@@ -161,6 +161,19 @@ def hold_step(
         vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :])
 
 
+def landing_clearance_m(agent_radius_m: float, position_error_m: float,
+                        spot_tolerance_m: float) -> float:
+    """The least distance across the ground two landing spots keep [m].
+
+    AUTO.LAND holds each vehicle's *estimated* position on the way down, so two vehicles that
+    start it this far apart by their estimates stay more than ``agent_radius_m`` apart in truth
+    while each estimate is within ``position_error_m`` of the truth across the ground (the same
+    premise the guard's promise rests on in formation flight), even when each stopped up to
+    ``spot_tolerance_m`` short of its spot.
+    """
+    return agent_radius_m + 2.0 * (position_error_m + spot_tolerance_m)
+
+
 def landing_spot(
     own_pos_ned_m: FloatArray,
     own_id: str,

@@ -125,8 +125,8 @@ MONITOR_RATE_HZ: Final = 10.0
 
 MOCK_KINEMATICS: Final = ("px4", "ideal")
 """How the mock flies a multicopter: PX4's velocity control and estimator (default), or a perfect
-single integrator with exact positions (what ``swarmlink sim`` assumes). Unicycle missions fly
-the mock's unicycle either way."""
+single integrator with exact positions (what ``swarmlink sim`` assumes). A unicycle mission flies
+PX4's quadcopter steered as a unicycle (as on PX4 SITL), or the mock's ideal unicycle."""
 
 log = logging.getLogger(__name__)
 
@@ -571,6 +571,18 @@ def mock_bind_base(options: RunOptions, n_vehicles: int) -> int:
     return onboard + n_vehicles
 
 
+def mock_kinematics(mission: Mission, options: RunOptions) -> str:
+    """The mock's ``--kinematics`` for this run. A unicycle mission on the PX4-like mock flies as
+    it does on PX4 SITL: a quadcopter steered by forward speed and yaw rate, with PX4's velocity
+    control behind it (its lag lets the vehicle slide off its heading while it turns, which an
+    ideal unicycle never does: paper-fig5 took 4.9 s on the ideal unicycle and 9-10 s on this
+    model and on PX4 SITL). ``--kinematics ideal`` keeps the ideal unicycle, what ``swarmlink
+    sim`` assumes."""
+    if mission.control.kinematics == "unicycle" and options.kinematics == "ideal":
+        return "unicycle"
+    return options.kinematics
+
+
 def _mock_argv(mission: Mission, options: RunOptions, truth: Path, t0_s: float) -> list[str]:
     home = mission_home(mission)
     argv = [options.python, "-m", "mock_vehicle", "--count", str(len(mission.vehicles)),
@@ -578,8 +590,7 @@ def _mock_argv(mission: Mission, options: RunOptions, truth: Path, t0_s: float) 
             "--spawn", *[f"{v.start_ned_m[0]:.4f},{v.start_ned_m[1]:.4f}" for v in mission.vehicles],
             "--onboard-port", str(options.onboard_port_base),
             "--bind-port", str(mock_bind_base(options, len(mission.vehicles))),
-            "--kinematics", ("unicycle" if mission.control.kinematics == "unicycle"
-                             else options.kinematics),
+            "--kinematics", mock_kinematics(mission, options),
             "--seed", str(options.seed), "--truth", str(truth),
             "--truth-epoch", f"{t0_s:.6f}"]  # the truth's t is then s since launch, as for PX4
     argv += ["--gcs-port", str(options.gcs_port)] if options.gcs_port is not None else ["--no-gcs"]

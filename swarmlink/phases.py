@@ -106,9 +106,9 @@ LANDING_STALL_S = 15.0
 
 
 #: Before AUTO.LAND a vehicle that another is above or beside (closer across the ground than
-#: avoidance.agent_radius + 2 position_error) first flies, in OFFBOARD through the
-#: law's guard, to a landing spot apart from it (``formation_step.landing_spot``): within this
-#: many metres of it counts as there ...
+#: ``formation_step.landing_clearance_m``, which allows for this tolerance) first flies, in
+#: OFFBOARD through the law's guard, to a landing spot apart from it
+#: (``formation_step.landing_spot``): within this many metres of it counts as there ...
 LANDING_SPOT_TOLERANCE_M = 0.2
 #: ... and after this long [s] it lands wherever it is (a neighbour's guard may hold it off).
 LANDING_SPOT_TIMEOUT_S = 10.0

@@ -25,6 +25,8 @@ from swarmlink.mission import Mission, load_mission
 from swarmlink.phases import (
     CONVERGED_CANCEL_AFTER_S,
     CONVERGED_HYSTERESIS,
+    LANDING_SPOT_TIMEOUT_S,
+    LANDING_SPOT_TOLERANCE_M,
     LANDING_STALL_HEIGHT_M,
     LANDING_STALL_S,
     TRANSITIONS,
@@ -827,7 +829,9 @@ def test_a_vehicle_with_another_below_it_moves_apart_across_the_ground_before_au
     # (the higher id), then lands there.
     mission = variant(tmp_path, ("agent_radius: 0.0", "agent_radius: 0.5"))
     av = mission.avoidance
-    clearance = av.agent_radius_m + 2.0 * av.position_error_m
+    # agent_radius, each estimate off by up to position_error, each vehicle up to the spot's
+    # tolerance short of its spot: AUTO.LAND then keeps the truth agent_radius apart.
+    clearance = av.agent_radius_m + 2.0 * (av.position_error_m + LANDING_SPOT_TOLERANCE_M)
     rig = Rig(mission)
     rig.peer("r1")
     rig.peer("r3")
@@ -845,6 +849,36 @@ def test_a_vehicle_with_another_below_it_moves_apart_across_the_ground_before_au
     assert moved[0] == pytest.approx(-0.5 * clearance, abs=0.25)  # ... south, half the clearance
     assert abs(moved[1]) < 0.1
     assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
+
+
+def test_a_vehicle_that_cannot_reach_its_landing_spot_lands_after_the_timeout_and_says_so(
+        tmp_path, caplog):
+    # As above, but r2 does not move across the ground whatever it is told (an estimate that
+    # follows it, or wind PX4 does not hold against): it lands when the spot's time is up, and
+    # warns that AUTO.LAND now keeps no distance.
+    mission = variant(tmp_path, ("agent_radius: 0.0", "agent_radius: 0.5"))
+    rig = Rig(mission)
+    rig.peer("r1")
+    rig.peer("r3")
+    rig.run_to(P.FORMATION)
+    rig.run_for(0.5)
+    start = rig.agent.tel.pos_ned_m.copy()
+    rig.peers.keep_sending("r1", rig.now, phase="formation", pos_ned_m=(start[0], start[1], -2.0))
+    rig.peer("r3", phase="landing")
+
+    def stuck(now_s: float) -> None:
+        if rig.agent.phase is P.LANDING and rig.vehicle.setpoints and len(rig.vehicle.setpoints[-1][1]) == 3:
+            told = rig.vehicle.setpoints[-1][1]
+            rig.vehicle.velocity_error = np.array([told[0], told[1], 0.0])
+
+    rig.hooks.append(stuck)
+    with caplog.at_level("WARNING", logger="swarmlink.agent"):
+        rig.run_to(P.LANDED, max_s=60.0)
+    waited_s = rig.vehicle.called("land")[0].t_s - rig.entered(P.LANDING)
+    assert waited_s == pytest.approx(LANDING_SPOT_TIMEOUT_S, abs=2 * rig.dt), rig.story()
+    assert np.linalg.norm(rig.agent.tel.pos_ned_m[:2] - start[:2]) < 0.05
+    warned = [r.getMessage() for r in caplog.records if "short of its landing spot" in r.getMessage()]
+    assert len(warned) == 1 and f"not reached in {LANDING_SPOT_TIMEOUT_S:g} s" in warned[0], warned
 
 
 def test_a_vehicle_with_room_below_it_lands_at_once(tmp_path):

@@ -159,3 +159,18 @@ def test_the_default_port_layout_fits_any_swarm_up_to_the_sysid_limit():
     assert mock_bind_base(RunOptions(mock_bind_port_base=20000), 254) == 20000  # asked for
     # An onboard base far above 14580 keeps the default bind base, if the ranges miss.
     assert mock_bind_base(RunOptions(onboard_port_base=30000), 100) == MOCK_BIND_PORT_BASE
+
+
+def test_a_unicycle_mission_flies_the_mock_as_px4_sitl_flies_it():
+    # PX4 SITL flies unicycles as quadcopters steered by forward speed and yaw rate, behind PX4's
+    # velocity control; the PX4-like mock must too, or it hides that lag (paper-fig5 took 4.9 s
+    # on the ideal unicycle, 9-10 s on PX4 SITL). --kinematics ideal keeps the ideal unicycle.
+    from swarmlink.launcher import RunOptions, mock_kinematics
+    from swarmlink.mission import load_mission
+
+    fig5 = load_mission(ROOT / "missions" / "paper-fig5.yaml")
+    assert mock_kinematics(fig5, RunOptions()) == "px4"
+    assert mock_kinematics(fig5, RunOptions(kinematics="ideal")) == "unicycle"
+    fig3 = load_mission(FIG3)
+    assert mock_kinematics(fig3, RunOptions()) == "px4"
+    assert mock_kinematics(fig3, RunOptions(kinematics="ideal")) == "ideal"
