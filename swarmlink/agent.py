@@ -740,9 +740,12 @@ class Agent:
                                   dtype=np.float64).reshape(-1, 3)
                 clearance = landing_clearance_m(av.agent_radius_m, av.position_error_m,
                                                 LANDING_SPOT_TOLERANCE_M)
-                self._landing_spot_ned_m = landing_spot(
-                    self._own_position(now_s), self.vehicle_id, others, tuple(known), clearance)
-                if self._landing_spot_ned_m is not None:
+                here = self._own_position(now_s)
+                spot = landing_spot(here, self.vehicle_id, others, tuple(known), clearance)
+                # A spot within the tolerance counts as reached at once (the clearance allows
+                # for it): no move, and nothing to say.
+                if spot is not None and float(np.linalg.norm(spot[:2] - here[:2])) > LANDING_SPOT_TOLERANCE_M:
+                    self._landing_spot_ned_m = spot
                     log.info("agent %s: landing spot %s, %.2f m across the ground from here, "
                              "keeps %.2f m from every other vehicle's", self.vehicle_id,
                              np.round(self._landing_spot_ned_m, 2).tolist(), float(np.linalg.norm(
