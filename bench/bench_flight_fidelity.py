@@ -23,6 +23,12 @@ formation and converged) is used. Per vehicle:
   percentile of its size;
 * position estimate off the truth: RMS across the ground of believed minus true position, its
   mean (a fixed offset of the frame) taken out first.
+
+Per run: the formation time as the summary's ``time_s`` counts it (from the first vehicle's
+formation to the last vehicle's *first* convergence) beside the time to the convergence that
+held (the last vehicle's *last* entry into ``converged``), and how often a vehicle converged:
+a swarm whose V rings about the tolerance converges, loses the hold's band and converges again,
+and only the last of those ended in its landing (``settled_times``).
 """
 
 from __future__ import annotations
@@ -98,6 +104,28 @@ def fit_lag(t: np.ndarray, sent: np.ndarray, reported: np.ndarray) -> tuple[floa
     return best[1], best[2], best[0]
 
 
+def settled_times(folder: Path) -> tuple[float, float, int] | None:
+    """(to the first convergence s, to the convergence that held s, most entries into converged
+    of one vehicle) from the flight logs' phases, or None without a convergence."""
+    starts, firsts, lasts, entries = [], [], [], []
+    for log in folder.glob("flight-*.csv"):
+        with log.open(newline="") as f:
+            rows = [(float(r["t"]), r["phase"]) for r in csv.DictReader(f)]
+        times = [t for t, phase in rows if phase == "formation"]
+        entered = [t for (t, phase), (_, before) in zip(rows[1:], rows) if phase == "converged"
+                   and before != "converged"]
+        if not times or not entered:
+            return None
+        starts.append(times[0])
+        firsts.append(entered[0])
+        lasts.append(entered[-1])
+        entries.append(len(entered))
+    if not starts:
+        return None
+    start = min(starts)
+    return max(firsts) - start, max(lasts) - start, max(entries)
+
+
 def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(x ** 2, axis=1)))) if len(x) else math.nan
 
@@ -148,6 +176,10 @@ def main() -> int:
             return 2
         truth = read_true_velocity(truth_path)
         ids = sysids(files)
+        settled = settled_times(files)
+        print(f"| {folder} | all | " + ("no convergence in the flight logs" if settled is None else
+              f"first convergence {settled[0]:.1f} s, the one that held {settled[1]:.1f} s, "
+              f"converged up to {settled[2]} times") + " | | | | |")
         for log in sorted(files.glob("flight-*.csv")):
             vehicle = log.stem.removeprefix("flight-")
             if vehicle not in ids or ids[vehicle] not in truth:

@@ -11,7 +11,9 @@ run PX4 SITL meanwhile); prints figures, asserts nothing::
 Each run is a real ``swarmlink run MISSION --json --px4-sitl DIR --truth T`` (one agent process
 per vehicle, the secure bus). Per run it prints the exit code, the formation time against
 ``swarmlink sim``'s (ideal vehicles) and their ratio, the true clearance and closest true pair
-over the whole flight, and how far the vehicles' estimates were off the truth (the summary's
+over the whole flight, the time to the convergence that held (the summary's ``time_s`` counts
+the first, which a ringing V may lose again: ``bench_flight_fidelity.settled_times``), and how
+far the vehicles' estimates were off the truth (the summary's
 ``truth.estimate_error``: the worst vehicle's 99th percentile, across the ground and in height,
 against the mission's ``avoidance.position_error`` / ``vertical_position_error``). Per mission:
 how many runs exited 0, the median and worst ratio, the least clearance and pair.
@@ -25,6 +27,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bench_flight_fidelity import settled_times
 from bench_px4_parity import fly, fmt, mission_path, sim_time
 
 from swarmlink.mission import load_mission
@@ -49,9 +52,9 @@ def main() -> int:
     args = p.parse_args()
     out_root = args.out or Path(tempfile.mkdtemp(prefix="bench-px4-missions-"))
     print(f"runs kept in {out_root}", flush=True)
-    print("| mission | run | exit | formation s (sim s, ratio) | true clearance m | closest true "
-          "pair m | estimate off, p99 horizontal / vertical m (bound) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| mission | run | exit | formation s (sim s, ratio) | held s (converged n times) | true "
+          "clearance m | closest true pair m | estimate off, p99 horizontal / vertical m (bound) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     totals: list[str] = []
     for name in args.missions:
         path = mission_path(name)
@@ -68,8 +71,10 @@ def main() -> int:
                                    ["--px4-sitl", str(Path(args.px4_sitl).resolve())])
             passed += code == 0
             if summary is None:
-                print(f"| {mission.name} | {k} | {code} | - | - | - | - |", flush=True)
+                print(f"| {mission.name} | {k} | {code} | - | - | - | - | - |", flush=True)
                 continue
+            settled = settled_times(out_root / f"{mission.name}-{k}" / "run")
+            held = "-" if settled is None else f"{settled[1]:.1f} ({settled[2]})"
             time_s = float(summary["time_s"]) if summary.get("converged") else None
             ratio = time_s / sim_s if time_s is not None and sim_s else None
             truth = summary.get("truth") or {}
@@ -79,7 +84,7 @@ def main() -> int:
                 if isinstance(value, (int, float)):
                     bucket.append(float(value))
             print(f"| {mission.name} | {k} | {code} | {fmt(time_s, '.1f')} ({fmt(sim_s, '.2f')}, "
-                  f"{fmt(ratio)}x) | {fmt(clearance)} | {fmt(pair)} | "
+                  f"{fmt(ratio)}x) | {held} | {fmt(clearance)} | {fmt(pair)} | "
                   f"{fmt(worst_error(summary, 'horizontal'))} / "
                   f"{fmt(worst_error(summary, 'vertical'))} ({bound})"
                   + (" WARNED" if truth.get("estimate_warning") else "") + " |", flush=True)
