@@ -823,6 +823,20 @@ def test_a_vehicle_held_by_the_offboard_loss_failsafe_is_landed_where_it_is():
 # ---------------------------------------------------------------------------- landing spots
 
 
+def landing_with_r1_below(mission: Mission) -> tuple[Rig, np.ndarray]:
+    """r2 in formation with r1 hovering right under it (3 m lower), then r3 lands, which ends
+    the formation: the rig and where r2 was then."""
+    rig = Rig(mission)
+    rig.peer("r1")
+    rig.peer("r3")
+    rig.run_to(P.FORMATION)
+    rig.run_for(0.5)
+    start = rig.agent.tel.pos_ned_m.copy()
+    rig.peers.keep_sending("r1", rig.now, phase="formation", pos_ned_m=(start[0], start[1], -2.0))
+    rig.peer("r3", phase="landing")
+    return rig, start
+
+
 def test_a_vehicle_with_another_below_it_moves_apart_across_the_ground_before_auto_land(tmp_path):
     # r1 hovers right under r2 (3 m lower) as r3's landing ends the formation: AUTO.LAND goes
     # straight down, so r2 first flies (OFFBOARD, through the guard) half the clearance south
@@ -832,14 +846,7 @@ def test_a_vehicle_with_another_below_it_moves_apart_across_the_ground_before_au
     # agent_radius, each estimate off by up to position_error, each vehicle up to the spot's
     # tolerance short of its spot: AUTO.LAND then keeps the truth agent_radius apart.
     clearance = av.agent_radius_m + 2.0 * (av.position_error_m + LANDING_SPOT_TOLERANCE_M)
-    rig = Rig(mission)
-    rig.peer("r1")
-    rig.peer("r3")
-    rig.run_to(P.FORMATION)
-    rig.run_for(0.5)
-    start = rig.agent.tel.pos_ned_m.copy()
-    rig.peers.keep_sending("r1", rig.now, phase="formation", pos_ned_m=(start[0], start[1], -2.0))
-    rig.peer("r3", phase="landing")
+    rig, start = landing_with_r1_below(mission)
     rig.run_to(P.LANDING, max_s=1.0)
     rig.run_to(P.LANDED, max_s=40.0)
     land_s = rig.vehicle.called("land")[0].t_s
@@ -857,14 +864,7 @@ def test_a_vehicle_that_cannot_reach_its_landing_spot_lands_after_the_timeout_an
     # follows it, or wind PX4 does not hold against): it lands when the spot's time is up, and
     # warns that AUTO.LAND now keeps no distance.
     mission = variant(tmp_path, ("agent_radius: 0.0", "agent_radius: 0.5"))
-    rig = Rig(mission)
-    rig.peer("r1")
-    rig.peer("r3")
-    rig.run_to(P.FORMATION)
-    rig.run_for(0.5)
-    start = rig.agent.tel.pos_ned_m.copy()
-    rig.peers.keep_sending("r1", rig.now, phase="formation", pos_ned_m=(start[0], start[1], -2.0))
-    rig.peer("r3", phase="landing")
+    rig, start = landing_with_r1_below(mission)
 
     def stuck(now_s: float) -> None:
         if rig.agent.phase is P.LANDING and rig.vehicle.setpoints and len(rig.vehicle.setpoints[-1][1]) == 3:
