@@ -148,6 +148,11 @@ _STREAMING = frozenset({Phase.OFFBOARD, Phase.BARRIER, Phase.FORMATION, Phase.CO
 @dataclass
 class _Stats:
     phase_started_s: dict[str, float] = field(default_factory=dict)
+    """When the agent first entered each phase [s from its start]."""
+    phase_last_started_s: dict[str, float] = field(default_factory=dict)
+    """When it last entered each phase: a swarm that rings loses ``converged`` and enters it
+    again, and only the last entry is the convergence that held."""
+    phase_entries: dict[str, int] = field(default_factory=dict)
     phase_cpu_s: dict[str, float] = field(default_factory=dict)
     ticks: int = 0
     reactions: int = 0
@@ -261,6 +266,8 @@ class Agent:
         self._telemetry_lost = False
         self.stats = _Stats()
         self.stats.phase_started_s[Phase.CONNECT.value] = 0.0
+        self.stats.phase_last_started_s[Phase.CONNECT.value] = 0.0
+        self.stats.phase_entries[Phase.CONNECT.value] = 1
         self._phase_cpu_since_s = time.process_time()
         self.tel = link.telemetry
         """The vehicle's telemetry as of the current step (one snapshot per tick or reaction)."""
@@ -326,6 +333,8 @@ class Agent:
             "final_phase": self.phase.value,
             "failure": self.failure,
             "phase_started_s": dict(self.stats.phase_started_s),
+            "phase_last_started_s": dict(self.stats.phase_last_started_s),
+            "phase_entries": dict(self.stats.phase_entries),
             "started_since_epoch_s": (None if self.epoch_s is None
                                       else round(self.started_s - self.epoch_s, 3)),
             "dropped": dict(self.bus.dropped),
@@ -423,7 +432,10 @@ class Agent:
         self.handle = None
         self._attempts = 0
         self._setpoints_in_phase = 0
-        self.stats.phase_started_s.setdefault(phase.value, round(now_s - self.started_s, 3))
+        since_start_s = round(now_s - self.started_s, 3)
+        self.stats.phase_started_s.setdefault(phase.value, since_start_s)
+        self.stats.phase_last_started_s[phase.value] = since_start_s
+        self.stats.phase_entries[phase.value] = self.stats.phase_entries.get(phase.value, 0) + 1
 
     def _fail(self, now_s: float, why: str) -> None:
         """Something went wrong: land if airborne, else give up on the ground."""

@@ -582,6 +582,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
           f"{float(summary['time_s']):.2f} s of formation flight (V = "
           f"{'n/a' if final_v is None else format(final_v, '.4g')}, tolerance "
           f"{mission.convergence.tolerance:g})")
+    held_s, entries = summary.get("held_time_s"), summary.get("converged_entries") or 0
+    if held_s is not None and entries > 1:
+        # A ringing swarm: its first convergence is not the one it landed on.
+        print(f"  held from            t = {float(held_s):.2f} s (a vehicle converged "
+              f"{entries} times: V rang about the tolerance)")
     print(f"  max speed            {_format_float(summary['max_speed'], 'm/s')} "
           f"(limit {mission.control.max_speed_m_s:g})")
     print(f"  obstacle clearance   {_format_float(summary['min_obstacle_clearance'], 'm')}")

@@ -36,6 +36,11 @@ What the summary measures (the reported positions, not ground truth, except ``tr
   every agent was in ``formation`` or ``converged``, or every agent reported ``converged``.
 - ``time_s``: from the first monitor tick with every agent in formation to the first V below the
   tolerance (else to the end of formation flight), comparable with ``swarmlink sim``.
+- ``held_time_s``: from the same start to the convergence that held (the last vehicle's last
+  entry into ``converged``; None unless the swarm converged), and ``converged_entries``: the
+  most times one vehicle entered ``converged``. A swarm that rings about the tolerance loses
+  the hold's band and converges again: its ``time_s`` is its first convergence, not the one
+  it landed on.
 - ``final_V``, ``final_positions``, ``max_speed``: over formation flight only (take-off and
   landing speeds are the autopilot's, not the law's); the last sample before landing.
 - ``final_error_m``: the formation error final_V means, in metres (``Mission.formation_error_m``).
@@ -80,7 +85,8 @@ from . import px4_sitl
 from .geo import GeodeticPoint, geodetic_from_ned
 from .mission import Mission
 from .processes import ChildProcess, ProcessRegistry, log_tail
-from .run_summary import MonitorGaps, MonitorView, agents_account, formation_time_s
+from .run_summary import (MonitorGaps, MonitorView, agents_account, formation_time_s,
+                          held_time_s)
 from .sim import Trajectory
 from .transport.px4_truth import TruthRecorder
 from .security.credentials import (
@@ -1104,6 +1110,8 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
     agents_in = Counter(id(c) for c in agents.values())
     lines: dict[str, dict[str, Any]] = {}
     entered_by_vehicle: dict[str, dict[str, float]] = {}
+    last_entered_by_vehicle: dict[str, dict[str, float]] = {}
+    converged_entries = 0
     for vid in ids:
         child = agents[vid]
         line = _agent_exit_line(child.out_path, vid)
@@ -1122,6 +1130,14 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
             if isinstance(started, dict):
                 entered = {str(p): base_s + float(s) for p, s in started.items()
                            if isinstance(s, (int, float))}
+            last_started = line.get("phase_last_started_s")
+            if isinstance(last_started, dict):
+                last_entered_by_vehicle[vid] = {str(p): base_s + float(s)
+                                                for p, s in last_started.items()
+                                                if isinstance(s, (int, float))}
+            entries = (line.get("phase_entries") or {}).get("converged")
+            if isinstance(entries, int) and not isinstance(entries, bool):
+                converged_entries = max(converged_entries, entries)
             for reason, count in (line.get("dropped") or {}).items():
                 if isinstance(count, int):
                     dropped[str(reason)] = dropped.get(str(reason), 0) + count
@@ -1161,9 +1177,12 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
     own = agents_account(mission.ids, lines, MonitorView(
         metrics.final_pos, metrics.final_v, metrics.last_v, metrics.clearance, metrics.min_pair,
         metrics.max_speed))
+    held = held_time_s(entered_by_vehicle, last_entered_by_vehicle) if converged else None
     summary: dict[str, object] = {
         "converged": converged,
         "time_s": round(formation_time_s(entered_by_vehicle, metrics.formation_last_s), 6),
+        "held_time_s": (None if held is None else round(held, 6)),
+        "converged_entries": converged_entries,
         "final_V": own.final_v,
         "final_error_m": (None if own.final_v is None
                           else round(mission.formation_error_m(own.final_v), 6)),

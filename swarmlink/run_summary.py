@@ -23,7 +23,8 @@ import numpy.typing as npt
 
 from .transport.zenoh_bus import PeerBus, ReceivedState
 
-__all__ = ["Account", "MonitorGaps", "MonitorView", "agents_account", "formation_time_s"]
+__all__ = ["Account", "MonitorGaps", "MonitorView", "agents_account", "formation_time_s",
+           "held_time_s"]
 
 _ENDED = ("landed", "aborted")
 _ENDED_FLIGHT = ("landing", "aborted")
@@ -134,6 +135,21 @@ def formation_time_s(entered: Mapping[str, Mapping[str, float]],
     if monitor_formation_last_s is None:
         return 0.0
     return max(monitor_formation_last_s - start, 0.0)
+
+
+def held_time_s(entered: Mapping[str, Mapping[str, float]],
+                last_entered: Mapping[str, Mapping[str, float]]) -> float | None:
+    """From the formation's start to the convergence that held: the last vehicle's *last* entry
+    into ``converged`` (``last_entered``, same clock as ``entered``), or None unless every
+    vehicle converged. It equals ``formation_time_s`` when no vehicle lost the hold's band and
+    converged again; a ringing swarm's first convergence comes earlier than the one it lands on.
+    A vehicle with no last entry on record counts by its first."""
+    starts = [e["formation"] for e in entered.values() if "formation" in e]
+    if not starts or not entered or not all("converged" in e for e in entered.values()):
+        return None
+    ends = [max(e["converged"], last_entered.get(vid, {}).get("converged", e["converged"]))
+            for vid, e in entered.items()]
+    return max(max(ends) - min(starts), 0.0)
 
 
 def _finite(x: object) -> bool:

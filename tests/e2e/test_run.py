@@ -31,7 +31,7 @@ pytestmark = pytest.mark.e2e
 SUMMARY_KEYS = {"converged", "time_s", "final_V", "final_error_m", "max_speed",
                 "min_obstacle_clearance", "min_inter_agent_distance", "final_positions", "phases",
                 "dropped", "vehicles", "truth", "ok", "monitor_gaps_s", "no_exit_line",
-                "security"}
+                "security", "held_time_s", "converged_entries"}
 # Faster landing and disarm than PX4's defaults keep the test short; speeds stay within
 # max_speed + 0.5 m/s (take-off climbs at MPC_TKO_SPEED 1.5 m/s).
 FAST_LANDING = ["MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
@@ -98,6 +98,10 @@ def test_run_flies_fig3_to_the_simulated_shape_and_lands(tmp_path, launch, port_
     assert summary["converged"] is True and summary["ok"] is True
     assert summary["no_exit_line"] == [] and summary["monitor_gaps_s"] == 0.0
     assert summary["final_V"] < mission.convergence.tolerance
+    # The convergence that held comes no earlier than the first, and is it when none was lost.
+    assert summary["converged_entries"] >= 1 and summary["held_time_s"] >= summary["time_s"]
+    if summary["converged_entries"] == 1:
+        assert summary["held_time_s"] == summary["time_s"]
     assert summary["final_error_m"] == pytest.approx(mission.formation_error_m(summary["final_V"]),
                                                      abs=1e-6)
     assert summary["max_speed"] <= mission.control.max_speed_m_s + 1e-6

@@ -302,6 +302,13 @@ def test_converged_returns_to_formation_when_v_stays_above_the_band(tmp_path):
     rig.peer("r1", v_share=0.0)
     rig.run_to(P.CONVERGED, max_s=1.0)
     assert rig.phases == PRE + [P.FORMATION, P.CONVERGED, P.FORMATION, P.CONVERGED], rig.story()
+    # The exit line tells the convergence that held from the first one (the run's held_time_s).
+    summary = rig.agent.summary()
+    into_converged = [t for t, _, to, *_ in rig.transitions if to is P.CONVERGED]
+    assert summary["phase_entries"]["converged"] == 2
+    assert summary["phase_entries"]["formation"] == 2
+    held_after_s = summary["phase_last_started_s"]["converged"] - summary["phase_started_s"]["converged"]
+    assert held_after_s == pytest.approx(into_converged[1] - into_converged[0], abs=1e-3)
 
 
 def test_an_agent_joins_a_neighbours_convergence_while_v_is_inside_the_band(tmp_path):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from swarmlink.agent_view import AgentView
-from swarmlink.run_summary import MonitorView, agents_account, formation_time_s
+from swarmlink.run_summary import MonitorView, agents_account, formation_time_s, held_time_s
 
 IDS = ("a", "b", "c")
 
@@ -63,6 +63,18 @@ def test_time_runs_from_the_first_formation_entry_to_the_last_convergence() -> N
                "b": {"formation": 10.05, "converged": 22.5},
                "c": {"formation": 30.0, "converged": 35.0}}  # restarted: its entries came later
     assert formation_time_s(entered, monitor_formation_last_s=None) == pytest.approx(25.0)
+
+
+def test_held_time_runs_to_the_last_vehicles_last_convergence() -> None:
+    entered = {"a": {"formation": 10.0, "converged": 21.0},
+               "b": {"formation": 10.05, "converged": 22.5}}
+    # b lost the hold's band and converged again at 40 s; a's last entry is not on record.
+    last = {"b": {"formation": 30.0, "converged": 40.0}}
+    assert formation_time_s(entered, monitor_formation_last_s=None) == pytest.approx(12.5)
+    assert held_time_s(entered, last) == pytest.approx(30.0)
+    assert held_time_s(entered, {}) == pytest.approx(12.5)  # nobody rang: the same time
+    # No convergence that held, without every vehicle converged.
+    assert held_time_s({**entered, "c": {"formation": 10.0, "landing": 50.0}}, last) is None
 
 
 def test_without_convergence_time_runs_to_the_first_landing() -> None:
