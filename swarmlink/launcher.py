@@ -34,8 +34,9 @@ What the summary measures (the reported positions, not ground truth, except ``tr
 
 - ``converged``: V (the sum of every agent's latest ``v_share``) fell below the tolerance while
   every agent was in ``formation`` or ``converged``, or every agent reported ``converged``.
-- ``time_s``: from the first monitor tick with every agent in formation to the first V below the
-  tolerance (else to the end of formation flight), comparable with ``swarmlink sim``.
+- ``time_s``: from the first agent's entry into formation to the last agent's first entry into
+  ``converged``, by the agents' own phase times (``run_summary.formation_time_s``; without
+  convergence, to the first landing or abort), comparable with ``swarmlink sim``.
 - ``held_time_s``: from the same start to the convergence that held (the last vehicle's last
   entry into ``converged``; None unless the swarm converged), and ``converged_entries``: the
   most times one vehicle entered ``converged``. A swarm that rings about the tolerance loses
