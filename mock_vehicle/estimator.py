@@ -7,7 +7,8 @@ state. It must not touch the true state: the model keeps the truth, telemetry re
 
 The error of vehicle ``sysid`` at time t (seconds since boot) is::
 
-    e_pos(t) = b + sigma * x(t) + z_drift(t) e_down + n_pos,   n_pos ~ N(0, MOCK_EKF_POS_NSE^2 I)
+    e_pos(t) = b + sigma * x(t) + c(t) + z_drift(t) e_down + n_pos,
+                                                                n_pos ~ N(0, MOCK_EKF_POS_NSE^2 I)
     e_vel(t) = (R(psi(t)) - I) v + S_v y(t) + z_rate(t) e_down + n_vel,
                                                                 n_vel ~ N(0, MOCK_EKF_VEL_NSE^2 I)
 
@@ -33,6 +34,14 @@ The error of vehicle ``sysid`` at time t (seconds since boot) is::
   position while the controller holds the erroneous velocity, so the vehicle truly wanders by
   ``-S_v y`` while its reported position follows the truth (within ``e_pos``). Measured with
   ``bench/bench_px4_response.py`` (figures in the README).
+* ``c(t)``, what the velocity estimate's error builds up in the position estimate (horizontal):
+  ``c' = G e_vel_h - c / T`` with ``G = MOCK_EKF_VPOS_G``, ``T = MOCK_EKF_VPOS_T`` (``T`` = 0: none).
+  EKF2 integrates its velocity and GNSS pulls the position back, so a velocity error that lasts
+  drags the position estimate ``G T e_vel`` off the truth, and the motion of the position
+  estimate then lags the truth by as much: fitted on PX4 SITL SIH flight logs against the truth
+  (fig3, fig5, distance-3d and crossing-3d, 19 vehicles), ``G`` 0.5-0.9 and ``T`` 0.7-1.4 s, R^2
+  0.4-0.8. It is the one state the model integrates (``integrate_velocity_error``), exactly for
+  an error held over each step, so it depends on the trajectory, not on how a step is cut.
 * ``z_drift``: the estimate sinks at ``z_rate = MOCK_EKF_Z_DRIFT`` m/s while the vehicle is
   armed, not yet landed and truly on the ground (the model decides when; see
   ``mock_vehicle.land_detector``); accumulated until the next boot. Default 0.
@@ -61,6 +70,7 @@ __all__ = [
     "advance",
     "boot",
     "errors",
+    "integrate_velocity_error",
     "noise_rng",
     "reboot",
     "telemetry_noise",
@@ -151,6 +161,8 @@ class EkfState:
     """Accumulated ground-contact altitude drift of the estimate [m, down positive]."""
     z_rate_m_s: float = 0.0
     """Current rate of that drift [m/s, down positive]; 0 unless drifting."""
+    vel_pos_m: tuple[float, float] = (0.0, 0.0)
+    """``c``: the horizontal position error the velocity estimate's error has built up [m, N/E]."""
 
 
 def boot(seed: int, sysid: int, boot_count: int = 0, t0_s: float = 0.0) -> EkfState:
@@ -226,6 +238,19 @@ def advance(ekf: EkfState, t_s: float, dt_s: float, ground_drift: bool,
                    z_drift_m=ekf.z_drift_m + rate * dt_s, z_rate_m_s=rate)
 
 
+def integrate_velocity_error(ekf: EkfState, vel_err_m_s: Vec3, dt_s: float,
+                             params: Mapping[str, float]) -> EkfState:
+    """``c`` after ``dt_s`` with the velocity estimate off by ``vel_err_m_s`` throughout:
+    ``c' = G e - c / T`` solved exactly for a constant ``e`` (module docstring)."""
+    tau_s, gain = params["MOCK_EKF_VPOS_T"], params["MOCK_EKF_VPOS_G"]
+    if tau_s <= 0.0 or gain == 0.0 or dt_s <= 0.0:
+        return ekf if ekf.vel_pos_m == (0.0, 0.0) or tau_s > 0.0 else replace(ekf, vel_pos_m=(0.0, 0.0))
+    decay = math.exp(-dt_s / tau_s)
+    pull = gain * tau_s * (1.0 - decay)
+    cn, ce = ekf.vel_pos_m
+    return replace(ekf, vel_pos_m=(cn * decay + pull * vel_err_m_s[0], ce * decay + pull * vel_err_m_s[1]))
+
+
 def errors(ekf: EkfState, t_s: float, params: Mapping[str, float], in_air_s: float = 0.0,
            vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)) -> tuple[Vec3, Vec3]:
     """The slow part of the estimate's error at ``t_s``: (position [m], velocity [m/s]), NED.
@@ -241,9 +266,10 @@ def errors(ekf: EkfState, t_s: float, params: Mapping[str, float], in_air_s: flo
     f = (t_s - ekf.t0_s) / KNOT_S - ekf.knot
     f = 0.0 if f < 0.0 else 1.0 if f > 1.0 else f
     x0, x1 = ekf.x0, ekf.x1
+    cn, ce = ekf.vel_pos_m
     pos = (
-        mag * c + sigma * (x0[0] + f * (x1[0] - x0[0])),
-        mag * s + sigma * (x0[1] + f * (x1[1] - x0[1])),
+        mag * c + sigma * (x0[0] + f * (x1[0] - x0[0])) + cn,
+        mag * s + sigma * (x0[1] + f * (x1[1] - x0[1])) + ce,
         ekf.ofs_z_unit * params["MOCK_EKF_OFS_Z"] + sigma * (x0[2] + f * (x1[2] - x0[2])) + ekf.z_drift_m,
     )
     y0, y1 = ekf.y0, ekf.y1

@@ -387,6 +387,8 @@ def _advance(w: Any, dt: float, params: Mapping[str, float]) -> None:
     w.time_s += dt
     if w.ekf is not None:
         drifting = w.armed and not w.landed and w.pos_ned_m[2] >= -1e-6
+        # The velocity error of the step just flown builds up in the position estimate.
+        w.ekf = estimator.integrate_velocity_error(w.ekf, w.ekf_vel_err_m_s, dt, params)
         w.ekf = estimator.advance(w.ekf, w.time_s, dt, drifting, params)
         w.ekf_pos_err_m, w.ekf_vel_err_m_s = estimator.errors(w.ekf, w.time_s, params,
                                                               _in_air_s(w), w.vel_ned_m_s)

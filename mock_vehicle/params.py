@@ -92,6 +92,8 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _real("MOCK_EKF_VEL_DRT", 4.0, "mock only: s, px4, correlation time of the velocity estimate's slow error"),
     _real("MOCK_EKF_VEL_DRZ", 0.15, "mock only: m/s, px4, standard deviation of the velocity estimate's slow error, vertical"),
     _real("MOCK_EKF_VEL_NSE", 0.023, "mock only: m/s, px4, white noise (std per axis) on reported velocities"),
+    _real("MOCK_EKF_VPOS_G", 0.7, "mock only: px4, how much of the velocity estimate's error the position estimate integrates (fitted to PX4 SITL SIH: 0.5-0.9)"),
+    _real("MOCK_EKF_VPOS_T", 1.2, "mock only: s, px4, time constant with which GNSS pulls that integrated error back (fitted to PX4 SITL SIH: 0.7-1.4; 0: none)"),
     _real("MOCK_EKF_Z_DRIFT", 0.0, "mock only: m/s, px4, the estimate sinks at this rate while armed on the ground before landing is detected (> LNDMC_Z_VEL_MAX: never detected)"),
     _int("MOCK_HEALTH_FAIL", 0, "mock only: 1 fails the preflight checks (SYS_STATUS health, arming denied)"),
     _real("MOCK_THR_TAU", 0.08, "mock only: s, px4 kinematics, first-order lag of the produced vertical acceleration (thrust, motors; fitted to PX4 SITL)"),

@@ -10,6 +10,7 @@ SIH: a velocity step lags ~0.6 s (0.2-0.9 s measured), 1 m/s north reads 0.77-0.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 import math
 import statistics
 import time
@@ -45,7 +46,8 @@ OFFBOARD_MODE = SetMode(1, 6, 0)
 DT = 1.0 / 60.0  # the server's physics tick
 #: Estimator off: the pure dynamics (the estimator's own tests switch it back on).
 NO_EKF = {"MOCK_EKF_OFS_MIN": 0.0, "MOCK_EKF_OFS_MAX": 0.0, "MOCK_EKF_OFS_Z": 0.0, "MOCK_EKF_DRIFT": 0.0,
-          "MOCK_EKF_VEL_DR": 0.0, "MOCK_EKF_VEL_DRZ": 0.0, "MOCK_EKF_HDG_OFS": 0.0, "MOCK_EKF_HDG_DR": 0.0}
+          "MOCK_EKF_VEL_DR": 0.0, "MOCK_EKF_VEL_DRZ": 0.0, "MOCK_EKF_HDG_OFS": 0.0, "MOCK_EKF_HDG_DR": 0.0,
+          "MOCK_EKF_VPOS_G": 0.0}
 
 
 def params(**overrides: float) -> ParamStore:
@@ -482,6 +484,68 @@ def test_the_heading_error_turns_a_moving_vehicles_velocity_estimate_and_grows_i
     signs = {math.copysign(1.0, estimator.errors(estimator.boot(seed, 1), 1.0, p, 60.0, v)[1][1])
              for seed in range(20)}
     assert signs == {-1.0, 1.0}, "the error's sign differs between vehicles"
+
+
+def test_a_lasting_velocity_error_drags_the_position_estimate_off_and_gnss_pulls_it_back():
+    p = params()
+    gain, tau = p["MOCK_EKF_VPOS_G"], p["MOCK_EKF_VPOS_T"]
+    err = (0.5, -0.2, 0.3)
+
+    def held(ekf: estimator.EkfState, e: tuple, seconds: float, dt: float) -> estimator.EkfState:
+        for _ in range(int(round(seconds / dt))):
+            ekf = estimator.integrate_velocity_error(ekf, e, dt, p)
+        return ekf
+
+    fine, coarse = held(estimator.boot(1, 1), err, 2.0, 0.001), held(estimator.boot(1, 1), err, 2.0, 0.5)
+    # Exact for an error held over each step: the steps' size does not matter.
+    assert coarse.vel_pos_m == pytest.approx(fine.vel_pos_m, abs=1e-9)
+    grown = gain * tau * (1.0 - math.exp(-2.0 / tau))
+    assert fine.vel_pos_m == pytest.approx((grown * 0.5, grown * -0.2), rel=1e-9)  # no vertical part
+    steady = held(fine, err, 30.0, DT)
+    assert steady.vel_pos_m == pytest.approx((gain * tau * 0.5, gain * tau * -0.2), rel=1e-6)
+    # The error gone, GNSS pulls the estimate back within T.
+    back = held(steady, (0.0, 0.0, 0.0), tau, DT)
+    assert back.vel_pos_m[0] == pytest.approx(gain * tau * 0.5 * math.exp(-1.0), rel=1e-6)
+    # It is part of the position error; T = 0 switches it off.
+    base = estimator.errors(estimator.boot(1, 1), 0.0, p)[0]
+    pos = estimator.errors(replace(estimator.boot(1, 1), vel_pos_m=steady.vel_pos_m), 0.0, p)[0]
+    assert (pos[0] - base[0], pos[1] - base[1], pos[2] - base[2]) == pytest.approx(
+        (*steady.vel_pos_m, 0.0), abs=1e-12)
+    assert held(steady, err, 1.0, DT).vel_pos_m != (0.0, 0.0)
+    assert estimator.integrate_velocity_error(steady, err, DT, params(MOCK_EKF_VPOS_T=0.0)).vel_pos_m == (0.0, 0.0)
+
+
+def test_in_flight_the_position_estimate_integrates_the_velocity_error_as_px4_sitls_does():
+    # The fit that gives G 0.5-0.9, T 0.7-1.4 s (R^2 0.4-0.8) on PX4 SITL SIH's flight logs
+    # against the truth (README "Behaviour") finds the mock's own parameters in its flight.
+    def fitted(p: ParamStore) -> tuple[float, float, float]:
+        states = fly(hovering(p), p, OffboardSetpoint(vel_m_s=(0.0, 0.0, 0.0)), 60.0)[::6]  # 10 Hz
+        ep = [s.ekf_pos_err_m[:2] for s in states]
+        ev = [s.ekf_vel_err_m_s[:2] for s in states]
+        rows, ys = [], []
+        for k in range(1, len(states) - 1):
+            for i in range(2):
+                rows.append((ev[k][i], ep[k][i]))
+                ys.append((ep[k + 1][i] - ep[k - 1][i]) / (states[k + 1].time_s - states[k - 1].time_s))
+        # least squares y = a ev + b ep, by the normal equations
+        sxx = sum(r[0] * r[0] for r in rows); sxy = sum(r[0] * r[1] for r in rows)
+        syy = sum(r[1] * r[1] for r in rows)
+        bx = sum(r[0] * y for r, y in zip(rows, ys)); by = sum(r[1] * y for r, y in zip(rows, ys))
+        det = sxx * syy - sxy * sxy
+        a, b = (bx * syy - by * sxy) / det, (by * sxx - bx * sxy) / det
+        mean = statistics.fmean(ys)
+        r2 = 1.0 - sum((a * r[0] + b * r[1] - y) ** 2 for r, y in zip(rows, ys)) / sum((y - mean) ** 2 for y in ys)
+        return a, -1.0 / b if b < 0 else math.inf, r2
+
+    # Only the velocity error's slow part and the coupling on: the rest would be noise to the fit.
+    quiet = {**NO_EKF, "MOCK_EKF_VEL_DR": 0.25, "MOCK_EKF_VEL_NSE": 0.0, "MOCK_EKF_POS_NSE": 0.0}
+    a, t, r2 = fitted(params(**{**quiet, "MOCK_EKF_VPOS_G": 0.7, "MOCK_EKF_VPOS_T": 1.2}))
+    assert a == pytest.approx(0.7, abs=0.1) and t == pytest.approx(1.2, abs=0.25) and r2 > 0.9
+    # Without it (NO_EKF has MOCK_EKF_VPOS_G 0) the same velocity error leaves the position alone.
+    p = params(**quiet)
+    states = fly(hovering(p), p, OffboardSetpoint(vel_m_s=(0.0, 0.0, 0.0)), 20.0)
+    assert max(abs(x) for s in states for x in s.ekf_vel_err_m_s[:2]) > 0.1
+    assert all(s.ekf_pos_err_m[:2] == (0.0, 0.0) for s in states)
 
 
 def test_px4_vehicle_in_flight_truly_wanders_as_its_velocity_estimate_errs():
