@@ -47,8 +47,8 @@ The error of vehicle ``sysid`` at time t (seconds since boot) is::
   ``mock_vehicle.land_detector``); accumulated until the next boot. Default 0.
 * ``n_pos``, ``n_vel``: white noise, drawn once per telemetry instant (``telemetry_noise``).
 
-Only the white noise comes from a ``random.Random``; everything else is a pure function of
-(seed, sysid, boot count, time since that boot) through a counter-based hash (SplitMix64), so a vehicle's errors do
+Only the white noise comes from a ``random.Random``; everything else but ``c`` (which follows
+the flight) is a pure function of (seed, sysid, boot count, time since that boot) through a counter-based hash (SplitMix64), so a vehicle's errors do
 not depend on how the time steps were cut, nor on any other vehicle. The random draws are
 stored dimensionless and scaled by the parameters when used, so a PARAM_SET of a size takes
 effect at once. GPS_GLOBAL_ORIGIN and HOME_POSITION are not affected (real PX4 reports them in
