@@ -50,13 +50,15 @@ def main() -> int:
     p.add_argument("--runs", type=int, default=2, help="runs per mission (default 2)")
     p.add_argument("--out", type=Path, help="keep every run's folder, truth and summary here")
     args = p.parse_args()
+    if args.out is not None and args.out.is_dir() and any(args.out.iterdir()):
+        p.error(f"--out {args.out} is not empty: name a new folder (runs are kept, never mixed)")
     out_root = args.out or Path(tempfile.mkdtemp(prefix="bench-px4-missions-"))
     print(f"runs kept in {out_root}", flush=True)
     print("| mission | run | exit | formation s (sim s, ratio) | held s (converged n times) | true "
           "clearance m | closest true pair m | estimate off, p99 horizontal / vertical m (bound) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     totals: list[str] = []
-    for name in args.missions:
+    for index, name in enumerate(args.missions):
         path = mission_path(name)
         mission = load_mission(path)
         av = mission.avoidance
@@ -67,13 +69,15 @@ def main() -> int:
         pairs: list[float] = []
         passed = 0
         for k in range(args.runs):
-            code, summary, _ = fly(path, out_root / f"{mission.name}-{k}",
-                                   ["--px4-sitl", str(Path(args.px4_sitl).resolve())])
+            # By the file's stem and place on the command line: two files of one mission name
+            # (trial variants) must not share a folder (``swarmlink run`` refuses a used one).
+            folder = out_root / f"{index}-{path.stem}-{k}"
+            code, summary, _ = fly(path, folder, ["--px4-sitl", str(Path(args.px4_sitl).resolve())])
             passed += code == 0
             if summary is None:
                 print(f"| {mission.name} | {k} | {code} | - | - | - | - | - |", flush=True)
                 continue
-            settled = settled_times(out_root / f"{mission.name}-{k}" / "run")
+            settled = settled_times(folder / "run")
             held = "-" if settled is None else f"{settled[1]:.1f} ({settled[2]})"
             time_s = float(summary["time_s"]) if summary.get("converged") else None
             ratio = time_s / sim_s if time_s is not None and sim_s else None

@@ -649,7 +649,8 @@ def check_options(mission: Mission, options: RunOptions) -> None:
     Raises:
         RunOptionsError: a port range runs past 65535, the onboard and bind ranges overlap,
             vehicles_per_process is below 1 or above 1 with the mavsdk backend, an unknown mock
-            kinematics, or PX4 SITL asked for more than it can fly (ports fixed by PX4).
+            kinematics, PX4 SITL asked for more than it can fly (ports fixed by PX4), or a run
+            folder that holds an earlier run's flight logs.
         px4_sitl.Px4BuildError: the PX4 SITL folder is not a build (also a usage error).
         CredentialError: a file of the named credentials folder is missing or breaks a rule.
     """
@@ -688,6 +689,15 @@ def check_options(mission: Mission, options: RunOptions) -> None:
             raise RunOptionsError(
                 f"PX4 SITL instance k always sends to port {px4_sitl.ONBOARD_REMOTE_PORT_BASE} + k; "
                 f"--mavlink-port-base {options.onboard_port_base} cannot apply")
+    if options.run_dir is not None:
+        # Flight logs are appended (an agent started again goes on in its file), so a second
+        # run in one folder would mix two flights into the summary's estimate errors.
+        earlier = sorted(p.name for p in Path(options.run_dir).glob("flight-*.csv"))
+        if earlier:
+            raise RunOptionsError(
+                f"--run-dir {options.run_dir} holds an earlier run's flight logs "
+                f"({', '.join(earlier[:3])}{', ...' if len(earlier) > 3 else ''}): name a new "
+                "folder, or move that run away first")
     if options.vehicles_per_process < 1:
         raise RunOptionsError(f"vehicles per process must be 1 or more; got {options.vehicles_per_process}")
     if options.vehicles_per_process > 1 and options.backend == "mavsdk":

@@ -121,6 +121,19 @@ def test_agent_refuses_inconsistent_vehicle_flags_before_connecting_anything(cap
         assert "Traceback" not in err
 
 
+def test_a_run_folder_holding_an_earlier_runs_flight_logs_is_refused(tmp_path, capsys):
+    # Flight logs are appended, so a second run there would mix two flights into its summary.
+    earlier = tmp_path / "run"
+    earlier.mkdir()
+    (earlier / "flight-r1.csv").write_text("t,phase\n0.0,formation\n")
+    assert main(["run", FIG3, "--json", "--run-dir", str(earlier)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith(f"error: --run-dir {earlier} holds an earlier run's "
+                                        "flight logs (flight-r1.csv)"), err
+    assert (earlier / "flight-r1.csv").read_text() == "t,phase\n0.0,formation\n"  # untouched
+    assert sorted(p.name for p in earlier.iterdir()) == ["flight-r1.csv"]  # nothing started
+
+
 def test_a_mission_without_origin_is_refused_for_real_vehicles(capsys):
     # Each real vehicle has its own home; a frame at PX4 SITL's default home would be far off.
     distance = str(ROOT / "missions" / "distance-3d.yaml")  # it has no origin
