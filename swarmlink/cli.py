@@ -207,7 +207,10 @@ def _add_run_parser(sub: Any) -> None:
         "every vehicle; one real PX4 SITL instance each with --px4-sitl; none with --no-mock) "
         "and one agent per vehicle; watch the swarm until every agent landed and exited. "
         "Exit 0 converged and landed, 1 otherwise, 2 invalid mission or usage.")
-    p_run.add_argument("mission", metavar="MISSION", help="mission YAML file")
+    # Optional to argparse only: a MISSION after --mock-param's values is taken from them
+    # (_MockParamAction); main() refuses a run without one.
+    p_run.add_argument("mission", metavar="MISSION", nargs="?", help="mission YAML file")
+    p_run.set_defaults(run_parser=p_run)
     p_run.add_argument("--json", action="store_true",
                        help="print exactly one JSON summary object on stdout, nothing else")
     p_run.add_argument("--trace", metavar="FILE.csv",
@@ -241,7 +244,7 @@ def _add_run_parser(sub: Any) -> None:
     p_run.add_argument("--gcs-port", type=_port, metavar="PORT",
                        help="the mock's GCS links send to PORT (QGroundControl: 14550); "
                        "default: no GCS links")
-    p_run.add_argument("--mock-param", nargs="+", action="extend", default=[],
+    p_run.add_argument("--mock-param", nargs="+", action=_MockParamAction, default=[],
                        metavar="NAME=VALUE", help="set a parameter on every mock vehicle")
     p_run.add_argument("--truth", metavar="FILE.jsonl",
                        help="the vehicles' ground truth, from the mock or SIH (default: "
@@ -268,6 +271,19 @@ def _add_run_parser(sub: Any) -> None:
     p_run.add_argument("--run-dir", metavar="DIR",
                        help="folder for the logs and pids.json (default: a new temporary one)")
     _add_common(p_run)
+
+
+class _MockParamAction(argparse.Action):
+    """``--mock-param A=1 B=2`` (nargs "+"), where a last value that is not NAME=VALUE is the
+    MISSION (``run --mock-param A=1 mission.yaml``) unless one came before (``main``)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        values = list(values)
+        if len(values) > 1 and "=" not in values[-1]:
+            # Not namespace.mission: argparse sets an unfilled "?" positional after this.
+            namespace.mission_after_mock_params = values.pop()
+        setattr(namespace, self.dest, [*getattr(namespace, self.dest), *values])
 
 
 class _JsonFormatter(logging.Formatter):
@@ -834,7 +850,18 @@ _COMMANDS = {"validate": _cmd_validate, "credentials": _cmd_credentials, "sim": 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``swarmlink``; returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(list(argv) if argv is not None else None)
+    try:
+        args = parser.parse_args(list(argv) if argv is not None else None)
+        if args.command == "run":
+            after = getattr(args, "mission_after_mock_params", None)
+            if args.mission is None:
+                args.mission = after
+            elif after is not None:  # MISSION came first: it was a parameter after all
+                args.mock_param.append(after)
+            if args.mission is None:
+                args.run_parser.error("the following arguments are required: MISSION")
+    except SystemExit as exc:  # usage error (2, message printed) or --help (0)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     _setup_logging(args)
     if args.command not in ("run", "agent", "router"):
         return _run_command(args)

@@ -649,8 +649,8 @@ def check_options(mission: Mission, options: RunOptions) -> None:
     Raises:
         RunOptionsError: a port range runs past 65535, the onboard and bind ranges overlap,
             vehicles_per_process is below 1 or above 1 with the mavsdk backend, an unknown mock
-            kinematics, PX4 SITL asked for more than it can fly (ports fixed by PX4), or a run
-            folder that holds an earlier run's flight logs.
+            kinematics or mock parameter, PX4 SITL asked for more than it can fly (ports fixed
+            by PX4), or a run folder that holds an earlier run's flight logs.
         px4_sitl.Px4BuildError: the PX4 SITL folder is not a build (also a usage error).
         CredentialError: a file of the named credentials folder is missing or breaks a rule.
     """
@@ -689,6 +689,14 @@ def check_options(mission: Mission, options: RunOptions) -> None:
             raise RunOptionsError(
                 f"PX4 SITL instance k always sends to port {px4_sitl.ONBOARD_REMOTE_PORT_BASE} + k; "
                 f"--mavlink-port-base {options.onboard_port_base} cannot apply")
+    if options.vehicle_kind == "mock" and options.mock_params:
+        # The mock's own parser, so a typo costs nothing: not a router, then a mock that exits.
+        from mock_vehicle.params import parse_param_assignment
+        for text in options.mock_params:
+            try:
+                parse_param_assignment(text)
+            except ValueError as exc:
+                raise RunOptionsError(f"--mock-param: {exc}".replace("--param ", "", 1)) from None
     if options.run_dir is not None:
         # Flight logs are appended (an agent started again goes on in its file), so a second
         # run in one folder would mix two flights into the summary's estimate errors.

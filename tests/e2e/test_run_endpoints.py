@@ -52,9 +52,7 @@ def test_the_mock_mission_values_do_not_override_the_mock_plan():
 
 @pytest.mark.parametrize("flag", ["--mavlink-port-base", "--mock-bind-port-base", "--gcs-port"])
 def test_run_refuses_a_port_out_of_range(flag, capsys, tmp_path):
-    with pytest.raises(SystemExit) as exc:
-        main(["run", FIG3, flag, "70000"])
-    assert exc.value.code == 2
+    assert main(["run", FIG3, flag, "70000"]) == 2
     assert "must be a port number 1..65535; got 70000" in capsys.readouterr().err
 
 

@@ -151,12 +151,7 @@ def test_a_mission_without_origin_is_refused_for_real_vehicles(capsys):
 
 def test_run_refuses_fewer_than_one_vehicle_per_process(capsys):
     for value in ("0", "-2", "two"):
-        try:
-            main(["run", FIG3, "--vehicles-per-process", value])
-        except SystemExit as exc:
-            assert exc.code == 2
-        else:
-            raise AssertionError(f"--vehicles-per-process {value} was accepted")
+        assert main(["run", FIG3, "--vehicles-per-process", value]) == 2, value
         assert "--vehicles-per-process: must be a whole number >= 1" in capsys.readouterr().err
 
 
@@ -187,3 +182,36 @@ def test_a_unicycle_mission_flies_the_mock_as_px4_sitl_flies_it():
     fig3 = load_mission(FIG3)
     assert mock_kinematics(fig3, RunOptions()) == "px4"
     assert mock_kinematics(fig3, RunOptions(kinematics="ideal")) == "ideal"
+
+
+def test_usage_errors_and_help_are_exit_codes_of_main_not_exceptions(capsys):
+    # Embedders call main() and read its code, as with mock_vehicle's main().
+    assert main(["run"]) == 2
+    assert "the following arguments are required: MISSION" in capsys.readouterr().err
+    assert main(["no-such-command"]) == 2
+    assert main(["sim", "--help"]) == 0
+    assert "usage: swarmlink sim" in capsys.readouterr().out
+
+
+def test_a_mission_after_mock_param_values_is_the_mission_not_a_parameter():
+    from swarmlink.cli import build_parser
+    parse = build_parser().parse_args
+    args = parse(["run", "--mock-param", "MPC_ACC_HOR=2", "MPC_XY_VEL_MAX=5", "m.yaml"])
+    assert (args.mission, args.mock_param) == (None, ["MPC_ACC_HOR=2", "MPC_XY_VEL_MAX=5"])
+    assert args.mission_after_mock_params == "m.yaml"  # main() takes it as the MISSION
+
+
+def test_run_takes_a_mission_after_mock_param_and_refuses_a_bad_parameter_first(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    for params, reason in ((["A=1"], "--mock-param: A: unknown parameter"),
+                           (["MPC_ACC_HOR=fast"], "--mock-param: MPC_ACC_HOR: value must be a number"),
+                           (["MPC_ACC_HOR"], "--mock-param: must be NAME=VALUE; got 'MPC_ACC_HOR'")):
+        # The mission last, after the values: it is read (the error is about the parameter).
+        assert main(["run", "--run-dir", str(run_dir), "--mock-param", *params, FIG3]) == 2
+        out, err = capsys.readouterr()
+        assert err.startswith(f"error: {reason}"), err
+        assert not any(run_dir.iterdir())  # refused before anything started
+    # MISSION first: a bare value after the parameters is still one, and refused as before.
+    assert main(["run", FIG3, "--run-dir", str(run_dir), "--mock-param", "MPC_ACC_HOR=2",
+                 "oops"]) == 2
+    assert "--mock-param: must be NAME=VALUE; got 'oops'" in capsys.readouterr().err

@@ -130,10 +130,7 @@ def test_a_taken_port_of_an_instance_is_named():
 
 def run_refusal(argv, capsys):
     """``swarmlink run ...`` must exit 2 before starting anything; returns stderr."""
-    try:
-        code = main(["run", *argv])
-    except SystemExit as exc:  # argparse's own usage errors
-        code = exc.code
+    code = main(["run", *argv])
     err = capsys.readouterr().err
     assert code == 2, err
     assert "Traceback" not in err
