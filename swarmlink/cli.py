@@ -684,6 +684,12 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         raise MissionError("--backend mavsdk flies one vehicle per process; name one --vehicle, "
                            "or use the pymavlink backend to fly several")
     securities, group_security, listen = _agent_security(args, mission, vehicles)
+    from .transport.zenoh_bus import BusConfigError, zenoh_config
+    try:  # what each agent's session will be given: a bad file or endpoint is a usage error
+        zenoh_config(list(args.zenoh_connect), list(listen), args.zenoh_config,
+                     security=securities[0])
+    except BusConfigError as exc:
+        raise MissionError(str(exc)) from exc  # it names the flag or file
     stop: list[str] = []
 
     def on_signal(signum: int, frame: object) -> None:

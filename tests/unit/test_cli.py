@@ -215,3 +215,13 @@ def test_run_takes_a_mission_after_mock_param_and_refuses_a_bad_parameter_first(
     assert main(["run", FIG3, "--run-dir", str(run_dir), "--mock-param", "MPC_ACC_HOR=2",
                  "oops"]) == 2
     assert "--mock-param: must be NAME=VALUE; got 'oops'" in capsys.readouterr().err
+
+
+def test_an_agent_given_a_bad_zenoh_config_or_endpoint_exits_2_before_flying(tmp_path, capsys):
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ not json5 ")
+    base = ["agent", "--mission", FIG3, "--vehicle", "r1", "--origin", "47.0,8.0,400", "--insecure"]
+    assert main([*base, "--zenoh-config", str(bad)]) == 2
+    assert f"error: zenoh config {bad}:" in capsys.readouterr().err
+    assert main([*base, "--zenoh-connect", "nonsense"]) == 2
+    assert "error: --zenoh-connect endpoint ['nonsense']" in capsys.readouterr().err
