@@ -311,6 +311,15 @@ def _setup_logging(args: argparse.Namespace) -> None:
         logging.getLogger(name).setLevel(level)
 
 
+def _require_extra(module: str, extra: str, flag: str) -> None:
+    """Refuse ``flag`` up front when its optional dependency is not installed."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise MissionError(f"{flag} needs {module}, which is not installed here: "
+                           f"pip install 'swarmlink[{extra}]' (or pip install {module})")
+
+
 def _open_output(path: str, what: str, binary: bool = False) -> IO[Any]:
     """Open an output file before any work is done, so a bad path costs nothing."""
     try:
@@ -435,6 +444,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from .sim import simulate
 
     mission: Mission = load_mission(args.mission)
+    if args.plot:
+        _require_extra("matplotlib", "plot", "--plot")
     trace_file = _open_output(args.trace, "trace") if args.trace else None
     if args.plot:
         _open_output(args.plot, "plot", binary=True).close()
@@ -532,6 +543,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .report import write_plot, write_trace
 
     mission: Mission = load_mission(args.mission)
+    if args.backend == "mavsdk":
+        _require_extra("mavsdk", "mavsdk", "--backend mavsdk")
     if args.run_dir:
         try:
             os.makedirs(args.run_dir, exist_ok=True)
@@ -546,6 +559,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise MissionError(f"--zenoh-config: {exc}") from exc
     if args.truth:
         _open_output(args.truth, "truth file").close()
+    if args.plot:
+        _require_extra("matplotlib", "plot", "--plot")
     trace_file = _open_output(args.trace, "trace") if args.trace else None
     if args.plot:
         _open_output(args.plot, "plot", binary=True).close()
@@ -680,6 +695,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             f"{args.mission}: origin: missing; an agent needs the mission frame's origin (lat, "
             "lon, alt of its 0: e.g. the field's take-off point), from the mission or --origin "
             "LAT,LON,ALT (swarmlink run passes PX4 SITL's default home to its own vehicles)")
+    if args.backend == "mavsdk":
+        _require_extra("mavsdk", "mavsdk", "--backend mavsdk")
     if len(vehicles) > 1 and args.backend == "mavsdk":
         raise MissionError("--backend mavsdk flies one vehicle per process; name one --vehicle, "
                            "or use the pymavlink backend to fly several")

@@ -225,3 +225,25 @@ def test_an_agent_given_a_bad_zenoh_config_or_endpoint_exits_2_before_flying(tmp
     assert f"error: zenoh config {bad}:" in capsys.readouterr().err
     assert main([*base, "--zenoh-connect", "nonsense"]) == 2
     assert "error: --zenoh-connect endpoint ['nonsense']" in capsys.readouterr().err
+
+
+def test_a_flag_whose_extra_is_not_installed_exits_2_saying_what_to_install(tmp_path, capsys,
+                                                                            monkeypatch):
+    import importlib.util
+    real = importlib.util.find_spec
+    missing = {"matplotlib", "mavsdk"}  # as after a plain `pip install swarmlink`
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name in missing else real(name, *a))
+    plot, trace = tmp_path / "out.png", tmp_path / "out.csv"
+    assert main(["sim", FIG3, "--plot", str(plot), "--trace", str(trace)]) == 2
+    err = capsys.readouterr().err
+    assert "--plot needs matplotlib" in err and "pip install 'swarmlink[plot]'" in err, err
+    assert not plot.exists() and not trace.exists()  # refused before any output was made
+    assert main(["run", FIG3, "--backend", "mavsdk", "--run-dir", str(tmp_path / "run")]) == 2
+    assert "pip install 'swarmlink[mavsdk]'" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+    assert main(["agent", "--mission", FIG3, "--vehicle", "r1", "--origin", "47.0,8.0,400",
+                 "--backend", "mavsdk", "--insecure"]) == 2
+    assert "--backend mavsdk needs mavsdk" in capsys.readouterr().err
+    # Without those flags nothing asks for them: the simulator and the plain run still work.
+    assert main(["sim", FIG3, "--json"]) == 0
