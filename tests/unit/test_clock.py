@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import math
 import threading
 import time
@@ -27,19 +28,72 @@ def test_manual_clock_refuses_to_go_back_or_to_nonfinite_steps(dt_s):
         ManualClock().advance(dt_s)
 
 
-def test_both_clocks_satisfy_the_protocol():
-    clocks: list[Clock] = [MonotonicClock(), ManualClock()]
-    for clock in clocks:
-        assert isinstance(clock.monotonic_s(), float)
-        assert isinstance(clock.wall_s(), float)
+@pytest.mark.parametrize("field", ["start_monotonic_s", "start_wall_s"])
+@pytest.mark.parametrize("value", [math.nan, math.inf])
+def test_manual_clock_refuses_a_nonfinite_start(field, value):
+    with pytest.raises(ValueError, match=field):
+        ManualClock(**{field: value})
 
 
-def test_monotonic_clock_reads_the_real_clocks():
+def _protocol_methods() -> dict[str, inspect.Signature]:
+    return {name: inspect.signature(member) for name, member in vars(Clock).items()
+            if callable(member) and not name.startswith("_")}
+
+
+@pytest.mark.parametrize("clock_type", [MonotonicClock, ManualClock])
+def test_both_clocks_implement_every_protocol_method_with_its_signature(clock_type):
+    # Clock is a structural Protocol that only mypy checks; RateLoop calls monotonic_s, sleep_s
+    # and wait_event_s. Catches a clock missing a method or with a renamed/re-typed parameter.
+    methods = _protocol_methods()
+    assert set(methods) >= {"monotonic_s", "wall_s", "sleep_s", "wait_event_s"}
+    for name, signature in methods.items():
+        assert inspect.signature(getattr(clock_type, name)) == signature, f"{clock_type.__name__}.{name}"
+
+
+@pytest.mark.parametrize("make_clock", [MonotonicClock, ManualClock])
+def test_sleep_s_advances_the_clocks_own_monotonic_reading_by_at_least_the_duration(make_clock):
+    # What RateLoop relies on: after sleep_s(d), monotonic_s() has moved on by >= d. Catches a
+    # sleep that returns at once, a ManualClock that does not advance, or a wrong unit (ms).
+    clock = make_clock()
+    before_s = clock.monotonic_s()
+    clock.sleep_s(0.02)
+    elapsed_s = clock.monotonic_s() - before_s
+    assert 0.02 <= elapsed_s < 1.0
+    if isinstance(clock, ManualClock):
+        assert elapsed_s == 0.02 and clock.slept_s == 0.02  # exact: ManualClock ticks are exact
+
+
+@pytest.mark.parametrize("make_clock", [MonotonicClock, ManualClock])
+@pytest.mark.parametrize("duration_s", [0.0, -1.0])
+def test_sleep_s_of_zero_or_less_returns_at_once_and_never_goes_back(make_clock, duration_s):
+    # time.sleep(-1) raises ValueError: catches a MonotonicClock without the guard; catches a
+    # ManualClock that adds a negative duration (time going back).
+    clock = make_clock()
+    before_s = clock.monotonic_s()
+    clock.sleep_s(duration_s)
+    elapsed_s = clock.monotonic_s() - before_s
+    assert 0.0 <= elapsed_s < 0.05
+    if isinstance(clock, ManualClock):
+        assert (elapsed_s, clock.slept_s) == (0.0, 0.0)
+
+
+def test_monotonic_clock_sleep_s_really_blocks_for_the_duration():
     clock = MonotonicClock()
-    assert abs(clock.wall_s() - time.time()) < 1.0
-    before = clock.monotonic_s()
-    clock.sleep_s(0.001)
-    assert clock.monotonic_s() >= before
+    start_s = time.monotonic()
+    clock.sleep_s(0.02)
+    assert 0.02 <= time.monotonic() - start_s < 1.0
+
+
+def test_monotonic_clock_readings_are_time_monotonic_and_time_time():
+    # Bracketing by the reference clocks catches a swapped pair (monotonic_s returning UNIX
+    # time, or wall_s returning the monotonic origin) and any other time base.
+    clock = MonotonicClock()
+    before_s = time.monotonic()
+    reading_s = clock.monotonic_s()
+    assert before_s <= reading_s <= time.monotonic()
+    before_s = time.time()
+    reading_s = clock.wall_s()
+    assert before_s <= reading_s <= time.time()
 
 
 @pytest.mark.parametrize("rate_hz", [0.0, -5.0, math.nan, math.inf])
