@@ -289,20 +289,46 @@ class _MockParamAction(argparse.Action):
 class _JsonFormatter(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
         entry = {"t": round(record.created, 3), "level": record.levelname,
-                 "logger": record.name, "msg": record.getMessage()}
-        agent = getattr(record, "agent", None)
-        if agent is not None:
-            entry["agent"] = agent
+                 "logger": record.name, "agent": getattr(record, "agent", None),
+                 "msg": record.getMessage()}
         return json.dumps(entry)
+
+
+class _AgentIdFilter(logging.Filter):
+    """Names on every record whose line it is (``agent``): the bus's own (a LoggerAdapter's),
+    else the agent thread's (``agent-ID``: several vehicles in one process), else the process's
+    (its vehicle, or what it is: run, router, sim...)."""
+
+    def __init__(self, process: str) -> None:
+        super().__init__()
+        self.process = process
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if getattr(record, "agent", None) is None:
+            thread = record.threadName or ""
+            record.agent = thread[len("agent-"):] if thread.startswith("agent-") else self.process
+        return True
+
+
+def _log_identity(args: argparse.Namespace) -> str:
+    vehicles = getattr(args, "vehicle", None) if args.command == "agent" else None
+    if vehicles:
+        return vehicles[0] if len(vehicles) == 1 else f"{vehicles[0]}..{vehicles[-1]}"
+    return str(args.command)
+
+
+#: Plain lines: local time to the millisecond, level, whose line, logger, message.
+PLAIN_LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)s [%(agent)s] %(name)s: %(message)s"
 
 
 def _setup_logging(args: argparse.Namespace) -> None:
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     handler = logging.StreamHandler(sys.stderr)
+    handler.addFilter(_AgentIdFilter(_log_identity(args)))
     if args.log_format == "json":
         handler.setFormatter(_JsonFormatter())
     else:
-        handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+        handler.setFormatter(logging.Formatter(PLAIN_LOG_FORMAT, datefmt="%Y-%m-%d %H:%M:%S"))
     root = logging.getLogger()
     root.handlers[:] = [handler]
     # Our own loggers speak at the chosen level; libraries (matplotlib, zenoh) only warn.

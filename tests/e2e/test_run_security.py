@@ -134,7 +134,9 @@ def test_rogues_on_the_bus_during_a_flight_change_nothing(tmp_path, launch, port
     assert any("trusts another CA" in line or "not signed by this swarm's CA" in line
                for line in refusals), err[-3000:]
     assert any("does not speak TLS" in line for line in refusals), err[-3000:]
-    warned = [line for line in refusals if line.startswith("WARNING")]
+    # "DATE TIME LEVEL [who] logger: message": the same warning twice is the same text after
+    # the time stamp.
+    warned = [line.split(" ", 2)[2] for line in refusals if line.split(" ", 3)[2:3] == ["WARNING"]]
     assert len(warned) == len(set(warned)) <= 3, warned  # once per reason, never per attempt
 
     # As if they were not there: the simulator's time and shape, nothing dropped, nobody stale.

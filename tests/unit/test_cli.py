@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 
@@ -247,3 +249,42 @@ def test_a_flag_whose_extra_is_not_installed_exits_2_saying_what_to_install(tmp_
     assert "--backend mavsdk needs mavsdk" in capsys.readouterr().err
     # Without those flags nothing asks for them: the simulator and the plain run still work.
     assert main(["sim", FIG3, "--json"]) == 0
+
+
+def test_every_log_line_has_its_time_and_whose_it_is_in_both_formats(capsys):
+    import re
+    import threading
+
+    from swarmlink.cli import _setup_logging, build_parser
+
+    log = logging.getLogger("swarmlink.test_cli")
+    bus_log = logging.LoggerAdapter(log, {"agent": "r3"})  # how the bus names its lines
+    try:
+        for fmt in ("plain", "json"):
+            _setup_logging(build_parser().parse_args(
+                ["agent", "--mission", FIG3, "--vehicle", "r1", "--vehicle", "r2",
+                 "--log-format", fmt]))
+            log.warning("from the process")
+            worker = threading.Thread(target=log.warning, args=("from r2's thread",),
+                                      name="agent-r2")
+            worker.start()
+            worker.join()
+            bus_log.warning("from the bus")
+            lines = capsys.readouterr().err.splitlines()
+            assert len(lines) == 3, lines
+            if fmt == "json":
+                entries = [json.loads(line) for line in lines]
+                assert [e["agent"] for e in entries] == ["r1..r2", "r2", "r3"]
+                assert all(abs(e["t"] - time.time()) < 60 for e in entries), entries
+                assert [e["level"] for e in entries] == ["WARNING"] * 3
+            else:
+                stamp = r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d\.\d{3}"
+                for line, who, text in zip(lines, ("r1..r2", "r2", "r3"),
+                                           ("from the process", "from r2's thread", "from the bus")):
+                    assert re.fullmatch(rf"{stamp} WARNING \[{re.escape(who)}\] "
+                                        rf"swarmlink\.test_cli: {text}", line), line
+        _setup_logging(build_parser().parse_args(["sim", FIG3]))
+        log.warning("x")
+        assert "WARNING [sim] swarmlink.test_cli: x" in capsys.readouterr().err
+    finally:
+        logging.getLogger().handlers[:] = []
