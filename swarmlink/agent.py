@@ -66,6 +66,7 @@ from .clock import Clock, RateLoop
 from .control.law import LawParams, initial_blend
 from .control.motion import PositionMotion, VelocityBias
 from .control.obstacles import SphereSet, obstacle_spheres
+from .control.params import agent_reach_m, law_params
 from .flight_log import FlightLog
 from .formation_step import (Star, formation_step, hold_step, landing_clearance_m, landing_spot,
                              local_share, vehicle_spheres)
@@ -85,7 +86,6 @@ from .phases import (
     Phase,
     landing_allowance_s,
 )
-from .sim import agent_reach_m, law_params
 from .transport.vehicle_link import CommandHandle, FlightMode, LandedState, VehicleLink
 from .transport.zenoh_bus import PeerBus, ReceivedState, SharedSession
 

@@ -101,7 +101,7 @@ def formation_step(
         neighbour_pos_ned_m: (len(star.neighbours), 3) [m; NED] its neighbours' positions, in
             the order of ``star.neighbours``.
         spheres: what it avoids, every row tied to agent 0 (``vehicle_spheres``).
-        params: the law's constants (``sim.law_params``).
+        params: the law's constants (``control.params.law_params``).
         gain: k > 0 of the flow.
         blend: (1,) c_i after the previous step (``law.initial_blend(1)`` at first).
         held_s: > 0 how long the previous command was held (drives c_i, eq. 6).
@@ -234,7 +234,7 @@ def vehicle_spheres(
         sphere_radius_m: avoidance radius about another vehicle (agent_radius + margin);
             0: vehicles are not avoided.
         keep_out_m: the true radius the approach cap protects (agent_radius).
-        reach_m: farther than this a sphere cannot matter this step (``sim.agent_reach_m``).
+        reach_m: farther than this a sphere cannot matter this step (``control.params.agent_reach_m``).
         planar: slice every sphere at the agent's altitude (planar missions).
     """
     # Planar: the obstacles are sliced at the agent's altitude; the other vehicles' spheres are

@@ -992,7 +992,8 @@ def parse_mission(text: str, source: str) -> Mission:
     security = _check_security(ck, root, source)
     planar = _check_formation(ck, root, control, specs, lines, edges, obstacles, obstacle_lines,
                               avoidance)
-    # The plane the law holds (sim.law_params): the targets', or a consensus mission's starts.
+    # The plane the law holds (control.params.law_params): the targets', or a consensus
+    # mission's starts.
     plane_ref = specs[0].start_ned_m if control.task == "consensus" or specs[0].target_ned_m \
         is None else specs[0].target_ned_m
     plane_down_m = float(plane_ref[2])

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from .control.law import Command, LawParams, approach_reach_m, compute_command, initial_blend
+from .control.law import Command, approach_reach_m, compute_command, initial_blend
 from .control.obstacles import (
     SphereSet,
     agent_spheres,
@@ -38,10 +38,13 @@ from .control.obstacles import (
     pairs_within,
     slice_at_altitude,
 )
+from .control.params import agent_reach_m, law_params  # re-exported: sim.law_params is public
 from .control.tasks import EdgeTerms, formation_gradient, prepare_edges
 from .mission import Mission
 
-__all__ = ["SimProgress", "SimResult", "Trajectory", "SwarmModel", "simulate", "law_params"]
+__all__ = [
+    "SimProgress", "SimResult", "Trajectory", "SwarmModel", "simulate", "agent_reach_m", "law_params",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -101,35 +104,6 @@ class SimResult:
             "min_inter_agent_distance": self.min_inter_agent_distance_m,
             "final_positions": self.final_positions_ned_m,
         }
-
-
-def law_params(mission: Mission) -> LawParams:
-    """The law's constants for a mission."""
-    c = mission.control
-    a = mission.avoidance
-    return LawParams(
-        max_speed_m_s=c.max_speed_m_s,
-        trigger_distance_m=a.trigger_distance_m,
-        blend_rate_per_s=a.blend_rate_per_s,
-        unicycle=c.kinematics == "unicycle",
-        max_yaw_rate_rad_s=c.max_yaw_rate_rad_s,
-        plane_down_m=mission.plane_down_m(),
-        response_time_s=a.response_time_s,
-        position_error_m=a.position_error_m,
-        vertical_position_error_m=a.vertical_error_m,
-        period_s=1.0 / c.rate_hz,
-    )
-
-
-def agent_reach_m(mission: Mission, params: LawParams) -> float:
-    """How near another vehicle must be for its sphere to matter (0 without agent avoidance):
-    within the trigger distance of its inflated sphere, or the approach cap's reach of its
-    true one."""
-    av = mission.avoidance
-    if av.agent_radius_m <= 0:
-        return 0.0
-    return max(av.trigger_distance_m + av.agent_radius_m + av.margin_m,
-               av.agent_radius_m + approach_reach_m(params, moving=True))
 
 
 class SwarmModel:
