@@ -690,11 +690,11 @@ def test_summary_names_an_explicit_graph() -> None:
     assert "graph: explicit list, 2 edges" in lines
 
 
-def test_readme_example_is_a_valid_mission() -> None:
-    readme = (Path(__file__).parents[2] / "README.md").read_text(encoding="utf-8")
+def test_the_schema_docs_example_is_a_valid_mission() -> None:
+    readme = (Path(__file__).parents[2] / "docs" / "mission-schema.md").read_text(encoding="utf-8")
     section = readme.split("<!-- mission-schema:begin -->")[1].split("<!-- mission-schema:end -->")[0]
     example = section.split("```yaml\n")[1].split("```")[0]
-    m = parse_mission(example, "README.md")
+    m = parse_mission(example, "docs/mission-schema.md")
     assert m.warnings == ()
     assert m.name == "paper-fig3" and len(m.vehicles) == 3 and m.planar
 
@@ -979,10 +979,10 @@ def test_summary_states_the_new_fields() -> None:
     assert "mavlink: 1 of 3 vehicles set (r1 default endpoint sysid 9)" in only_sysid
 
 
-def test_readme_example_shows_the_issue_4_fields() -> None:
-    readme = (Path(__file__).parents[2] / "README.md").read_text(encoding="utf-8")
+def test_the_schema_docs_example_shows_the_issue_4_fields() -> None:
+    readme = (Path(__file__).parents[2] / "docs" / "mission-schema.md").read_text(encoding="utf-8")
     section = readme.split("<!-- mission-schema:begin -->")[1].split("<!-- mission-schema:end -->")[0]
-    m = parse_mission(section.split("```yaml\n")[1].split("```")[0], "README.md")
+    m = parse_mission(section.split("```yaml\n")[1].split("```")[0], "docs/mission-schema.md")
     assert m.convergence.hold_s == 2.0 and m.on_converged == "land"
     assert m.network == NetworkConfig() and m.failsafe == FailsafeConfig()
     assert (m.vehicles[0].mavlink_url, m.vehicles[0].sysid) == ("udpin://0.0.0.0:14540", 1)
