@@ -43,7 +43,9 @@ from pymavlink.dialects.v20 import development as mavlink
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3, px4_local_to_geodetic
 from swarmlink.transport.vehicle_link import (
+    BODY_VELOCITY_TYPE_MASK,
     FORCE_DISARM_MAGIC,
+    NED_VELOCITY_TYPE_MASK,
     OFFBOARD_LOSS_ACTIONS,
     CommandHandle,
     TelemetryState,
@@ -171,14 +173,6 @@ def setpoint_type_mask(
             for bit in bits:
                 mask |= bit
     return mask
-
-
-#: Velocity + yaw rate, yaw ignored (0x5C7). MAVSDK's set_velocity_ned uses 0x9C7 and sends a yaw
-#: angle; the swarm has no heading target, so we ignore yaw and send yaw_rate 0: PX4 then holds
-#: the current heading instead of turning to an arbitrary yaw (0 = north) or letting it drift.
-NED_VELOCITY_TYPE_MASK = setpoint_type_mask(velocity=True, yaw_rate=True)
-#: MAVSDK's set_velocity_body mask (0x5C7): forward/right/down velocity and yaw rate.
-BODY_VELOCITY_TYPE_MASK = setpoint_type_mask(velocity=True, yaw_rate=True)
 
 
 def encode_param_int32(value: int) -> float:

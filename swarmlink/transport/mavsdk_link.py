@@ -72,9 +72,10 @@ from mavsdk.plugins.telemetry import Telemetry, TelemetryResult
 
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3
-from swarmlink.transport.mavlink_link import BODY_VELOCITY_TYPE_MASK, NED_VELOCITY_TYPE_MASK
 from swarmlink.transport.vehicle_link import (
+    BODY_VELOCITY_TYPE_MASK,
     FORCE_DISARM_MAGIC,
+    NED_VELOCITY_TYPE_MASK,
     OFFBOARD_LOSS_ACTIONS,
     CommandHandle,
     CommandResult,

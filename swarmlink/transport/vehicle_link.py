@@ -23,6 +23,8 @@ import numpy as np
 from swarmlink.geo import LocalFrameMap, Vec3
 
 __all__ = [
+    "BODY_VELOCITY_TYPE_MASK",
+    "NED_VELOCITY_TYPE_MASK",
     "OFFBOARD_LOSS_ACTIONS",
     "TelemetryState",
     "poll_until_done",
@@ -42,6 +44,20 @@ OFFBOARD_LOSS_ACTIONS: dict[str, int] = {"hold": 5, "land": 4, "rtl": 3}
 
 FORCE_DISARM_MAGIC = 21196
 """COMPONENT_ARM_DISARM param2 that makes PX4 disarm whatever its land detector says."""
+
+# SET_POSITION_TARGET_*.type_mask, MAVLink's POSITION_TARGET_TYPEMASK (common.xml): a set bit
+# makes PX4 ignore that field. Bits 0-2 X/Y/Z_IGNORE, 3-5 VX/VY/VZ_IGNORE, 6-8 AX/AY/AZ_IGNORE,
+# 9 FORCE_SET, 10 YAW_IGNORE, 11 YAW_RATE_IGNORE. Literals, so that the MAVSDK backend needs no
+# pymavlink dialect; tests/unit/test_mavlink_codec.py checks them against
+# mavlink_link.setpoint_type_mask, which builds them from pymavlink's constants.
+
+#: Velocity + yaw rate, yaw ignored (0x5C7: X/Y/Z, AX/AY/AZ and YAW ignored). MAVSDK's
+#: set_velocity_ned uses 0x9C7 and sends a yaw angle; the swarm has no heading target, so we
+#: ignore yaw and send yaw_rate 0: PX4 then holds the current heading instead of turning to an
+#: arbitrary yaw (0 = north) or letting it drift.
+NED_VELOCITY_TYPE_MASK = 0x5C7
+#: MAVSDK's set_velocity_body mask (0x5C7): forward/right/down velocity and yaw rate.
+BODY_VELOCITY_TYPE_MASK = 0x5C7
 
 
 @dataclass(frozen=True)

@@ -4,10 +4,13 @@ setpoint type masks, PX4 mode decoding and the bytewise INT32 parameter encoding
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import pytest
 from pymavlink.dialects.v20 import development as M
 
+from swarmlink.transport import vehicle_link
 from swarmlink.transport.mavlink_link import (
     BODY_VELOCITY_TYPE_MASK,
     NED_VELOCITY_TYPE_MASK,
@@ -61,6 +64,22 @@ def test_type_masks_match_the_numbers_in_the_px4_notes():
     assert setpoint_type_mask(velocity=True) == 0xDC7
     assert setpoint_type_mask(position=True, yaw=True) == 0x9F8  # MAVSDK set_position_ned
     assert NED_VELOCITY_TYPE_MASK == BODY_VELOCITY_TYPE_MASK == 0x5C7
+
+
+def test_the_backend_neutral_mask_literals_are_the_pymavlink_built_masks():
+    # vehicle_link writes them as literals so the MAVSDK backend loads no dialect.
+    assert vehicle_link.NED_VELOCITY_TYPE_MASK == setpoint_type_mask(velocity=True, yaw_rate=True)
+    assert vehicle_link.BODY_VELOCITY_TYPE_MASK == setpoint_type_mask(velocity=True, yaw_rate=True)
+    assert NED_VELOCITY_TYPE_MASK is vehicle_link.NED_VELOCITY_TYPE_MASK
+    assert BODY_VELOCITY_TYPE_MASK is vehicle_link.BODY_VELOCITY_TYPE_MASK
+
+
+def test_the_mavsdk_backend_loads_no_pymavlink():
+    pytest.importorskip("mavsdk")
+    probe = "import sys, swarmlink.transport.mavsdk_link; print('pymavlink' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "False"
 
 
 def test_velocity_mask_uses_velocity_and_yaw_rate_only():
