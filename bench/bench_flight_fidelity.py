@@ -5,7 +5,7 @@ Run by hand on run folders of ``swarmlink run`` (mock or ``--px4-sitl``) or of
 ``bench/bench_px4_missions.py --out``; prints figures and asserts nothing::
 
     swarmlink run missions/paper-fig5.yaml --seed 1 --run-dir /tmp/f5-mock --json > /dev/null
-    python bench/bench_px4_missions.py --px4-sitl /work/shared/px4-sitl --missions paper-fig5 \\
+    python bench/bench_px4_missions.py --px4-sitl DIR --missions paper-fig5 \\
         --runs 1 --out /tmp/f5-px4
     python bench/bench_flight_fidelity.py /tmp/f5-mock /tmp/f5-px4/paper-fig5-0
 

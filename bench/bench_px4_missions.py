@@ -4,7 +4,7 @@ real PX4" tables come from.
 Run by hand, one PX4 run at a time (PX4 instances 0..N-1 on PX4's own ports: nothing else may
 run PX4 SITL meanwhile); prints figures, asserts nothing::
 
-    python bench/bench_px4_missions.py --px4-sitl ../shared/px4-sitl
+    python bench/bench_px4_missions.py --px4-sitl DIR
     python bench/bench_px4_missions.py --px4-sitl DIR --missions crossing-3d --runs 4
     python bench/bench_px4_missions.py --px4-sitl DIR --out /tmp/px4-missions   # keep the runs
 

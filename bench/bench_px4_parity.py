@@ -2,7 +2,7 @@
 
 Run by hand; prints figures, asserts nothing:
 
-    python bench/bench_px4_parity.py --px4-sitl ../shared/px4-sitl
+    python bench/bench_px4_parity.py --px4-sitl DIR
     python bench/bench_px4_parity.py --px4-sitl DIR --missions paper-fig3 distance-3d --runs 3
     python bench/bench_px4_parity.py --px4-sitl DIR --kinematics ideal   # the old mock
 

@@ -2,9 +2,9 @@
 
 Run by hand; prints figures and asserts nothing::
 
-    python bench/bench_px4_response.py --px4-sitl /work/shared/px4-sitl --instance 7
+    python bench/bench_px4_response.py --px4-sitl DIR --instance 7
     python bench/bench_px4_response.py --mock --kinematics ideal
-    python bench/bench_px4_response.py --both --px4-sitl /work/shared/px4-sitl --instance 7 \\
+    python bench/bench_px4_response.py --both --px4-sitl DIR --instance 7 \\
         --mock-param MOCK_ATT_TAU=0.2
     python bench/bench_px4_response.py --fit /tmp/calib/px4-a.json /tmp/calib/px4-b.json
 
@@ -377,7 +377,7 @@ def _sequence(f: Flight, link: MavlinkVehicleLink, alt_m: float, params: dict[st
     params.update({n: h.value for n, h in reads.items() if h.ok})
     f.mark("boot_end")
     if tel().mode is not FlightMode.HOLD:
-        link.hold()  # PX4 refuses to arm in a mode that cannot run (notes §14)
+        link.hold()  # PX4 refuses to arm in a mode that cannot run (docs/px4-facts.md §14)
     f.mark("arm_cmd")
     arm = link.arm()  # sets COM_OBL_RC_ACT = 5 (hold) first
     f.run(lambda: tel().armed or (arm.done and not arm.ok), 15.0, "armed")

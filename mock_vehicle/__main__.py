@@ -178,7 +178,7 @@ def run(config: ServerConfig) -> int:
         )
         if cfg.first_sysid <= 245 <= cfg.first_sysid + cfg.count - 1:
             log.warning("sysid 245 is MAVSDK's own ground-station id: MAVSDK clients will not see "
-                        "vehicle %d (notes §1)", 245 - cfg.first_sysid)
+                        "vehicle %d (docs/px4-facts.md §1)", 245 - cfg.first_sysid)
         server.run()
         log.info("stopped")
         return 0

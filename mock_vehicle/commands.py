@@ -1,4 +1,6 @@
-"""COMMAND_LONG / COMMAND_INT handling: which MAV_CMD does what, and what it answers (notes §5).
+"""COMMAND_LONG / COMMAND_INT handling: which MAV_CMD does what, and what it answers.
+
+The facts are docs/px4-facts.md §5.
 
 Owns the translation of a command's seven parameters into model commands (NaN-safe rounding,
 AMSL altitudes into local down, lat/lon into local NED about the vehicle's origin) and the

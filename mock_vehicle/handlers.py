@@ -1,7 +1,7 @@
 """What the mock does with each incoming message (everything but the commands' meanings).
 
-Owns target filtering (notes §1, §5: every handler checks target_system/target_component,
-because MAVSDK sends everything to every remote), COMMAND_ACK addressing (to the sender only),
+Owns target filtering (docs/px4-facts.md §1, §5: every handler checks target_system and
+target_component, because MAVSDK sends everything to every remote), COMMAND_ACK addressing (to the sender only),
 retransmission idempotence, setpoints, MANUAL_CONTROL, the parameter and mission protocols,
 PING/TIMESYNC, GCS-heartbeat tracking and heartbeat forwarding between links.
 """
@@ -36,7 +36,7 @@ __all__ = ["RETRANSMIT_WINDOW_S", "dispatch"]
 M = mavlink
 Addr = tuple[str, int]
 #: An identical command from the same sender within this window is a retransmission
-#: (MAVSDK: 4 sends over 2 s, notes §4).
+#: (MAVSDK: 4 sends over 2 s, docs/px4-facts.md §4).
 RETRANSMIT_WINDOW_S = 2.5
 _BROADCAST_OK_COMMANDS = (MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, MAV_CMD_REQUEST_PROTOCOL_VERSION)
 

@@ -166,7 +166,7 @@ def _setpoints(w: Any, dt: float, params: Mapping[str, float]) -> tuple[Vec3, fl
             elif math.isfinite(a):
                 vel.append(w.vel_ned_m_s[i] + a * dt)
             else:
-                vel.append(0.0)  # a free axis brakes and holds (notes §6)
+                vel.append(0.0)  # a free axis brakes and holds (docs/px4-facts.md §6)
         pos_driven = math.isfinite(sp.pos_ned_m[0]) or math.isfinite(sp.pos_ned_m[1])
         return (vel[0], vel[1], vel[2]), sp.yaw_rad, sp.yaw_rate_rad_s, pos_driven
     if mode.needs_manual_control and manual_ok(w, params):

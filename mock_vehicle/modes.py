@@ -1,6 +1,6 @@
 """PX4 flight modes as they appear on the wire: custom_mode, base_mode and system_status.
 
-This module owns the encoding tables of the notes (§2, §2.1, §14 HEARTBEAT table) and the
+This module owns the encoding tables of docs/px4-facts.md (§2, §2.1, §14 HEARTBEAT table) and the
 decoding of DO_SET_MODE / SET_MODE arguments into a mode. It is pure: no sockets, no clock,
 no pymavlink. The numbers are PX4's ``px4_custom_mode.h`` and MAVLink's ``MAV_MODE_FLAG`` /
 ``MAV_STATE`` values, named here once so nothing else uses bare numbers.
@@ -140,7 +140,10 @@ def _mode_from_main_sub(main: int, sub: int) -> NavMode | None:
 
 
 def nan_safe_round(value: float, default: int = 0) -> int:
-    """``lroundf`` that maps NaN / infinity to ``default`` instead of raising (notes §5, §13.1)."""
+    """``lroundf`` that maps NaN / infinity to ``default`` instead of raising.
+
+    docs/px4-facts.md §5, §13.1.
+    """
     if not math.isfinite(value):
         return default
     if abs(value) > 2**40:
@@ -149,7 +152,7 @@ def nan_safe_round(value: float, default: int = 0) -> int:
 
 
 def mode_from_set_mode(base_mode: float, main_mode: float, sub_mode: float) -> NavMode | None:
-    """Decode DO_SET_MODE params 1-3 the way PX4's Commander does (notes §5.1).
+    """Decode DO_SET_MODE params 1-3 the way PX4's Commander does (docs/px4-facts.md §5.1).
 
     Returns None when the request names no mode the mock can run (the caller answers
     TEMPORARILY_REJECTED, as PX4 does for an unsupported auto mode).

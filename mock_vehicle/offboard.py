@@ -1,4 +1,6 @@
-"""Decoding of SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT into the model's setpoint (notes §6).
+"""Decoding of SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT into the model's setpoint.
+
+The facts are docs/px4-facts.md §6.
 
 Owns the meaning of ``type_mask`` (a set bit means "ignore this component") and of the two
 frames PX4 accepts, MAV_FRAME_LOCAL_NED and MAV_FRAME_BODY_NED. Pure: the caller passes the

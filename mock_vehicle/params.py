@@ -1,8 +1,8 @@
 """The mock's PX4 parameter set and its wire encoding.
 
 Owns: the list of parameters (name, type, default, meaning), validation of values coming from
-the command line or PARAM_SET, and PX4's *bytewise* INT32 encoding (notes §7: the int32 bits
-travel inside PARAM_VALUE's float field). It must not know about sockets; the server keeps one
+the command line or PARAM_SET, and PX4's *bytewise* INT32 encoding (docs/px4-facts.md §7: the
+int32 bits travel inside PARAM_VALUE's float field). It must not know about sockets; the server keeps one
 ``ParamStore`` per vehicle and the model reads its limits from that mapping.
 """
 
@@ -41,7 +41,7 @@ class ParamDef:
     param_type: int
     """MAV_PARAM_TYPE_INT32 or MAV_PARAM_TYPE_REAL32 (PX4 has no other types)."""
     default: float
-    """Default value (PX4 v1.16 / SIH SITL defaults, notes §5.3, §7 and §14)."""
+    """Default value (PX4 v1.16 / SIH SITL defaults, docs/px4-facts.md §5.3, §7 and §14)."""
     doc: str
     """What it does in the mock, with its unit."""
 
@@ -235,8 +235,8 @@ class ParamStore(Mapping[str, float]):
     def set(self, name: str, param_type: int, wire_value: float) -> bool:
         """Apply a PARAM_SET. Returns False (and changes nothing) when PX4 would not answer.
 
-        PX4 answers nothing for an unknown name or a type mismatch (notes §7); the mock also
-        refuses a non-finite REAL32, so NaN can never reach the kinematics.
+        PX4 answers nothing for an unknown name or a type mismatch (docs/px4-facts.md §7); the
+        mock also refuses a non-finite REAL32, so NaN can never reach the kinematics.
         """
         definition = _DEFS_BY_NAME.get(name)
         if definition is None or definition.param_type != param_type:

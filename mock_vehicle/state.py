@@ -73,7 +73,7 @@ class VehicleState:
     user_mode: NavMode = NavMode.AUTO_LOITER
     """What the user asked for (CURRENT_MODE.intended_custom_mode)."""
     after_disarm_mode: NavMode = NavMode.AUTO_LOITER
-    """Last user mode that allows arming: the mode after a disarm (notes §2.1)."""
+    """Last user mode that allows arming: the mode after a disarm (docs/px4-facts.md §2.1)."""
     mode_ever_changed: bool = False
     failsafe: bool = False
     """A failsafe overrides the user's mode (system_status CRITICAL)."""

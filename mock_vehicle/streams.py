@@ -1,8 +1,8 @@
 """What the mock sends: the telemetry messages, their field contents and default rates.
 
 Owns: one builder per message id (``TelemetryBuilder.build``), the default stream tables of the
-two PX4 link modes (notes §3, ONBOARD for the API link, NORMAL for the GCS link) and the
-AUTOPILOT_VERSION contents. Builders read a ``Snapshot`` of one vehicle at one instant and
+two PX4 link modes (docs/px4-facts.md §3, ONBOARD for the API link, NORMAL for the GCS link) and
+the AUTOPILOT_VERSION contents. Builders read a ``Snapshot`` of one vehicle at one instant and
 return a pymavlink message object; packing, scheduling and sockets belong to ``server``.
 """
 
@@ -32,8 +32,8 @@ __all__ = [
 
 M = mavlink
 
-#: Default rates of the API/onboard link [Hz]: the notes' "recommended mock minimum" (§3),
-#: plus SYSTEM_TIME and CURRENT_MODE as PX4 streams them on that link.
+#: Default rates of the API/onboard link [Hz]: the "recommended mock minimum" of
+#: docs/px4-facts.md §3, plus SYSTEM_TIME and CURRENT_MODE as PX4 streams them on that link.
 ONBOARD_STREAMS_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
@@ -83,7 +83,8 @@ AUTOPILOT_CAPABILITIES = (
     | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-)  # no FTP, fence or rally: the mock only answers their downloads with "empty" (notes §5.1)
+)  # no FTP, fence or rally: the mock only answers their downloads with "empty"
+#    (docs/px4-facts.md §5.1)
 
 #: v1.16.0, FIRMWARE_VERSION_TYPE_OFFICIAL: (major<<24)|(minor<<16)|(patch<<8)|255.
 FLIGHT_SW_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255

@@ -2,7 +2,8 @@
 
 The agent (``swarmlink/agent.py``) gathers its inputs (its own position and heading from the
 vehicle, its neighbours' and the nearby vehicles' states from the bus, its blend c_i) and calls
-``formation_step``; that is the law of docs/paper.md for one agent, with no I/O and no clock:
+``formation_step``; that is the paper's law (Zhao & Sun, see README.md) for one agent, with no I/O
+and no clock:
 ``control/tasks.py`` on the agent's own star of edges (index 0 is itself) for f_i (eq. 2-4 and
 the tasks of Section III), and ``control/law.py`` for h_i, sat and the approach cap (eqs. 5-8;
 eqs. 9-10 for unicycles). The simulator calls the same two modules on the whole swarm at once.

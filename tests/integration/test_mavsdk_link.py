@@ -1,7 +1,7 @@
 """MavsdkVehicleLink (the native ``mavsdk`` 4.x backend) against a real mock vehicle process.
 
 The peer is ``python -m mock_vehicle`` as a subprocess: an independent PX4 stand-in that shares
-no code with either backend. Expected behaviour is real PX4's (/work/shared/px4-mavlink-notes.md
+no code with either backend. Expected behaviour is real PX4's (docs/px4-facts.md
 §4, §14). Ports come from the OS (bind port 0); the PX4/QGC defaults are never used. Every wait
 is a bounded ``wait_until`` that polls the link the way the agent's fixed-rate loop does;
 nothing sleeps to let things settle.

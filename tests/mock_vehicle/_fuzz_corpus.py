@@ -38,12 +38,12 @@ NAN, INF = math.nan, math.inf
 NASTY_FLOATS = (NAN, INF, -INF, -0.0, 1e38, -1e38, 3.4e38, 1e-45)
 INT32_MAX, INT32_MIN = 2**31 - 1, -(2**31)
 
-# PX4 custom modes (notes §2.1): (main << 16) | (sub << 24).
+# PX4 custom modes (docs/px4-facts.md §2.1): (main << 16) | (sub << 24).
 HOLD_CUSTOM_MODE = (4 << 16) | (3 << 24)
 OFFBOARD_CUSTOM_MODE = 6 << 16
 ARMED_FLAG = M.MAV_MODE_FLAG_SAFETY_ARMED
 
-# type_mask bits are "ignore" bits (notes §6).
+# type_mask bits are "ignore" bits (docs/px4-facts.md §6).
 VELOCITY_ONLY_MASK = (
     M.POSITION_TARGET_TYPEMASK_X_IGNORE
     | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
@@ -516,7 +516,7 @@ class FuzzCorpus:
 
 
 def junk_setpoint(rng: random.Random, target: tuple[int, int]) -> object:
-    """A SET_POSITION_TARGET_LOCAL_NED that PX4 v1.16 drops (notes §6).
+    """A SET_POSITION_TARGET_LOCAL_NED that PX4 v1.16 drops (docs/px4-facts.md §6).
 
     Unsupported frame, or LOCAL_NED with the FORCE bit, or LOCAL_NED with nothing usable (all
     position/velocity/acceleration fields ignored). Velocity east 3 m/s, so that a vehicle which

@@ -87,7 +87,8 @@ class MavClient:
 
     def velocity_ned(self, vn: float, ve: float, vd: float, yaw: float = NAN, sysid: int = 1,
                      target: tuple[str, int] | None = None) -> None:
-        mask = 0x9C7 if math.isfinite(yaw) else 0xDC7  # MAVSDK's velocity masks (notes §6)
+        # MAVSDK's velocity masks (docs/px4-facts.md §6)
+        mask = 0x9C7 if math.isfinite(yaw) else 0xDC7
         self.send(M.MAVLink_set_position_target_local_ned_message(
             0, sysid, 1, M.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0,
             yaw if math.isfinite(yaw) else 0.0, 0), target)

@@ -6,7 +6,7 @@ pymavlink's codec) with bytes flipped, truncated, or with a bad CRC, unknown mes
 MAVLink 1 and signed frames, valid messages whose fields are NaN/inf, commands and setpoints
 addressed to other systems or components, and setpoints in frames PX4 does not support.
 
-Then it checks what real PX4 would show (``/work/shared/px4-mavlink-notes.md`` §5, §6, §14):
+Then it checks what real PX4 would show (``docs/px4-facts.md`` §5, §6, §14):
 the process is alive, HEARTBEAT still comes at 1 Hz and LOCAL_POSITION_NED at 30 Hz on both
 vehicles, neither vehicle ever armed (nothing sent could legitimately arm them), and vehicle 0
 flies a normal pymavlink mission (Hold, arm, takeoff, offboard velocity leg with junk
@@ -185,8 +185,8 @@ class RawGcs:
     def acks_for(self, link: VehicleLink, msg: object, command: int, wait_s: float) -> list[int]:
         """Send ``msg`` once; the results of the COMMAND_ACKs(command) that came within ``wait_s``.
 
-        Returns as soon as one ACK is in (PX4 answers within 1-15 ms, notes §14); waits the
-        full ``wait_s`` only to establish that there is no answer.
+        Returns as soon as one ACK is in (PX4 answers within 1-15 ms, docs/px4-facts.md §14);
+        waits the full ``wait_s`` only to establish that there is no answer.
         """
         first = len(link.acks)
         link.send(msg)
@@ -353,7 +353,8 @@ def fly(gcs: RawGcs, link: VehicleLink) -> dict[str, float]:
     assert gcs.command(link, M.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0) == accepted
     gcs.wait(lambda: link.custom_mode() == HOLD_CUSTOM_MODE, 2.0, "Hold")
     assert not link.armed()
-    # HEARTBEAT fields as real PX4 sends them (notes §14): Hold disarmed = base_mode 29, STANDBY.
+    # HEARTBEAT fields as real PX4 sends them (docs/px4-facts.md §14): Hold disarmed =
+    # base_mode 29, STANDBY.
     assert link.heartbeat_modes() == (29, HOLD_CUSTOM_MODE, M.MAV_STATE_STANDBY), link.heartbeat_modes()
     ground = link.ned_m()
 
@@ -380,7 +381,8 @@ def fly(gcs: RawGcs, link: VehicleLink) -> dict[str, float]:
     gcs.pump()
     assert gcs.command(link, M.MAV_CMD_DO_SET_MODE, 1.0 + ARMED_FLAG, 6.0, 0.0) == accepted
     gcs.wait(lambda: link.custom_mode() == OFFBOARD_CUSTOM_MODE, 2.0, "OFFBOARD")
-    # OFFBOARD with a setpoint stream, armed: CUSTOM | STABILIZE | ARMED = 145 (notes §14).
+    # OFFBOARD with a setpoint stream, armed: CUSTOM | STABILIZE | ARMED = 145
+    # (docs/px4-facts.md §14).
     assert link.heartbeat_modes() == (145, OFFBOARD_CUSTOM_MODE, M.MAV_STATE_ACTIVE), link.heartbeat_modes()
     hover = link.ned_m()
 
@@ -412,7 +414,8 @@ def fly(gcs: RawGcs, link: VehicleLink) -> dict[str, float]:
     assert gcs.command(link, M.MAV_CMD_NAV_LAND) == accepted
     landing_from = len(link.landed_states_seen) - 1
     gcs.wait(lambda: link.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 8.0, "landed")
-    # EXTENDED_SYS_STATE: TAKEOFF(3) while the takeoff runs, LANDING(4) while landing (notes §3.1).
+    # EXTENDED_SYS_STATE: TAKEOFF(3) while the takeoff runs, LANDING(4) while landing
+    # (docs/px4-facts.md §3.1).
     seen = link.landed_states_seen
     assert seen[takeoff_from:][:3] == [
         M.MAV_LANDED_STATE_ON_GROUND,
@@ -441,7 +444,7 @@ def test_vehicle_survives_100k_hostile_frames_then_flies_normally(mock: MockProc
     assert mock.alive(), mock.describe()
     for link in gcs.links:
         gap = report["max_heartbeat_gap_s"][link.sysid]  # type: ignore[index]
-        # MAVSDK drops a system after 3 s without HEARTBEAT (notes §2).
+        # MAVSDK drops a system after 3 s without HEARTBEAT (docs/px4-facts.md §2).
         assert gap < 3.0, f"sysid {link.sysid}: {gap} s without HEARTBEAT during the fuzz"
         assert (
             not link.ever_armed
@@ -481,7 +484,9 @@ def command_int(sysid: int, command: int, x: int, y: int, z: float, *params: flo
 
 @pytest.mark.e2e
 def test_hostile_commands_get_px4s_answers_and_never_crash(mock: MockProcess, gcs: RawGcs) -> None:
-    """Hand-picked hostile commands, each answered as PX4 v1.16 answers it (notes §5, §14).
+    """Hand-picked hostile commands, each answered as PX4 v1.16 answers it.
+
+    The answers are docs/px4-facts.md §5, §14.
 
     ``None`` means "no COMMAND_ACK at all". Every row is tried, mismatches are collected, and
     after each row the process must still be alive and heartbeating.

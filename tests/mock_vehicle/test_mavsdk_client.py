@@ -11,7 +11,7 @@ Three set-ups: one vehicle; two vehicles of one process, one reached over ``udpi
 over ``udpout``; and two processes sending to one MAVSDK port, so that one connection carries
 both systems and each vehicle sees the other's commands and setpoints.
 
-The expected behaviour is real PX4's (``/work/shared/px4-mavlink-notes.md`` §4, §13, §14),
+The expected behaviour is real PX4's (``docs/px4-facts.md`` §4, §13, §14),
 not whatever the mock happens to do. Only MIS_TAKEOFF_ALT is lowered to shorten the
 flight; every other timing (COM_DISARM_LAND 2 s, MPC_LAND_SPEED, heartbeat 1 Hz) is PX4's.
 """
@@ -206,7 +206,8 @@ def fly_mission(flights: list[Flight]) -> None:
     ground_ned = {f.sysid: f.ned_m() for f in flights}
 
     # One at a time: MAVSDK sends every command to every remote of a connection, so a vehicle
-    # sharing it that does not filter on target_system would arm with its neighbour (notes §1).
+    # sharing it that does not filter on target_system would arm with its neighbour
+    # (docs/px4-facts.md §1).
     for i, f in enumerate(flights):
         f.action.arm()
         wait_all([f], lambda f: f.telemetry.armed(), 2.0 + TELEMETRY_LATENCY_S, "armed")
@@ -237,7 +238,8 @@ def fly_mission(flights: list[Flight]) -> None:
     )
 
     for f in flights:
-        # MAVSDK's own pattern: one setpoint, then start() at once (notes §6, §13.10).
+        # MAVSDK's own pattern: one setpoint, then start() at once
+        # (docs/px4-facts.md §6, §13.10).
         f.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         f.offboard.start()
     wait_all(flights, lambda f: f.mode() == FlightMode.OFFBOARD and f.offboard.is_active(), 2.0, "OFFBOARD")
@@ -251,7 +253,8 @@ def fly_mission(flights: list[Flight]) -> None:
 
     def leg_over() -> bool:
         for f in flights:
-            # MAVSDK stops streaming if the heartbeat does not show OFFBOARD (notes §4).
+            # MAVSDK stops streaming if the heartbeat does not show OFFBOARD
+            # (docs/px4-facts.md §4).
             assert f.mode() == FlightMode.OFFBOARD and f.offboard.is_active(), f"left offboard mid-leg: {f}"
         return time.monotonic() - leg_start >= LEG_DURATION_S
 
@@ -357,7 +360,8 @@ def test_mavsdk_flies_one_vehicle_through_takeoff_offboard_leg_and_auto_disarm(
     mock = mock_factory(count=1, first_sysid=7, extra_args=("--home", ",".join(map(str, home))))
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{mock.onboard_port}") == 0
     systems = wait_for_systems(gcs, mock, {7}, timeout_s=10.0)
-    # INT32 parameters travel byte-wise in the float field (notes §7); MAVSDK decodes them so.
+    # INT32 parameters travel byte-wise in the float field (docs/px4-facts.md §7); MAVSDK
+    # decodes them so.
     param = Param(systems[7])
     assert param.get_param_int("MAV_SYS_ID") == 7
     param.set_param_int("COM_OBL_RC_ACT", 0)  # the default; MAVSDK checks the exact echo
@@ -413,7 +417,8 @@ def test_mavsdk_flies_two_vehicles_sharing_one_connection_without_crosstalk(
 ) -> None:
     # Two processes, one vehicle each, both sending to the same MAVSDK udpin port: one
     # connection sees two systems, and MAVSDK sends every command and setpoint to both
-    # remotes (notes §1). Each vehicle must act only on what is addressed to its sysid.
+    # remotes (docs/px4-facts.md §1). Each vehicle must act only on what is addressed to its
+    # sysid.
     first = mock_factory(count=1, first_sysid=31)
     second = mock_factory(count=1, first_sysid=32, onboard_port=first.onboard_port)
     assert gcs.add_any_connection(f"udpin://127.0.0.1:{first.onboard_port}") == 0

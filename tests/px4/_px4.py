@@ -49,7 +49,8 @@ ENV_VAR = "SWARMLINK_PX4_SITL"
 INSTANCES = (5, 6)
 """The only PX4 instance numbers these tests may use (see the module docstring)."""
 READY_TIMEOUT_S = 60.0
-"""Boot to STANDBY takes ~5 s alone (notes §14); two cores shared with other PX4s take longer."""
+"""Boot to STANDBY takes ~5 s alone (docs/px4-facts.md §14); two cores shared with other PX4s
+take longer."""
 STOP_GRACE_S = 5.0
 """SIGINT, then this long, then SIGKILL to PX4's process group (``ProcessRegistry.stop``)."""
 GONE_TIMEOUT_S = 5.0

@@ -1,8 +1,8 @@
 """Tests against real PX4 SITL (SIH): marked ``px4``, skipped unless SWARMLINK_PX4_SITL names a build.
 
 ``SWARMLINK_PX4_SITL=DIR`` is a PX4 SITL build folder (``bin/px4`` and ``etc``, as ``make
-px4_sitl_default`` leaves ``build/px4_sitl_default``); ``.ci/run`` sets it to
-``../shared/px4-sitl`` when that exists. Unset, or not a build, every test in this folder skips
+px4_sitl_default`` leaves ``build/px4_sitl_default``); ``.ci/run`` sets it to the machine's
+shared PX4 SITL build when there is one. Unset, or not a build, every test in this folder skips
 with the reason. Booting and stopping PX4 lives in ``_px4.py``; the fixture here only records
 what it started so that teardown stops every process group of it, whatever the test did.
 """

@@ -9,14 +9,14 @@ agent makes it (``open_vehicle_link`` with the launcher's ``--mavlink udpin://12
 (``TruthRecorder``), in the mission frame about the mission origin, not on what the link says.
 
 Real PX4 is not the mock: it follows a velocity setpoint with ~0.6 s of lag and reaches 75-90 %
-of it in its own estimate, its position estimate is 0.1-0.5 m off the truth (notes §14, §15),
-and on SIH its velocity estimate, which is what its controller holds, wanders up to ~0.9 m/s off
-the truth (see ``LEG_SPEED_M_S``). So the legs fly at 2 m/s, the truth is checked in bands and
-sectors that a frame bug (90 or 180 deg) cannot pass, PX4's own velocity is checked tightly
-against the command, and positions agree to about a metre. Every wait is bounded and, when it
-runs out, says what it waited for, what the link reported, what SIH's truth said, PX4's last
-STATUSTEXTs and the tail of its console; ``link_vs_truth.jsonl`` beside the truth file has the
-flight at 5 Hz for a post-mortem.
+of it in its own estimate, its position estimate is 0.1-0.5 m off the truth
+(docs/px4-facts.md §14, §15), and on SIH its velocity estimate, which is what its controller
+holds, wanders up to ~0.9 m/s off the truth (see ``LEG_SPEED_M_S``). So the legs fly at 2 m/s, the
+truth is checked in bands and sectors that a frame bug (90 or 180 deg) cannot pass, PX4's own
+velocity is checked tightly against the command, and positions agree to about a metre. Every wait
+is bounded and, when it runs out, says what it waited for, what the link reported, what SIH's
+truth said, PX4's last STATUSTEXTs and the tail of its console; ``link_vs_truth.jsonl`` beside the
+truth file has the flight at 5 Hz for a post-mortem.
 """
 
 from __future__ import annotations
@@ -96,10 +96,11 @@ command, and at least ``ESTIMATE_MIN_SPEED`` of its speed. PX4 flies the setpoin
 frame, so this is where a setpoint encoding bug shows first, whatever the estimator's error."""
 ESTIMATE_MIN_SPEED = 0.6
 AGREE_HORIZONTAL_M = 1.0
-"""Link's position vs truth, horizontally: the estimator is 0.1-0.5 m off (notes §15)."""
+"""Link's position vs truth, horizontally: the estimator is 0.1-0.5 m off
+(docs/px4-facts.md §15)."""
 AGREE_VERTICAL_M = 1.5
 """Link's position vs truth, vertically: PX4's height is baro-based and wanders more (seen
-1.1 m off at touchdown here; 2.2 m once, notes §15)."""
+1.1 m off at touchdown here; 2.2 m once, docs/px4-facts.md §15)."""
 AGREE_MEDIAN_M = 0.5
 """The median of either: a frame-mapping bug (the origin, a sign) is a steady offset of metres."""
 COM_OBL_RC_ACT_HOLD = 5
