@@ -2,11 +2,11 @@
 
 The agent (``swarmlink/agent.py``) gathers its inputs (its own position and heading from the
 vehicle, its neighbours' and the nearby vehicles' states from the bus, its blend c_i) and calls
-``formation_step``; that is the paper's law (Zhao & Sun, see README.md) for one agent, with no I/O
-and no clock:
-``control/tasks.py`` on the agent's own star of edges (index 0 is itself) for f_i (eq. 2-4 and
-the tasks of Section III), and ``control/law.py`` for h_i, sat and the approach cap (eqs. 5-8;
-eqs. 9-10 for unicycles). The simulator calls the same two modules on the whole swarm at once.
+``formation_step``; that is the law of Zhao & Sun's paper (docs/control-law.md) for one agent, with
+no I/O and no clock: ``control/tasks.py`` on the agent's own star of edges (index 0 is itself) for
+f_i (eq. 2-4 and the tasks of Section III), and ``control/law.py`` for h_i, sat and the approach
+cap (eqs. 5-8; eqs. 9-10 for unicycles). The simulator calls the same two modules on the whole
+swarm at once.
 
 ``vehicle_spheres`` turns the other vehicles an agent knows of into the spheres it avoids
 (``avoidance.agent_radius``), each carried forward to now by its velocity over its age.
