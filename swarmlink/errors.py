@@ -10,6 +10,12 @@ exception that means the same thing, so callers may catch either::
       VehicleLinkError(SwarmlinkError)              the vehicle link failed at run time
         VehicleTimeoutError(VehicleLinkError, TimeoutError)
                                                     no HEARTBEAT / telemetry within timeout_s
+      BusConfigError(SwarmlinkError, ValueError)    unusable Zenoh setup (transport/zenoh_bus.py)
+      LaunchError(SwarmlinkError)                   a run could not be set up (launcher.py)
+      RunOptionsError(SwarmlinkError, ValueError)   a run's options cannot work (launcher.py)
+
+``BusConfigError``, ``LaunchError`` and ``RunOptionsError`` are defined here and also importable
+from the module named beside each, which raises them; ``CredentialError`` is defined in its own.
 
 Local misuse raises; a bad message from a peer is counted and dropped by whoever receives it, and
 never propagates out of an agent's loop.
@@ -23,6 +29,9 @@ __all__ = [
     "PeerMessageError",
     "VehicleLinkError",
     "VehicleTimeoutError",
+    "BusConfigError",
+    "LaunchError",
+    "RunOptionsError",
 ]
 
 
@@ -44,3 +53,15 @@ class VehicleLinkError(SwarmlinkError):
 
 class VehicleTimeoutError(VehicleLinkError, TimeoutError):
     """A vehicle did not answer (HEARTBEAT, telemetry, command ACK) within the allowed time."""
+
+
+class BusConfigError(SwarmlinkError, ValueError):
+    """The Zenoh setup is unusable: a bad config file, endpoint, mode, key segment or port."""
+
+
+class LaunchError(SwarmlinkError):
+    """The run could not be set up: a port in use, the mock did not come up, no router."""
+
+
+class RunOptionsError(SwarmlinkError, ValueError):
+    """The run's options cannot work for this mission (port ranges); a usage error."""

@@ -81,7 +81,7 @@ import numpy.typing as npt
 
 from .agent import landing_allowance_s
 from .clock import MonotonicClock, RateLoop
-from .errors import SwarmlinkError
+from .errors import LaunchError, RunOptionsError  # re-exported: cli.py imports them from here
 from . import px4_sitl
 from .geo import GeodeticPoint, geodetic_from_ned
 from .mission import Mission
@@ -148,14 +148,6 @@ _STOP_CHILD_S: Final = 5.0  # the mock, after the agents are gone
 _LANDED_EXIT_S: Final = 20.0  # every agent reports landed: the processes should be gone by then
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class LaunchError(SwarmlinkError):
-    """The run could not be set up: a port in use, the mock did not come up, no router."""
-
-
-class RunOptionsError(SwarmlinkError, ValueError):
-    """The run's options cannot work for this mission (port ranges); a usage error."""
 
 
 @dataclass(frozen=True)

@@ -80,7 +80,7 @@ import zenoh
 from typing import TYPE_CHECKING
 
 from swarmlink.clock import Clock
-from swarmlink.errors import SwarmlinkError
+from swarmlink.errors import BusConfigError  # re-exported: its callers import it from here
 from swarmlink.messages import (
     REJECT_REASONS,
     AgentState,
@@ -222,10 +222,6 @@ _RUST_MESSAGE: Final = re.compile(
     r"(?:Some\(Location \{ line: (?P<line>\d+), column: (?P<column>\d+) \}\)|None) \}",
     re.DOTALL,
 )
-
-
-class BusConfigError(SwarmlinkError, ValueError):
-    """The Zenoh setup is unusable: a bad config file, endpoint, mode, key segment or port."""
 
 
 @dataclass(frozen=True, slots=True)
