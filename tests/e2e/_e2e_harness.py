@@ -5,79 +5,45 @@ the test cannot reach the pytest process, and teardown can kill the whole group)
 and at teardown SIGINTs, waits, then SIGKILLs whatever is left, including the launcher's own
 children listed in its ``pids.json`` (zenoh ``tests/examples_check.py`` pattern, STYLE.md §7).
 
-Ports: every test takes fresh ``port_bases(n)`` below Linux's ephemeral range (32768..), where
-Zenoh's port-0 listeners live, and never PX4's defaults (14540.., 14580.., 14550, 18570..).
+Ports: every test takes fresh ``port_bases(n)`` from ``tests/ports.py``: below Linux's ephemeral
+range (32768..), where Zenoh's port-0 listeners live, and never PX4's defaults (14540.., 14580..,
+14550, 18570..).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import pytest
 
+import waiting  # tests/ is on sys.path (tests/conftest.py)
+from ports import free_udp_port_block
+
 REPO = Path(__file__).resolve().parents[2]
-_PORT_LOW, _PORT_HIGH = 20000, 32000
 
-
-def wait_until(predicate: Callable[[], object], timeout_s: float, what: str,
-               interval_s: float = 0.05) -> Any:
-    """Poll ``predicate`` until it returns something truthy; fail saying what was still false."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"still false after {timeout_s:g} s: {what}")
-        time.sleep(interval_s)
-
-
-def _udp_range_free(base: int, count: int) -> bool:
-    socks = []
-    try:
-        for port in range(base, base + count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            socks.append(s)
-            s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        for s in socks:
-            s.close()
+wait_until = functools.partial(waiting.wait_until, poll_s=0.05)
+"""``waiting.wait_until`` polling every 50 ms: the e2e predicates read growing files (truth
+logs, ``bus.json``) while the flight runs, and should not compete with it for the CPU."""
 
 
 @pytest.fixture
 def port_bases() -> Callable[[int], tuple[int, int]]:
-    """``port_bases(n)`` -> (onboard base, mock bind base), each n consecutive free UDP ports."""
+    """``port_bases(n)`` -> (onboard base, mock bind base), each n consecutive free UDP ports.
 
-    # Ranges handed out earlier in the same test are not bound yet (their processes start
-    # later), so probing alone could give two runs of one test overlapping ports.
-    taken: set[int] = set()
+    ``ports.free_udp_port_block`` never hands a port out twice, so the two blocks, and those of
+    earlier calls in the same test (not bound yet: their processes start later), do not overlap.
+    """
 
     def pick(count: int) -> tuple[int, int]:
-        rng = random.Random()
-        for _ in range(200):
-            base = rng.randrange(_PORT_LOW, _PORT_HIGH - 2 * count - 10)
-            bind = base + count + rng.randrange(1, 8)
-            wanted = set(range(base, base + count)) | set(range(bind, bind + count))
-            if wanted & taken:
-                continue
-            if _udp_range_free(base, count) and _udp_range_free(bind, count):
-                taken.update(wanted)
-                return base, bind
-        pytest.fail("no free UDP port range found for the onboard and bind ports")
+        return free_udp_port_block(count), free_udp_port_block(count)
 
     return pick
 

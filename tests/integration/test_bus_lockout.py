@@ -31,13 +31,14 @@ from swarmlink.transport.zenoh_bus import (
 )
 from test_zenoh_bus import (  # pytest puts tests/integration on sys.path (no __init__.py)
     SWARM,
+    TIMEOUT_S,
     Net,
     Sender,
     latest_state_arrived,
     net,  # noqa: F401  # the fixture
     state_of,
-    wait_until,
 )
+from waiting import wait_until  # tests/ is on sys.path (tests/conftest.py)
 
 FORGED_SEQ = 2**52
 FORGED_POS = (99.0, 99.0, -5.0)
@@ -53,7 +54,7 @@ def forger(net: Net) -> zenoh.Publisher:
     every forgery arrives, so the drop counters account for each one exactly."""
     publisher = net.raw_session().declare_publisher(
         state_key(SWARM, "r2"), congestion_control=zenoh.CongestionControl.BLOCK)
-    wait_until(lambda: publisher.matching_status.matching,
+    wait_until(lambda: publisher.matching_status.matching, TIMEOUT_S,
                what="the forger's publisher reaches the hub")
     return publisher
 
@@ -83,12 +84,12 @@ def test_a_forged_first_state_with_seq_2_52_holds_the_real_sender_off_for_about_
     a = net.hub("a" if receiver == "agent" else None)  # an agent's callbacks, a monitor's queue
     forge = forger(net)
     forgery = forged()
-    wait_until(lambda: forge.put(forgery) or "r2" in a.snapshot(),
+    wait_until(lambda: forge.put(forgery) or "r2" in a.snapshot(), TIMEOUT_S,
                what="a keeps the forgery, the first r2 state it hears")
     assert a.snapshot()["r2"].state.seq == FORGED_SEQ
 
     r2 = net.bus("r2", subscribe=False)
-    wait_until(lambda: "r2" in a.alive_ids(), what="r2's token reaches a (its link is up)")
+    wait_until(lambda: "r2" in a.alive_ids(), TIMEOUT_S, what="r2's token reaches a (its link is up)")
     send_r2 = Sender(r2)
     started = time.monotonic()
 
@@ -149,7 +150,7 @@ def test_forgeries_amid_the_real_stream_are_never_kept_and_the_real_sender_stays
         longest_hold_s = max(longest_hold_s, now - changed_at)
         time.sleep(PERIOD_S)
 
-    wait_until(lambda: a.dropped["seq_jump"] >= sent, what=f"all {sent} forgeries counted")
+    wait_until(lambda: a.dropped["seq_jump"] >= sent, TIMEOUT_S, what=f"all {sent} forgeries counted")
     # Each forgery was counted as dropped, so none was kept; no real state was dropped.
     assert counted(a) == {"seq_jump": sent}
     assert len(kept_seqs) > 10, kept_seqs
@@ -162,7 +163,7 @@ def test_a_state_stamped_an_hour_ahead_is_dropped_as_future_stamp_and_never_kept
     a = net.hub("a")
     forge = forger(net)
     forge.put(forged(1, stamp_s=time.time() + 3600.0))  # it would be r2's first state
-    wait_until(lambda: a.dropped["future_stamp"] == 1, what="the first future stamp counted")
+    wait_until(lambda: a.dropped["future_stamp"] == 1, TIMEOUT_S, what="the first future stamp counted")
     assert "r2" not in a.snapshot()
 
     send_r2 = Sender(net.bus("r2", subscribe=False))
@@ -170,7 +171,7 @@ def test_a_state_stamped_an_hour_ahead_is_dropped_as_future_stamp_and_never_kept
     # Amid the stream: the next seq (plausible but for its stamp), and a huge one.
     forge.put(forged(kept.seq + 1, stamp_s=time.time() + 3600.0))
     forge.put(forged(FORGED_SEQ, stamp_s=time.time() + 3600.0))
-    wait_until(lambda: a.dropped["future_stamp"] == 3, what="all three future stamps counted")
+    wait_until(lambda: a.dropped["future_stamp"] == 3, TIMEOUT_S, what="all three future stamps counted")
     last = latest_state_arrived(a, send_r2)
     assert a.snapshot()["r2"].state == last
     assert counted(a) == {"future_stamp": 3}
@@ -193,31 +194,31 @@ def test_a_capture_replayed_after_the_sender_restarted_is_dropped_and_the_new_on
         time.sleep(PERIOD_S)
         return len(captured) >= 30  # 1.5 s of r2's states: longer than a resynchronisation
 
-    wait_until(enough_captured, what="the eavesdropper captures 30 of r2's states")
+    wait_until(enough_captured, TIMEOUT_S, what="the eavesdropper captures 30 of r2's states")
     replay = list(captured)
     tap.undeclare()
     first.bus.close()
-    wait_until(lambda: "r2" not in a.alive_ids(), what="the first r2 left")
+    wait_until(lambda: "r2" not in a.alive_ids(), TIMEOUT_S, what="the first r2 left")
     # A restart takes seconds; the replay rule judges stamps more than MAX_STAMP_BACK_S old.
     last_stamp_s = max(first.sent[seq].stamp_s for seq in first.sent)
     time.sleep(max(0.0, last_stamp_s + MAX_STAMP_BACK_S + 0.2 - time.time()))
 
     second = net.bus("r2", subscribe=False)
-    wait_until(lambda: "r2" in a.alive_ids(), what="the restarted r2's token reaches a")
+    wait_until(lambda: "r2" in a.alive_ids(), TIMEOUT_S, what="the restarted r2's token reaches a")
     restarted = Sender(second)  # seq from 1 again
     latest_state_arrived(a, restarted)
     assert counted(a) == {}
 
     replayer = eavesdropper.declare_publisher(
         state_key(SWARM, "r2"), congestion_control=zenoh.CongestionControl.BLOCK)
-    wait_until(lambda: replayer.matching_status.matching, what="the replayer reaches a")
+    wait_until(lambda: replayer.matching_status.matching, TIMEOUT_S, what="the replayer reaches a")
     for payload in replay:  # played back at r2's own pace, interleaved with the new r2
         replayer.put(payload)
         restarted()
         kept = a.snapshot()["r2"].state
         assert kept == restarted.sent[kept.seq], "only the restarted r2's states are kept"
         time.sleep(PERIOD_S)
-    wait_until(lambda: a.dropped["replayed"] >= len(replay), what="every replayed state counted")
+    wait_until(lambda: a.dropped["replayed"] >= len(replay), TIMEOUT_S, what="every replayed state counted")
     assert counted(a) == {"replayed": len(replay)}
     last = latest_state_arrived(a, restarted)
     assert a.snapshot()["r2"].state == last
@@ -245,10 +246,10 @@ def test_a_restarted_sender_is_followed_at_once_by_its_new_token_though_its_cloc
     first.seq = 500
     old = latest_state_arrived(a, first)
     first.bus.close()
-    wait_until(lambda: "r2" not in a.alive_ids(), what="the first r2's token went")
+    wait_until(lambda: "r2" not in a.alive_ids(), TIMEOUT_S, what="the first r2's token went")
 
     second = net.bus("r2", subscribe=False)
-    wait_until(lambda: "r2" in a.alive_ids(), what="the restarted r2's token reaches a")
+    wait_until(lambda: "r2" in a.alive_ids(), TIMEOUT_S, what="the restarted r2's token reaches a")
     # Its seq starts over and its stamps are 100 s before the last one a kept: by seq and
     # stamp alone it looks like a replay; its token coming back says it is a new r2.
     restarted = SteppedSender(second, step_s=time.time() - old.stamp_s + 100.0)
@@ -283,7 +284,7 @@ def test_ordinary_reordering_never_resynchronises(net: Net, caplog: pytest.LogCa
         late += seq < kept_max
         kept_max = max(kept_max, seq)
         time.sleep(PERIOD_S)
-    wait_until(lambda: a.dropped["stale_seq"] >= late, what=f"the {late} late states counted")
+    wait_until(lambda: a.dropped["stale_seq"] >= late, TIMEOUT_S, what=f"the {late} late states counted")
     assert a.snapshot()["r2"].state.seq == kept_max == 60 and late == 48
     assert counted(a) == {"stale_seq": late}
     assert resyncs(caplog) == []
@@ -301,7 +302,7 @@ def test_a_sender_heard_again_after_a_60_s_partition_is_followed_though_its_seq_
     # The control: with no time passed, 1200 is more than r2 could have counted (sent once, by
     # a BLOCK publisher, so that nothing of it is still in flight when the clock moves).
     forger(net).put(encode_state(state_of("r2", kept.seq + 1200)))
-    wait_until(lambda: a.dropped["seq_jump"] == 1, what="a jump of 1200 dropped at once")
+    wait_until(lambda: a.dropped["seq_jump"] == 1, TIMEOUT_S, what="a jump of 1200 dropped at once")
     assert a.snapshot()["r2"].state == kept
     clock.advance(60.0)
     send_r2.seq += 1200  # r2's next state is 1201 ahead: 60 s at 20 Hz

@@ -17,7 +17,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,29 +27,18 @@ import pytest
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.transport.mavsdk_link import MavsdkVehicleLink
 from swarmlink.transport.vehicle_link import CommandResult, FlightMode, LandedState, parse_mavlink_url
-from waiting import wait_until  # tests/ is on sys.path (tests/conftest.py)
+from ports import free_udp_port_block  # tests/ is on sys.path (tests/conftest.py)
+from waiting import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (47.397742, 8.545594, 488.0)
 SYSID = 4
 #: The vehicle starts 3 m north and 4 m east of the mission origin (= home).
 SPAWN_NE = (3.0, 4.0)
-FORBIDDEN_PORTS = frozenset({14540, 14550, 14580, 18570})
 #: Mock metres live on PX4's 6371 km sphere, the mission frame is WGS-84 (0.35 % at 47 deg N),
 #: plus 2 cm of GPS_GLOBAL_ORIGIN degE7 rounding.
 SPHERE_VS_WGS84 = 3.5e-3
 CONTROL_PERIOD_S = 0.05  # the agent's 20 Hz control step
-
-
-def _free_port(avoid: Sequence[int] = ()) -> int:
-    """A loopback UDP port the OS says is free (never a PX4/QGC default)."""
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            port = int(probe.getsockname()[1])
-        if port not in FORBIDDEN_PORTS and port not in avoid:
-            return port
-    raise RuntimeError("no free UDP port on 127.0.0.1")
 
 
 @dataclass
@@ -109,8 +98,8 @@ def mocks(tmp_path: Path) -> Iterator[Callable[..., Mock]]:
         for _attempt in range(3):
             # Probed ports may be taken before the mock binds them: a mock that exits at start
             # is retried on fresh ports.
-            onboard = onboard_port if onboard_port is not None else _free_port(avoid=taken)
-            bind = _free_port(avoid=(onboard, *taken))
+            onboard = onboard_port if onboard_port is not None else free_udp_port_block(1, avoid=taken)
+            bind = free_udp_port_block(1, avoid=(onboard, *taken))
             argv = [sys.executable, "-m", "mock_vehicle", "--count", "1", "--sysid", str(sysid),
                     "--bind-port", str(bind), "--onboard-port", str(onboard), "--no-gcs",
                     "--home", ",".join(map(str, HOME)), "--spawn", ",".join(map(str, spawn_ne)),
@@ -340,7 +329,7 @@ def test_of_two_vehicles_on_one_port_the_link_uses_only_its_sysid(mocks, links):
 
 
 def test_wait_connected_times_out_with_a_message_naming_sysid_and_endpoint(links):
-    port = _free_port()
+    port = free_udp_port_block(1)
     link = links(f"udpin://127.0.0.1:{port}", 3)
     with pytest.raises(VehicleTimeoutError, match=rf"no HEARTBEAT from sysid 3 on udpin:127\.0\.0\.1:{port} within 0\.3 s"):
         link.wait_connected(0.3)

@@ -12,13 +12,8 @@ import time
 from swarmlink.clock import MonotonicClock
 from swarmlink.messages import AgentState
 from swarmlink.transport.zenoh_bus import PeerBus, zenoh_config
+from ports import free_tcp_port  # tests/ is on sys.path (tests/conftest.py)
 from waiting import wait_until
-
-
-def _free_tcp_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def _router(*args: str) -> subprocess.Popen[str]:
@@ -33,7 +28,7 @@ def _state(sender: str, seq: int) -> AgentState:
 
 
 def test_agents_meet_through_the_router_and_ctrl_c_stops_it() -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     router = _router("--listen", endpoint, "--status-every", "0.2")
     said: list[str] = []
     reader = threading.Thread(target=lambda: said.extend(iter(router.stderr.readline, "")),

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
-import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,17 +29,12 @@ from swarmlink.security.credentials import (
 )
 from swarmlink.transport.zenoh_bus import PeerBus, Router, state_key, zenoh_config
 from swarmlink.transport.zenoh_security import secure_config
-from waiting import wait_until  # tests/ is on sys.path (tests/conftest.py)
+from ports import free_tcp_port  # tests/ is on sys.path (tests/conftest.py)
+from waiting import wait_until
 
 SWARM = "sectest"
 IDS = ("r1", "r2", "r3")
 TIMEOUT_S = 15.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def state_of(sender: str, seq: int, **changes: object) -> AgentState:
@@ -60,14 +54,14 @@ class Swarm:
 
     def config(self, identity: str, *, layout: CredentialLayout | None = None,
                listen: bool = True, mode: str | None = None, secure: bool = True) -> zenoh.Config:
-        listen_on = [f"tls/127.0.0.1:{free_port()}"] if listen else []
+        listen_on = [f"tls/127.0.0.1:{free_tcp_port()}"] if listen else []
         config = zenoh_config([self.endpoint] if self.endpoint else [], listen_on, None, mode=mode)
         if secure:
             secure_config(config, layout or self.creds, identity, SWARM, IDS)
         return config
 
     def hub(self, agent_id: str) -> PeerBus:
-        port = free_port()
+        port = free_tcp_port()
         config = zenoh_config([], [f"tls/127.0.0.1:{port}"], None)
         secure_config(config, self.creds, agent_id, SWARM, IDS)
         bus = self._bus(agent_id, config)
@@ -174,7 +168,7 @@ def test_the_monitors_credentials_publish_nothing(swarm):
 
 
 def test_a_router_relays_only_what_the_sender_may_say(swarm, creds):
-    router_port = free_port()
+    router_port = free_tcp_port()
     router_config = zenoh_config([], [f"tls/127.0.0.1:{router_port}"], None, mode="router")
     secure_config(router_config, creds, ROUTER_IDENTITY, SWARM, IDS)
     router = swarm.raw(router_config)

@@ -12,7 +12,6 @@ import dataclasses
 import json
 import logging
 import math
-import socket
 import threading
 import time
 from collections.abc import Callable, Collection, Iterator
@@ -33,26 +32,12 @@ from swarmlink.transport.zenoh_bus import (
     state_key,
     zenoh_config,
 )
+from ports import free_tcp_port  # tests/ is on sys.path (tests/conftest.py)
+from waiting import wait_until
 
 SWARM = "itest"
 TIMEOUT_S = 15.0
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
-
-
-def wait_until(predicate: Callable[[], object], timeout_s: float = TIMEOUT_S, *, what: str) -> None:
-    """Poll ``predicate`` until it is true; fail naming ``what`` if ``timeout_s`` runs out."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            pytest.fail(f"still false after {timeout_s} s: {what}")
-        time.sleep(0.02)
-
-
-def free_port() -> int:
-    """A port the OS just gave us (it may be taken again before we bind; callers retry)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def state_of(sender: str, seq: int, **changes: object) -> AgentState:
@@ -100,7 +85,7 @@ class Net:
     def hub(self, agent_id: str | None = "hub", **kwargs: object) -> PeerBus:
         """The first bus: listens on a free port, which becomes ``self.endpoint``."""
         for _ in range(5):
-            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
             try:
                 bus = self._bus(agent_id, zenoh_config([], [endpoint], None), **kwargs)
             except BusConfigError as exc:
@@ -191,11 +176,11 @@ def test_agents_receive_each_others_states_and_a_monitor_sees_everyone(net: Net)
             and set(monitor.snapshot()) == expected_everywhere
         )
 
-    wait_until(all_received, what="every agent has the other two states, the monitor all three")
+    wait_until(all_received, TIMEOUT_S, what="every agent has the other two states, the monitor all three")
 
     send_b = senders["b"]
     wait_until(lambda: send_b(phase="takeoff", degraded=True)
-               and monitor.snapshot()["b"].state.phase == "takeoff", what="monitor has b's takeoff")
+               and monitor.snapshot()["b"].state.phase == "takeoff", TIMEOUT_S, what="monitor has b's takeoff")
     kept = monitor.snapshot()["b"].state
     assert kept == send_b.sent[kept.seq]
     assert kept.degraded
@@ -207,18 +192,18 @@ def test_agents_receive_each_others_states_and_a_monitor_sees_everyone(net: Net)
 def test_a_late_monitor_sees_existing_tokens_and_a_closed_session_disappears(net: Net):
     a = net.hub("a")
     b = net.bus("b")
-    wait_until(lambda: a.alive_ids() >= {"a", "b"}, what="a sees both tokens")
+    wait_until(lambda: a.alive_ids() >= {"a", "b"}, TIMEOUT_S, what="a sees both tokens")
 
     monitor = net.bus(None)  # joins after both tokens exist: liveliness history reports them
-    wait_until(lambda: monitor.alive_ids() == {"a", "b"}, what="monitor sees a and b alive")
+    wait_until(lambda: monitor.alive_ids() == {"a", "b"}, TIMEOUT_S, what="monitor sees a and b alive")
     send_b = Sender(b)
-    wait_until(lambda: send_b() and "b" in monitor.snapshot(), what="monitor gets b's state")
+    wait_until(lambda: send_b() and "b" in monitor.snapshot(), TIMEOUT_S, what="monitor gets b's state")
     now_s = MonotonicClock().monotonic_s()
     assert monitor.is_fresh("b", now_s, stale_after_s=60.0)
 
     b.close()
-    wait_until(lambda: "b" not in monitor.alive_ids(), what="b's token gone after b closed")
-    wait_until(lambda: "b" not in a.alive_ids(), what="a also sees b leave")
+    wait_until(lambda: "b" not in monitor.alive_ids(), TIMEOUT_S, what="b's token gone after b closed")
+    wait_until(lambda: "b" not in a.alive_ids(), TIMEOUT_S, what="a also sees b leave")
     # The last state is kept, but without a token b is stale however recent that state is.
     assert "b" in monitor.snapshot()
     assert not monitor.is_fresh("b", MonotonicClock().monotonic_s(), stale_after_s=60.0)
@@ -233,7 +218,7 @@ def test_a_neighbour_goes_stale_when_its_last_state_is_older_than_stale_after(ne
     a = net.hub("a", clock=clock)
     b = net.bus("b")
     send_b = Sender(b)
-    wait_until(lambda: send_b() and a.is_fresh("b", 100.0, 1.0), what="a has a fresh state of b")
+    wait_until(lambda: send_b() and a.is_fresh("b", 100.0, 1.0), TIMEOUT_S, what="a has a fresh state of b")
     assert a.snapshot()["b"].received_monotonic_s == 100.0  # stamped with the injected clock
 
     assert a.is_fresh("b", now_s=101.0, stale_after_s=1.0)  # exactly stale_after_s: still fresh
@@ -243,7 +228,7 @@ def test_a_neighbour_goes_stale_when_its_last_state_is_older_than_stale_after(ne
     assert not a.is_fresh("nobody", 100.0, 1.0)
 
     clock.advance(5.0)
-    wait_until(lambda: send_b() and a.snapshot()["b"].received_monotonic_s == 105.0,
+    wait_until(lambda: send_b() and a.snapshot()["b"].received_monotonic_s == 105.0, TIMEOUT_S,
                what="a new state of b is stamped at the new time")
     assert a.is_fresh("b", now_s=105.5, stale_after_s=1.0)
 
@@ -258,7 +243,7 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
     a = net.hub("a", clock=clock)
     b = net.bus("b", subscribe=False)
     send_b = Sender(b)
-    wait_until(lambda: send_b() and "b" in a.snapshot(), what="a receives b")
+    wait_until(lambda: send_b() and "b" in a.snapshot(), TIMEOUT_S, what="a receives b")
 
     attacker = net.raw_session()
     # BLOCK: a burst of puts right after a link comes up can overflow Zenoh's queue under the
@@ -270,7 +255,7 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
         f"swarmlink/{SWARM}/agent/not.an.id/state", congestion_control=block
     )
     for publisher in (on_b, on_a, on_bad_key):
-        wait_until(lambda: publisher.matching_status.matching, what=f"{publisher.key_expr} reaches a")
+        wait_until(lambda: publisher.matching_status.matching, TIMEOUT_S, what=f"{publisher.key_expr} reaches a")
 
     valid = json.loads(encode_state(state_of("b", 1)))
     hostile = {
@@ -291,10 +276,10 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
 
     expected = {reason: len(payloads) for reason, payloads in hostile.items()}
     expected.update(own_id=1, bad_key=1)
-    wait_until(lambda: all(a.dropped[r] >= n for r, n in expected.items()),
+    wait_until(lambda: all(a.dropped[r] >= n for r, n in expected.items()), TIMEOUT_S,
                what=f"drop counters reach {expected}; now {a.dropped}")
     mark = send_b.seq
-    wait_until(lambda: send_b() and a.snapshot()["b"].state.seq > mark,
+    wait_until(lambda: send_b() and a.snapshot()["b"].state.seq > mark, TIMEOUT_S,
                what="b's states keep arriving after the attack")
 
     dropped = a.dropped
@@ -313,8 +298,8 @@ def test_bad_messages_are_dropped_and_counted_while_good_ones_keep_flowing(
 
     clock.advance(5.0)  # the next drop from b is due a WARNING, with what piled up meanwhile
     on_b.put(b"again")
-    wait_until(lambda: a.dropped["decode"] == 4, what="the fourth decode drop")
-    wait_until(lambda: len([r for r in caplog.records if "from 'b'" in r.getMessage()]) == 2,
+    wait_until(lambda: a.dropped["decode"] == 4, TIMEOUT_S, what="the fourth decode drop")
+    wait_until(lambda: len([r for r in caplog.records if "from 'b'" in r.getMessage()]) == 2, TIMEOUT_S,
                what="a second warning about b")
     second = [r.getMessage() for r in caplog.records if "from 'b'" in r.getMessage()][-1]
     # b's 8 hostile messages plus "again", less the one already reported in the first warning.
@@ -327,8 +312,8 @@ def test_only_the_given_peers_are_kept_when_a_peer_list_is_given(net: Net):
     b, stranger = net.bus("b", subscribe=False), net.bus("zz", subscribe=False)
     send_b, send_stranger = Sender(b), Sender(stranger)
     wait_until(lambda: send_b() and send_stranger() and "b" in a.snapshot()
-               and a.dropped["unknown_sender"] > 0, what="b kept and the stranger dropped")
-    wait_until(lambda: "b" in a.alive_ids(), what="b's token tracked")
+               and a.dropped["unknown_sender"] > 0, TIMEOUT_S, what="b kept and the stranger dropped")
+    wait_until(lambda: "b" in a.alive_ids(), TIMEOUT_S, what="b's token tracked")
     assert set(a.snapshot()) == {"b"}
     assert a.alive_ids() <= {"a", "b"}
 
@@ -337,19 +322,19 @@ def test_a_restarted_sender_is_accepted_although_its_seq_starts_over(net: Net):
     a = net.hub("a")
     first = Sender(net.bus("b", subscribe=False))
     first.seq = 100
-    wait_until(lambda: first() and "b" in a.snapshot(), what="a has the first b's state")
+    wait_until(lambda: first() and "b" in a.snapshot(), TIMEOUT_S, what="a has the first b's state")
     assert a.snapshot()["b"].state.seq > 100
     first.bus.close()
-    wait_until(lambda: "b" not in a.alive_ids(), what="the first b left")
+    wait_until(lambda: "b" not in a.alive_ids(), TIMEOUT_S, what="the first b left")
 
     second = net.bus("b", subscribe=False)
     # Its token coming back is what tells a that b restarted (PeerBus rule 2); a state that
     # reached a before it would be judged against the first b's, as stale_seq.
-    wait_until(lambda: "b" in a.alive_ids(), what="the restarted b's token reaches a")
+    wait_until(lambda: "b" in a.alive_ids(), TIMEOUT_S, what="the restarted b's token reaches a")
     restarted = Sender(second)
-    wait_until(lambda: restarted() and a.snapshot()["b"].state.seq < 100,
+    wait_until(lambda: restarted() and a.snapshot()["b"].state.seq < 100, TIMEOUT_S,
                what="a takes the restarted b's low seq")
-    wait_until(lambda: a.is_fresh("b", MonotonicClock().monotonic_s(), 60.0),
+    wait_until(lambda: a.is_fresh("b", MonotonicClock().monotonic_s(), 60.0), TIMEOUT_S,
                what="the restarted b is fresh (new token, new state)")
     assert a.dropped["stale_seq"] == 0
 
@@ -370,8 +355,8 @@ def test_the_router_joins_sessions_that_know_only_the_router(net: Net, mode: str
         send_b()
         return "b" in a.snapshot() and "a" in b.snapshot() and set(monitor.snapshot()) == {"a", "b"}
 
-    wait_until(exchanged, what=f"{mode}s exchange states through the router")
-    wait_until(lambda: monitor.alive_ids() == {"a", "b"}, what="monitor sees both tokens")
+    wait_until(exchanged, TIMEOUT_S, what=f"{mode}s exchange states through the router")
+    wait_until(lambda: monitor.alive_ids() == {"a", "b"}, TIMEOUT_S, what="monitor sees both tokens")
     if mode == "client":
         # Clients have one link, to the router: everything above was relayed by it.
         assert a.session.info.peers_zid() == []
@@ -405,11 +390,11 @@ def test_liveliness_keys_of_other_swarms_and_tokens_by_raw_sessions_are_tracked_
     raw = net.raw_session()
     token = raw.liveliness().declare_token(alive_key(SWARM, "x"))
     other = raw.liveliness().declare_token(alive_key("other-swarm", "y"))
-    wait_until(lambda: "x" in a.alive_ids(), what="a sees x's token")
+    wait_until(lambda: "x" in a.alive_ids(), TIMEOUT_S, what="a sees x's token")
     assert "y" not in a.alive_ids()
     token.undeclare()
     other.undeclare()
-    wait_until(lambda: "x" not in a.alive_ids(), what="x's token gone after undeclare")
+    wait_until(lambda: "x" not in a.alive_ids(), TIMEOUT_S, what="x's token gone after undeclare")
 
 
 # -- wake: an agent steps the moment a graph neighbour has news, not at its next tick --
@@ -417,7 +402,7 @@ def test_liveliness_keys_of_other_swarms_and_tokens_by_raw_sessions_are_tracked_
 
 def joined_and_woken(bus: PeerBus, sender: str) -> None:
     """Wait until ``bus`` tracks ``sender``'s token and its join set ``wake``; then clear it."""
-    wait_until(lambda: sender in bus.alive_ids() and bus.wake.is_set(),
+    wait_until(lambda: sender in bus.alive_ids() and bus.wake.is_set(), TIMEOUT_S,
                what=f"{sender}'s token seen and wake set by its arrival")
     bus.wake.clear()
 
@@ -437,7 +422,7 @@ def latest_state_arrived(bus: PeerBus, send: Sender, *, digest: bool = False) ->
             time.sleep(0.005)
         return False  # lost under the DROP policy: send the next one
 
-    wait_until(arrived, what=f"{bus.agent_id} keeps {sender}'s latest state")
+    wait_until(arrived, TIMEOUT_S, what=f"{bus.agent_id} keeps {sender}'s latest state")
     return send.sent[send.seq]
 
 
@@ -449,12 +434,12 @@ def test_wake_is_set_by_a_wake_on_neighbours_token_and_each_new_state(net: Net):
     joined_and_woken(a, "b")  # the token coming is news too
 
     send_b = Sender(b)
-    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set by b's state")
+    wait_until(lambda: send_b() and a.wake.wait(0.05), TIMEOUT_S, what="wake set by b's state")
     # The state is stored before wake is set, so a reader woken by it finds the state.
     first = a.snapshot()["b"].state.seq
     assert first in send_b.sent
     a.wake.clear()
-    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set again by b's next state")
+    wait_until(lambda: send_b() and a.wake.wait(0.05), TIMEOUT_S, what="wake set again by b's next state")
     assert a.snapshot()["b"].state.seq > first
 
 
@@ -466,14 +451,14 @@ def test_wake_is_not_set_by_a_sender_outside_wake_on(net: Net):
     c = net.bus("c", subscribe=False)
     send_c = Sender(c)
     wait_until(lambda: send_c() and "c" in a.snapshot() and "c" in a.alive_ids()
-               and a.snapshot()["c"].state.seq >= 5, what="a has several of c's states and its token")
+               and a.snapshot()["c"].state.seq >= 5, TIMEOUT_S, what="a has several of c's states and its token")
     assert not a.wake.is_set(), "c is not a graph neighbour of a: its news must not wake a"
     c.close()
-    wait_until(lambda: "c" not in a.alive_ids(), what="c's token gone")
+    wait_until(lambda: "c" not in a.alive_ids(), TIMEOUT_S, what="c's token gone")
     assert not a.wake.is_set(), "nor must c leaving"
 
     send_b = Sender(b)  # the control: the same bus does wake on b
-    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set by b's state")
+    wait_until(lambda: send_b() and a.wake.wait(0.05), TIMEOUT_S, what="wake set by b's state")
 
 
 def test_wake_is_not_set_by_rejected_or_stale_messages_from_a_wake_on_sender(net: Net):
@@ -489,7 +474,7 @@ def test_wake_is_not_set_by_rejected_or_stale_messages_from_a_wake_on_sender(net
     attacker = net.raw_session()
     on_b = attacker.declare_publisher(state_key(SWARM, "b"),
                                       congestion_control=zenoh.CongestionControl.BLOCK)
-    wait_until(lambda: on_b.matching_status.matching, what="the attacker's publisher reaches a")
+    wait_until(lambda: on_b.matching_status.matching, TIMEOUT_S, what="the attacker's publisher reaches a")
     valid = json.loads(encode_state(state_of("b", 10**6)))
     hostile = {
         "decode": [b"\xff\xfe", b"{not json"],
@@ -505,13 +490,13 @@ def test_wake_is_not_set_by_rejected_or_stale_messages_from_a_wake_on_sender(net
             on_b.put(payload)
     expected = {reason: len(payloads) for reason, payloads in hostile.items()}
     # The wake decision for a message is made before it is counted as dropped.
-    wait_until(lambda: all(a.dropped[r] >= n for r, n in expected.items()),
+    wait_until(lambda: all(a.dropped[r] >= n for r, n in expected.items()), TIMEOUT_S,
                what=f"drop counters reach {expected}; now {a.dropped}")
     assert {r: a.dropped[r] for r in expected} == expected
     assert not a.wake.is_set(), f"a rejected or stale message is no news; kept {a.snapshot()['b'].state}"
     assert a.snapshot()["b"].state == kept
 
-    wait_until(lambda: send_b() and a.wake.wait(0.05), what="b's real next state still wakes a")
+    wait_until(lambda: send_b() and a.wake.wait(0.05), TIMEOUT_S, what="b's real next state still wakes a")
     assert a.snapshot()["b"].state.seq > kept.seq
 
 
@@ -521,7 +506,7 @@ def test_wake_is_set_when_a_wake_on_neighbours_bus_closes(net: Net):
     b = net.bus("b", subscribe=False)
     joined_and_woken(a, "b")
     b.close()
-    wait_until(lambda: a.wake.is_set(), what="wake set by b's token going away")
+    wait_until(lambda: a.wake.is_set(), TIMEOUT_S, what="wake set by b's token going away")
     assert "b" not in a.alive_ids()
 
 
@@ -538,14 +523,14 @@ def test_a_watching_bus_hears_watched_agents_at_full_rate_and_the_others_only_by
     monitor = net.bus(None)  # the control: it hears c's full-rate states, so they are sent
     send_b, send_c = Sender(b), Sender(c)
 
-    wait_until(lambda: send_b() and "b" in w.snapshot(), what="w gets b's full-rate states")
+    wait_until(lambda: send_b() and "b" in w.snapshot(), TIMEOUT_S, what="w gets b's full-rate states")
     assert w.snapshot()["b"].state == send_b.sent[w.snapshot()["b"].state.seq]
     wait_until(lambda: send_c() and "c" in monitor.snapshot()
-               and monitor.snapshot()["c"].state.seq >= 5, what="c's full-rate states flow")
+               and monitor.snapshot()["c"].state.seq >= 5, TIMEOUT_S, what="c's full-rate states flow")
     assert send_c.digest_seqs == set()
     assert "c" not in w.snapshot(), "w does not watch c: c's full-rate states are not for it"
 
-    wait_until(lambda: send_c(digest=True) and "c" in w.snapshot(), what="w gets c's digest")
+    wait_until(lambda: send_c(digest=True) and "c" in w.snapshot(), TIMEOUT_S, what="w gets c's digest")
     kept = w.snapshot()["c"].state
     assert kept.seq in send_c.digest_seqs
     assert kept == send_c.sent[kept.seq]
@@ -558,7 +543,7 @@ def test_a_watching_bus_hears_watched_agents_at_full_rate_and_the_others_only_by
     for _ in range(10):
         send_c()
     mark = send_c.seq
-    wait_until(lambda: send_c(digest=True) and w.snapshot()["c"].state.seq > mark,
+    wait_until(lambda: send_c(digest=True) and w.snapshot()["c"].state.seq > mark, TIMEOUT_S,
                what="w gets c's next digest")
     assert w.snapshot()["c"].state.seq in send_c.digest_seqs
     assert w.received - received_before <= len(send_c.digest_seqs) - digests_before, (
@@ -573,13 +558,13 @@ def test_a_watched_agents_digest_copy_is_not_stored_twice_nor_counted_as_dropped
     b = net.bus("b", subscribe=False)
     x = net.bus("x", watch=[])  # the control: hears b only through b's digests
     send_b = Sender(b)
-    wait_until(lambda: send_b(digest=True) and "b" in w.snapshot() and "b" in x.snapshot(),
+    wait_until(lambda: send_b(digest=True) and "b" in w.snapshot() and "b" in x.snapshot(), TIMEOUT_S,
                what="w and x both get b's states")
     latest_state_arrived(w, send_b, digest=True)  # no state of b's still in flight to w
 
     received_before, mark = w.received, send_b.seq
     wait_until(lambda: send_b(digest=True) and w.snapshot()["b"].state.seq > mark
-               and x.snapshot()["b"].state.seq > mark, what="b's copies reach w and x")
+               and x.snapshot()["b"].state.seq > mark, TIMEOUT_S, what="b's copies reach w and x")
     # A state without a digest after them: on b's link to w every digest copy sent so far has
     # now been delivered, so an undue stale_seq (the copy of a state w kept) would be counted.
     last = latest_state_arrived(w, send_b)
@@ -607,7 +592,7 @@ def test_bad_digests_from_unwatched_senders_are_dropped_and_counted_and_the_bus_
         colocated = net.on(shared, "v", watch=["b"])
     b, c = net.bus("b", subscribe=False), net.bus("c", subscribe=False)
     send_b, send_c = Sender(b), Sender(c)
-    wait_until(lambda: send_b() and send_c(digest=True) and set(w.snapshot()) == {"b", "c"},
+    wait_until(lambda: send_b() and send_c(digest=True) and set(w.snapshot()) == {"b", "c"}, TIMEOUT_S,
                what="w has b's state and c's digest")
     kept_b, kept_c = latest_state_arrived(w, send_b), latest_state_arrived(w, send_c, digest=True)
 
@@ -620,7 +605,7 @@ def test_bad_digests_from_unwatched_senders_are_dropped_and_counted_and_the_bus_
         f"swarmlink/{SWARM}/agent/not.an.id/digest", congestion_control=block
     )
     for publisher in (on_c, on_b, on_w, on_bad_key):
-        wait_until(lambda: publisher.matching_status.matching, what=f"{publisher.key_expr} reaches w")
+        wait_until(lambda: publisher.matching_status.matching, TIMEOUT_S, what=f"{publisher.key_expr} reaches w")
 
     # On a watched sender's digest key anything is ignored, unread and uncounted: w takes b's
     # full-rate states, not b's digests (even a newer, valid one).
@@ -643,12 +628,12 @@ def test_bad_digests_from_unwatched_senders_are_dropped_and_counted_and_the_bus_
 
     expected = {reason: len(payloads) for reason, payloads in hostile.items()}
     expected.update(own_id=1, bad_key=1)
-    wait_until(lambda: all(w.dropped[r] >= n for r, n in expected.items()),
+    wait_until(lambda: all(w.dropped[r] >= n for r, n in expected.items()), TIMEOUT_S,
                what=f"drop counters reach {expected}; now {w.dropped}")
     dropped = w.dropped
     assert {r: n for r, n in dropped.items() if n} == expected
     if colocated is not None:
-        wait_until(lambda: colocated.dropped["bad_key"] >= 1, what="v takes in the bad key too")
+        wait_until(lambda: colocated.dropped["bad_key"] >= 1, TIMEOUT_S, what="v takes in the bad key too")
         assert {r: n for r, n in colocated.dropped.items() if n} == {
             r: n for r, n in expected.items() if r != "own_id"}
     assert w.snapshot()["b"].state == kept_b, "b's digest key is not where w hears b"
@@ -656,9 +641,9 @@ def test_bad_digests_from_unwatched_senders_are_dropped_and_counted_and_the_bus_
     assert set(w.snapshot()) == {"b", "c"}
 
     # The bus keeps working: both kinds of news still come in, and nothing more is dropped.
-    wait_until(lambda: send_c(digest=True) and w.snapshot()["c"].state.seq > kept_c.seq,
+    wait_until(lambda: send_c(digest=True) and w.snapshot()["c"].state.seq > kept_c.seq, TIMEOUT_S,
                what="c's real digests still arrive")
-    wait_until(lambda: send_b() and w.snapshot()["b"].state.seq > kept_b.seq,
+    wait_until(lambda: send_b() and w.snapshot()["b"].state.seq > kept_b.seq, TIMEOUT_S,
                what="b's full-rate states still arrive")
     assert w.dropped == dropped
 
@@ -668,7 +653,7 @@ def test_a_digest_from_a_sender_outside_peers_is_dropped_as_unknown_sender(net: 
     c, stranger = net.bus("c", subscribe=False), net.bus("zz", subscribe=False)
     send_c, send_stranger = Sender(c), Sender(stranger)
     wait_until(lambda: send_c(digest=True) and send_stranger(digest=True) and "c" in w.snapshot()
-               and w.dropped["unknown_sender"] > 0, what="c's digest kept, the stranger's dropped")
+               and w.dropped["unknown_sender"] > 0, TIMEOUT_S, what="c's digest kept, the stranger's dropped")
     assert set(w.snapshot()) == {"c"}
     assert {r for r, n in w.dropped.items() if n} == {"unknown_sender"}
 
@@ -677,7 +662,7 @@ def test_a_monitor_takes_every_full_rate_state_and_does_not_subscribe_to_digests
     monitor = net.hub(None)
     b, c = net.bus("b", subscribe=False), net.bus("c", subscribe=False)
     send_b, send_c = Sender(b), Sender(c)
-    wait_until(lambda: send_b() and send_c() and set(monitor.snapshot()) == {"b", "c"},
+    wait_until(lambda: send_b() and send_c() and set(monitor.snapshot()) == {"b", "c"}, TIMEOUT_S,
                what="the monitor gets b's and c's full-rate states")
     # Publishing the digest too changes nothing for a monitor: one state, nothing counted.
     latest_state_arrived(monitor, send_b, digest=True)
@@ -687,19 +672,19 @@ def test_a_monitor_takes_every_full_rate_state_and_does_not_subscribe_to_digests
     block = zenoh.CongestionControl.BLOCK
     on_digest = raw.declare_publisher(digest_key(SWARM, "d"), congestion_control=block)
     on_state = raw.declare_publisher(state_key(SWARM, "e"), congestion_control=block)
-    wait_until(lambda: on_state.matching_status.matching, what="the raw state publisher reaches the monitor")
+    wait_until(lambda: on_state.matching_status.matching, TIMEOUT_S, what="the raw state publisher reaches the monitor")
     assert not on_digest.matching_status.matching, "nobody subscribes to digests: the monitor does not"
 
     x = net.bus("x", watch=[])  # the control: hears the raw digests
-    wait_until(lambda: on_digest.matching_status.matching, what="the raw digest publisher reaches x")
+    wait_until(lambda: on_digest.matching_status.matching, TIMEOUT_S, what="the raw digest publisher reaches x")
     seqs = iter(range(1, 10**6))
-    wait_until(lambda: on_digest.put(encode_state(state_of("d", next(seqs)))) or "d" in x.snapshot(),
+    wait_until(lambda: on_digest.put(encode_state(state_of("d", next(seqs)))) or "d" in x.snapshot(), TIMEOUT_S,
                what="x keeps d's digest")
     on_digest.put(b"{not json")
-    wait_until(lambda: x.dropped["decode"] == 1, what="x counts the garbage digest")
+    wait_until(lambda: x.dropped["decode"] == 1, TIMEOUT_S, what="x counts the garbage digest")
     # Then a state: on the raw session's link to the monitor, it comes after every digest.
     wait_until(lambda: on_state.put(encode_state(state_of("e", next(seqs))))
-               or "e" in monitor.snapshot(), what="the monitor keeps e's full-rate state")
+               or "e" in monitor.snapshot(), TIMEOUT_S, what="the monitor keeps e's full-rate state")
 
     assert set(monitor.snapshot()) == {"b", "c", "e"}, "d sent only digests"
     assert no_drops(monitor), monitor.dropped
@@ -711,7 +696,7 @@ def test_states_returns_the_newest_state_of_just_the_requested_senders_that_have
     net.bus("d", subscribe=False)  # alive, but publishes nothing
     send_b, send_c = Sender(b), Sender(c)
     wait_until(lambda: send_b() and send_c(digest=True) and set(w.snapshot()) == {"b", "c"}
-               and "d" in w.alive_ids(), what="w has b's and c's states and d's token")
+               and "d" in w.alive_ids(), TIMEOUT_S, what="w has b's and c's states and d's token")
     last_b = latest_state_arrived(w, send_b)
     last_c = latest_state_arrived(w, send_c, digest=True)
 
@@ -744,7 +729,7 @@ def test_queued_samples_are_taken_in_at_a_read_and_a_monitor_cannot_wake(net: Ne
         monitor.wake_on({"b"})
     x = net.bus("x", watch=[])
     b = net.bus("b", subscribe=False)
-    wait_until(lambda: "b" in x.alive_ids() and "b" in monitor.alive_ids(), what="b's token seen")
+    wait_until(lambda: "b" in x.alive_ids() and "b" in monitor.alive_ids(), TIMEOUT_S, what="b's token seen")
     for seq in range(1, 201):
         b.publish(state_of("b", seq), digest=True)
     seqs = iter(range(201, 10**6))
@@ -758,7 +743,7 @@ def test_queued_samples_are_taken_in_at_a_read_and_a_monitor_cannot_wake(net: Ne
         b.publish(state_of("b", last[0]), digest=True)
         return False
 
-    wait_until(both_hold_the_last, what="x and the monitor hold b's last state")
+    wait_until(both_hold_the_last, TIMEOUT_S, what="x and the monitor hold b's last state")
     assert no_drops(x) and no_drops(monitor), (x.dropped, monitor.dropped)
 
 
@@ -787,10 +772,10 @@ def test_buses_on_a_shared_session_hear_each_other_as_separate_sessions_would(ne
     assert "b" not in b.snapshot() and "a" not in a.snapshot(), "our own states never come back"
 
     # The rest of the swarm hears every bus of the process through the one session.
-    wait_until(lambda: send_a() and send_b() and {"a", "b"} <= set(monitor.snapshot()),
+    wait_until(lambda: send_a() and send_b() and {"a", "b"} <= set(monitor.snapshot()), TIMEOUT_S,
                what="the monitor hears a and b")
-    wait_until(lambda: monitor.alive_ids() >= {"a", "b", "c"}, what="the monitor sees three tokens")
-    wait_until(lambda: a.alive_ids() >= {"a", "b", "c"}, what="a sees its co-located buses' tokens")
+    wait_until(lambda: monitor.alive_ids() >= {"a", "b", "c"}, TIMEOUT_S, what="the monitor sees three tokens")
+    wait_until(lambda: a.alive_ids() >= {"a", "b", "c"}, TIMEOUT_S, what="a sees its co-located buses' tokens")
     kept = monitor.snapshot()["a"].state
     assert kept == send_a.sent[kept.seq]
     for bus in (a, b, c, monitor):
@@ -803,10 +788,10 @@ def test_a_remote_agent_reaches_every_bus_of_a_shared_session_and_hears_them(net
     a = net.on(shared, "a", watch=["r"])
     c = net.on(shared, "c", watch=[])
     send_r, send_a = Sender(shared_hub), Sender(a)
-    wait_until(lambda: send_r(digest=True) and "r" in a.snapshot() and "r" in c.snapshot(),
+    wait_until(lambda: send_r(digest=True) and "r" in a.snapshot() and "r" in c.snapshot(), TIMEOUT_S,
                what="both buses of the shared session get r's states")
     assert c.snapshot()["r"].state.seq in send_r.digest_seqs
-    wait_until(lambda: send_a() and "a" in shared_hub.snapshot(), what="r gets a's full-rate states")
+    wait_until(lambda: send_a() and "a" in shared_hub.snapshot(), TIMEOUT_S, what="r gets a's full-rate states")
     for bus in (a, c, shared_hub):
         assert no_drops(bus), bus.dropped
 
@@ -817,15 +802,15 @@ def test_closing_one_bus_of_a_shared_session_ends_its_token_and_leaves_the_other
     a = net.on(shared, "a", watch=["b"])
     b = net.on(shared, "b", watch=["a"])
     a.wake_on(["b"])
-    wait_until(lambda: monitor.alive_ids() >= {"a", "b"}, what="the monitor sees a and b")
+    wait_until(lambda: monitor.alive_ids() >= {"a", "b"}, TIMEOUT_S, what="the monitor sees a and b")
     a.wake.clear()
 
     b.close()
-    wait_until(lambda: "b" not in a.alive_ids(), what="a sees its co-located neighbour leave")
+    wait_until(lambda: "b" not in a.alive_ids(), TIMEOUT_S, what="a sees its co-located neighbour leave")
     assert a.wake.is_set(), "a neighbour's token going is news"
-    wait_until(lambda: "b" not in monitor.alive_ids(), what="the monitor sees b leave")
+    wait_until(lambda: "b" not in monitor.alive_ids(), TIMEOUT_S, what="the monitor sees b leave")
     send_a = Sender(a)
-    wait_until(lambda: send_a() and "a" in monitor.snapshot(), what="a still publishes")
+    wait_until(lambda: send_a() and "a" in monitor.snapshot(), TIMEOUT_S, what="a still publishes")
     assert not shared.session.is_closed(), "the session is the SharedSession's, not b's, to close"
 
 
@@ -856,17 +841,17 @@ def test_act_on_news_runs_on_zenohs_thread_after_the_state_is_kept_and_wake_stay
     a.act_on_news(handler)
     a.wake.clear()
     send_b = Sender(b)
-    wait_until(lambda: send_b() and len(seen) >= 3, what="the handler acts on b's states")
+    wait_until(lambda: send_b() and len(seen) >= 3, TIMEOUT_S, what="the handler acts on b's states")
     assert not a.wake.is_set(), "news the handler acted on wakes nobody"
     assert all(seq in send_b.sent for seq, _ in seen), "each call finds the state it was called for kept"
     assert [seq for seq, _ in seen] == sorted(seq for seq, _ in seen)
     assert threading.main_thread().name not in {name for _, name in seen}
 
     a.act_on_news(lambda: False)  # busy: the news falls back to wake
-    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set when the handler declines")
+    wait_until(lambda: send_b() and a.wake.wait(0.05), TIMEOUT_S, what="wake set when the handler declines")
     a.act_on_news(None)
     a.wake.clear()
-    wait_until(lambda: send_b() and a.wake.wait(0.05), what="wake set again without a handler")
+    wait_until(lambda: send_b() and a.wake.wait(0.05), TIMEOUT_S, what="wake set again without a handler")
 
 
 def test_act_on_news_is_not_called_for_states_handed_over_in_process(net: Net):

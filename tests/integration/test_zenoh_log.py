@@ -15,7 +15,6 @@ import json
 import logging
 import os
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -35,18 +34,13 @@ from swarmlink.transport.zenoh_log import (
     parse_line,
 )
 from swarmlink.transport.zenoh_security import secure_config
+from ports import free_tcp_port  # tests/ is on sys.path (tests/conftest.py)
 
 SWARM = "logtest"
 IDS = ("r1", "r2")
 RUN_TIMEOUT_S = 40.0
 REFUSALS = "swarmlink.transport.zenoh_log"
 INBOUND = "refused a link from a peer (Zenoh does not say which address)"
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 @pytest.fixture(scope="module")
@@ -107,9 +101,7 @@ log_like_the_cli()
 from swarmlink.transport.zenoh_log import install_zenoh_log_bridge
 bridge = install_zenoh_log_bridge(window_s=60.0)
 print(json.dumps({"started": True}))
-with socket.socket() as probe:
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
+port = CFG["listen_port"]
 listener = zenoh.open(secure_config(base("peer", listen=[f"tls/127.0.0.1:{port}"]), OURS, "r1",
                                     SWARM, IDS))
 os.write(1, b"not zenoh: a raw line on fd 1\n")  # someone else's: passes through unchanged
@@ -199,7 +191,8 @@ def test_inbound_refusals_are_logged_once_per_reason_and_the_listener_keeps_serv
     attacker = tmp_path / "attacker.py"
     attacker.write_text(ATTACKER)
     done = run_script(tmp_path, "listener", LISTENER,
-                      script_cfg(tmp_path, creds, attacker=str(attacker), rounds=rounds))
+                      script_cfg(tmp_path, creds, attacker=str(attacker), rounds=rounds,
+                                 listen_port=free_tcp_port()))
     report = f"stdout:\n{done.stdout[:3000]}\nstderr:\n{done.stderr}"
     assert done.returncode == 0, report
 
@@ -247,7 +240,7 @@ def our_listeners(creds) -> Iterator[list[str]]:
     endpoints = []
     try:
         for identity in IDS:
-            endpoint = f"tls/127.0.0.1:{free_port()}"
+            endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
             config = zenoh.Config()
             config.insert_json5("scouting/multicast/enabled", "false")
             config.insert_json5("listen/endpoints", json.dumps([endpoint]))

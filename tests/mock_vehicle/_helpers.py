@@ -16,12 +16,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ports import PX4_SITL_DEFAULT_PORTS, free_udp_port_block
+from waiting import wait_until  # tests/ is on sys.path (tests/conftest.py)
 
 __all__ = [
     "PX4_SITL_DEFAULT_PORTS",
@@ -33,38 +33,6 @@ __all__ = [
     "truth_for",
     "wait_until",
 ]
-
-
-
-def wait_until(
-    predicate: Callable[[], object],
-    timeout_s: float,
-    what: str,
-    poll_s: float = 0.02,
-    on_poll: Callable[[], None] | None = None,
-) -> object:
-    """Poll ``predicate`` until it returns a truthy value or ``timeout_s`` passes.
-
-    Args:
-        predicate: called repeatedly; its first truthy return value is returned.
-        timeout_s: deadline, seconds from now.
-        what: names the condition in the failure message ("vehicle 1 armed").
-        poll_s: pause between polls (also the granularity of ``on_poll``).
-        on_poll: called before each poll (pump a socket, stream setpoints, ...).
-
-    Raises:
-        AssertionError: if the deadline passes; the message says what was still false.
-    """
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if on_poll is not None:
-            on_poll()
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout_s:.1f} s waiting for: {what}")
-        time.sleep(poll_s)
 
 
 @dataclass

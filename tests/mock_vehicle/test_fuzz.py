@@ -178,7 +178,7 @@ class RawGcs:
             return predicate()
 
         try:
-            return wait_until(check, timeout_s, what, poll_s=0.005, on_poll=self.pump)
+            return wait_until(check, timeout_s, what, poll_s=0.005, pump=self.pump)
         except AssertionError as exc:
             raise AssertionError(f"{exc}; {'; '.join(str(l) for l in self.links)}") from None
 
