@@ -67,19 +67,6 @@ PENDING: frozenset[tuple[str, str]] = frozenset({
     ("swarmlink/transport/mavlink_link.py",
      '"""PX4\'s bytewise INT32 encoding: the int32\'s bytes read as the float field'
      ' (notes §7)."""'),
-    ("docs/mock-vehicle.md",
-     "Its reference is `../shared/px4-mavlink-notes.md` (section 14, real PX4 SITL, wins)."),
-    ("docs/mock-vehicle.md",
-     'The onboard set is the notes\' "recommended mock minimum" (§3) at its rates'
-     ' (GLOBAL_POSITION_INT'),
-    ("docs/px4.md",
-     "python bench/bench_px4_response.py --px4-sitl ../shared/px4-sitl --instance 7   # real PX4"),
-    ("docs/px4.md",
-     "python bench/bench_px4_parity.py --px4-sitl ../shared/px4-sitl --missions paper-fig3 "
-     "distance-3d --runs 2"),
-    ("docs/development.md",
-     "`.ci/run` sets it to `../shared/px4-sitl` when that folder exists, so CI flies real PX4."
-     " To run"),
 })
 
 
