@@ -11,7 +11,7 @@ namespace of its own (``tests/faults/_netns.py``), with nftables dropping N % of
 that arrives on any socket there, except MAVLink's (UDP to or from 14540-14599, the mock's
 ports): all Zenoh traffic, in both directions (router, agents and monitor all inside). The
 ideal mock keeps the vehicles out of it, so every difference from the 0 % run is the bus's.
-With ``--tcp-tuned`` the namespace runs with the TCP re-send timers the README gives a machine
+With ``--tcp-tuned`` the namespace runs with the TCP re-send timers docs/swarm-bus.md gives a machine
 on a lossy link (``swarmlink/transport/tcp_tuning.py``). With ``--px4-sitl DIR`` the vehicles are real PX4 SITL instances instead (``swarmlink run
 --px4-sitl``), and every PX4, MAVLink and SIH truth port is spared: still only Zenoh is lost.
 
@@ -25,7 +25,7 @@ Two profiles, side by side:
   1 ms off.
 
 And two buses (``--bus``): ``secure``, what ``swarmlink run`` flies by default (mutual TLS
-with the run's throw-away credentials and per-vehicle access control, README "Security"), and
+with the run's throw-away credentials and per-vehicle access control, docs/swarm-bus.md), and
 ``plain`` (``swarmlink run --insecure``: Zenoh over TCP, as before credentials existed).
 
 For each (mission, profile, bus, loss, run) it prints the exit code, ``ok``, the formation time

@@ -5,7 +5,7 @@ Run by hand; prints figures, asserts nothing:
     python bench/bench_formation_step.py
     python bench/bench_formation_step.py --sizes 30 50 --steps 5000
 
-What a live agent pays for each step of the law (README "Swarm size": an agent in formation steps
+What a live agent pays for each step of the law (docs/benchmarks.md, "Swarm size": an agent in formation steps
 2.5-2.8 times per tick): vehicle 0 of the ring that ``bench/bench_swarm.py`` flies, at its
 targets with 0.3 m of noise, every other vehicle moving at 1 m/s, builds the spheres of the
 vehicles near it (``vehicle_spheres``) and takes the step (``formation_step``), back to back.

@@ -10,7 +10,7 @@ seconds (both directions dropped by nftables, nobody told), heals, and waits for
 land. Per run it prints how many seconds after the heal v1 and its two ring neighbours resumed
 formation flight (each agent's first formation step after its wait, from its flight log), which
 vehicles waited at all (a gap of more than 0.25 s in formation steps), and the agents' exit codes.
-``--tcp-tuned`` gives every machine the TCP re-send timers the README gives a lossy link
+``--tcp-tuned`` gives every machine the TCP re-send timers docs/swarm-bus.md gives a lossy link
 (``swarmlink/transport/tcp_tuning.py``). Needs root and nftables; prints nothing it did not
 measure.
 """

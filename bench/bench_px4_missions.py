@@ -1,4 +1,4 @@
-"""The shipped missions on real PX4 SITL, judged on SIH's truth: what the README's "What holds on
+"""The shipped missions on real PX4 SITL, judged on SIH's truth: what the front page's (README.md) "What holds on
 real PX4" tables come from.
 
 Run by hand, one PX4 run at a time (PX4 instances 0..N-1 on PX4's own ports: nothing else may

@@ -5,7 +5,7 @@ Run by hand; prints figures, asserts nothing:
 
     python bench/bench_reaction_latency.py                       # 20 s plain, then 20 s secure
     python bench/bench_reaction_latency.py --seconds 60 --security off
-    python bench/bench_reaction_latency.py --seconds 20 --runs 3 # the README figure
+    python bench/bench_reaction_latency.py --seconds 20 --runs 3 # docs/benchmarks.md's figure
 
 One real agent (vehicle ``a`` of a two-vehicle relative-position mission) flies a real mock
 vehicle over MAVLink and hears its neighbour ``b`` over a real Zenoh session on loopback,
@@ -47,7 +47,7 @@ difference, and last::
 
     added p99 (secure - plain, publish -> setpoint): X.XXX ms (target < 1 ms)
 
-The README figure: ``python bench/bench_reaction_latency.py --seconds 20 --runs 3`` on an
+The figure in docs/benchmarks.md: ``python bench/bench_reaction_latency.py --seconds 20 --runs 3`` on an
 otherwise idle machine (six flights of about 35 s each).
 """
 

@@ -33,7 +33,7 @@ The error of vehicle ``sysid`` at time t (seconds since boot) is::
   weakly), and the two are not each other's integral and derivative: GNSS keeps correcting the
   position while the controller holds the erroneous velocity, so the vehicle truly wanders by
   ``-S_v y`` while its reported position follows the truth (within ``e_pos``). Measured with
-  ``bench/bench_px4_response.py`` (figures in the README).
+  ``bench/bench_px4_response.py`` (figures in docs/px4.md).
 * ``c(t)``, what the velocity estimate's error builds up in the position estimate (horizontal):
   ``c' = G e_vel_h - c / T`` with ``G = MOCK_EKF_VPOS_G``, ``T = MOCK_EKF_VPOS_T`` (``T`` = 0: none).
   EKF2 integrates its velocity and GNSS pulls the position back, so a velocity error that lasts

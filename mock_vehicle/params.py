@@ -177,7 +177,7 @@ def parse_param_assignment(text: str) -> tuple[str, float]:
         raise ValueError(f"--param must be NAME=VALUE; got {text!r}")
     definition = _DEFS_BY_NAME.get(name)
     if definition is None:
-        raise ValueError(f"--param {name}: unknown parameter (known: see README); got {text!r}")
+        raise ValueError(f"--param {name}: unknown parameter (known: docs/mock-vehicle.md, Parameters); got {text!r}")
     try:
         value = float(raw)
     except ValueError:

@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
         "for every vehicle, the router and the ground monitor")
     p_cred.add_argument("mission", metavar="MISSION", help="mission YAML file (its vehicle ids)")
     p_cred.add_argument("--out", required=True, metavar="DIR",
-                        help="the credentials folder to make (see 'Security' in the README)")
+                        help="the credentials folder to make (see docs/swarm-bus.md, Security)")
     p_cred.add_argument("--valid-days", type=float, default=365.0, metavar="DAYS",
                         help="how long the certificates are valid (default 365)")
     p_cred.add_argument("--host", action="append", default=None, metavar="NAME_OR_IP",
@@ -130,7 +130,7 @@ def _add_agent_parser(sub: Any) -> None:
     p.add_argument("--credentials", metavar="DIR",
                    help="the swarm's credentials folder (default: the mission's "
                    "security.credentials): every Zenoh link is then mutual TLS as this vehicle, "
-                   "with tls/ endpoints (README 'Security')")
+                   "with tls/ endpoints (docs/swarm-bus.md, Security)")
     p.add_argument("--insecure", action="store_true",
                    help="join a plain bus even though the mission names credentials (refused "
                    "when it sets security.required)")

@@ -16,7 +16,7 @@ at the start): the same law on the flow of a position hold, so the guard, the ap
 its push-back stay on. A zero-velocity hover is not a hold on a real vehicle: PX4 flies its
 velocity *estimate* to zero, and on PX4 SITL that estimate was 0.3-0.4 m/s off for seconds, so
 a vehicle hovering on stale neighbours truly lost 0.9 m of clearance in 3.3 s and went 0.32 m
-into an obstacle (README "The swarm bus under loss").
+into an obstacle (docs/swarm-bus.md#the-swarm-bus-under-loss).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The agent's flight phases and the table of the transitions between them.
 
-The sequence a vehicle flies (README, "The agent's flight")::
+The sequence a vehicle flies (docs/commands.md, swarmlink agent)::
 
     connect -> wait_healthy -> arm -> takeoff -> offboard -> barrier -> formation
             -> converged (hold_s) -> landing -> landed         (on_converged: land)
@@ -83,7 +83,7 @@ class IllegalTransition(RuntimeError):
 #: tolerance (V sums squared errors: 4x is twice the formation error). A real position estimate
 #: (PX4's EKF2, and the PX4-like mock's) puts noise of the tolerance's size on V: without a band,
 #: one noisy sample restarts the hold, and on PX4 SITL one paper-fig3 run in four never held
-#: 2 s (README, Real PX4 SITL).
+#: 2 s (docs/px4.md).
 CONVERGED_HYSTERESIS = 4.0
 
 #: ... and V must stay above the band this long [s] to end the hold: one noisy sample (or one

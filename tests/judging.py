@@ -31,7 +31,7 @@ def settling_fig3(tmp_path: Path) -> Path:
 
     The shipped 0.01 (in units of V: about 5 cm of formation error) is about the noise of
     PX4's position estimate: the reported V crosses it back and forth, and one run in four on
-    PX4 SITL never held it for ``hold_s`` (measured; the README's Real PX4 SITL section). 0.1 is
+    PX4 SITL never held it for ``hold_s`` (measured; docs/px4.md). 0.1 is
     about 15 cm.
     """
     return fig3_with(tmp_path, "{tolerance: 0.1, timeout_s: 90, hold_s: 1.0}", "fig3-settling.yaml")
@@ -50,7 +50,7 @@ def judge_fig3_run(mission: Mission, summary: dict[str, Any], truth_path: Path) 
     is the target shape; the summary's true figures are the truth file's; the obstacle made r1
     avoid it (true clearance below the trigger distance) and nobody entered it (true clearance
     positive: on PX4 SITL 13 runs of 13 since the velocity-bias correction, the least 0.26 m;
-    the README's "What holds on real PX4").
+    README.md's "What holds on real PX4").
     """
     n = len(mission.vehicles)
     assert summary["converged"] is True, summary

@@ -24,7 +24,7 @@ exactly over a sampled step). With margin > nu_max / rate_hz no sampled step fro
 reach a true sphere. Every velocity still has f_i^T p_i' >= 0, so V' <= 0 is kept.
 
 Approach cap (beyond the paper: vehicles that lag). A real multicopter follows a velocity
-setpoint like a first-order lag of time constant tau (PX4: about 0.6 s, README "How PX4
+setpoint like a first-order lag of time constant tau (PX4: about 0.6 s, docs/px4.md "How PX4
 follows a velocity setpoint") and knows its position only to within an error e. The
 law alone lets a vehicle arrive at the inflated surface at full speed; PX4 then carries it
 about nu_max tau further, past the margin. So every velocity is also scaled by a factor

@@ -7,7 +7,7 @@ up to ``tcp_rto_max`` (120 s). At 30 % random loss a segment is lost four times 
 once in a hundred, and the stall is then 3.2 s; a link cut for 10 s is heard again only at the
 next re-send, seconds after it healed. Both timers are per machine (per network namespace)
 sysctls on Linux 6.15 and later: ``LOSSY_LINK_SYSCTLS`` are the values measured best
-(``bench/bench_faults.py --tcp-tuned``, README "The swarm bus under loss"); 1000 ms is the
+(``bench/bench_faults.py --tcp-tuned``, docs/swarm-bus.md#the-swarm-bus-under-loss); 1000 ms is the
 lowest ``tcp_rto_max_ms`` the kernel accepts.
 
 This module only reads the timers and says what to set: changing a machine's TCP stack is the
@@ -36,7 +36,7 @@ def untuned_timers(proc_sys: Path = Path("/proc/sys")) -> dict[str, int]:
     """The timers of ``LOSSY_LINK_SYSCTLS`` that this machine sets higher, with their values.
 
     A timer the kernel does not have (not Linux, or older than 6.15) is left out: there is
-    nothing to read, and the README says what to do on such a kernel (``ip route ... rto_min``).
+    nothing to read, and docs/swarm-bus.md says what to do on such a kernel (``ip route ... rto_min``).
     """
     higher: dict[str, int] = {}
     for name, wanted in LOSSY_LINK_SYSCTLS.items():
@@ -58,7 +58,7 @@ def retransmit_advice(proc_sys: Path = Path("/proc/sys")) -> str | None:
     settings = " ".join(f"{name}={value}" for name, value in LOSSY_LINK_SYSCTLS.items())
     return (f"this machine's TCP re-send timers ({now}) let one lost segment stall the swarm "
             f"bus for seconds over a lossy radio; on a lossy link run 'sysctl -w {settings}' "
-            "(README \"The swarm bus under loss\")")
+            "(docs/swarm-bus.md, The swarm bus under loss)")
 
 
 def all_loopback(endpoints: Iterable[str]) -> bool:

@@ -201,7 +201,7 @@ LOSSY_LINK_SETTINGS: Final[dict[str, Any]] = {
 }
 """Zenoh settings for radio links, applied wherever a config file leaves Zenoh's default.
 
-Measured with nftables loss in network namespaces (README "The swarm bus under loss"): with
+Measured with nftables loss in network namespaces (docs/swarm-bus.md#the-swarm-bus-under-loss): with
 Zenoh's 10 s lease and 4 keep-alives per lease, 30 % random loss let links expire and
 liveliness tokens vanish (a neighbour "left" and everyone hovered); a 30 s lease with 10
 keep-alives (one every 3 s) kept every token. Shorter open/accept timeouts and a 0.25-1 s

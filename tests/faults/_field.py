@@ -3,7 +3,7 @@ a "companion computer" of its own (a network namespace), routers on machines of 
 joined by veth links into one bridge (``_netns.Lan``). Used by the fault tests and
 ``bench/bench_partition.py``.
 
-The bus is deployed as the README's "Security" says: one ``swarmlink credentials`` folder on
+The bus is deployed as docs/swarm-bus.md's "Security" says: one ``swarmlink credentials`` folder on
 the "ground station" (here ``out/credentials``), and on each machine a folder with only the
 swarm's CA certificate and that machine's own certificate and key (``out/creds-NAME``); every
 link is mutual TLS.
@@ -81,7 +81,7 @@ class Field:
         routers: names of the router machines; the first is the ground station, every other
             one connects to it.
         kinematics: the mock vehicles' (``ideal`` or ``px4``).
-        tune_tcp_for_loss: every machine runs with the README's TCP timers for a lossy link.
+        tune_tcp_for_loss: every machine runs with docs/swarm-bus.md's TCP timers for a lossy link.
     """
 
     def __init__(self, mission: Mission, out: Path, *, routers: Sequence[str] = ("ground", "relay"),

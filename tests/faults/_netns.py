@@ -51,7 +51,7 @@ def parse_bench_args(parser: argparse.ArgumentParser, prog: str) -> argparse.Nam
     """A fault bench's command line: ``parser``'s own flags plus ``--tcp-tuned``; None (after
     saying why on stderr, for exit code 2) where ``unavailable()`` says namespaces cannot be made."""
     parser.add_argument("--tcp-tuned", action="store_true",
-                        help="run with the TCP re-send timers the README gives a lossy link "
+                        help="run with the TCP re-send timers docs/swarm-bus.md gives a lossy link "
                              "(transport/tcp_tuning.py), set in the run's namespaces only")
     args = parser.parse_args()
     why_not = unavailable()
@@ -98,7 +98,7 @@ class Namespace:
         return subprocess.Popen(["ip", "netns", "exec", self.name, *argv], **kwargs)
 
     def tune_tcp_for_loss(self) -> list[str]:
-        """Set the TCP re-send timers the README tells a machine on a lossy link to run with
+        """Set the TCP re-send timers docs/swarm-bus.md tells a machine on a lossy link to run with
         (``tcp_tuning.LOSSY_LINK_SYSCTLS``; per namespace, so the host's own stay as they are),
         those this kernel has (Linux 6.15+); returns their names."""
         have = [k for k in LOSSY_LINK_SYSCTLS if (Path("/proc/sys") / k.replace(".", "/")).exists()]
@@ -143,7 +143,7 @@ class Lan:
     def __init__(self, hosts: Sequence[str], *, tune_tcp_for_loss: bool = False) -> None:
         self.names = tuple(hosts)
         self.tune_tcp = tune_tcp_for_loss
-        """Every host runs with the README's TCP timers for a lossy link (``Namespace``'s)."""
+        """Every host runs with docs/swarm-bus.md's TCP timers for a lossy link (``Namespace``'s)."""
         self.hosts: dict[str, Namespace] = {}
         self.address = {h: f"198.18.0.{10 + k}" for k, h in enumerate(self.names)}
         self._switch = Namespace()

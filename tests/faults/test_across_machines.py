@@ -10,9 +10,9 @@ One flight shows three things:
 * one vehicle's machine is cut off for 2 s during the formation (silently, at the switch):
   only it and its two ring neighbours hover, the others fly on;
 * after the heal it is heard again and everyone resumes within 1.25 s, and the swarm
-  converges and lands. Every machine runs with the TCP re-send timers the README gives a lossy
+  converges and lands. Every machine runs with the TCP re-send timers docs/swarm-bus.md gives a lossy
   link: the next re-send after the heal comes within their 1 s cap (the lowest the kernel
-  takes), where the kernel's own backoff made it 1.1-1.3 s (README "The swarm bus under loss").
+  takes), where the kernel's own backoff made it 1.1-1.3 s (docs/swarm-bus.md).
 """
 
 from __future__ import annotations

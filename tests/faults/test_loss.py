@@ -24,7 +24,7 @@ RUN_TIMEOUT_S = 240.0
 
 def test_at_30_percent_loss_every_vehicle_lands_clear_and_the_summary_says_what_it_missed(
         tmp_path: Path) -> None:
-    # The README's advice for a lossy radio: neighbours' states may be 2 s old before hovering,
+    # docs/swarm-bus.md's advice for a lossy radio: neighbours' states may be 2 s old before hovering,
     # and the machine's TCP re-send timers tuned (20 ms to 1 s instead of 200 ms to 120 s).
     path = fig3_with(tmp_path, "{tolerance: 0.01, timeout_s: 12, hold_s: 0.5}\nnetwork: "
                      "{stale_after_s: 2.0}", "fig3-lossy.yaml")

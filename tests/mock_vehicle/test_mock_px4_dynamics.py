@@ -517,7 +517,7 @@ def test_a_lasting_velocity_error_drags_the_position_estimate_off_and_gnss_pulls
 
 def test_in_flight_the_position_estimate_integrates_the_velocity_error_as_px4_sitls_does():
     # The fit that gives G 0.5-0.9, T 0.7-1.4 s (R^2 0.4-0.8) on PX4 SITL SIH's flight logs
-    # against the truth (README "Behaviour") finds the mock's own parameters in its flight.
+    # against the truth (docs/mock-vehicle.md, Behaviour) finds the mock's own parameters in its flight.
     def fitted(p: ParamStore) -> tuple[float, float, float]:
         states = fly(hovering(p), p, OffboardSetpoint(vel_m_s=(0.0, 0.0, 0.0)), 60.0)[::6]  # 10 Hz
         ep = [s.ekf_pos_err_m[:2] for s in states]

@@ -163,7 +163,7 @@ def test_a_3d_mission_on_px4_sitl_survives_a_killed_agent(tmp_path):
     assert max(flown) > killed_s + 1.0
     # Kept apart, and the distances formed: as the agents saw them (their reported positions),
     # to the mission's tolerance; on truth, to what PX4's estimates allow (each vehicle's is
-    # up to 0.6 m off horizontally and 0.9 m vertically: README "What holds on real PX4").
+    # up to 0.6 m off horizontally and 0.9 m vertically: README.md "What holds on real PX4").
     assert summary["truth"]["min_inter_agent_distance"] > 1.0, summary["truth"]
     targets, edges = mission.targets_ned_m(), mission.edge_array()
     want = np.linalg.norm(targets[edges[:, 0]] - targets[edges[:, 1]], axis=1)

@@ -51,7 +51,7 @@ BASE = textwrap.dedent("""\
         target: [0.0, 4.0, -5.0]
     """)
 
-# Every field given, as in the README example.
+# Every field given, as in docs/mission-schema.md's example.
 FULL = textwrap.dedent("""\
     swarmlink: 1                      # schema version
     name: paper-fig3
