@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from swarmlink.control.tasks import error_weight
+from swarmlink.control.tasks import TASKS, error_weight  # the schema offers the law's tasks
 from swarmlink.control.rigidity import (
     bearing_rigidity_rank,
     connected_components,
@@ -85,9 +85,6 @@ __all__ = [
 
 SCHEMA_VERSION = 1
 """The only value of the top-level ``swarmlink:`` key this module reads."""
-
-TASKS = ("consensus", "relative_position", "distance", "bearing")
-"""Coordination tasks, each with its Lyapunov function V (paper Examples 1-4)."""
 
 KINEMATICS = ("single_integrator", "unicycle")
 """Vehicle models the control law can drive (paper sections IV and V)."""

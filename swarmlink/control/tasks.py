@@ -40,6 +40,7 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 TASKS: Final = ("consensus", "relative_position", "distance", "bearing")
+"""Coordination tasks, each with its Lyapunov function V (paper Examples 1-4)."""
 
 DENSE_INCIDENCE_MAX: Final = 1024
 """Largest n * m for which ``formation_gradient`` uses the incidence matrix: a few matrix
