@@ -1,10 +1,17 @@
 """The MAVLink front end: UDP sockets, stream scheduling and message handling for N vehicles.
 
 One ``MockServer`` hosts every vehicle of the process in a single ``selectors`` loop. Each
-``MockVehicle`` owns one or two ``Link``s (the onboard/API link and, unless disabled, the GCS
-link), each with its own socket, MAVLink codec (sequence numbers, parser, signing) and stream
-table. A heap of due times drives every per-link, per-message stream, the model's physics tick
-and the ``--truth`` writer, so the process costs little per vehicle.
+``MockVehicle`` (``vehicle.py``) owns one or two ``Link``s (``link.py``: the onboard/API link
+and, unless disabled, the GCS link), each with its own socket, MAVLink codec (sequence numbers,
+parser, signing) and stream table. A heap of due times (``timers.py``) drives every per-link,
+per-message stream, the model's physics tick and the ``--truth`` writer, so the process costs
+little per vehicle.
+
+Owns ``ServerConfig`` (what the command line decides), ``DEFAULT_HOME``, and ``MockServer``:
+binding the sockets, the loop, reading and dispatching datagrams (to ``handlers.py``), the
+timers, housekeeping (silent peers, GCS loss, the signing clock, the command cache) and the
+truth file. It re-exports ``Link``, ``MockVehicle`` and their constants: callers import the
+front end from here.
 
 Rules: this module uses pymavlink only as a codec over its own sockets (no ``mavutil``) and
 imports nothing from ``swarmlink``. Bad input never raises out of the loop: it is counted per
@@ -16,59 +23,46 @@ from __future__ import annotations
 import heapq
 import itertools
 import logging
-import math
-import random
 import selectors
 import socket
 import struct
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 from pymavlink.dialects.v20 import development as mavlink
 
-from mock_vehicle.crc import crc16_mcrf4xx as _crc16
-
-from mock_vehicle import estimator, handlers, model
+from mock_vehicle import handlers
 from mock_vehicle.geo import GeoOrigin
-from mock_vehicle.model import Kinematics, Result, Severity, VehicleState
-from mock_vehicle.params import ParamStore
-from mock_vehicle.streams import (
-    GCS_STREAMS_HZ,
-    ONBOARD_STREAMS_HZ,
-    REQUESTABLE_ONLY,
-    Snapshot,
-    TelemetryBuilder,
-)
+from mock_vehicle.link import _SIGNING_EPOCH_S, MAX_PEERS_PER_LINK, PEER_TIMEOUT_S, Link
+from mock_vehicle.model import Kinematics, Severity
+from mock_vehicle.streams import GCS_STREAMS_HZ, ONBOARD_STREAMS_HZ
+from mock_vehicle.timers import _HOUSEKEEPING, _PHYSICS, _STREAM, _TRUTH
+from mock_vehicle.vehicle import DROP_LOG_INTERVAL_S, MockVehicle
 
-__all__ = ["DEFAULT_HOME", "Link", "MockServer", "MockVehicle", "ServerConfig"]
+__all__ = [
+    "DEFAULT_HOME",
+    "DROP_LOG_INTERVAL_S",
+    "Link",
+    "MAX_PEERS_PER_LINK",
+    "MockServer",
+    "MockVehicle",
+    "PEER_TIMEOUT_S",
+    "ServerConfig",
+]
 
 log = logging.getLogger(__name__)
 M = mavlink
 
 #: PX4 SITL's default home (PX4_HOME_LAT/LON/ALT): Zurich, 488 m AMSL.
 DEFAULT_HOME = GeoOrigin(47.397742, 8.545594, 488.0)
-#: A peer that has not sent anything for this long no longer gets our traffic (MAVSDK uses 10 s).
-PEER_TIMEOUT_S = 10.0
-#: At most this many peers per link get its streams (the least recently heard is dropped).
-MAX_PEERS_PER_LINK = 16
 #: Timers due within this window are run together, to save wake-ups.
 COALESCE_S = 0.002
-DROP_LOG_INTERVAL_S = 5.0
-#: 10 µs units between the Unix epoch and 2015-01-01, for signing timestamps.
-_SIGNING_EPOCH_S = 1420070400
 _MAX_DATAGRAMS_PER_WAKE = 64
-_PROTOCOL_VERSION_CRC_EXTRA = 217  # message 300 is missing from pymavlink 2.4.50's dialects
-
-_STREAM, _PHYSICS, _TRUTH, _HOUSEKEEPING = range(4)
 #: Physics tick of a vehicle that is disarmed on the ground (nothing can change but the clock).
 IDLE_PHYSICS_INTERVAL_S = 0.1
-_HEADER = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
-_CRC_EXTRA_BYTES = [bytes([i]) for i in range(256)]
 
 
 @dataclass(frozen=True)
@@ -107,268 +101,6 @@ class ServerConfig:
             return self.spawns_ne_m[k]
         return (0.0, 5.0 * k)
 
-
-class Link:
-    """One UDP endpoint of one vehicle: socket, codec, peers, and its stream table."""
-
-    def __init__(self, vehicle: MockVehicle, name: str, link_id: int, sock: socket.socket,
-                 remote: tuple[str, int] | None, defaults_hz: Mapping[int, float],
-                 config: ServerConfig) -> None:
-        self.vehicle = vehicle
-        self.name = name
-        self.sock = sock
-        self.remote = remote
-        self.mav = M.MAVLink(None, srcSystem=vehicle.sysid, srcComponent=1)
-        self.mav.robust_parsing = True
-        if config.signing_key is not None:
-            self.mav.signing.secret_key = config.signing_key
-            self.mav.signing.link_id = link_id
-            self.mav.signing.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 1e5)
-            self.mav.signing.sign_outgoing = True
-            if not config.require_signing:
-                self.mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
-        self.peers: dict[tuple[str, int], float] = {}
-        self.dests: list[tuple[str, int]] = [remote] if remote else []
-        self.gcs_seen_s = -math.inf
-        self.gcs_connected = False
-        self.gcs_ever = False
-        self._defaults = {mid: 1.0 / hz for mid, hz in defaults_hz.items()}
-        self.intervals: dict[int, float | None] = dict(self._defaults)
-        self.generation: dict[int, int] = {}
-        self._frame_msg_id = 0
-
-    @property
-    def local_port(self) -> int:
-        return int(self.sock.getsockname()[1])
-
-    def default_interval(self, msg_id: int) -> float | None:
-        return self._defaults.get(msg_id)
-
-    def interval_of(self, msg_id: int) -> float | None:
-        return self.intervals.get(msg_id)
-
-    def set_interval(self, msg_id: int, interval_s: float | None, now: float) -> None:
-        """Change a stream's interval (None stops it) and reschedule it from now."""
-        self.intervals[msg_id] = interval_s
-        gen = self.generation.get(msg_id, 0) + 1
-        self.generation[msg_id] = gen
-        if interval_s is not None:
-            self.vehicle.server.schedule(now, _STREAM, self, msg_id, gen)
-
-    def note_peer(self, addr: tuple[str, int], now: float) -> None:
-        if addr not in self.peers:
-            log.info("sysid %d %s link: new peer %s:%d", self.vehicle.sysid, self.name, *addr)
-            if len(self.peers) >= MAX_PEERS_PER_LINK:
-                # many senders (a fuzzer opening a socket per frame) must not multiply our output
-                del self.peers[min(self.peers, key=self.peers.__getitem__)]
-            self.peers[addr] = now
-            self.refresh_dests(now)
-        else:
-            self.peers[addr] = now
-
-    def refresh_dests(self, now: float) -> None:
-        for addr, seen in list(self.peers.items()):
-            if now - seen > PEER_TIMEOUT_S:
-                del self.peers[addr]
-                log.info("sysid %d %s link: peer %s:%d silent, dropped", self.vehicle.sysid, self.name, *addr)
-        dests = [self.remote] if self.remote else []
-        dests += [a for a in self.peers if a != self.remote]
-        self.dests = dests
-
-    def pack(self, msg: Any) -> bytes:
-        """Frame ``msg`` with this link's sequence number (and signature, if signing)."""
-        if self.mav.signing.sign_outgoing:
-            buf: bytes = msg.pack(self.mav)
-        else:
-            # pymavlink's generated pack() builds the payload and hands it to _pack(); the
-            # generic _pack() costs more than everything else per message, so an equivalent
-            # MAVLink 2 framer is slotted in for this one call.
-            msg._pack = self._frame
-            self._frame_msg_id = msg._header.msgId  # not msg.id: STATUSTEXT has a field "id"
-            buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
-        return buf
-
-    def _frame(self, mav: Any, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
-        """MAVLink 2 framing of ``payload`` (trailing zeros trimmed, as the spec allows)."""
-        payload = payload.rstrip(b"\0") or payload[:1]
-        msg_id = self._frame_msg_id
-        header = _HEADER.pack(0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                              msg_id & 0xFFFF, msg_id >> 16)
-        body = header[1:] + payload
-        crc = _crc16(body + _CRC_EXTRA_BYTES[crc_extra], 0xFFFF)
-        return header + payload + _CRC.pack(crc)
-
-    def send_bytes(self, buf: bytes, addr: tuple[str, int] | None = None) -> None:
-        """Send to one address, or to every destination of the link."""
-        for dest in (addr,) if addr is not None else self.dests:
-            try:
-                self.sock.sendto(buf, dest)
-            except OSError:
-                self.vehicle.drops["send_error"] += 1  # e.g. ICMP port unreachable, buffer full
-
-    def send(self, msg: Any, addr: tuple[str, int] | None = None) -> None:
-        if addr is None and not self.dests:
-            return
-        self.send_bytes(self.pack(msg), addr)
-
-
-class MockVehicle:
-    """One simulated vehicle: model state, parameters, links and per-vehicle bookkeeping."""
-
-    def __init__(self, server: MockServer, index: int, config: ServerConfig, now: float) -> None:
-        self.server = server
-        self.index = index
-        self.sysid = config.first_sysid + index
-        self.spawn_ne_m = config.spawn_of(index)
-        self.origin = config.home.offset(*self.spawn_ne_m)
-        self.params = ParamStore(self.sysid, config.params)
-        self.boot_s = now
-        self.state: VehicleState = model.initial_state(config.kinematics, 0.0, self.origin.alt_m,
-                                                       config.seed, self.sysid)
-        self._noise = estimator.noise_rng(config.seed, self.sysid)
-        self.telemetry = TelemetryBuilder(self.sysid, self.origin)
-        self.streamable_ids = self.telemetry.message_ids - REQUESTABLE_ONLY
-        self.links: list[Link] = []
-        self.drops: Counter[str] = Counter()
-        self._drops_logged: Counter[str] = Counter()
-        self._last_drop_log_s = -math.inf
-        self.command_cache: dict[tuple[int, int, int], tuple[bytes, float, list[Result]]] = {}
-        self._snapshot: Snapshot | None = None
-        self._snapshot_at = -1.0
-        self._mode_pair = (self.state.mode, self.state.user_mode)
-        self._statustext_id = 0
-        self._text_limit: dict[str, float] = {}
-        self.physics_gen = 0
-        #: Offset of this vehicle's timer grid: spreads the vehicles of a process over 0.2 s.
-        self.phase_s = random.Random(self.sysid).random() * 0.2
-
-    # ---- model
-
-    def next_aligned(self, now: float, interval_s: float) -> float:
-        """The first time after ``now`` on this vehicle's phase grid of period ``interval_s``."""
-        base = self.boot_s + self.phase_s
-        k = math.floor((now - base) / interval_s) + 1
-        return base + k * interval_s
-
-    def model_time(self, now: float) -> float:
-        return now - self.boot_s
-
-    def advance(self, now: float) -> None:
-        """Step the model up to ``now``."""
-        dt = self.model_time(now) - self.state.time_s
-        if dt > 0:
-            self._commit(model.step(self.state, None, dt, self.params.live), now)
-
-    @property
-    def idle(self) -> bool:
-        """Disarmed on the ground: the physics can tick slowly."""
-        return not self.state.armed and self.state.landed
-
-    def apply(self, command: model.Command, now: float) -> Result:
-        """Apply a command at ``now``; return its MAV_RESULT (ACCEPTED for setpoints)."""
-        if not isinstance(command, model.OffboardSetpoint) or self.idle:
-            # A setpoint stream (20 Hz per vehicle) is applied at the last physics tick, at
-            # most one tick (17 ms) before it arrived, which halves its cost; commands are exact.
-            self.advance(now)
-        was_idle = self.idle
-        new = model.step(self.state, command, 0.0, self.params.live)
-        self._commit(new, now)
-        if was_idle and not self.idle:
-            self.server.restart_physics(self, now)  # back to the full tick rate at once
-        return new.result if new.result is not None else Result.ACCEPTED
-
-    def _commit(self, new: VehicleState, now: float) -> None:
-        self.state = new
-        self._snapshot = None
-        for event in new.events:
-            self.say(event.severity, event.text, now)
-        pair = (new.mode, new.user_mode)
-        if pair != self._mode_pair:
-            log.info("sysid %d: mode %s (intended %s), armed %s", self.sysid, new.mode.px4_name,
-                     new.user_mode.px4_name, new.armed)
-            self._mode_pair = pair
-            snap = self.snapshot(now)
-            for link in self.links:  # PX4 sends CURRENT_MODE at once on every change
-                link.send(self.telemetry.current_mode(snap))
-
-    def snapshot(self, now: float) -> Snapshot:
-        """What telemetry reports at ``now`` (cached for the timers of one wake-up): the state
-        extrapolated to ``now``, plus the estimator error (slow part and white noise) with
-        ``Kinematics.PX4``."""
-        if self._snapshot is not None and self._snapshot_at == now:
-            return self._snapshot
-        s = self.state
-        dt = max(0.0, self.model_time(now) - s.time_s)
-        n, e, d = s.pos_ned_m
-        vn, ve, vd = s.vel_ned_m_s
-        pos = (n + vn * dt, e + ve * dt, min(0.0, d + vd * dt))
-        vel = s.vel_ned_m_s
-        if s.ekf is not None:
-            (en, ee, ed), (evn, eve, evd) = s.ekf_pos_err_m, s.ekf_vel_err_m_s
-            (pn, pe, pd), (qn, qe, qd) = estimator.telemetry_noise(self._noise, self.params.live)
-            pos = (pos[0] + en + pn, pos[1] + ee + pe, pos[2] + ed + pd)
-            vel = (vn + evn + qn, ve + eve + qe, vd + evd + qd)
-        snap = Snapshot(
-            s, self.params.live, self.origin, int(self.model_time(now) * 1000.0), pos, vel,
-            math.remainder(s.yaw_rad + s.yaw_rate_rad_s * dt, 2.0 * math.pi),
-        )
-        self._snapshot, self._snapshot_at = snap, now
-        return snap
-
-    # ---- output
-
-    def send_to(self, link: Link, addr: tuple[str, int], msg: Any) -> None:
-        link.send(msg, addr)
-
-    def send_requested(self, link: Link, addr: tuple[str, int], msg_id: int, now: float) -> bool:
-        """REQUEST_MESSAGE: send ``msg_id`` to the requester; False if the mock cannot."""
-        if msg_id == 300:
-            payload = bytes([200, 0, 100, 0, 200, 0]) + bytes(16)  # MAVLink 2.0, min 1.0, max 2.0
-            frame = M.MAVLink_message(300, "PROTOCOL_VERSION")
-            buf = frame._pack(link.mav, _PROTOCOL_VERSION_CRC_EXTRA, payload)
-            link.mav.seq = (link.mav.seq + 1) & 0xFF
-            link.send_bytes(buf, addr)
-            return True
-        msg = self.telemetry.build(msg_id, self.snapshot(now))
-        if msg is None:
-            return False
-        link.send(msg, addr)
-        return True
-
-    def say(self, severity: Severity, text: str, now: float) -> None:
-        """STATUSTEXT, PX4 style (trailing tab, 50-byte chunks), to links that have a GCS."""
-        log.info("sysid %d: %s", self.sysid, text)
-        data = (text + "\t").encode("ascii", "replace")
-        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
-        if len(chunks) > 1:
-            self._statustext_id = self._statustext_id % 0xFFFF + 1
-        ident = self._statustext_id if len(chunks) > 1 else 0
-        links = [link for link in self.links if link.gcs_connected]
-        for seq, chunk in enumerate(chunks):
-            msg = M.MAVLink_statustext_message(int(severity), chunk, ident, seq)
-            for link in links:
-                link.send(msg)
-
-    def say_limited(self, key: str, severity: Severity, text: str, now: float, every_s: float = 1.0) -> None:
-        """``say`` at most once per ``every_s`` for ``key`` (floods of bad setpoints)."""
-        if now - self._text_limit.get(key, -math.inf) >= every_s:
-            self._text_limit[key] = now
-            self.say(severity, text, now)
-
-    def drop(self, reason: str, now: float) -> None:
-        """Count a dropped input and log the counts, rate-limited."""
-        self.drops[reason] += 1
-        if now - self._last_drop_log_s >= DROP_LOG_INTERVAL_S:
-            self.flush_drop_log(now)
-
-    def flush_drop_log(self, now: float) -> None:
-        new = self.drops - self._drops_logged
-        if new:
-            log.warning("sysid %d: dropped input since last report: %s (totals %s)", self.sysid,
-                        dict(new), dict(self.drops))
-            self._drops_logged = Counter(self.drops)
-        self._last_drop_log_s = now
 
 
 class MockServer:
