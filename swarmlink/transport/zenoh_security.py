@@ -2,7 +2,7 @@
 
 This module turns a swarm's credentials (``security/credentials.py``) and one identity into
 Zenoh session settings; ``secure_config`` applies them to a ``zenoh.Config``. It must not open
-sessions or read the mission; ``zenoh_bus.py`` owns the key expressions it authorises.
+sessions or read the mission; ``bus_keys.py`` owns the key expressions it authorises.
 
 What the settings do (measured with eclipse-zenoh 1.10 on loopback, sessions in peer, client
 and router mode):

@@ -1,5 +1,5 @@
 """No lock-out of a real sender by a forged or replayed message (issue 13, item 4): the rules
-by which ``PeerBus`` keeps a sender's state (its class docstring, swarmlink/transport/zenoh_bus.py).
+by which ``PeerBus`` keeps a sender's state (its class docstring, swarmlink/transport/peer_bus.py).
 
 First over real Zenoh sessions on loopback, with the ``net`` fixture and helpers of
 test_zenoh_bus.py: a forged r2 state with seq 2**52, before r2's stream and amid it; a stamp an
