@@ -58,6 +58,9 @@ from swarmlink.control.rigidity import (
 from swarmlink.checks import Checker, show, show_vec
 from swarmlink.errors import MissionError
 from swarmlink.messages import is_valid_id
+# The agent's own URL rule, so a mission never names an endpoint the agent cannot open;
+# vehicle_link loads no backend (numpy and geo only).
+from swarmlink.transport.vehicle_link import MAVLINK_URL_FORMS, mavlink_port, split_mavlink_url
 from swarmlink.yaml_lines import LineDict, LineList, load_yaml
 
 __all__ = [
@@ -111,12 +114,6 @@ _STALE_MIN_PERIODS = 2  # below this, a single late message makes a neighbour st
 _STALE_MAX_S = 5.0  # above this, a dead neighbour goes unnoticed for long
 _FAILSAFE_WORDS = {"hold": "hold", "land": "land", "rtl": "rtl (return to launch)"}
 _MAVSDK_GCS_SYSID = 245  # MAVSDK's own (GroundStation) system id
-# The UDP endpoint forms of MAVSDK (``udpin://``) and pymavlink (``udpin:``); serial links are not
-# accepted yet. Parsed here, not by swarmlink.transport: mission.py must not import the transports.
-_MAVLINK_URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "udp://HOST:PORT",
-                      "udpin:HOST:PORT", "udpout:HOST:PORT")
-_MAVLINK_URL_RE = re.compile(
-    r"(?:(?:udpin|udpout|udp)://|(?:udpin|udpout):)(\[[0-9A-Fa-f:.]+\]|[^:/\s\[\]]+):([0-9]+)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -486,14 +483,14 @@ def _check_mavlink_url(ck: Checker, m: LineDict, path: str) -> str | None:
         return None
     url = ck.string(m, "mavlink", path)
     line, where = m.key_lines["mavlink"], f"{path}.mavlink"
-    match = _MAVLINK_URL_RE.fullmatch(url)
-    if match is None:
+    parts = split_mavlink_url(url)
+    if parts is None:
         hint = " (serial links are not supported yet)" if url.startswith("serial") else ""
-        ck.fail(line, where, "must be a UDP MAVLink endpoint: " + ", ".join(_MAVLINK_URL_FORMS)
+        ck.fail(line, where, "must be a UDP MAVLink endpoint: " + ", ".join(MAVLINK_URL_FORMS)
                 + hint, show(url))
-    port = int(match.group(2))
-    if not 1 <= port <= 65535:
-        ck.fail(line, where, "port must be in 1..65535", f"{port} in {show(url)}")
+    digits = parts[2]
+    if mavlink_port(digits) is None:
+        ck.fail(line, where, "port must be in 1..65535", f"{int(digits)} in {show(url)}")
     return url
 
 

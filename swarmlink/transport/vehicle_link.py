@@ -35,8 +35,11 @@ __all__ = [
     "MavlinkEndpoint",
     "VehicleLink",
     "VehicleTelemetry",
+    "MAVLINK_URL_FORMS",
+    "mavlink_port",
     "parse_mavlink_url",
     "px4_sitl_endpoint",
+    "split_mavlink_url",
 ]
 
 #: ``failsafe.offboard_loss`` -> PX4 COM_OBL_RC_ACT (``failsafe.cpp`` fromOffboardLossActParam).
@@ -72,11 +75,40 @@ class MavlinkEndpoint:
         return f"{self.mode}:{self.host}:{self.port}"
 
 
-_URL = re.compile(r"^(udpin|udpout|udp)(?::|://)(\[[0-9A-Fa-f:.]+\]|[^:/\s]+):([0-9]{1,5})$")
+MAVLINK_URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "udp://HOST:PORT",
+                     "udpin:HOST:PORT", "udpout:HOST:PORT")
+"""The UDP endpoint forms of MAVSDK (``udpin://``) and pymavlink (``udpin:``); ``udp://`` binds,
+as in MAVSDK. Serial links are not accepted yet."""
+
+# One rule for the mission check and the agent, so that every URL a mission accepts the agent
+# can open. The port is matched as any run of digits so that callers can tell a bad port from a
+# bad form (``mavlink_port``).
+_URL = re.compile(
+    r"(udpin://|udpout://|udp://|udpin:|udpout:)(\[[0-9A-Fa-f:.]+\]|[^:/\s\[\]]+):([0-9]+)")
+
+
+def split_mavlink_url(url: str) -> tuple[Literal["udpin", "udpout"], str, str] | None:
+    """(mode, host, port digits) of ``url`` if it is in one of ``MAVLINK_URL_FORMS``, else None.
+
+    The host loses the brackets of an IPv6 address; the port digits are not range-checked
+    (``mavlink_port``). ``url`` is taken as it is (no whitespace stripped).
+    """
+    m = _URL.fullmatch(url)
+    if m is None:
+        return None
+    scheme, host, digits = m.groups()
+    mode: Literal["udpin", "udpout"] = "udpout" if scheme.startswith("udpout") else "udpin"
+    return mode, host.strip("[]"), digits
+
+
+def mavlink_port(digits: str) -> int | None:
+    """The UDP port written as ``digits``, or None unless it is 1..65535 in at most 5 digits."""
+    port = int(digits)
+    return port if len(digits) <= 5 and 1 <= port <= 65535 else None
 
 
 def parse_mavlink_url(url: str) -> MavlinkEndpoint:
-    """Parse a MAVSDK / pymavlink style UDP endpoint.
+    """Parse a MAVSDK / pymavlink style UDP endpoint (surrounding whitespace ignored).
 
     Accepts ``udpin://HOST:PORT``, ``udpout://HOST:PORT``, ``udpin:HOST:PORT``,
     ``udpout:HOST:PORT``, and ``udp://HOST:PORT`` (= udpin, as in MAVSDK).
@@ -84,18 +116,17 @@ def parse_mavlink_url(url: str) -> MavlinkEndpoint:
     Raises:
         ValueError: naming the URL and the accepted forms.
     """
-    m = _URL.match(url.strip())
-    if m is None:
+    parts = split_mavlink_url(url.strip())
+    if parts is None:
         raise ValueError(
             f"mavlink URL must be udpin://HOST:PORT, udpout://HOST:PORT (or udpin:HOST:PORT, "
             f"udpout:HOST:PORT, udp://HOST:PORT); got {url!r}"
         )
-    scheme, host, port_text = m.groups()
-    port = int(port_text)
-    if not 1 <= port <= 65535:
-        raise ValueError(f"mavlink URL port must be 1..65535; got {port} in {url!r}")
-    mode: Literal["udpin", "udpout"] = "udpout" if scheme == "udpout" else "udpin"
-    return MavlinkEndpoint(mode, host.strip("[]"), port)
+    mode, host, digits = parts
+    port = mavlink_port(digits)
+    if port is None:
+        raise ValueError(f"mavlink URL port must be 1..65535; got {int(digits)} in {url!r}")
+    return MavlinkEndpoint(mode, host, port)
 
 
 def px4_sitl_endpoint(instance: int) -> tuple[MavlinkEndpoint, int]:

@@ -41,7 +41,10 @@ def test_mavsdk_and_pymavlink_url_forms_parse(url, expected):
 
 
 @pytest.mark.parametrize("url", ["tcp://127.0.0.1:5760", "udpin://127.0.0.1", "udpin//127.0.0.1:1",
-                                 "serial:/dev/ttyUSB0:57600", "udpout://127.0.0.1:0", "udpin://h:99999", ""])
+                                 "serial:/dev/ttyUSB0:57600", "udpout://127.0.0.1:0", "udpin://h:99999", "",
+                                 # the mission's rule (one definition): no bare udp:, no stray
+                                 # brackets in a host name, at most five port digits
+                                 "udp:127.0.0.1:14540", "udpin://a]b:14540", "udpin://h:014540"])
 def test_bad_urls_raise_value_error_naming_the_url(url):
     with pytest.raises(ValueError, match="mavlink URL") as info:
         parse_mavlink_url(url)

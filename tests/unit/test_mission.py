@@ -921,6 +921,8 @@ FORMS = ("udpin://HOST:PORT, udpout://HOST:PORT, udp://HOST:PORT, udpin:HOST:POR
                              r"got 'udpin://0.0.0.0:port'"),
     ("udpin://0.0.0.0:0", r"port must be in 1\.\.65535; got 0 in 'udpin://0.0.0.0:0'"),
     ("udpout://127.0.0.1:65536", r"port must be in 1\.\.65535; got 65536 in 'udpout://127.0.0.1:65536'"),
+    # as the vehicle link reads ports: at most five digits
+    ("udpin://0.0.0.0:014540", r"port must be in 1\.\.65535; got 14540 in 'udpin://0.0.0.0:014540'"),
 ])
 def test_mavlink_refuses_other_forms_and_ports(url: str, rest: str) -> None:
     with raises_at(11, "vehicles[0].mavlink", rest):
