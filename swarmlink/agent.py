@@ -86,7 +86,8 @@ from .phases import (
     Phase,
     landing_allowance_s,
 )
-from .transport.vehicle_link import CommandHandle, FlightMode, LandedState, VehicleLink
+from .transport.vehicle_link import (CommandHandle, FlightMode, LandedState, VehicleLink,
+                                     px4_sitl_endpoint)
 from .transport.zenoh_bus import PeerBus, ReceivedState, SharedSession
 
 if TYPE_CHECKING:  # a plain bus does not load the certificate code
@@ -1121,9 +1122,14 @@ def resolve_vehicle_endpoint(mission: Mission, options: AgentOptions) -> tuple[s
     """The MAVLink URL and system id the agent uses: flag, else mission, else PX4 SITL default."""
     index = mission.index_of(options.vehicle_id)
     spec = mission.vehicles[index]
-    url = options.mavlink_url or spec.mavlink_url or f"udpin://0.0.0.0:{14540 + index}"
+    url = options.mavlink_url or spec.mavlink_url
     sysid = options.sysid if options.sysid is not None else spec.sysid
-    return url, sysid if sysid is not None else index + 1
+    if not url or sysid is None:
+        # Only then: px4_sitl_endpoint refuses instances past the sysid range.
+        default_endpoint, default_sysid = px4_sitl_endpoint(index)
+        url = url or default_endpoint.url
+        sysid = default_sysid if sysid is None else sysid
+    return url, sysid
 
 
 def mission_origin(mission: Mission, options: AgentOptions) -> tuple[float, float, float]:

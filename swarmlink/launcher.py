@@ -97,6 +97,7 @@ from .security.credentials import (
     check_credentials,
     make_credentials,
 )
+from .transport.vehicle_link import PX4_SITL_PORT_BASE, px4_sitl_endpoint
 from .transport.zenoh_bus import PeerBus, Router, zenoh_config
 from .transport.zenoh_security import BusSecurity
 from .flight_log import read_positions
@@ -123,7 +124,7 @@ __all__ = [
 
 PX4_SITL_HOME: Final = (47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (lat deg, lon deg, alt m AMSL), used when a mission has no origin."""
-ONBOARD_PORT_BASE: Final = 14540
+ONBOARD_PORT_BASE: Final = PX4_SITL_PORT_BASE
 """PX4 SITL instance k's onboard link sends to this + k (MAVSDK ``udpin://:14540``)."""
 MOCK_BIND_PORT_BASE: Final = 14580
 """PX4 SITL instance k's onboard link listens on this + k."""
@@ -284,10 +285,10 @@ def vehicle_endpoints(mission: Mission, options: RunOptions) -> list[tuple[str, 
     """
     result = []
     external = options.vehicle_kind == "external"
+    host = "0.0.0.0" if external else "127.0.0.1"
     for k, vehicle in enumerate(mission.vehicles):
-        host = "0.0.0.0" if external else "127.0.0.1"
-        url = f"udpin://{host}:{options.onboard_port_base + k}"
-        sysid = k + 1
+        endpoint, sysid = px4_sitl_endpoint(k, host=host, port_base=options.onboard_port_base)
+        url = endpoint.url
         if external:
             url = vehicle.mavlink_url or url
             sysid = vehicle.sysid or sysid
@@ -659,6 +660,10 @@ def check_options(mission: Mission, options: RunOptions) -> None:
             "throw-away credentials have; drop --credentials (and security.credentials) for a "
             "simulated swarm, or fly one vehicle per process")
     n = len(mission.vehicles)
+    if n > 254:
+        # Vehicle k's default sysid is k + 1 (px4_sitl_endpoint), and the mock hosts 254 at most.
+        raise RunOptionsError(f"{mission.source}: a run flies at most 254 vehicles (MAVLink "
+                              f"system ids 1..254); the mission has {n}")
     if options.vehicle_kind == "external" and mission.origin is None:
         # Real vehicles each have their own home: with no origin the mission frame would be
         # PX4 SITL's default home, thousands of km from a real field (and the take-off heights

@@ -127,8 +127,7 @@ _MODES = {MavsdkFlightMode.RETURN_TO_LAUNCH: FlightMode.RTL, MavsdkFlightMode.FO
 
 def mavsdk_url(endpoint: MavlinkEndpoint) -> str:
     """MAVSDK's spelling of an endpoint: ``udpin://HOST:PORT`` (bind) / ``udpout://HOST:PORT``."""
-    host = f"[{endpoint.host}]" if ":" in endpoint.host else endpoint.host
-    return f"{endpoint.mode}://{host}:{endpoint.port}"
+    return endpoint.url
 
 
 def _action_result(result: Any) -> CommandResult:

@@ -26,6 +26,7 @@ __all__ = [
     "BODY_VELOCITY_TYPE_MASK",
     "NED_VELOCITY_TYPE_MASK",
     "OFFBOARD_LOSS_ACTIONS",
+    "PX4_SITL_PORT_BASE",
     "TelemetryState",
     "poll_until_done",
     "CommandHandle",
@@ -73,6 +74,13 @@ class MavlinkEndpoint:
 
     def __str__(self) -> str:
         return f"{self.mode}:{self.host}:{self.port}"
+
+    @property
+    def url(self) -> str:
+        """MAVSDK's spelling, ``udpin://HOST:PORT`` (an IPv6 host in brackets), which
+        ``parse_mavlink_url`` reads back."""
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{self.mode}://{host}:{self.port}"
 
 
 MAVLINK_URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "udp://HOST:PORT",
@@ -129,11 +137,19 @@ def parse_mavlink_url(url: str) -> MavlinkEndpoint:
     return MavlinkEndpoint(mode, host, port)
 
 
-def px4_sitl_endpoint(instance: int) -> tuple[MavlinkEndpoint, int]:
-    """PX4 SITL multi-vehicle defaults for instance k: ``udpin://0.0.0.0:(14540+k)``, sysid k+1."""
+PX4_SITL_PORT_BASE = 14540
+"""PX4 SITL instance k's onboard (API) link sends to this + k (MAVSDK's ``udpin://:14540``)."""
+
+
+def px4_sitl_endpoint(instance: int, *, host: str = "0.0.0.0",
+                      port_base: int = PX4_SITL_PORT_BASE) -> tuple[MavlinkEndpoint, int]:
+    """PX4 SITL multi-vehicle defaults for instance k: ``udpin://0.0.0.0:(14540+k)``, sysid k+1.
+
+    ``host`` and ``port_base`` move the same layout elsewhere (the launcher's loopback mock).
+    """
     if not 0 <= instance <= 253:
         raise ValueError(f"PX4 SITL instance must be 0..253; got {instance}")
-    return MavlinkEndpoint("udpin", "0.0.0.0", 14540 + instance), instance + 1
+    return MavlinkEndpoint("udpin", host, port_base + instance), instance + 1
 
 
 class FlightMode(enum.Enum):
