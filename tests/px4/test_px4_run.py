@@ -38,6 +38,19 @@ def px4_build() -> str:
     return build
 
 
+def px4_said(run_dir: Path, lines: int = 8) -> str:
+    """What each PX4 instance's console said that explains a failure (its warnings, errors and
+    failsafes, e.g. SIH's sensors going silent), for the assertion message."""
+    said = []
+    for console in sorted(run_dir.glob("px4-*.out")):
+        notable = [line.strip() for line in console.read_text(errors="replace").splitlines()
+                   if any(word in line for word in ("WARN", "ERROR", "Fail", "failsafe", "Failsafe"))
+                   and "[param]" not in line]  # the build's missing optional parameters, at boot
+        if notable:
+            said.append(f"{console.name}:\n  " + "\n  ".join(notable[-lines:]))
+    return "\n".join(said) or "(no PX4 console warnings)"
+
+
 def live_px4(pids: dict[str, int]) -> list[str]:
     alive = []
     for name, pid in pids.items():
@@ -62,7 +75,8 @@ def test_paper_fig3_on_px4_sitl_converges_lands_and_records_the_truth(tmp_path):
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
     assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
     assert sorted(n for n in pids if n.startswith("px4-")) == ["px4-0", "px4-1", "px4-2"]
-    assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    assert proc.returncode == 0, (f"exit {proc.returncode}\n{proc.stderr[-3000:]}\n"
+                                  f"PX4 said:\n{px4_said(run_dir)}")
     figures = judge_fig3_run(mission, json.loads(proc.stdout), truth_path)
     print(f"fig3 on PX4 SITL: {figures}")
 
@@ -90,7 +104,8 @@ def test_the_mavsdk_backend_flies_every_phase_on_px4_sitl(tmp_path):
         capture_output=True, text=True, timeout=300, cwd=tmp_path)
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
     assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
-    assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    assert proc.returncode == 0, (f"exit {proc.returncode}\n{proc.stderr[-3000:]}\n"
+                                  f"PX4 said:\n{px4_said(run_dir)}")
     summary = json.loads(proc.stdout)
     phases = summary["phases"]
     order = ["connect", "arm", "takeoff", "offboard", "barrier", "formation", "converged",
@@ -145,7 +160,7 @@ def test_a_3d_mission_on_px4_sitl_survives_a_killed_agent(tmp_path):
             proc.communicate(timeout=60)
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
     assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
-    assert proc.returncode == 0, f"exit {proc.returncode}\n{err[-3000:]}"
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{err[-3000:]}\nPX4 said:\n{px4_said(run_dir)}"
     summary = json.loads(out)
     assert summary["ok"] is True and summary["converged"] is True
     assert summary["vehicles"]["d2"]["restarts"] == 1 and "agent-d2~1" in pids
