@@ -86,6 +86,7 @@ from .phases import (
     Phase,
     landing_allowance_s,
 )
+from .px4_sitl import DEFAULT_HOME
 from .transport.vehicle_link import (CommandHandle, FlightMode, LandedState, VehicleLink,
                                      px4_sitl_endpoint)
 from .transport.zenoh_bus import PeerBus, ReceivedState, SharedSession
@@ -117,7 +118,7 @@ FloatArray = npt.NDArray[np.float64]
 DIGEST_RATE_HZ = 2.0
 """How often an agent also publishes its state as a digest, for the agents not its neighbours."""
 
-DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
+DEFAULT_ORIGIN = DEFAULT_HOME
 """Mission origin [deg, deg, m AMSL] when a mission names none: PX4 SITL's default home."""
 
 

@@ -122,7 +122,7 @@ __all__ = [
     "run_mission",
 ]
 
-PX4_SITL_HOME: Final = (47.397742, 8.545594, 488.0)
+PX4_SITL_HOME: Final = px4_sitl.DEFAULT_HOME
 """PX4 SITL's default home (lat deg, lon deg, alt m AMSL), used when a mission has no origin."""
 ONBOARD_PORT_BASE: Final = PX4_SITL_PORT_BASE
 """PX4 SITL instance k's onboard link sends to this + k (MAVSDK ``udpin://:14540``)."""

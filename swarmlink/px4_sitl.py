@@ -42,6 +42,7 @@ from .errors import SwarmlinkError
 from .geo import GeodeticPoint
 
 __all__ = [
+    "DEFAULT_HOME",
     "MAX_INSTANCES",
     "ONBOARD_REMOTE_PORT_BASE",
     "TRUTH_PORT_BASE",
@@ -57,6 +58,10 @@ __all__ = [
     "instance_env",
 ]
 
+DEFAULT_HOME: Final = (47.397742, 8.545594, 488.0)
+"""PX4 SITL's default home (lat deg, lon deg, alt m AMSL), where an instance boots without
+``PX4_HOME_*``; swarmlink's mission origin when a mission names none (``agent.DEFAULT_ORIGIN``,
+``launcher.PX4_SITL_HOME``)."""
 MAX_INSTANCES: Final = 10
 """Instances 0..9 each send their onboard link to their own port (14540 + k)."""
 ONBOARD_REMOTE_PORT_BASE: Final = 14540
