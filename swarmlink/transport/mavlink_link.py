@@ -53,6 +53,7 @@ from swarmlink.transport.vehicle_link import (
     CommandResult,
     FlightMode,
     LandedState,
+    MAV_RESULTS,
     MavlinkEndpoint,
     VehicleTelemetry,
     parse_mavlink_url,
@@ -202,16 +203,6 @@ def decode_px4_mode(base_mode: int, custom_mode: int) -> FlightMode:
     if main == 3 and sub == 1:
         return FlightMode.ORBIT
     return _MAIN_MODES.get(main, FlightMode.UNKNOWN)
-
-
-_MAV_RESULTS = {
-    M.MAV_RESULT_ACCEPTED: CommandResult.ACCEPTED,
-    M.MAV_RESULT_TEMPORARILY_REJECTED: CommandResult.TEMPORARILY_REJECTED,
-    M.MAV_RESULT_DENIED: CommandResult.DENIED,
-    M.MAV_RESULT_UNSUPPORTED: CommandResult.UNSUPPORTED,
-    M.MAV_RESULT_FAILED: CommandResult.FAILED,
-    6: CommandResult.CANCELLED,  # MAV_RESULT_CANCELLED, absent from pymavlink 2.4.50
-}
 
 
 # ---------------------------------------------------------------------------- the link
@@ -504,7 +495,7 @@ class MavlinkVehicleLink:
             self._drop("ack_not_for_us", now_s)
             return
         command = int(msg.command)
-        result = _MAV_RESULTS.get(int(msg.result))
+        result = MAV_RESULTS.get(int(msg.result))
         queue = self._queues.get(("cmd", command))
         head = queue[0] if queue else None
         followup = self._set_mode_followup

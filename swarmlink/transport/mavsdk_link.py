@@ -81,6 +81,7 @@ from swarmlink.transport.vehicle_link import (
     CommandResult,
     FlightMode,
     LandedState,
+    MAV_RESULTS,
     MavlinkEndpoint,
     TelemetryState,
     poll_until_done,
@@ -118,9 +119,6 @@ _AUTOPILOT_COMPID = 1
 _ONBOARD_COMPUTER_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 PARAM_ECHO_TIMEOUT_S = 3.0
 """How long a parameter write waits for PX4's PARAM_VALUE echo after MAVSDK returns."""
-
-_MAV_RESULTS = {0: CommandResult.ACCEPTED, 1: CommandResult.TEMPORARILY_REJECTED, 2: CommandResult.DENIED,
-                3: CommandResult.UNSUPPORTED, 4: CommandResult.FAILED, 6: CommandResult.CANCELLED}
 
 _MODES = {MavsdkFlightMode.RETURN_TO_LAUNCH: FlightMode.RTL, MavsdkFlightMode.FOLLOW_ME: FlightMode.FOLLOW_TARGET}
 
@@ -377,7 +375,7 @@ class MavsdkVehicleLink:
             if result is CommandResult.DENIED and p.command_id is not None:
                 raw = [r for t, c, r in acks if c == p.command_id and t >= p.sent_s]
                 if raw:
-                    result = _MAV_RESULTS.get(raw[0], CommandResult.DENIED)
+                    result = MAV_RESULTS.get(raw[0], CommandResult.DENIED)
                 elif now_s - p.done_s < DENIED_DETAIL_WAIT_S:
                     still.append(p)  # the COMMAND_ACK itself may still be on MAVSDK's callback queue
                     continue
@@ -393,7 +391,7 @@ class MavsdkVehicleLink:
             raw = [r for t, c, r in acks if c == _MAV_CMD_DO_SET_MODE and t >= p.sent_s]
             if len(raw) >= 2:
                 # PX4 ACKs DO_SET_MODE twice: the receiver at once, then the commander's verdict.
-                p.handle.followup_result = _MAV_RESULTS.get(raw[1], CommandResult.FAILED)
+                p.handle.followup_result = MAV_RESULTS.get(raw[1], CommandResult.FAILED)
                 if p.handle.followup_result is not CommandResult.ACCEPTED:
                     log.warning("sysid %d: %s: first ACK ACCEPTED, commander then said %s", self.target_sysid,
                                 p.handle.description, p.handle.followup_result.value)
@@ -651,7 +649,7 @@ class MavsdkVehicleLink:
             if result != MavlinkDirectResult.SUCCESS:
                 return (CommandResult.FAILED, None)
             try:
-                return (_MAV_RESULTS.get(int(json.loads(ack.fields_json)["result"]), CommandResult.FAILED), None)
+                return (MAV_RESULTS.get(int(json.loads(ack.fields_json)["result"]), CommandResult.FAILED), None)
             except (KeyError, TypeError, ValueError):
                 self._drop("bad_values")
                 return (CommandResult.FAILED, None)

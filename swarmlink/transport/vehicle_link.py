@@ -33,6 +33,7 @@ __all__ = [
     "CommandResult",
     "FlightMode",
     "LandedState",
+    "MAV_RESULTS",
     "MavlinkEndpoint",
     "VehicleLink",
     "VehicleTelemetry",
@@ -199,6 +200,19 @@ class CommandResult(enum.Enum):
     """No ACK / PARAM_VALUE echo after all retries."""
     NO_SETPOINT = "NO_SETPOINT"
     """``start_offboard`` refused locally: no fresh setpoint was sent (as MAVSDK's NO_SETPOINT_SET)."""
+
+
+MAV_RESULTS: dict[int, CommandResult] = {
+    0: CommandResult.ACCEPTED,              # MAV_RESULT_ACCEPTED
+    1: CommandResult.TEMPORARILY_REJECTED,  # MAV_RESULT_TEMPORARILY_REJECTED
+    2: CommandResult.DENIED,                # MAV_RESULT_DENIED
+    3: CommandResult.UNSUPPORTED,           # MAV_RESULT_UNSUPPORTED
+    4: CommandResult.FAILED,                # MAV_RESULT_FAILED
+    6: CommandResult.CANCELLED,             # MAV_RESULT_CANCELLED, absent from pymavlink 2.4.50
+}
+"""COMMAND_ACK.result (MAV_RESULT, common.xml) -> the final ``CommandResult``, for both backends.
+Literals, so that the MAVSDK backend needs no pymavlink dialect. 5 (IN_PROGRESS) is not a final
+result and is left out: each backend handles it where it waits."""
 
 
 class CommandHandle:

@@ -77,6 +77,15 @@ def test_the_backend_neutral_mask_literals_are_the_pymavlink_built_masks():
     assert BODY_VELOCITY_TYPE_MASK is vehicle_link.BODY_VELOCITY_TYPE_MASK
 
 
+def test_the_mav_result_literals_are_the_dialect_numbers():
+    table = vehicle_link.MAV_RESULTS
+    for name in ("ACCEPTED", "TEMPORARILY_REJECTED", "DENIED", "UNSUPPORTED", "FAILED"):
+        assert table[getattr(M, f"MAV_RESULT_{name}")] is vehicle_link.CommandResult[name]
+    assert table[6] is vehicle_link.CommandResult.CANCELLED  # common.xml; not in this dialect
+    assert M.MAV_RESULT_IN_PROGRESS not in table  # not a final result
+    assert len(table) == 6
+
+
 def test_the_mavsdk_backend_loads_no_pymavlink():
     pytest.importorskip("mavsdk")
     probe = "import sys, swarmlink.transport.mavsdk_link; print('pymavlink' in sys.modules)"
