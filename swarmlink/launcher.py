@@ -97,6 +97,7 @@ from .security.credentials import (
     check_credentials,
     make_credentials,
 )
+from .transport.mavlink_frames import HEARTBEAT_ID, frame_at
 from .transport.vehicle_link import PX4_SITL_PORT_BASE, px4_sitl_endpoint
 from .transport.zenoh_bus import PeerBus, Router, zenoh_config
 from .transport.zenoh_security import BusSecurity
@@ -142,7 +143,6 @@ TRUTH_SETTLE_S: Final = 2.5
 """At the end of a run, how long the truth may take to show the vehicles disarmed [s]."""
 
 FORMATION_PHASES: Final = frozenset({"formation", "converged"})
-_MAVLINK2_MAGIC: Final = 0xFD
 _MAX_PORT: Final = 65535
 _MOCK_READY_TIMEOUT_S: Final = 15.0
 _STOP_CHILD_S: Final = 5.0  # the mock, after the agents are gone
@@ -308,7 +308,8 @@ def mission_home(mission: Mission) -> GeodeticPoint:
 def _wait_for_heartbeats(sockets: dict[int, socket.socket], mock: ChildProcess,
                          processes: ProcessRegistry, timeout_s: float,
                          cancelled: Callable[[], bool]) -> None:
-    """Block until every sysid's HEARTBEAT arrived on its onboard port (MAVLink 2 header only)."""
+    """Block until every sysid's HEARTBEAT arrived on its onboard port (read from the frame's
+    header alone: no dialect)."""
     waiting = dict(sockets)
     deadline = time.monotonic() + timeout_s
     for sock in waiting.values():
@@ -327,10 +328,8 @@ def _wait_for_heartbeats(sockets: dict[int, socket.socket], mock: ChildProcess,
         for sysid, sock in list(waiting.items()):
             try:
                 while True:
-                    data = sock.recv(2048)
-                    # MAVLink 2: magic, len, incompat, compat, seq, sysid, compid, msgid[3].
-                    if (len(data) >= 10 and data[0] == _MAVLINK2_MAGIC and data[5] == sysid
-                            and data[7] == data[8] == data[9] == 0):
+                    frame = frame_at(sock.recv(2048))
+                    if frame is not None and frame[1:] == (sysid, HEARTBEAT_ID):
                         waiting.pop(sysid)
                         break
             except BlockingIOError:

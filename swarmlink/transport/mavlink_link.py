@@ -42,6 +42,7 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3, px4_local_to_geodetic
+from swarmlink.transport.mavlink_frames import frame_at
 from swarmlink.transport.vehicle_link import (
     BODY_VELOCITY_TYPE_MASK,
     FORCE_DISARM_MAGIC,
@@ -127,17 +128,10 @@ def frames_to_decode(data: bytes, wanted: frozenset[int] = _HANDLED_IDS) -> byte
     keep: list[bytes] = []
     i, n, skipped = 0, len(data), False
     while i < n:
-        magic = data[i]
-        if magic == 0xFD and i + 10 <= n:
-            end = i + 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        elif magic == 0xFE and i + 6 <= n:
-            end = i + 8 + data[i + 1]
-            msgid = data[i + 5]
-        else:
+        frame = frame_at(data, i)
+        if frame is None:
             return data
-        if end > n:
-            return data
+        end, _, msgid = frame
         if msgid in wanted:
             keep.append(data[i:end])
         else:

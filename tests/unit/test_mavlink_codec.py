@@ -171,6 +171,7 @@ def test_link_arguments_are_checked_before_any_socket_opens(kwargs, message):
 
 # --- skipping frames we never read, before pymavlink decodes them -------------------------
 
+from swarmlink.transport.mavlink_frames import HEARTBEAT_ID, frame_at  # noqa: E402
 from swarmlink.transport.mavlink_link import frames_to_decode  # noqa: E402
 
 
@@ -216,6 +217,16 @@ def test_signed_and_mavlink1_frames_are_measured_right():
     kept = frames_to_decode(data)
     assert kept == data[len(skipped):]
     assert _decoded_ids(kept) == [M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_HEARTBEAT]
+
+
+def test_frame_at_reads_end_sysid_and_msgid_from_the_header_alone():
+    v2, signed, v1 = _frame(HEARTBEAT), _frame(POSITION, signed=True), _frame(HEARTBEAT, v1=True)
+    assert frame_at(v2) == (len(v2), 1, M.MAVLINK_MSG_ID_HEARTBEAT) and frame_at(v2)[1:] == (1, HEARTBEAT_ID)
+    assert frame_at(signed) == (len(signed), 1, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert frame_at(v1) == (len(v1), 1, M.MAVLINK_MSG_ID_HEARTBEAT)
+    assert frame_at(v2 + v1, len(v2)) == (len(v2) + len(v1), 1, M.MAVLINK_MSG_ID_HEARTBEAT)
+    for cut in (b"", v2[:5], v2[:9], v2[:-1], v1[:-1], b"\x00" + v2):
+        assert frame_at(cut) is None, cut
 
 
 @pytest.mark.parametrize("data", [
