@@ -561,7 +561,7 @@ class Agent:
 
     def _step_arm(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         if self.tel.mode is not FlightMode.HOLD and self.handle is None and self._attempts == 0:
-            # PX4 refuses to arm in modes that cannot run (notes §14 "Trap"); Hold can.
+            # PX4 refuses to arm in modes that cannot run (docs/px4-facts.md §14 "Trap"); Hold can.
             self.link.hold()
         if self._retry(now_s, self.link.arm, self.timeouts.arm_s, "arming") and self.tel.armed:
             self._enter(Phase.TAKEOFF, now_s)
@@ -590,7 +590,7 @@ class Agent:
             return
         self._setpoints_in_phase += 1
         if self._setpoints_in_phase < 2:
-            return  # PX4 wants a setpoint stream already running (notes §6)
+            return  # PX4 wants a setpoint stream already running (docs/px4-facts.md §6)
         if self.tel.mode is FlightMode.OFFBOARD:
             self._enter(Phase.BARRIER, now_s)
             return

@@ -55,10 +55,6 @@ FORBIDDEN = (
 #: other line, or an edited one, is checked; an entry that no longer matches anything is harmless.
 #: Delete this table once those files are done.
 PENDING: frozenset[tuple[str, str]] = frozenset({
-    ("swarmlink/agent.py",
-     '# PX4 refuses to arm in modes that cannot run (notes §14 "Trap"); Hold can.'),
-    ("swarmlink/agent.py",
-     "return  # PX4 wants a setpoint stream already running (notes §6)"),
     ("swarmlink/transport/mavsdk_link.py",
      "#: PX4's second DO_SET_MODE ACK (the commander's verdict) comes within a few ms"
      " (notes §14)."),
