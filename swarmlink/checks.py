@@ -5,7 +5,7 @@ This module owns layer 2's vocabulary (see ``swarmlink.mission``): a ``Checker``
 check a mapping (duplicate, unknown and missing keys), a finite number (and its sign), a 3-vector,
 a string and a choice among strings, and that collects warnings; plus the helpers that show a
 value the way the user wrote it. It knows no mission field: the schema (which keys, which rules,
-which defaults) lives in ``swarmlink.mission``. It must not log, print or read files.
+which defaults) lives in ``swarmlink.mission_schema``. It must not log, print or read files.
 """
 
 from __future__ import annotations
