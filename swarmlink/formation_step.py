@@ -1,7 +1,7 @@
 """One agent's formation step as a pure function: what it knows in, its command out.
 
-The agent (``swarmlink/agent.py``) gathers its inputs (its own position and heading from the
-vehicle, its neighbours' and the nearby vehicles' states from the bus, its blend c_i) and calls
+The agent (``swarmlink/agent_machine.py``) gathers its inputs (its own position and heading from
+the vehicle, its neighbours' and the nearby vehicles' states from the bus, its blend c_i) and calls
 ``formation_step``; that is the law of Zhao & Sun's paper (docs/control-law.md) for one agent, with
 no I/O and no clock: ``control/tasks.py`` on the agent's own star of edges (index 0 is itself) for
 f_i (eq. 2-4 and the tasks of Section III), and ``control/law.py`` for h_i, sat and the approach

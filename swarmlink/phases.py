@@ -13,7 +13,7 @@ stop or a failure lands it), ``landed`` (stopped on the ground before arming) or
 (a failure on the ground). ``landing`` ends ``landed`` or ``aborted`` (its allowance ran out);
 those two are final. ``Agent._enter`` refuses any other transition: the table is the machine.
 
-The constants here are the limits the phases decide by; ``swarmlink/agent.py`` runs them.
+The constants here are the limits the phases decide by; ``swarmlink/agent_machine.py`` runs them.
 """
 
 from __future__ import annotations

@@ -158,7 +158,7 @@ otherwise lock the real sender out for good. When every state from a sender for 
 before, as far as one sender could have moved them: ``PeerBus`` rule 7), they are one live
 sender's stream, and the bus follows it again. A sender whose states are kept never gets here,
 so a forger or a replay cannot use this while the real sender is heard. 1 s is two digest
-periods (agent.py ``DIGEST_RATE_HZ``); a kept state unrefreshed goes stale before that
+periods (agent_peers.py ``DIGEST_RATE_HZ``); a kept state unrefreshed goes stale before that
 (``network.stale_after_s``, 0.5 s by default), so neighbours hover for the rest of the wait
 rather than fly on a forged state."""
 
