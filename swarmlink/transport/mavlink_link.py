@@ -98,7 +98,8 @@ DROP_LOG_INTERVAL_S = 5.0
 #: A setpoint younger than this lets ``start_offboard`` ask for OFFBOARD (PX4 COM_OF_LOSS_T 1 s,
 #: with margin for the command's own trip).
 SETPOINT_FRESH_S = 0.5
-#: A DO_SET_MODE second ACK (the commander's verdict, notes §14) arrives within a few ms.
+#: A DO_SET_MODE second ACK (the commander's verdict, docs/px4-facts.md §14)
+#: arrives within a few ms.
 SET_MODE_FOLLOWUP_S = 0.5
 
 
@@ -171,7 +172,8 @@ def setpoint_type_mask(
 
 
 def encode_param_int32(value: int) -> float:
-    """PX4's bytewise INT32 encoding: the int32's bytes read as the float field (notes §7)."""
+    """PX4's bytewise INT32 encoding: the int32's bytes read as the float field
+    (docs/px4-facts.md §7)."""
     return float(struct.unpack("<f", struct.pack("<i", value))[0])
 
 

@@ -96,7 +96,8 @@ log = logging.getLogger(__name__)
 HEARTBEAT_LOST_S = 3.0
 #: A setpoint younger than this lets ``start_offboard`` ask for OFFBOARD (as mavlink_link).
 SETPOINT_FRESH_S = 0.5
-#: PX4's second DO_SET_MODE ACK (the commander's verdict) comes within a few ms (notes §14).
+#: PX4's second DO_SET_MODE ACK (the commander's verdict) comes within a few ms
+#: (docs/px4-facts.md §14).
 SET_MODE_FOLLOWUP_S = 0.5
 #: How long a COMMAND_DENIED waits for the raw COMMAND_ACK that says which kind it was.
 DENIED_DETAIL_WAIT_S = 0.25

@@ -50,20 +50,6 @@ FORBIDDEN = (
     (re.compile(r"\bthe notes'", re.IGNORECASE), 'cites "the notes": cite docs/px4-facts.md'),
 )
 
-#: Lines that still point outside the repository in files other engineers are editing right now
-#: (they were asked to move to docs/px4-facts.md there). Exact (file, stripped line) pairs, so any
-#: other line, or an edited one, is checked; an entry that no longer matches anything is harmless.
-#: Delete this table once those files are done.
-PENDING: frozenset[tuple[str, str]] = frozenset({
-    ("swarmlink/transport/mavsdk_link.py",
-     "#: PX4's second DO_SET_MODE ACK (the commander's verdict) comes within a few ms"
-     " (notes §14)."),
-    ("swarmlink/transport/mavlink_link.py",
-     "#: A DO_SET_MODE second ACK (the commander's verdict, notes §14) arrives within a few ms."),
-    ("swarmlink/transport/mavlink_link.py",
-     '"""PX4\'s bytewise INT32 encoding: the int32\'s bytes read as the float field'
-     ' (notes §7)."""'),
-})
 
 
 @dataclass(frozen=True)
@@ -133,8 +119,6 @@ def check_text(text: str, where: str, read_doc) -> list[Problem]:
     problems: list[Problem] = []
     for number, line in enumerate(text.splitlines(), 1):
         at = f"{where}:{number}"
-        if (where, line.strip()) in PENDING:
-            continue
         for pattern, why in FORBIDDEN:
             if pattern.search(line):
                 problems.append(Problem(at, f"{why}: {line.strip()}"))
