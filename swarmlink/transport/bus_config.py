@@ -69,7 +69,7 @@ def zenoh_config(
 
     The JSON5 file (``--zenoh-config``) is loaded first, so TLS, authentication and access
     control are configured the way Zenoh documents them; the flags then replace the file's
-    values (STYLE.md §5). Whenever ``connect`` or ``listen`` is given, multicast scouting is
+    values (flags win, as in zenohd). Whenever ``connect`` or ``listen`` is given, multicast scouting is
     turned off: explicit endpoints mean the operator chose the topology, and tests and CI must
     never depend on multicast.
 

@@ -3,7 +3,7 @@
 ``launch(argv)`` starts ``python -m swarmlink ...`` in its own session (so a stray signal in
 the test cannot reach the pytest process, and teardown can kill the whole group), records it,
 and at teardown SIGINTs, waits, then SIGKILLs whatever is left, including the launcher's own
-children listed in its ``pids.json`` (zenoh ``tests/examples_check.py`` pattern, STYLE.md §7).
+children listed in its ``pids.json`` (the pattern of zenoh-python's ``tests/examples_check.py``).
 
 Ports: every test takes fresh ``port_bases(n)`` from ``tests/ports.py``: below Linux's ephemeral
 range (32768..), where Zenoh's port-0 listeners live, and never PX4's defaults (14540.., 14580..,

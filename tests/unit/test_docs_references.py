@@ -46,6 +46,7 @@ FORBIDDEN = (
     (re.compile(r"\.\./shared\b"), "points at ../shared, outside the repository"),
     (re.compile(r"/work/shared\b"), "points at /work/shared, outside the repository"),
     (re.compile(r"px4-mavlink-notes"), "names the notes file, which is not in the repository"),
+    (re.compile(r"\bSTYLE\.md\b"), "cites STYLE.md, which is not in the repository"),
     (re.compile(r"(?<![\w/.-])notes'?\s*\(?§\d"), 'cites "notes §N": cite docs/px4-facts.md §N'),
     (re.compile(r"\bthe notes'", re.IGNORECASE), 'cites "the notes": cite docs/px4-facts.md'),
 )
