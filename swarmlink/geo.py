@@ -2,7 +2,7 @@
 
 This module owns the maths that maps a vehicle's own local NED frame into the mission frame
 (NED metres about the mission origin). It is pure: numpy and math only, no sockets, clocks or
-logging, and no pymavlink (which stays in ``transport/mavlink_link.py``).
+logging, and no pymavlink (which stays in the pymavlink backend: ``transport/mavlink_dialect.py``).
 
 Two kinds of "local NED" appear:
 

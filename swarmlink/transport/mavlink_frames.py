@@ -1,7 +1,7 @@
 """MAVLink 1 and 2 frames as bytes: where one ends, whose it is, what message it carries.
 
 Owns the wire framing alone (magic, header layout, signature length), read without a dialect,
-so that code which only needs to split or recognise frames (``mavlink_link.frames_to_decode``
+so that code which only needs to split or recognise frames (``mavlink_dialect.frames_to_decode``
 before pymavlink decodes; the launcher spotting the mock's first HEARTBEAT) does not load
 pymavlink. It decodes no payload and checks no CRC: that stays with pymavlink.
 """

@@ -2,12 +2,22 @@
 
 Dialect: pymavlink's ``development`` (``common`` plus CURRENT_MODE etc., which PX4 sends).
 
-Owns: the MAVLink endpoint syntax, the command and parameter protocols (retries, ACK matching),
-telemetry decoding into the mission frame, and the offboard setpoint encoding. This is the ONLY
-module in swarmlink that talks to an autopilot with pymavlink (``px4_truth.py`` only reads SIH's
-ground truth with it), and it uses it purely as a codec
-(``parse_buffer`` / ``msg.pack``) over a socket it owns: no ``mavutil``, no threads, no sleeps
-outside the explicit ``wait_*`` helpers.
+Owns: the socket and the link's identity on it, telemetry decoding into the mission frame, the
+heartbeat, the offboard setpoints, the PX4 operations (arm, takeoff, offboard, ...) and the
+drop accounting. This and the modules below are the ONLY ones in swarmlink that talk to an
+autopilot with pymavlink (``px4_truth.py`` only reads SIH's ground truth with it), and they use
+it purely as a codec (``parse_buffer`` / ``msg.pack``) over a socket this module owns: no
+``mavutil``, no threads, no sleeps outside the explicit ``wait_*`` helpers.
+
+Where the rest lives (this module re-exports every name it had, so no import changes):
+
+- ``mavlink_codec.py``: the encodings both backends share, without a dialect (PX4 modes, the
+  bytewise INT32 parameters, the setpoint's fields, MAVLink numbers, timings);
+- ``mavlink_dialect.py``: what needs pymavlink's dialect (``M``, ``setpoint_type_mask``,
+  ``frames_to_decode``);
+- ``mavlink_commands.py``: the command and parameter protocol (``CommandQueues``: queues,
+  retries, ACK and PARAM_VALUE matching);
+- ``vehicle_link.py``: the interface and types both backends implement.
 
 Rules:
 
@@ -32,17 +42,40 @@ import socket
 import struct
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import development as mavlink
 
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3, px4_local_to_geodetic
-from swarmlink.transport.mavlink_frames import frame_at
+from swarmlink.transport.mavlink_codec import (
+    HEARTBEAT_LOST_S,
+    MAV_COMP_ID_AUTOPILOT1,
+    PX4_MAIN_AUTO,
+    PX4_MAIN_OFFBOARD,
+    PX4_SUB_LOITER,
+    SET_MODE_FOLLOWUP_S,
+    SETPOINT_FRESH_S,
+    decode_param_int32,
+    decode_param_value,
+    decode_px4_mode,
+    encode_param_int32,
+    finite3,
+    mavlink_text,
+    set_mode_params,
+    setpoint_fields,
+    time_boot_ms,
+)
+from swarmlink.transport.mavlink_commands import (
+    COMMAND_RETRIES,
+    COMMAND_TIMEOUT_S,
+    IN_PROGRESS_TIMEOUT_S,
+    CommandQueues,
+)
+from swarmlink.transport.mavlink_dialect import M, frames_to_decode, setpoint_type_mask
 from swarmlink.transport.vehicle_link import (
     BODY_VELOCITY_TYPE_MASK,
     FORCE_DISARM_MAGIC,
@@ -54,7 +87,6 @@ from swarmlink.transport.vehicle_link import (
     CommandResult,
     FlightMode,
     LandedState,
-    MAV_RESULTS,
     MavlinkEndpoint,
     VehicleTelemetry,
     parse_mavlink_url,
@@ -64,6 +96,12 @@ from swarmlink.transport.vehicle_link import (
 __all__ = [
     "COMMAND_RETRIES",
     "COMMAND_TIMEOUT_S",
+    "DROP_LOG_INTERVAL_S",
+    "HEARTBEAT_INTERVAL_S",
+    "HEARTBEAT_LOST_S",
+    "IN_PROGRESS_TIMEOUT_S",
+    "SETPOINT_FRESH_S",
+    "SET_MODE_FOLLOWUP_S",
     "BODY_VELOCITY_TYPE_MASK",
     "NED_VELOCITY_TYPE_MASK",
     "OFFBOARD_LOSS_ACTIONS",
@@ -84,138 +122,12 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-M = mavlink
 
-#: MAVSDK's command timing (``mavlink_command_sender.cpp``): 0.5 s per try, 3 retries.
-COMMAND_TIMEOUT_S = 0.5
-COMMAND_RETRIES = 3
-#: An IN_PROGRESS ACK extends the wait for the final one (MAVSDK: 3 s).
-IN_PROGRESS_TIMEOUT_S = 3.0
 HEARTBEAT_INTERVAL_S = 1.0
-#: MAVSDK declares a system lost after 3 s without HEARTBEAT.
-HEARTBEAT_LOST_S = 3.0
 DROP_LOG_INTERVAL_S = 5.0
-#: A setpoint younger than this lets ``start_offboard`` ask for OFFBOARD (PX4 COM_OF_LOSS_T 1 s,
-#: with margin for the command's own trip).
-SETPOINT_FRESH_S = 0.5
-#: A DO_SET_MODE second ACK (the commander's verdict, docs/px4-facts.md §14)
-#: arrives within a few ms.
-SET_MODE_FOLLOWUP_S = 0.5
-
-
-_PX4_MAIN_AUTO = 4
-_PX4_MAIN_OFFBOARD = 6
-_PX4_SUB_LOITER = 3
-_MAV_AUTOPILOT_COMPID = M.MAV_COMP_ID_AUTOPILOT1
-
-_HANDLED_IDS: frozenset[int] = frozenset({
-    M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
-    M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_STATUSTEXT,
-    M.MAVLINK_MSG_ID_PARAM_VALUE,
-})
-"""The messages ``_handle`` reads; frames of any other id are skipped before decoding."""
-
-
-def frames_to_decode(data: bytes, wanted: frozenset[int] = _HANDLED_IDS) -> bytes | None:
-    """``data`` without the frames of messages not in ``wanted``, or None when nothing in it is.
-
-    PX4's onboard link streams about twice as many messages as we use (SYS_STATUS,
-    GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, ALTITUDE, ...), and pymavlink's decode is most of
-    an agent's CPU, so whole frames are skipped by their header's message id. Anything that does
-    not split cleanly into MAVLink 1/2 frames is returned unchanged for pymavlink to judge (and
-    us to count).
-    """
-    keep: list[bytes] = []
-    i, n, skipped = 0, len(data), False
-    while i < n:
-        frame = frame_at(data, i)
-        if frame is None:
-            return data
-        end, _, msgid = frame
-        if msgid in wanted:
-            keep.append(data[i:end])
-        else:
-            skipped = True
-        i = end
-    if not skipped:
-        return data
-    return b"".join(keep) if keep else None
-
-# ---------------------------------------------------------------------------- endpoints
-
-
-# ---------------------------------------------------------------------------- codec helpers
-
-
-def setpoint_type_mask(
-    *, position: bool = False, velocity: bool = False, acceleration: bool = False,
-    yaw: bool = False, yaw_rate: bool = False,
-) -> int:
-    """POSITION_TARGET_TYPEMASK that *uses* the named groups (a set bit means "ignore")."""
-    groups = (
-        (position, (M.POSITION_TARGET_TYPEMASK_X_IGNORE, M.POSITION_TARGET_TYPEMASK_Y_IGNORE,
-                    M.POSITION_TARGET_TYPEMASK_Z_IGNORE)),
-        (velocity, (M.POSITION_TARGET_TYPEMASK_VX_IGNORE, M.POSITION_TARGET_TYPEMASK_VY_IGNORE,
-                    M.POSITION_TARGET_TYPEMASK_VZ_IGNORE)),
-        (acceleration, (M.POSITION_TARGET_TYPEMASK_AX_IGNORE, M.POSITION_TARGET_TYPEMASK_AY_IGNORE,
-                        M.POSITION_TARGET_TYPEMASK_AZ_IGNORE)),
-        (yaw, (M.POSITION_TARGET_TYPEMASK_YAW_IGNORE,)),
-        (yaw_rate, (M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,)),
-    )
-    mask = 0
-    for used, bits in groups:
-        if not used:
-            for bit in bits:
-                mask |= bit
-    return mask
-
-
-def encode_param_int32(value: int) -> float:
-    """PX4's bytewise INT32 encoding: the int32's bytes read as the float field
-    (docs/px4-facts.md §7)."""
-    return float(struct.unpack("<f", struct.pack("<i", value))[0])
-
-
-def decode_param_int32(wire: float) -> int:
-    """Inverse of ``encode_param_int32``."""
-    return int(struct.unpack("<i", struct.pack("<f", wire))[0])
-
-
-_MAIN_MODES = {1: FlightMode.MANUAL, 2: FlightMode.ALTCTL, 3: FlightMode.POSCTL, 5: FlightMode.ACRO,
-               6: FlightMode.OFFBOARD, 7: FlightMode.STABILIZED, 10: FlightMode.TERMINATION}
-_AUTO_SUB_MODES = {1: FlightMode.READY, 2: FlightMode.TAKEOFF, 3: FlightMode.HOLD, 4: FlightMode.MISSION,
-                   5: FlightMode.RTL, 6: FlightMode.LAND, 8: FlightMode.FOLLOW_TARGET,
-                   9: FlightMode.PRECLAND, 10: FlightMode.VTOL_TAKEOFF}
-
-
-def decode_px4_mode(base_mode: int, custom_mode: int) -> FlightMode:
-    """HEARTBEAT base_mode/custom_mode -> mode (``px4_custom_mode.h``; UNKNOWN without the flag)."""
-    if not base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return FlightMode.UNKNOWN
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    if main == _PX4_MAIN_AUTO:
-        return _AUTO_SUB_MODES.get(sub, FlightMode.UNKNOWN)
-    if main == 3 and sub == 1:
-        return FlightMode.ORBIT
-    return _MAIN_MODES.get(main, FlightMode.UNKNOWN)
 
 
 # ---------------------------------------------------------------------------- the link
-
-
-@dataclass
-class _Outgoing:
-    handle: CommandHandle
-    message: Any
-    timeout_s: float = COMMAND_TIMEOUT_S
-    retries_left: int = COMMAND_RETRIES
-    deadline_s: float = -math.inf
-    after: CommandHandle | None = None
-    """Send only once this handle is ACCEPTED (fail with its result otherwise)."""
-    param: tuple[str, int, float] | None = None
-    """PARAM_SET: (name, type, wire value) the echo must match; PARAM_REQUEST_READ: value NaN."""
-    set_mode: bool = False
 
 
 @dataclass
@@ -266,7 +178,7 @@ class MavlinkVehicleLink:
         src_sys = target_sysid if source_sysid is None else source_sysid
         if not 1 <= src_sys <= 255 or not 1 <= source_compid <= 255:
             raise ValueError(f"source ids must be 1..255; got sysid {src_sys}, compid {source_compid}")
-        if src_sys == target_sysid and source_compid == _MAV_AUTOPILOT_COMPID:
+        if src_sys == target_sysid and source_compid == MAV_COMP_ID_AUTOPILOT1:
             raise ValueError("source (sysid, compid) must differ from the autopilot's (target_sysid, 1)")
         if offboard_loss not in OFFBOARD_LOSS_ACTIONS:
             raise ValueError(f"offboard_loss must be one of {sorted(OFFBOARD_LOSS_ACTIONS)}; got {offboard_loss!r}")
@@ -294,8 +206,8 @@ class MavlinkVehicleLink:
         self._sock.setblocking(False)
         self._state = _State()
         self._snapshot: VehicleTelemetry | None = None
-        self._queues: dict[tuple[str, int | str], deque[_Outgoing]] = {}
-        self._set_mode_followup: tuple[CommandHandle, float] | None = None
+        self._commands = CommandQueues(target_sysid, src_sys, source_compid, send=self._send,
+                                       ready=lambda: self._peer is not None, drop=self._drop)
         self._failsafe: CommandHandle | None = None
         self._last_heartbeat_sent_s = -math.inf
         self._link_up = False
@@ -383,7 +295,7 @@ class MavlinkVehicleLink:
             self._last_heartbeat_sent_s = now_s
             self._send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                                    M.MAV_STATE_ACTIVE, 3))
-        self._service(now_s)
+        self._commands.service(now_s)
         if self.drops != self._drops_logged and now_s - self._last_drop_log_s >= DROP_LOG_INTERVAL_S:
             self._flush_drop_log(now_s)
 
@@ -421,7 +333,7 @@ class MavlinkVehicleLink:
             if header.srcSystem != self.target_sysid:
                 self._drop("foreign_sysid", now_s)
                 continue
-            if header.srcComponent != _MAV_AUTOPILOT_COMPID:
+            if header.srcComponent != MAV_COMP_ID_AUTOPILOT1:
                 self._drop("foreign_compid", now_s)
                 continue
             if self._peer is None:
@@ -461,10 +373,9 @@ class MavlinkVehicleLink:
             back = px4_local_to_geodetic(np.array([-msg.x, -msg.y, -msg.z]), home)
             self._set_origin(back, from_gps=False)
         elif mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
-            self._on_ack(msg, now_s)
+            self._commands.on_ack(msg, now_s)
         elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
-            raw = msg.text
-            text = (raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)).rstrip("\x00").rstrip()
+            text = mavlink_text(msg.text).rstrip()
             self.status_texts.append((now_s, int(msg.severity), text))
             # PX4's transitions (arming denied, failsafe, landing detected): worth a line each
             log.log(logging.WARNING if msg.severity <= M.MAV_SEVERITY_WARNING else logging.INFO,
@@ -486,87 +397,13 @@ class MavlinkVehicleLink:
                  self.target_sysid, origin.lat_deg, origin.lon_deg, origin.alt_m,
                  "GPS_GLOBAL_ORIGIN" if from_gps else "HOME_POSITION", np.round(offset, 3))
 
-    def _on_ack(self, msg: Any, now_s: float) -> None:
-        if msg.target_system not in (0, self.source_sysid) or msg.target_component not in (0, self.source_compid):
-            self._drop("ack_not_for_us", now_s)
-            return
-        command = int(msg.command)
-        result = MAV_RESULTS.get(int(msg.result))
-        queue = self._queues.get(("cmd", command))
-        head = queue[0] if queue else None
-        followup = self._set_mode_followup
-        if command == M.MAV_CMD_DO_SET_MODE and followup is not None and now_s <= followup[1]:
-            # PX4 ACKs DO_SET_MODE twice: the receiver at once, then the commander's verdict.
-            # The first one resolved the handle (as MAVSDK); this is the second of that pair.
-            self._set_mode_followup = None
-            handle = followup[0]
-            handle.followup_result = result or CommandResult.FAILED
-            if result is not CommandResult.ACCEPTED:
-                log.warning("sysid %d: %s: first ACK ACCEPTED, commander then said %s", self.target_sysid,
-                            handle.description, handle.followup_result.value)
-            return
-        if head is None or head.handle.sends == 0 or queue is None:
-            self._drop("unexpected_ack", now_s)
-            return
-        if int(msg.result) == M.MAV_RESULT_IN_PROGRESS:
-            head.deadline_s = now_s + IN_PROGRESS_TIMEOUT_S
-            head.retries_left = 0
-            return
-        queue.popleft()
-        head.handle._finish(result or CommandResult.FAILED)
-        if head.set_mode:
-            self._set_mode_followup = (head.handle, now_s + SET_MODE_FOLLOWUP_S)
-        if head.handle.result is not CommandResult.ACCEPTED:
-            log.warning("sysid %d: %s -> %s", self.target_sysid, head.handle.description, head.handle.result.value)
-        self._service(now_s)  # the next queued command for this id may go at once
-
     def _on_param_value(self, msg: Any) -> None:
-        raw = msg.param_id
-        name = (raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)).rstrip("\x00")
+        name = mavlink_text(msg.param_id)
         ptype = int(msg.param_type)
         wire = float(msg.param_value)
-        value = float(decode_param_int32(wire)) if ptype == M.MAV_PARAM_TYPE_INT32 else wire
+        value = decode_param_value(ptype, wire)
         self.params[name] = value
-        queue = self._queues.get(("param", name))
-        if not queue:
-            return
-        head = queue[0]
-        if head.handle.sends == 0 or head.param is None:
-            return
-        _, want_type, want_wire = head.param
-        if not math.isnan(want_wire):  # PARAM_SET: the echo must be what we sent (MAVSDK does this)
-            same = ptype == want_type and struct.pack("<f", wire) == struct.pack("<f", want_wire)
-            if not same:
-                return  # another client's value, or not applied yet: the retry will tell
-        queue.popleft()
-        head.handle.value = value
-        head.handle._finish(CommandResult.ACCEPTED)
-
-    def _service(self, now_s: float) -> None:
-        for queue in self._queues.values():
-            while queue:
-                head = queue[0]
-                if head.after is not None and not head.after.done:
-                    break
-                if head.after is not None and not head.after.ok:
-                    queue.popleft()
-                    head.handle._finish(head.after.result)
-                    continue
-                if head.handle.sends == 0 or now_s >= head.deadline_s:
-                    if head.handle.sends > 0 and head.retries_left <= 0:
-                        queue.popleft()
-                        head.handle._finish(CommandResult.TIMEOUT)
-                        log.warning("sysid %d: %s: no answer after %d sends", self.target_sysid,
-                                    head.handle.description, head.handle.sends)
-                        continue
-                    if self._peer is None:
-                        break  # udpin: nothing heard yet; the request waits (no send counted)
-                    if head.handle.sends > 0:
-                        head.retries_left -= 1
-                    self._send(head.message)  # identical content each time; only seq differs
-                    head.handle.sends += 1
-                    head.deadline_s = now_s + head.timeout_s
-                break
+        self._commands.on_param_value(name, ptype, wire, value)
 
     # ---- sending
 
@@ -582,30 +419,20 @@ class MavlinkVehicleLink:
             return False
         return True
 
-    def _enqueue(self, key: tuple[str, int | str], out: _Outgoing) -> CommandHandle:
-        self._queues.setdefault(key, deque()).append(out)
-        return out.handle
-
     def send_command(self, command_id: int, *params: float, after: CommandHandle | None = None,
                      description: str | None = None) -> CommandHandle:
         """Queue a COMMAND_LONG to the autopilot; unused params (up to 7) go as NaN.
 
         One command per id is in flight at a time (later ones queue, as in MAVSDK); each waits
-        ``COMMAND_TIMEOUT_S`` for its ACK and is resent identically up to ``COMMAND_RETRIES`` times.
+        ``COMMAND_TIMEOUT_S`` for its ACK and is resent identically up to ``COMMAND_RETRIES`` times
+        (``CommandQueues.send_command``).
 
         Args:
             command_id: MAV_CMD.
             params: param1.. in order; NaN means "unset" to PX4.
             after: send only once this handle is ACCEPTED; otherwise finish with its result.
         """
-        if len(params) > 7:
-            raise ValueError(f"a COMMAND_LONG has 7 params; got {len(params)}")
-        p = [float(x) for x in params] + [math.nan] * (7 - len(params))
-        msg = M.MAVLink_command_long_message(self.target_sysid, _MAV_AUTOPILOT_COMPID, command_id, 0, *p)
-        name = M.enums["MAV_CMD"][command_id].name if command_id in M.enums["MAV_CMD"] else "?"
-        handle = CommandHandle(description or f"COMMAND_LONG {command_id} ({name.removeprefix('MAV_CMD_')})")
-        out = _Outgoing(handle, msg, after=after, set_mode=command_id == M.MAV_CMD_DO_SET_MODE)
-        return self._enqueue(("cmd", command_id), out)
+        return self._commands.send_command(command_id, *params, after=after, description=description)
 
     def set_param(self, name: str, value: int | float, *, after: CommandHandle | None = None) -> CommandHandle:
         """PARAM_SET; an ``int`` goes as INT32 (bytewise), a ``float`` as REAL32.
@@ -613,30 +440,11 @@ class MavlinkVehicleLink:
         ACCEPTED once PX4 echoes the same name, type and value in PARAM_VALUE; TIMEOUT otherwise
         (PX4 does not answer an unknown name or a type mismatch).
         """
-        _check_param_name(name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TypeError(f"parameter {name} value must be int or float; got {value!r}")
-        if isinstance(value, int):
-            if not -(2**31) <= value < 2**31:
-                raise ValueError(f"parameter {name} INT32 value out of range; got {value}")
-            ptype, wire = M.MAV_PARAM_TYPE_INT32, encode_param_int32(value)
-            if decode_param_int32(wire) != value:
-                # bit patterns of a signalling NaN do not survive a Python float (no PX4 param has one)
-                raise ValueError(f"parameter {name} INT32 value cannot be encoded bytewise; got {value}")
-        else:
-            if not math.isfinite(value):
-                raise ValueError(f"parameter {name} value must be finite; got {value}")
-            ptype, wire = M.MAV_PARAM_TYPE_REAL32, float(value)
-        msg = M.MAVLink_param_set_message(self.target_sysid, _MAV_AUTOPILOT_COMPID, name.encode("ascii"), wire, ptype)
-        handle = CommandHandle(f"PARAM_SET {name}={value}")
-        return self._enqueue(("param", name), _Outgoing(handle, msg, after=after, param=(name, ptype, wire)))
+        return self._commands.set_param(name, value, after=after)
 
     def read_param(self, name: str) -> CommandHandle:
         """PARAM_REQUEST_READ by name; the handle's ``value`` holds the answer."""
-        _check_param_name(name)
-        msg = M.MAVLink_param_request_read_message(self.target_sysid, _MAV_AUTOPILOT_COMPID, name.encode("ascii"), -1)
-        handle = CommandHandle(f"PARAM_REQUEST_READ {name}")
-        return self._enqueue(("param", name), _Outgoing(handle, msg, param=(name, 0, math.nan)))
+        return self._commands.read_param(name)
 
     # ---- high-level operations (each returns at once)
 
@@ -706,11 +514,11 @@ class MavlinkVehicleLink:
             return handle
         # After COM_OBL_RC_ACT, also when taking over an airborne vehicle that was never armed
         # by us: PX4's default offboard-loss action would otherwise be RTL.
-        return self._set_mode(_PX4_MAIN_OFFBOARD, 0, "OFFBOARD", after=self.configure_failsafe())
+        return self._set_mode(PX4_MAIN_OFFBOARD, 0, "OFFBOARD", after=self.configure_failsafe())
 
     def hold(self) -> CommandHandle:
         """DO_SET_MODE AUTO.LOITER (Hold); also how to leave offboard (MAVSDK ``offboard.stop``)."""
-        return self._set_mode(_PX4_MAIN_AUTO, _PX4_SUB_LOITER, "HOLD")
+        return self._set_mode(PX4_MAIN_AUTO, PX4_SUB_LOITER, "HOLD")
 
     def land(self) -> CommandHandle:
         """NAV_LAND at the current position (always accepted by PX4)."""
@@ -721,8 +529,8 @@ class MavlinkVehicleLink:
         return self.send_command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
     def _set_mode(self, main: int, sub: int, name: str, after: CommandHandle | None = None) -> CommandHandle:
-        return self.send_command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-                                 float(main), float(sub), after=after, description=f"DO_SET_MODE {name}")
+        return self.send_command(M.MAV_CMD_DO_SET_MODE, *set_mode_params(main, sub), after=after,
+                                 description=f"DO_SET_MODE {name}")
 
     # ---- setpoints
 
@@ -738,7 +546,7 @@ class MavlinkVehicleLink:
         Raises:
             ValueError: not 3 finite numbers.
         """
-        v = _finite3(vel_mission_ned_m_s, "vel_mission_ned_m_s")
+        v = finite3(vel_mission_ned_m_s, "vel_mission_ned_m_s")
         return self._send_setpoint(M.MAV_FRAME_LOCAL_NED, NED_VELOCITY_TYPE_MASK, v, 0.0)
 
     def send_body_velocity(self, forward_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float,
@@ -748,18 +556,16 @@ class MavlinkVehicleLink:
         MAV_FRAME_BODY_NED (PX4 rotates it by the current yaw), vx forward, vy ``right_m_s``
         (0 for a unicycle; the agent's velocity-bias correction may need some), vz, yaw_rate.
         """
-        v = _finite3(np.array([forward_m_s, right_m_s, vertical_m_s]), "body velocity")
+        v = finite3(np.array([forward_m_s, right_m_s, vertical_m_s]), "body velocity")
         if not math.isfinite(yaw_rate_rad_s):
             raise ValueError(f"yaw_rate_rad_s must be finite; got {yaw_rate_rad_s}")
         return self._send_setpoint(M.MAV_FRAME_BODY_NED, BODY_VELOCITY_TYPE_MASK, v, float(yaw_rate_rad_s))
 
     def _send_setpoint(self, frame: int, type_mask: int, v: Vec3, yaw_rate: float) -> bool:
         now = self._clock()
-        boot_ms = int((now - self._boot_s) * 1000.0) & 0xFFFFFFFF
-        msg = M.MAVLink_set_position_target_local_ned_message(
-            boot_ms, self.target_sysid, _MAV_AUTOPILOT_COMPID, frame, type_mask,
-            0.0, 0.0, 0.0, float(v[0]), float(v[1]), float(v[2]), 0.0, 0.0, 0.0, 0.0, yaw_rate,
-        )
+        fields = setpoint_fields(time_boot_ms(now, self._boot_s), self.target_sysid, frame, type_mask, v,
+                                 yaw_rate)
+        msg = M.MAVLink_set_position_target_local_ned_message(**fields)
         if not self._send(msg):
             self.drops["setpoint_unsent"] += 1
             return False
@@ -827,15 +633,3 @@ class MavlinkVehicleLink:
                     dict(new), dict(self.drops))
             self._drops_logged = Counter(self.drops)
         self._last_drop_log_s = now_s
-
-
-def _check_param_name(name: str) -> None:
-    if not name or len(name) > 16 or not name.isascii():
-        raise ValueError(f"parameter name must be 1..16 ASCII characters; got {name!r}")
-
-
-def _finite3(v: Vec3 | Sequence[float], what: str) -> Vec3:
-    arr = np.asarray(v, dtype=np.float64)
-    if arr.shape != (3,) or not all(map(math.isfinite, arr.tolist())):
-        raise ValueError(f"{what} must be 3 finite numbers (north, east, down) [m/s]; got {v!r}")
-    return arr

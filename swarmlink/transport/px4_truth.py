@@ -35,7 +35,7 @@ from typing import Any, Final, TextIO
 from pymavlink.dialects.v20 import development as mavlink
 
 from swarmlink.geo import GeodeticPoint, ned_from_geodetic
-from swarmlink.transport.mavlink_link import frames_to_decode
+from swarmlink.transport.mavlink_dialect import frames_to_decode
 
 __all__ = ["TruthRecorder", "px4_mode_name"]
 

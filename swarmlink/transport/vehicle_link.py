@@ -4,7 +4,8 @@ Owns the types both backends share (``mavlink_link.MavlinkVehicleLink`` over pym
 ``mavsdk_link`` over the native MAVSDK): the endpoint syntax, flight modes and landed states,
 the non-blocking ``CommandHandle`` with its ``CommandResult``, the ``VehicleTelemetry``
 snapshot in the mission frame, and the ``VehicleLink`` Protocol the agent programs against.
-Imports neither pymavlink nor mavsdk.
+Imports neither pymavlink nor mavsdk. The MAVLink encodings both backends share (PX4 modes,
+parameters, setpoint fields) are ``mavlink_codec.py``, which builds on these types.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ FORCE_DISARM_MAGIC = 21196
 # makes PX4 ignore that field. Bits 0-2 X/Y/Z_IGNORE, 3-5 VX/VY/VZ_IGNORE, 6-8 AX/AY/AZ_IGNORE,
 # 9 FORCE_SET, 10 YAW_IGNORE, 11 YAW_RATE_IGNORE. Literals, so that the MAVSDK backend needs no
 # pymavlink dialect; tests/unit/test_mavlink_codec.py checks them against
-# mavlink_link.setpoint_type_mask, which builds them from pymavlink's constants.
+# mavlink_dialect.setpoint_type_mask, which builds them from pymavlink's constants.
 
 #: Velocity + yaw rate, yaw ignored (0x5C7: X/Y/Z, AX/AY/AZ and YAW ignored). MAVSDK's
 #: set_velocity_ned uses 0x9C7 and sends a yaw angle; the swarm has no heading target, so we

@@ -1,5 +1,8 @@
 """MAVLink encoding of the vehicle link, with the dialect codec and no socket: endpoint URLs,
-setpoint type masks, PX4 mode decoding and the bytewise INT32 parameter encoding."""
+setpoint type masks, PX4 mode decoding and the bytewise INT32 parameter encoding.
+
+The shared encodings live in ``mavlink_codec`` (no dialect: the MAVSDK backend loads it), the
+dialect-bound ones in ``mavlink_dialect``; ``mavlink_link`` re-exports the names it had."""
 
 from __future__ import annotations
 
@@ -10,18 +13,27 @@ import sys
 import pytest
 from pymavlink.dialects.v20 import development as M
 
-from swarmlink.transport import vehicle_link
+from swarmlink.transport import mavlink_codec, mavlink_dialect, mavlink_link, vehicle_link
+from swarmlink.transport.mavlink_codec import (
+    command_long_params,
+    command_result,
+    decode_param_int32,
+    decode_param_value,
+    decode_px4_mode,
+    encode_param_int32,
+    mavlink_text,
+    set_mode_params,
+    setpoint_fields,
+    time_boot_ms,
+)
+from swarmlink.transport.mavlink_dialect import setpoint_type_mask
 from swarmlink.transport.mavlink_link import (
     BODY_VELOCITY_TYPE_MASK,
     NED_VELOCITY_TYPE_MASK,
     FlightMode,
     MavlinkEndpoint,
-    decode_param_int32,
-    decode_px4_mode,
-    encode_param_int32,
     parse_mavlink_url,
     px4_sitl_endpoint,
-    setpoint_type_mask,
 )
 
 
@@ -92,6 +104,78 @@ def test_the_mavsdk_backend_loads_no_pymavlink():
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "False"
+
+
+def test_the_shared_codec_loads_neither_pymavlink_nor_mavsdk():
+    probe = ("import sys, swarmlink.transport.mavlink_codec; "
+             "print(sorted(m for m in ('pymavlink', 'mavsdk') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("name", [
+    "MAV_COMP_ID_AUTOPILOT1", "MAV_COMP_ID_ONBOARD_COMPUTER", "MAV_FRAME_LOCAL_NED", "MAV_FRAME_BODY_NED",
+    "MAV_CMD_NAV_LAND", "MAV_CMD_NAV_TAKEOFF", "MAV_CMD_DO_SET_MODE", "MAV_CMD_COMPONENT_ARM_DISARM",
+    "MAV_MODE_FLAG_CUSTOM_MODE_ENABLED", "MAV_MODE_FLAG_SAFETY_ARMED", "MAV_PARAM_TYPE_INT32",
+    "MAV_PARAM_TYPE_REAL32", "MAV_RESULT_IN_PROGRESS", "MAV_SEVERITY_WARNING",
+])
+def test_the_codec_literals_are_the_dialect_numbers(name):
+    # mavlink_codec writes them as literals so the MAVSDK backend loads no dialect.
+    assert getattr(mavlink_codec, name) == getattr(M, name)
+
+
+def test_mavlink_link_re_exports_the_codec_names_it_had():
+    for name in ("decode_px4_mode", "encode_param_int32", "decode_param_int32", "HEARTBEAT_LOST_S",
+                 "SETPOINT_FRESH_S", "SET_MODE_FOLLOWUP_S"):
+        assert getattr(mavlink_link, name) is getattr(mavlink_codec, name), name
+    for name in ("setpoint_type_mask", "frames_to_decode"):
+        assert getattr(mavlink_link, name) is getattr(mavlink_dialect, name), name
+    for name in mavlink_link.__all__:
+        assert hasattr(mavlink_link, name), name
+
+
+def test_setpoint_fields_build_the_message_both_backends_send():
+    v = [1.0, -0.5, 0.25]
+    fields = setpoint_fields(time_boot_ms(12.3456, 10.0), 3, M.MAV_FRAME_BODY_NED, BODY_VELOCITY_TYPE_MASK,
+                             v, 0.1)
+    by_name = M.MAVLink_set_position_target_local_ned_message(**fields)
+    positional = M.MAVLink_set_position_target_local_ned_message(
+        2345, 3, 1, M.MAV_FRAME_BODY_NED, BODY_VELOCITY_TYPE_MASK,
+        0.0, 0.0, 0.0, 1.0, -0.5, 0.25, 0.0, 0.0, 0.0, 0.0, 0.1)
+    tx = M.MAVLink(None, srcSystem=3, srcComponent=191)
+    assert by_name.pack(tx) == positional.pack(M.MAVLink(None, srcSystem=3, srcComponent=191))
+    assert list(fields) == by_name.get_fieldnames()  # common.xml's order: MavlinkDirect's JSON too
+
+
+def test_time_boot_ms_wraps_to_uint32():
+    assert time_boot_ms(1.5, 1.0) == 500
+    assert time_boot_ms(2**32 / 1000.0 + 2.0, 1.0) == 1000
+
+
+def test_command_params_pad_with_nan_and_stop_at_seven():
+    p = command_long_params((1, 2.5))
+    assert p[:2] == [1.0, 2.5] and len(p) == 7 and all(math.isnan(x) for x in p[2:])
+    with pytest.raises(ValueError, match="7 params; got 8"):
+        command_long_params([0.0] * 8)
+
+
+def test_set_mode_params_are_px4_main_and_sub_mode():
+    assert set_mode_params(mavlink_codec.PX4_MAIN_AUTO, mavlink_codec.PX4_SUB_LOITER) == (1.0, 4.0, 3.0)
+    assert set_mode_params(mavlink_codec.PX4_MAIN_OFFBOARD, 0) == (1.0, 6.0, 0.0)
+
+
+def test_command_results_default_for_numbers_that_are_not_final():
+    results = vehicle_link.CommandResult
+    assert command_result(M.MAV_RESULT_TEMPORARILY_REJECTED) is results.TEMPORARILY_REJECTED
+    assert command_result(M.MAV_RESULT_IN_PROGRESS) is results.FAILED
+    assert command_result(99, results.DENIED) is results.DENIED
+
+
+def test_param_values_and_texts_decode_as_pymavlink_hands_them_over():
+    assert decode_param_value(M.MAV_PARAM_TYPE_INT32, encode_param_int32(5)) == 5.0
+    assert decode_param_value(M.MAV_PARAM_TYPE_REAL32, 0.25) == 0.25
+    assert mavlink_text(b"COM_OBL_RC_ACT\x00\x00") == mavlink_text("COM_OBL_RC_ACT") == "COM_OBL_RC_ACT"
 
 
 def test_velocity_mask_uses_velocity_and_yaw_rate_only():
