@@ -3,7 +3,7 @@
 ``AgentStats`` holds the counters the agent and its loop keep (phase entries and times, CPU
 per phase and per part of the formation work, ticks, late ticks, reactions); ``exit_line``
 is ``Agent.summary``: those counters and the agent's outcome as the dict the CLI prints as
-one JSON line, which ``launcher`` and ``run_summary`` read back (its keys are their interface).
+one JSON line, which ``run_result`` and ``run_summary`` read back (its keys are their interface).
 
 Rules: no I/O, no logging, no transport. It reads the process's CPU time and peak RSS, and an
 agent's public attributes; it never changes the agent.

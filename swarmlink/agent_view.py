@@ -4,7 +4,7 @@ The launcher's monitor hears the swarm over the same bus as the agents, and sees
 it is cut off: a summary built only from its view once called a run converged with the start
 positions as its final ones. So each agent keeps its own account, from its own vehicle's
 positions (as the vehicle reports them) and the states it heard, and prints it on exit
-(``Agent.summary``); ``launcher._result`` combines them. Ground truth (the mock's truth file,
+(``Agent.summary``); ``run_result._result`` combines them. Ground truth (the mock's truth file,
 SIH's state) is read separately: these are the agents' beliefs, never safety claims.
 
 Rules: pure numpy, no I/O, no clock.

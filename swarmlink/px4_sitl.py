@@ -4,7 +4,7 @@ Owns what it takes to run PX4's own SITL binary with its in-process simulator SI
 (``sihsim_quadx``) as a swarm vehicle: checking a build folder (``bin/px4`` and ``etc``, as
 ``make px4_sitl_default`` leaves them in ``build/px4_sitl_default``), making a runnable ``bin``
 folder, the environment and command line of instance k, and the checks before it starts (its
-ports, PX4's per-instance lock). It starts nothing itself (``launcher.py`` does, through
+ports, PX4's per-instance lock). It starts nothing itself (``run_startup.py`` does, through
 ``processes.py``) and speaks no MAVLink (the ground truth that SIH streams is read by
 ``transport/px4_truth.py``).
 
@@ -61,7 +61,7 @@ __all__ = [
 DEFAULT_HOME: Final = (47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (lat deg, lon deg, alt m AMSL), where an instance boots without
 ``PX4_HOME_*``; swarmlink's mission origin when a mission names none (``agent.DEFAULT_ORIGIN``,
-``launcher.PX4_SITL_HOME``)."""
+``run_options.PX4_SITL_HOME``)."""
 MAX_INSTANCES: Final = 10
 """Instances 0..9 each send their onboard link to their own port (14540 + k)."""
 ONBOARD_REMOTE_PORT_BASE: Final = 14540

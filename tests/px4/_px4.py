@@ -4,7 +4,7 @@ Owns booting and stopping PX4 for a test and nothing else: what a build folder i
 instance's ports, command line and environment come from ``swarmlink.px4_sitl``; starting it
 in its own session, its console file and stopping its process group from
 ``swarmlink.processes``; SIH's ground truth from ``swarmlink.transport.px4_truth`` (the same
-pieces ``swarmlink run --px4-sitl`` boots a run with, ``launcher._start_px4``). It flies
+pieces ``swarmlink run --px4-sitl`` boots a run with, ``run_startup._start_px4``). It flies
 nothing: the tests drive the vehicle through a ``VehicleLink``.
 
 Which instances: only 5 and 6. ``swarmlink run --px4-sitl`` (test_px4_run.py, and anyone
