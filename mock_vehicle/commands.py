@@ -4,7 +4,8 @@ The facts are docs/px4-facts.md §5.
 
 Owns the translation of a command's seven parameters into model commands (NaN-safe rounding,
 AMSL altitudes into local down, lat/lon into local NED about the vehicle's origin) and the
-stream-control and request commands that the server itself answers. It returns the list of
+stream-control and request commands the front end answers itself (``vehicle.send_requested``,
+``link.set_interval``). It returns the list of
 MAV_RESULTs to ACK (DO_SET_MODE gets two, as on PX4; an empty list means "no ACK").
 """
 

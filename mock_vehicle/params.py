@@ -2,8 +2,8 @@
 
 Owns: the list of parameters (name, type, default, meaning), validation of values coming from
 the command line or PARAM_SET, and PX4's *bytewise* INT32 encoding (docs/px4-facts.md §7: the
-int32 bits travel inside PARAM_VALUE's float field). It must not know about sockets; the server keeps one
-``ParamStore`` per vehicle and the model reads its limits from that mapping.
+int32 bits travel inside PARAM_VALUE's float field). It must not know about sockets; each
+``MockVehicle`` (``vehicle.py``) keeps one ``ParamStore`` and the model reads its limits from that mapping.
 """
 
 from __future__ import annotations

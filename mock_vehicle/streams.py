@@ -3,7 +3,8 @@
 Owns: one builder per message id (``TelemetryBuilder.build``), the default stream tables of the
 two PX4 link modes (docs/px4-facts.md §3, ONBOARD for the API link, NORMAL for the GCS link) and
 the AUTOPILOT_VERSION contents. Builders read a ``Snapshot`` of one vehicle at one instant and
-return a pymavlink message object; packing, scheduling and sockets belong to ``server``.
+return a pymavlink message object; packing and sockets belong to
+``link.py``, scheduling to ``server.py``.
 """
 
 from __future__ import annotations

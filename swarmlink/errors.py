@@ -10,12 +10,13 @@ exception that means the same thing, so callers may catch either::
       VehicleLinkError(SwarmlinkError)              the vehicle link failed at run time
         VehicleTimeoutError(VehicleLinkError, TimeoutError)
                                                     no HEARTBEAT / telemetry within timeout_s
-      BusConfigError(SwarmlinkError, ValueError)    unusable Zenoh setup (transport/zenoh_bus.py)
+      BusConfigError(SwarmlinkError, ValueError)    unusable Zenoh setup (transport/bus_config.py)
       LaunchError(SwarmlinkError)                   a run could not be set up (run_startup.py)
       RunOptionsError(SwarmlinkError, ValueError)   a run's options cannot work (run_options.py)
 
 ``BusConfigError``, ``LaunchError`` and ``RunOptionsError`` are defined here and also importable
-from the module named beside each, which raises them (the last two also from ``launcher.py``);
+from the module named beside each (``BusConfigError`` also from ``transport/zenoh_bus.py``,
+the last two from ``launcher.py``);
 ``CredentialError`` is defined in its own.
 
 Local misuse raises; a bad message from a peer is counted and dropped by whoever receives it, and

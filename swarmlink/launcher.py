@@ -7,8 +7,8 @@ process hosting every vehicle (the default), one real PX4 SITL SIH instance per 
 ``transport/px4_truth.py``), or none (``mock=False``: vehicles already out there); one
 ``swarmlink agent`` process per vehicle; and a monitor session on the router that records what
 the agents report, at ``MONITOR_RATE_HZ``. It must not print (``cli.py`` does, through a
-``RunView``), fly anything itself, or talk MAVLink beyond spotting the mock's first HEARTBEAT on
-each onboard port.
+``RunView``), fly anything itself, or talk MAVLink (``run_startup.py`` spots the mock's first HEARTBEAT
+on each onboard port).
 
 Ports follow PX4 SITL multi-vehicle: instance k's onboard (API) link sends to
 ``onboard_port_base + k`` (14540 + k) and, in the mock, listens on ``bind_port_base + k``

@@ -1,7 +1,7 @@
 """The law's constants for a mission, shared by the simulator and the agents.
 
 Owns the map from a mission's settings to ``LawParams`` and to how far another vehicle's
-sphere can reach, so that ``sim.py`` and ``agent.py`` fly the same constants.
+sphere can reach, so that ``sim.py`` and the agents (``agent_machine.py``) fly the same constants.
 
 Rules: pure, no I/O. The mission is read by attribute only; ``swarmlink.mission`` is imported
 for typing alone, because at run time ``control/`` imports nothing from the rest of the package.

@@ -3,7 +3,7 @@
 This module owns the credential files: making them (``make_credentials``), finding them
 (``CredentialLayout``) and checking them before anything starts (``check_credentials``). It uses
 the ``cryptography`` package for every cryptographic step (no hand-made crypto); it must not
-open sockets or know about Zenoh (``transport/zenoh_bus.py`` turns the files into TLS links).
+open sockets or know about Zenoh (``transport/zenoh_security.py`` turns the files into TLS links).
 
 Layout of a credentials folder (``swarmlink credentials MISSION --out DIR``)::
 

@@ -26,6 +26,8 @@ __all__ = [
     "digest_selector",
     "alive_key",
     "alive_selector",
+    "agent_keys",
+    "swarm_keys",
     "sender_from_state_key",
     "sender_from_alive_key",
 ]
@@ -67,6 +69,21 @@ def alive_key(swarm: str, agent_id: str) -> str:
 def alive_selector(swarm: str) -> str:
     """``swarmlink/{swarm}/alive/*``: every agent's liveliness token in one swarm."""
     return f"{_ROOT}/{_segment('swarm', swarm)}/alive/*"
+
+
+def agent_keys(swarm: str, agent_id: str) -> str:
+    """``swarmlink/{swarm}/agent/{agent_id}/**``: everything one agent may publish (its state and
+    digest), as the access control grants it to that agent's certificate."""
+    return f"{_ROOT}/{_segment('swarm', swarm)}/agent/{_agent_segment(agent_id)}/**"
+
+
+def swarm_keys(swarm: str, section: str = "") -> str:
+    """``swarmlink/{swarm}/**``, or ``swarmlink/{swarm}/{section}/**`` for ``agent`` or
+    ``alive``: what the access control lets members read and routers relay."""
+    if section not in ("", "agent", "alive"):
+        raise ValueError(f"section must be '', 'agent' or 'alive'; got {section!r}")
+    root = f"{_ROOT}/{_segment('swarm', swarm)}"
+    return f"{root}/{section}/**" if section else f"{root}/**"
 
 
 def sender_from_state_key(key: str) -> str | None:

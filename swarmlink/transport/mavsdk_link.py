@@ -25,7 +25,7 @@ Rules:
    as blocking ones (the Param plugin, system discovery). No asyncio: ``mavsdk.asyncio`` in
    4.x is ``loop.run_in_executor(None, <blocking ctypes call>)`` over this same API, so an
    event loop would bring an executor's threads along and still block one per call, while
-   the binding's ``*_async(callback)`` calls never block (STYLE §1: asyncio not mixed with
+   the binding's ``*_async(callback)`` calls never block (and asyncio is not mixed with
    threads).
 2. We own the setpoint stream. MAVSDK's Offboard plugin is not used, because it re-sends the
    last setpoint every 50 ms from a timer of its own (``offboard_impl.cpp``: every ``set_*``

@@ -4,8 +4,8 @@ This module owns what a bus does with the swarm's states and tokens: our publish
 publisher and liveliness token, the subscriptions, which state of each sender is kept (the
 rules in ``PeerBus``'s docstring, and the constants below), the drop counters and their
 rate-limited log, and the freshness of peers (``is_fresh``, ``neighbours``). It must not run
-the control law, read the mission file, or talk MAVLink; ``agent.py`` decides what a stale
-neighbour means. It reads time only through an injected ``Clock``. The keys come from
+the control law, read the mission file, or talk MAVLink; ``agent_machine.py`` decides what a
+stale neighbour means. It reads time only through an injected ``Clock``. The keys come from
 ``bus_keys.py``, the config from ``bus_config.py``; opening and closing go through
 ``session_lifetime.py``. A ``SharedSession`` (shared_session.py) reaches a bus only through the
 package-internal methods marked as its side below, never through its private state.

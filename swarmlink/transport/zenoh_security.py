@@ -40,6 +40,7 @@ from typing import Any
 import zenoh
 
 from swarmlink.errors import MissionError
+from swarmlink.transport.bus_keys import agent_keys, alive_key, swarm_keys
 from swarmlink.security.credentials import (
     MONITOR_IDENTITY,
     ROUTER_IDENTITY,
@@ -111,16 +112,15 @@ def access_control(swarm: str, vehicle_ids: Sequence[str],
     ``groups`` maps a process group's common name to the vehicles it may speak for (each of
     them must be one of ``vehicle_ids``; others are ignored)."""
     groups = groups or {}
-    root = f"swarmlink/{swarm}"
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for vid in vehicle_ids:
         rules += [
             {"id": f"own-{vid}", "messages": ["put", "delete"], "flows": ["ingress"],
-             "permission": "allow", "key_exprs": [f"{root}/agent/{vid}/**"]},
+             "permission": "allow", "key_exprs": [agent_keys(swarm, vid)]},
             {"id": f"alive-{vid}", "messages": ["liveliness_token"], "flows": ["ingress"],
-             "permission": "allow", "key_exprs": [f"{root}/alive/{vid}"]},
+             "permission": "allow", "key_exprs": [alive_key(swarm, vid)]},
         ]
         subjects.append({"id": f"vehicle-{vid}", "cert_common_names": [vid]})
         policies.append({"id": f"speak-{vid}", "rules": [f"own-{vid}", f"alive-{vid}"],
@@ -136,13 +136,13 @@ def access_control(swarm: str, vehicle_ids: Sequence[str],
                          "subjects": [f"group-{k}"]})
     rules += [
         {"id": "read", "messages": list(_READ), "flows": ["ingress"], "permission": "allow",
-         "key_exprs": [f"{root}/**"]},
+         "key_exprs": [swarm_keys(swarm)]},
         {"id": "deliver", "messages": list(_DELIVER), "flows": ["egress"], "permission": "allow",
-         "key_exprs": [f"{root}/**"]},
+         "key_exprs": [swarm_keys(swarm)]},
         {"id": "relay", "messages": ["put", "delete"], "flows": ["ingress"], "permission": "allow",
-         "key_exprs": [f"{root}/agent/**"]},
+         "key_exprs": [swarm_keys(swarm, "agent")]},
         {"id": "relay-alive", "messages": ["liveliness_token"], "flows": ["ingress"],
-         "permission": "allow", "key_exprs": [f"{root}/alive/**"]},
+         "permission": "allow", "key_exprs": [swarm_keys(swarm, "alive")]},
     ]
     subjects += [
         {"id": "members", "cert_common_names": [*vehicle_ids, *sorted(groups), ROUTER_IDENTITY,

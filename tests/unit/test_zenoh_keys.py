@@ -162,3 +162,22 @@ def test_a_swarm_name_that_is_not_one_literal_segment_is_refused_in_digest_keys(
 def test_an_agent_id_that_peers_would_refuse_is_refused_in_digest_keys(agent_id):
     with pytest.raises(BusConfigError, match=r"agent id must match \[A-Za-z0-9_-\]\{1,64\}"):
         digest_key("demo", agent_id)
+
+
+def test_the_access_control_grants_exactly_the_keys_the_bus_publishes_on():
+    from swarmlink.transport.bus_keys import agent_keys, swarm_keys
+    from swarmlink.transport.zenoh_security import access_control
+
+    acl = access_control("demo", ["a", "b"])
+    grants = {rule["id"]: rule["key_exprs"] for rule in acl["rules"]}
+    own = zenoh.KeyExpr(agent_keys("demo", "a"))
+    assert grants["own-a"] == [str(own)] and grants["alive-a"] == [alive_key("demo", "a")]
+    assert own.includes(state_key("demo", "a")) and own.includes(digest_key("demo", "a"))
+    assert not own.intersects(state_key("demo", "b")), "a vehicle may speak only for itself"
+    assert not own.intersects(state_key("other", "a"))
+    relay = zenoh.KeyExpr(swarm_keys("demo", "agent"))
+    assert relay.includes(state_key("demo", "b")) and not relay.intersects(alive_key("demo", "b"))
+    assert zenoh.KeyExpr(swarm_keys("demo", "alive")).includes(alive_key("demo", "b"))
+    assert zenoh.KeyExpr(swarm_keys("demo")).includes(digest_key("demo", "b"))
+    with pytest.raises(ValueError):
+        swarm_keys("demo", "state")
