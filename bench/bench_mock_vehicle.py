@@ -52,6 +52,8 @@ sys.path.insert(0, str(REPO / "tests"))
 
 from ports import free_udp_port_block  # noqa: E402  (shared with the tests)
 
+from swarmlink.transport.mavlink_frames import frame_at  # noqa: E402
+
 MSG_HEARTBEAT = 0
 MSG_LOCAL_POSITION_NED = 32
 NOMINAL_HEARTBEAT_HZ = 1.0
@@ -218,6 +220,7 @@ class Receiver:
     def run_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         buf = self.buf
+        view = memoryview(buf)
         while True:
             now = time.monotonic()
             if now >= end:
@@ -250,26 +253,25 @@ class Receiver:
                     counting = self.counting
                     c.datagrams += counting
                     i = 0
-                    # Walk the MAVLink 2 frames in the datagram: 10 header bytes, payload, 2 CRC
-                    # bytes, 13 more if signed. Anything else ends the walk.
-                    while i + 12 <= n and buf[i] == 0xFD:
-                        plen = buf[i + 1]
-                        msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                    # Walk the frames in the datagram (the link's own frame reader); anything
+                    # that is not a whole frame ends the walk.
+                    datagram = view[:n]
+                    while (frame := frame_at(datagram, i)) is not None:
+                        frame_end, sysid, msgid = frame
                         c.frames += counting
-                        if buf[i + 5] != self.first_sysid + k:
+                        if sysid != self.first_sysid + k:
                             c.wrong_sysid += counting
                         elif msgid == MSG_LOCAL_POSITION_NED:
                             c.lpn_n += counting
-                        elif msgid == MSG_HEARTBEAT and not counting:
-                            c.armed = plen > 6 and bool(buf[i + 16] & 0x80)
                         elif msgid == MSG_HEARTBEAT:
-                            # base_mode is payload byte 6; bit 7 = SAFETY_ARMED.
-                            c.armed = plen > 6 and bool(buf[i + 16] & 0x80)
-                            if c.hb_n == 0:
-                                c.hb_first = t
-                            c.hb_last = t
-                            c.hb_n += 1
-                        i += 12 + plen + (13 if buf[i + 2] & 0x01 else 0)
+                            # base_mode is payload byte 6 (frame byte 16); bit 7 = SAFETY_ARMED.
+                            c.armed = buf[i + 1] > 6 and bool(buf[i + 16] & 0x80)
+                            if counting:
+                                if c.hb_n == 0:
+                                    c.hb_first = t
+                                c.hb_last = t
+                                c.hb_n += 1
+                        i = frame_end
 
 
 def run_one(count: int, args: argparse.Namespace) -> tuple[Result, list[str]]:
