@@ -1,7 +1,7 @@
 """When the mock says "landed": its two land detectors, as pure predicates on the working state.
 
-Owns the decision only; ``model`` applies it (STATUSTEXTs, targets, auto-disarm). No sockets,
-no clock.
+Owns the decision only; ``mock_vehicle.landing`` applies it (STATUSTEXTs, targets,
+auto-disarm). No sockets, no clock.
 
 * ``Kinematics.PX4``: PX4's multicopter land detector
   (``src/modules/land_detector/MulticopterLandDetector.cpp``, ``LandDetector.cpp``), judged on
