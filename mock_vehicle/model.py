@@ -28,56 +28,17 @@ from collections.abc import Mapping
 from types import SimpleNamespace
 from typing import Any
 
-from mock_vehicle import estimator
+from mock_vehicle import estimator, inputs
 from mock_vehicle.commander import _apply, _say, _user_select
 from mock_vehicle.failsafe import _failsafes
-from mock_vehicle.inputs import (
-    Arm,
-    Command,
-    Disarm,
-    Event,
-    Land,
-    LandedState,
-    ManualControl,
-    OffboardSetpoint,
-    Reboot,
-    Reposition,
-    Result,
-    ReturnToLaunch,
-    SetHome,
-    SetMode,
-    Severity,
-    Takeoff,
-    Terminate,
-)
+from mock_vehicle.inputs import *  # noqa: F403 - the model's commands and events, re-exported
+from mock_vehicle.inputs import Command, OffboardSetpoint, Severity
 from mock_vehicle.kinematics import Kinematics, advance_kinematics, nav_pos
 from mock_vehicle.landing import _auto_disarm, _land_detector
 from mock_vehicle.modes import NavMode
 from mock_vehicle.state import VehicleState, initial_state
 
-__all__ = [
-    "Arm",
-    "Command",
-    "Disarm",
-    "Event",
-    "Kinematics",
-    "Land",
-    "LandedState",
-    "ManualControl",
-    "OffboardSetpoint",
-    "Reboot",
-    "Reposition",
-    "Result",
-    "ReturnToLaunch",
-    "SetHome",
-    "SetMode",
-    "Severity",
-    "Takeoff",
-    "Terminate",
-    "VehicleState",
-    "initial_state",
-    "step",
-]
+__all__ = [*inputs.__all__, "Kinematics", "VehicleState", "initial_state", "step"]
 
 Vec3 = tuple[float, float, float]
 FORCE_ARM_MAGIC = 21196

@@ -53,6 +53,7 @@ import os
 
 import numpy as np
 
+from swarmlink import mission_types
 from swarmlink.checks import Checker, show
 from swarmlink.control.tasks import TASKS, error_weight  # the schema offers the law's tasks
 from swarmlink.errors import MissionError
@@ -81,48 +82,12 @@ from swarmlink.mission_schema import (
     _check_version,
 )
 from swarmlink.mission_summary import summarize_mission
-from swarmlink.mission_types import (
-    GRAPH_KINDS,
-    KINEMATICS,
-    OFFBOARD_LOSS,
-    ON_CONVERGED,
-    SCHEMA_VERSION,
-    AvoidanceConfig,
-    ControlConfig,
-    ConvergenceConfig,
-    FailsafeConfig,
-    Mission,
-    NetworkConfig,
-    Obstacle,
-    Origin,
-    SecurityConfig,
-    Vec3,
-    VehicleSpec,
-    spheres_met_level as spheres_met_level,
-)
+from swarmlink.mission_types import *  # noqa: F403 - the family's types, re-exported from here
+from swarmlink.mission_types import ON_CONVERGED, SCHEMA_VERSION, Mission, spheres_met_level
 from swarmlink.yaml_lines import LineDict, load_yaml
 
 __all__ = [
-    "SCHEMA_VERSION",
-    "TASKS",
-    "KINEMATICS",
-    "GRAPH_KINDS",
-    "ON_CONVERGED",
-    "OFFBOARD_LOSS",
-    "Vec3",
-    "Origin",
-    "ControlConfig",
-    "VehicleSpec",
-    "Obstacle",
-    "AvoidanceConfig",
-    "ConvergenceConfig",
-    "NetworkConfig",
-    "FailsafeConfig",
-    "SecurityConfig",
-    "Mission",
-    "load_mission",
-    "parse_mission",
-    "summarize_mission",
+    *mission_types.__all__, "TASKS", "load_mission", "parse_mission", "summarize_mission",
 ]
 
 

@@ -22,7 +22,8 @@ print. It imports ``mission_types`` and ``mission_schema``, never ``mission_summ
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,6 +59,23 @@ __all__ = [
 ]
 
 _COINCIDENT_TOL_M = 1e-6
+
+
+class _Rigidity(NamedTuple):
+    """How a task's target formation must be rigid, and the test of it (control/rigidity.py)."""
+
+    kind: str
+    is_rigid: Callable[[_FloatArray, _FloatArray], bool]
+    rank: Callable[[_FloatArray, _FloatArray], int]
+    required_rank: Callable[[int, int], int]
+
+
+_RIGIDITY = {
+    "distance": _Rigidity("infinitesimally rigid", is_distance_rigid, distance_rigidity_rank,
+                          required_distance_rank),
+    "bearing": _Rigidity("infinitesimally bearing rigid", is_bearing_rigid, bearing_rigidity_rank,
+                         required_bearing_rank),
+}
 _MIN_START_SPACING_M = 0.5
 _MAX_LISTED = 5  # close-start pairs listed one by one before they are counted
 
@@ -194,17 +212,12 @@ def _check_formation(
                         show_vec(pos[j]))
         d = 2 if planar else 3
         flat = pos[:, :d]
-        if task == "distance" and not is_distance_rigid(flat, edge_array):
+        rigidity = _RIGIDITY.get(task)
+        if rigidity is not None and not rigidity.is_rigid(flat, edge_array):
             ck.fail(graph_line, "graph",
-                    f"distance formation is not infinitesimally rigid in {d}-D "
-                    f"(rank {distance_rigidity_rank(flat, edge_array)} of "
-                    f"{required_distance_rank(n, d)} needed); add edges or change targets",
-                    got_edges)
-        if task == "bearing" and not is_bearing_rigid(flat, edge_array):
-            ck.fail(graph_line, "graph",
-                    f"bearing formation is not infinitesimally bearing rigid in {d}-D "
-                    f"(rank {bearing_rigidity_rank(flat, edge_array)} of "
-                    f"{required_bearing_rank(n, d)} needed); add edges or change targets",
+                    f"{task} formation is not {rigidity.kind} in {d}-D "
+                    f"(rank {rigidity.rank(flat, edge_array)} of "
+                    f"{rigidity.required_rank(n, d)} needed); add edges or change targets",
                     got_edges)
 
     if obstacles:

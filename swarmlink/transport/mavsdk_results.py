@@ -44,40 +44,39 @@ def mavsdk_url(endpoint: MavlinkEndpoint) -> str:
     return endpoint.url
 
 
+#: What each MAVSDK result means to us; every result not named is FAILED. ActionResult's
+#: COMMAND_DENIED* become DENIED (refined later from the ACK); the Param errors but TIMEOUT are
+#: FAILED. (MAVSDK's results are IntEnums, so a plain int looks up the same.)
+_ACTION_RESULTS = {
+    ActionResult.SUCCESS: CommandResult.ACCEPTED,
+    ActionResult.COMMAND_DENIED: CommandResult.DENIED,
+    ActionResult.COMMAND_DENIED_LANDED_STATE_UNKNOWN: CommandResult.DENIED,
+    ActionResult.COMMAND_DENIED_NOT_LANDED: CommandResult.DENIED,
+    ActionResult.TIMEOUT: CommandResult.TIMEOUT,
+    ActionResult.UNSUPPORTED: CommandResult.UNSUPPORTED,
+}
+_TELEMETRY_RESULTS = {
+    TelemetryResult.SUCCESS: CommandResult.ACCEPTED,
+    TelemetryResult.COMMAND_DENIED: CommandResult.DENIED,
+    TelemetryResult.TIMEOUT: CommandResult.TIMEOUT,
+    TelemetryResult.UNSUPPORTED: CommandResult.UNSUPPORTED,
+}
+_PARAM_RESULTS = {ParamResult.SUCCESS: CommandResult.ACCEPTED, ParamResult.TIMEOUT: CommandResult.TIMEOUT}
+
+
 def action_result(result: Any) -> CommandResult:
-    """ActionResult -> CommandResult; COMMAND_DENIED* become DENIED (refined later from the ACK)."""
-    if result == ActionResult.SUCCESS:
-        return CommandResult.ACCEPTED
-    if result in (ActionResult.COMMAND_DENIED, ActionResult.COMMAND_DENIED_LANDED_STATE_UNKNOWN,
-                  ActionResult.COMMAND_DENIED_NOT_LANDED):
-        return CommandResult.DENIED
-    if result == ActionResult.TIMEOUT:
-        return CommandResult.TIMEOUT
-    if result == ActionResult.UNSUPPORTED:
-        return CommandResult.UNSUPPORTED
-    return CommandResult.FAILED
+    """ActionResult -> CommandResult (``_ACTION_RESULTS``)."""
+    return _ACTION_RESULTS.get(result, CommandResult.FAILED)
 
 
 def telemetry_result(result: Any) -> CommandResult:
-    """TelemetryResult -> CommandResult."""
-    if result == TelemetryResult.SUCCESS:
-        return CommandResult.ACCEPTED
-    if result == TelemetryResult.COMMAND_DENIED:
-        return CommandResult.DENIED
-    if result == TelemetryResult.TIMEOUT:
-        return CommandResult.TIMEOUT
-    if result == TelemetryResult.UNSUPPORTED:
-        return CommandResult.UNSUPPORTED
-    return CommandResult.FAILED
+    """TelemetryResult -> CommandResult (``_TELEMETRY_RESULTS``)."""
+    return _TELEMETRY_RESULTS.get(result, CommandResult.FAILED)
 
 
 def param_result(result: Any) -> CommandResult:
-    """ParamResult -> CommandResult (the Param errors but TIMEOUT are FAILED)."""
-    if result == ParamResult.SUCCESS:
-        return CommandResult.ACCEPTED
-    if result == ParamResult.TIMEOUT:
-        return CommandResult.TIMEOUT
-    return CommandResult.FAILED
+    """ParamResult -> CommandResult (``_PARAM_RESULTS``)."""
+    return _PARAM_RESULTS.get(result, CommandResult.FAILED)
 
 
 def direct_command_result(result: Any, ack: Any) -> CommandResult | None:

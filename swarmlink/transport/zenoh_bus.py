@@ -24,62 +24,15 @@ module changes nothing for the code that uses it. Every bus module logs as
 from __future__ import annotations
 
 from swarmlink.errors import BusConfigError
-from swarmlink.transport.bus_config import LOSSY_LINK_SETTINGS, MODES, zenoh_config
-from swarmlink.transport.bus_keys import (
-    alive_key,
-    alive_selector,
-    digest_key,
-    digest_selector,
-    sender_from_alive_key,
-    sender_from_state_key,
-    state_key,
-    state_selector,
-)
-from swarmlink.transport.peer_bus import (
-    DROP_LOG_INTERVAL_S,
-    DROP_REASONS,
-    MAX_SEQ_RATE_HZ,
-    MAX_STAMP_AHEAD_S,
-    MAX_STAMP_BACK_S,
-    RESYNC_AFTER_S,
-    RESYNC_MIN_STATES,
-    PeerBus,
-    ReceivedState,
-)
-from swarmlink.transport.session_lifetime import (
-    CLOSE_TIMEOUT_S,
-    abandoned_closes,
-    exit_if_a_close_was_abandoned,
-)
+from swarmlink.transport import bus_config, bus_keys, peer_bus, session_lifetime
+from swarmlink.transport.bus_config import *  # noqa: F403 - this facade re-exports each part's API
+from swarmlink.transport.bus_keys import *  # noqa: F403
+from swarmlink.transport.peer_bus import *  # noqa: F403
+from swarmlink.transport.session_lifetime import *  # noqa: F403
 from swarmlink.transport.shared_session import SharedSession
 from swarmlink.transport.zenoh_router import Router
 
 __all__ = [
-    "DROP_REASONS",
-    "DROP_LOG_INTERVAL_S",
-    "MAX_SEQ_RATE_HZ",
-    "MAX_STAMP_AHEAD_S",
-    "MAX_STAMP_BACK_S",
-    "RESYNC_AFTER_S",
-    "RESYNC_MIN_STATES",
-    "BusConfigError",
-    "ReceivedState",
-    "PeerBus",
-    "SharedSession",
-    "Router",
-    "zenoh_config",
-    "state_key",
-    "state_selector",
-    "digest_key",
-    "digest_selector",
-    "alive_key",
-    "alive_selector",
-    "sender_from_state_key",
-    "sender_from_alive_key",
-    # Imported from here before the split, but not in its __all__ then:
-    "MODES",
-    "LOSSY_LINK_SETTINGS",
-    "CLOSE_TIMEOUT_S",
-    "abandoned_closes",
-    "exit_if_a_close_was_abandoned",
+    "BusConfigError", "SharedSession", "Router",
+    *bus_config.__all__, *bus_keys.__all__, *peer_bus.__all__, *session_lifetime.__all__,
 ]

@@ -219,16 +219,28 @@ def test_ecef_round_trip_is_sub_millimetre(point):
 # -- the mission frame (WGS-84 tangent plane) against pymap3d -----------------------------------
 
 
-@pytest.mark.parametrize("origin", ORIGINS, ids=ORIGIN_IDS)
-def test_ned_from_geodetic_matches_pymap3d_from_1_m_to_50_km(origin):
-    error, where = _mission_ned_error(ned_from_geodetic, origin)
-    assert error < WGS84_TOL_M, f"{error:.3g} m off pymap3d.geodetic2ned at {where}"
+#: Each of geo.py's four transforms beside its pymap3d oracle: (name, worst error over the spread
+#: about an origin, tolerance, the oracle). The mission frame (WGS-84 tangent plane) both ways,
+#: then PX4's local frame (azimuthal equidistant on a sphere) against Vincenty on that sphere.
+TRANSFORMS = [
+    ("ned_from_geodetic", lambda o: _mission_ned_error(ned_from_geodetic, o), WGS84_TOL_M,
+     "pymap3d.geodetic2ned"),
+    ("geodetic_from_ned", lambda o: _worst_point_error(geodetic_from_ned, o, _oracle_geodetic_from_ned),
+     WGS84_TOL_M, "pymap3d.ned2geodetic"),
+    ("geodetic_to_px4_local", lambda o: _px4_local_error(geodetic_to_px4_local, o), PX4_TOL_M,
+     "pymap3d vdist on PX4's sphere"),
+    ("px4_local_to_geodetic",
+     lambda o: _worst_point_error(px4_local_to_geodetic, o, _oracle_px4_local_to_geodetic),
+     PX4_TOL_M, "pymap3d vreckon on PX4's sphere"),
+]
 
 
+@pytest.mark.parametrize("transform", TRANSFORMS, ids=[t[0] for t in TRANSFORMS])
 @pytest.mark.parametrize("origin", ORIGINS, ids=ORIGIN_IDS)
-def test_geodetic_from_ned_matches_pymap3d_from_1_m_to_50_km(origin):
-    error, where = _worst_point_error(geodetic_from_ned, origin, _oracle_geodetic_from_ned)
-    assert error < WGS84_TOL_M, f"{error:.3g} m off pymap3d.ned2geodetic at {where}"
+def test_each_transform_matches_its_pymap3d_oracle_from_1_m_to_50_km(transform, origin):
+    _, worst_error, tolerance, oracle = transform
+    error, where = worst_error(origin)
+    assert error < tolerance, f"{error:.3g} m off {oracle} at {where}"
 
 
 def _ned_swapped(point: GeodeticPoint, origin: GeodeticPoint) -> Vec3:
@@ -282,18 +294,6 @@ def test_tangent_plane_round_trip(ned):
 
 
 # -- PX4's local frame (azimuthal equidistant on a sphere) against pymap3d's Vincenty -------------
-
-
-@pytest.mark.parametrize("origin", ORIGINS, ids=ORIGIN_IDS)
-def test_geodetic_to_px4_local_matches_great_circle_range_and_bearing(origin):
-    error, where = _px4_local_error(geodetic_to_px4_local, origin)
-    assert error < PX4_TOL_M, f"{error:.3g} m off pymap3d vdist on PX4's sphere at {where}"
-
-
-@pytest.mark.parametrize("origin", ORIGINS, ids=ORIGIN_IDS)
-def test_px4_local_to_geodetic_matches_the_great_circle_reckoned_point(origin):
-    error, where = _worst_point_error(px4_local_to_geodetic, origin, _oracle_px4_local_to_geodetic)
-    assert error < PX4_TOL_M, f"{error:.3g} m off pymap3d vreckon on PX4's sphere at {where}"
 
 
 def _px4_swapped(point: GeodeticPoint, origin: GeodeticPoint) -> Vec3:

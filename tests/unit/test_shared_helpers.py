@@ -43,15 +43,6 @@ def test_wait_until_tries_once_more_after_the_deadline():
 # -- ports --
 
 
-def _bindable(kind: socket.SocketKind, port: int) -> bool:
-    with socket.socket(socket.AF_INET, kind) as sock:
-        try:
-            sock.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def test_udp_blocks_are_free_below_the_ephemeral_range_and_never_handed_out_twice():
     blocks = [range(base, base + 6) for base in (free_udp_port_block(6) for _ in range(20))]
     ports_seen = [p for block in blocks for p in block]
@@ -59,7 +50,8 @@ def test_udp_blocks_are_free_below_the_ephemeral_range_and_never_handed_out_twic
     for port in ports_seen:
         assert ports._PORT_LOW <= port < min(ports._PORT_HIGH, 32_768)
         assert port not in PX4_SITL_DEFAULT_PORTS
-        assert _bindable(socket.SOCK_DGRAM, port)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", port))  # raises when the port is taken
 
 
 def test_tcp_ports_are_free_and_distinct():
