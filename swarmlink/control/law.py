@@ -106,7 +106,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .obstacles import RimHits, SphereSet, rim_hits
+from .obstacles import RimHits, SphereSet, rim_hits, sphere_offsets
 
 __all__ = [
     "ALTITUDE_HOLD_GAIN_PER_S",
@@ -123,6 +123,8 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+Offsets = tuple[FloatArray, FloatArray]
+"""Per sphere row, u = centre - p_i and |u| (``obstacles.sphere_offsets``)."""
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
@@ -260,13 +262,14 @@ def _blended_direction(
     spheres: SphereSet,
     params: LawParams,
     dt_s: float,
+    offsets: Offsets | None = None,
 ) -> tuple[FloatArray, FloatArray, BoolArray, RimHits | None]:
     """h_i of eq. 6 for every agent, the new c_i, which agents have a sphere ahead, the hits."""
     n = len(f_hat)
     decay = math.exp(-params.blend_rate_per_s * dt_s)
     if not len(spheres):
         return f_hat, 1.0 - (1.0 - blend) * decay, np.zeros(n, dtype=bool), None
-    hits = rim_hits(pos, f_hat, spheres, params.trigger_distance_m)
+    hits = rim_hits(pos, f_hat, spheres, params.trigger_distance_m, offsets=offsets)
     chosen = _nearest_ahead(n, spheres, hits)
     ahead = chosen >= 0
     new_blend = np.where(ahead, blend * decay, 1.0 - (1.0 - blend) * decay)
@@ -288,10 +291,10 @@ TRACKING_PUSHBACK = 1.0
 not allowed (a lagging vehicle's): that surplus, times this, is commanded outward."""
 
 
-def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams) -> tuple[FloatArray, FloatArray]:
+def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams,
+            offsets: Offsets | None = None) -> tuple[FloatArray, FloatArray]:
     """Per sphere row: the unit vector toward its centre and the room the approach cap leaves."""
-    u = spheres.center_ned_m - pos.take(spheres.agent, axis=0)
-    dist = np.sqrt(np.einsum("ij,ij->i", u, u))
+    u, dist = sphere_offsets(pos, spheres) if offsets is None else offsets
     u_hat = u / np.maximum(dist, _EPS)[:, None]
     e = position_error_toward_m(u_hat, params)
     room = np.where(spheres.moving_rows(), 0.5 * (dist - spheres.keep_out() - 2.0 * e),
@@ -302,6 +305,7 @@ def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams) -> tuple[Flo
 def _limit_inward(
     vel: FloatArray, flow: FloatArray, pos: FloatArray, spheres: SphereSet, hits: RimHits | None,
     params: LawParams, *, cap: bool, actual: FloatArray | None = None,
+    offsets: Offsets | None = None,
 ) -> FloatArray:
     """The guard (and with ``cap`` the approach cap): bound each speed toward a sphere's centre.
 
@@ -313,6 +317,11 @@ def _limit_inward(
     meets every bound (it stops where none does: an outward bound it breaks), and one whose
     velocity the projections turned to 90 deg or more from its flow (Theorem 1(b) needs less)
     stops, so f_i^T p_i' >= 0 always.
+
+    Only an agent projected in a pass can break a bound in the next (the others' velocities
+    and so their excesses are unchanged), so each pass re-tests only the rows of the agents
+    the previous pass moved, and the final scaling reads only the rows of those the last pass
+    moved (the agents it can scale): the same result as re-testing every row, for less work.
     """
     k = len(spheres)
     if not k or (hits is None or not hits.inside.any()) and not (cap and params.response_time_s > 0):
@@ -320,50 +329,73 @@ def _limit_inward(
     allowed = np.full(k, np.inf)
     if hits is not None:
         allowed[hits.inside] = 0.0
-    u_hat, room = _room_m(pos, spheres, params)
+    u_hat, room = _room_m(pos, spheres, params, offsets)
+    coming = None
     if cap and params.response_time_s > 0.0:
         if actual is not None:
             # What the vehicle's present inward speed will still cover before it responds.
             coming = np.einsum("ij,ij->i", actual.take(spheres.agent, axis=0), u_hat)
             room = room - params.response_time_s * np.maximum(coming, 0.0)
         allowed = np.minimum(allowed, approach_speed_cap(room, params))
-    rows = np.isfinite(allowed).nonzero()[0]
-    if not rows.size:
-        return vel
     agents = spheres.agent
-    if rows.size < k:  # (with the cap on every row is bounded: nothing to select)
+    finite = np.isfinite(allowed)
+    if not finite.all():  # (with the cap on every row is bounded: nothing to select)
+        rows = finite.nonzero()[0]
+        if not rows.size:
+            return vel
         agents = agents[rows]
         u_hat = u_hat.take(rows, axis=0)
         allowed = allowed[rows]
+        if coming is not None:
+            coming = coming[rows]
     if actual is not None:
         # A vehicle already moving inward faster than allowed (it lags its setpoint) is told
         # to move out by as much: it then reaches the allowed speed instead of settling on it.
-        surplus = np.einsum("ij,ij->i", actual.take(agents, axis=0), u_hat) - allowed
-        allowed = allowed - TRACKING_PUSHBACK * np.maximum(surplus, 0.0)
-    excess = np.einsum("ij,ij->i", vel.take(agents, axis=0), u_hat) - allowed
+        if coming is None:
+            coming = np.einsum("ij,ij->i", actual.take(agents, axis=0), u_hat)
+        allowed = allowed - TRACKING_PUSHBACK * np.maximum(coming - allowed, 0.0)
+    inward = np.einsum("ij,ij->i", vel.take(agents, axis=0), u_hat)
+    excess = inward - allowed
     if not (excess > 0.0).any():
         return vel  # the usual case: nothing near, or moving away
+    n = len(vel)
     out = vel.copy()
-    touched = np.zeros(len(vel), dtype=bool)
+    touched = np.zeros(n, dtype=bool)
+    live = n  # agents with rows still listed (an upper bound)
+    no_row = np.iinfo(np.int64).max
     for _ in range(_PROJECTION_PASSES):
         bad = (excess > 1e-12).nonzero()[0]
         if not bad.size:
             break
-        worst = np.full(len(vel), -np.inf)
-        np.maximum.at(worst, agents[bad], excess[bad])
-        pick = bad[excess[bad] >= worst[agents[bad]]]
+        bad_agents = agents[bad]
+        bad_excess = excess[bad]
+        worst = np.full(n, -np.inf)
+        np.maximum.at(worst, bad_agents, bad_excess)
+        pick = bad[bad_excess >= worst[bad_agents]]
         # One row per agent (ties: the first), so each agent takes one projection per pass.
-        _, first = np.unique(agents[pick], return_index=True)
-        pick = pick[first]
-        out[agents[pick]] -= excess[pick, None] * u_hat[pick]
-        touched[agents[pick]] = True
-        excess = np.einsum("ij,ij->i", out.take(agents, axis=0), u_hat) - allowed
+        first = np.full(n, no_row)
+        np.minimum.at(first, agents[pick], pick)
+        moved_now = (first != no_row).nonzero()[0]
+        pick = first[moved_now]
+        out[moved_now] -= excess[pick, None] * u_hat[pick]
+        touched[moved_now] = True
+        if moved_now.size < 0.75 * live:
+            # The agents this pass left alone cannot break a bound again: drop their rows.
+            this_pass = np.zeros(n, dtype=bool)
+            this_pass[moved_now] = True
+            keep = this_pass.take(agents).nonzero()[0]
+            agents = agents.take(keep)
+            u_hat = u_hat.take(keep, axis=0)
+            allowed = allowed.take(keep)
+            live = moved_now.size
+        inward = np.einsum("ij,ij->i", out.take(agents, axis=0), u_hat)
+        excess = inward - allowed
     moved = touched.nonzero()[0]
     out_m = out.take(moved, axis=0)
     flow_m = flow.take(moved, axis=0)
     power = np.einsum("ij,ij->i", out_m, flow_m)
     size = np.sqrt(np.einsum("ij,ij->i", out_m, out_m) * np.einsum("ij,ij->i", flow_m, flow_m))
-    stop = np.zeros(len(vel), dtype=bool)
+    stop = np.zeros(n, dtype=bool)
     stop[moved[(power <= 1e-9 * size) & (size > 0.0)]] = True
     # Still over a bound after the passes: alternating projections between two spheres that
     # both bind converge slowly (a vehicle between two neighbours: on PX4 SITL crossing-3d one
@@ -371,17 +403,17 @@ def _limit_inward(
     # holds instead; a factor s in [0, 1] keeps f_i^T p_i' >= 0. A bound over 0 caps s from
     # above; a bound below 0 (a push-back outward) that the velocity meets floors it (less
     # speed would break it), and one it breaks cannot be met by scaling: that agent stops, as
-    # does one whose floor is above its cap.
+    # does one whose floor is above its cap. (``inward`` is current: ``out`` has not changed
+    # since it was taken, and every agent still over a bound has all its rows listed.)
     left = excess > 1e-9
     if left.any():
-        inward = np.einsum("ij,ij->i", out.take(agents, axis=0), u_hat)
         cap_rows = left & (allowed > 0.0)
         floor_rows = ~left & (allowed < 0.0) & (inward < 0.0)
-        upper = np.ones(len(vel))
+        upper = np.ones(n)
         np.minimum.at(upper, agents[cap_rows], allowed[cap_rows] / inward[cap_rows])
-        lower = np.zeros(len(vel))
+        lower = np.zeros(n)
         np.maximum.at(lower, agents[floor_rows], allowed[floor_rows] / inward[floor_rows])
-        scaled = np.zeros(len(vel), dtype=bool)
+        scaled = np.zeros(n, dtype=bool)
         scaled[agents[left]] = True
         stop[agents[left & (allowed <= 0.0)]] = True
         stop |= scaled & (upper < lower)
@@ -397,13 +429,13 @@ def _limit_inward(
 
 
 def _approach_scale(vel: FloatArray, pos: FloatArray, spheres: SphereSet,
-                    params: LawParams) -> FloatArray:
+                    params: LawParams, offsets: Offsets | None = None) -> FloatArray:
     """Per agent, the largest factor in [0, 1] that brings every inward speed within the cap
     (for unicycles, which cannot slide sideways the way a projection would have them)."""
     scale = np.ones(len(vel))
     if params.response_time_s <= 0.0 or not len(spheres):
         return scale
-    u_hat, room = _room_m(pos, spheres, params)
+    u_hat, room = _room_m(pos, spheres, params, offsets)
     inward = np.einsum("ij,ij->i", vel.take(spheres.agent, axis=0), u_hat)
     cap = approach_speed_cap(room, params)
     over = (inward > cap).nonzero()[0]
@@ -468,10 +500,13 @@ def compute_command(
         f = f.copy()
         f[:, 2] = 0.0
     zeros = np.zeros(n)
+    # Each row's offset from its agent, shared by every per-row test below.
+    offsets = sphere_offsets(pos, spheres) if len(spheres) else None
 
     if not params.unicycle:
         f_hat, f_norm = _unit(f)
-        h, new_blend, ahead, hits = _blended_direction(f_hat, pos, blend, spheres, params, dt_s)
+        h, new_blend, ahead, hits = _blended_direction(f_hat, pos, blend, spheres, params, dt_s,
+                                                       offsets)
         along = np.maximum(np.einsum("ij,ij->i", h, f), 0.0)
         # |h| is 1 only to a few ulps; the cap is shaved by 1e-12 relative so that |p'| <=
         # nu_max holds exactly in floating point, as a user reading the figures expects.
@@ -481,7 +516,8 @@ def compute_command(
             horizontal, vz = _vertical_and_budget(vel[:, :2], vertical, vmax)
             vel[:, :2] = horizontal  # vel is ours (made above): filled in place, not restacked
             vel[:, 2] = vz
-        vel = _limit_inward(vel, f, pos, spheres, hits, params, cap=True, actual=vel_actual_ned)
+        vel = _limit_inward(vel, f, pos, spheres, hits, params, cap=True, actual=vel_actual_ned,
+                            offsets=offsets)
         speed = np.sqrt(np.einsum("ij,ij->i", vel[:, :2], vel[:, :2]))
         return Command(vel, zeros, speed, new_blend, ahead)
 
@@ -497,22 +533,23 @@ def compute_command(
     # the heading settles outside the blocking cone instead of creeping toward its edge.
     aim = SphereSet(spheres.agent, spheres.center_ned_m, spheres.radius_m * _UNICYCLE_AIM_WIDE,
                     spheres.keep_out_m, spheres.moving)
-    h, new_blend, ahead, _ = _blended_direction(f_hat, pos, blend, aim, params, dt_s)
+    h, new_blend, ahead, _ = _blended_direction(f_hat, pos, blend, aim, params, dt_s, offsets)
     v = _clip(np.einsum("ij,ij->i", heading, f_h), vmax)
     steer = h * f_norm[:, None]  # equals f_h when nothing is ahead
     w = _clip(np.einsum("ij,ij->i", heading_perp, steer), params.max_yaw_rate_rad_s)
     travel_hits = None
     if len(spheres):
         travel = heading * np.sign(v)[:, None]
-        travel_hits = rim_hits(pos, travel, spheres, params.trigger_distance_m)
+        travel_hits = rim_hits(pos, travel, spheres, params.trigger_distance_m, offsets=offsets)
         v = np.where(_nearest_ahead(n, spheres, travel_hits) >= 0, 0.0, v)
     vertical_flow = vertical if planar else f[:, 2]
     horizontal, vz = _vertical_and_budget(heading[:, :2] * v[:, None], vertical_flow, vmax)
     vel = np.column_stack([horizontal, vz])
-    guarded = _limit_inward(vel, f, pos, spheres, travel_hits, params, cap=False)
+    guarded = _limit_inward(vel, f, pos, spheres, travel_hits, params, cap=False,
+                            offsets=offsets)
     # A unicycle cannot slide sideways: if the guard bent its velocity, it stops instead.
     bent = np.any(guarded != vel, axis=1)
     vel[bent] = 0.0
-    vel *= _approach_scale(vel, pos, spheres, params)[:, None]
+    vel *= _approach_scale(vel, pos, spheres, params, offsets)[:, None]
     v_scaled = np.einsum("ij,ij->i", vel[:, :2], heading[:, :2])
     return Command(vel, w, v_scaled, new_blend, ahead)

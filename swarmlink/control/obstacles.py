@@ -30,6 +30,7 @@ __all__ = [
     "slice_at_altitude",
     "pairs_within",
     "rim_hits",
+    "sphere_offsets",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -238,11 +239,23 @@ class RimHits:
     that are ahead; zero elsewhere)."""
 
 
+def sphere_offsets(pos_ned_m: FloatArray, spheres: SphereSet) -> tuple[FloatArray, FloatArray]:
+    """Per row: u = centre - p_i (its agent's position) and |u|.
+
+    The geometry every per-row test starts from; the law computes it once per step and hands
+    it to ``rim_hits`` and the approach cap instead of each deriving it again.
+    """
+    u = spheres.center_ned_m - np.asarray(pos_ned_m, dtype=np.float64).take(spheres.agent, axis=0)
+    return u, np.sqrt(np.einsum("ij,ij->i", u, u))
+
+
 def rim_hits(
     pos_ned_m: FloatArray,
     direction: FloatArray,
     spheres: SphereSet,
     trigger_distance_m: float,
+    *,
+    offsets: tuple[FloatArray, FloatArray] | None = None,
 ) -> RimHits:
     """Test every candidate sphere against its agent's direction of travel.
 
@@ -260,6 +273,8 @@ def rim_hits(
         direction: (n, 3) direction of travel per agent (need not be unit; zero = not moving).
         spheres: candidate spheres (k rows).
         trigger_distance_m: > 0.
+        offsets: ``sphere_offsets(pos_ned_m, spheres)`` if already computed (the same arrays
+            either way).
 
     Returns:
         per-row ``RimHits``.
@@ -267,8 +282,7 @@ def rim_hits(
     k = len(spheres)
     pos_ned_m = np.asarray(pos_ned_m, dtype=np.float64)
     direction = np.asarray(direction, dtype=np.float64)
-    u = spheres.center_ned_m - pos_ned_m.take(spheres.agent, axis=0)
-    dist = np.sqrt(np.einsum("ij,ij->i", u, u))
+    u, dist = sphere_offsets(pos_ned_m, spheres) if offsets is None else offsets
     surface = dist - spheres.radius_m
     ahead = np.zeros(k, dtype=bool)
     # The rim bearing is only filled for rows that are ahead: the law never reads the others.
