@@ -53,6 +53,9 @@ class AgentOptions:
     """The flight log's t counts from this ``time.monotonic()`` (the launcher's start)."""
     land_only: bool = False
     """Connect, then land the vehicle (if airborne) and disarm it; fly no formation."""
+    trim_streams: bool = False
+    """pymavlink backend: turn off the onboard streams the agent does not read
+    (``mavlink_link.UNREAD_STREAMS``); only where the link is the agent's alone."""
 
 
 def resolve_vehicle_endpoint(mission: Mission, options: AgentOptions) -> tuple[str, int]:

@@ -52,7 +52,7 @@ def open_vehicle_link(mission: Mission, options: AgentOptions, clock: Clock) -> 
     from .transport.mavlink_link import MavlinkVehicleLink
 
     return MavlinkVehicleLink(endpoint, sysid, mission_origin=origin, clock=clock.monotonic_s,
-                              offboard_loss=offboard_loss)
+                              offboard_loss=offboard_loss, trim_streams=options.trim_streams)
 
 
 def run_agent(

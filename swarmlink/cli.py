@@ -141,6 +141,12 @@ def _add_agent_parser(sub: Any) -> None:
                    help="the flight log's t counts from this time.monotonic() (default 0)")
     p.add_argument("--land", action="store_true",
                    help="connect, land the vehicle if it is airborne, disarm, exit: no formation")
+    p.add_argument("--trim-streams", action="store_true",
+                   help="pymavlink backend: also turn off the autopilot's streams the agent "
+                   "does not read (GLOBAL_POSITION_INT, ATTITUDE_QUATERNION, HIGHRES_IMU, ...) on "
+                   "its link, which halves the telemetry it takes in; only where that link is the "
+                   "agent's alone (swarmlink run does it for the mock and PX4 SITL), since PX4's "
+                   "rates are per link and another program on it would lose them too")
     _add_common(p)
 
 
@@ -747,6 +753,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         origin=args.origin, zenoh_connect=tuple(args.zenoh_connect),
         zenoh_listen=tuple(listen), zenoh_config=args.zenoh_config, security=securities[k],
         flight_log_dir=args.flight_log_dir, epoch_s=args.epoch, land_only=args.land,
+        trim_streams=args.trim_streams,
     ) for k, vid in enumerate(vehicles)]
     stop_requested = lambda: stop[0] if stop else None  # noqa: E731
     _warn_of_tcp_timers(args.zenoh_connect + args.zenoh_listen)

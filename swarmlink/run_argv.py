@@ -43,6 +43,10 @@ def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str
     argv += ["--flight-log-dir", str(run_dir), "--epoch", f"{t0_s:.6f}"]
     if options.backend is not None:
         argv += ["--backend", options.backend]
+    if options.vehicle_kind != "external" and options.backend in (None, "pymavlink"):
+        # The mock's and PX4 SITL's onboard links are the agent's alone: half their telemetry
+        # is streams it never reads, which costs the mock and the agent CPU in a large swarm.
+        argv += ["--trim-streams"]
     if mission.origin is None and options.vehicle_kind != "external":
         # The launcher's vehicles boot about PX4 SITL's home; the agents must share that origin.
         argv += ["--origin", ",".join(f"{x:.7f}" for x in PX4_SITL_HOME)]

@@ -58,6 +58,8 @@ class _Outgoing:
     param: tuple[str, int, float] | None = None
     """PARAM_SET: (name, type, wire value) the echo must match; PARAM_REQUEST_READ: value NaN."""
     set_mode: bool = False
+    quiet: bool = False
+    """A refusal or timeout is logged at DEBUG, not WARNING (a request that may not apply)."""
 
 
 class CommandQueues:
@@ -117,7 +119,8 @@ class CommandQueues:
         if head.set_mode:
             self._set_mode_followup = (head.handle, now_s + SET_MODE_FOLLOWUP_S)
         if head.handle.result is not CommandResult.ACCEPTED:
-            log.warning("sysid %d: %s -> %s", self.target_sysid, head.handle.description, head.handle.result.value)
+            log.log(logging.DEBUG if head.quiet else logging.WARNING, "sysid %d: %s -> %s",
+                    self.target_sysid, head.handle.description, head.handle.result.value)
         self.service(now_s)  # the next queued command for this id may go at once
 
     def on_param_value(self, name: str, ptype: int, wire: float, value: float) -> None:
@@ -154,7 +157,8 @@ class CommandQueues:
                     if head.handle.sends > 0 and head.retries_left <= 0:
                         queue.popleft()
                         head.handle._finish(CommandResult.TIMEOUT)
-                        log.warning("sysid %d: %s: no answer after %d sends", self.target_sysid,
+                        log.log(logging.DEBUG if head.quiet else logging.WARNING,
+                                "sysid %d: %s: no answer after %d sends", self.target_sysid,
                                     head.handle.description, head.handle.sends)
                         continue
                     if not self._ready():
@@ -173,7 +177,7 @@ class CommandQueues:
         return out.handle
 
     def send_command(self, command_id: int, *params: float, after: CommandHandle | None = None,
-                     description: str | None = None) -> CommandHandle:
+                     description: str | None = None, quiet: bool = False) -> CommandHandle:
         """Queue a COMMAND_LONG to the autopilot; unused params (up to 7) go as NaN.
 
         One command per id is in flight at a time (later ones queue, as in MAVSDK); each waits
@@ -183,12 +187,14 @@ class CommandQueues:
             command_id: MAV_CMD.
             params: param1.. in order; NaN means "unset" to PX4.
             after: send only once this handle is ACCEPTED; otherwise finish with its result.
+            quiet: log a refusal or timeout at DEBUG (a request that may not apply here).
         """
         p = command_long_params(params)
         msg = M.MAVLink_command_long_message(self.target_sysid, MAV_COMP_ID_AUTOPILOT1, command_id, 0, *p)
         name = M.enums["MAV_CMD"][command_id].name if command_id in M.enums["MAV_CMD"] else "?"
         handle = CommandHandle(description or f"COMMAND_LONG {command_id} ({name.removeprefix('MAV_CMD_')})")
-        out = _Outgoing(handle, msg, after=after, set_mode=command_id == M.MAV_CMD_DO_SET_MODE)
+        out = _Outgoing(handle, msg, after=after, set_mode=command_id == M.MAV_CMD_DO_SET_MODE,
+                        quiet=quiet)
         return self._enqueue(("cmd", command_id), out)
 
     def set_param(self, name: str, value: int | float, *, after: CommandHandle | None = None) -> CommandHandle:

@@ -105,6 +105,7 @@ __all__ = [
     "BODY_VELOCITY_TYPE_MASK",
     "NED_VELOCITY_TYPE_MASK",
     "OFFBOARD_LOSS_ACTIONS",
+    "UNREAD_STREAMS",
     "CommandHandle",
     "CommandResult",
     "FlightMode",
@@ -125,6 +126,20 @@ log = logging.getLogger(__name__)
 
 HEARTBEAT_INTERVAL_S = 1.0
 DROP_LOG_INTERVAL_S = 5.0
+
+UNREAD_STREAMS: tuple[int, ...] = (
+    M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT, M.MAVLINK_MSG_ID_RC_CHANNELS, M.MAVLINK_MSG_ID_VFR_HUD,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU,
+    M.MAVLINK_MSG_ID_TIMESYNC, M.MAVLINK_MSG_ID_ALTITUDE, M.MAVLINK_MSG_ID_WIND_COV,
+    M.MAVLINK_MSG_ID_ODOMETRY,
+)
+"""PX4's ONBOARD-mode streams at 5 Hz or more that this backend never reads (docs/px4-facts.md
+§3; PX4: mavlink_main.cpp configure_streams_to_default): about 300 messages a second on PX4 SITL,
+55 on the mock, each a datagram the agent receives and drops. Stopped only with
+``trim_streams``: PX4's rates are per link, so another program on the same link would lose them."""
 
 
 # ---------------------------------------------------------------------------- the link
@@ -172,6 +187,7 @@ class MavlinkVehicleLink:
         source_sysid: int | None = None,
         source_compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER,
         offboard_loss: str = "hold",
+        trim_streams: bool = False,
     ) -> None:
         if not 1 <= target_sysid <= 254:
             raise ValueError(f"target_sysid must be 1..254; got {target_sysid}")
@@ -187,6 +203,12 @@ class MavlinkVehicleLink:
         self.source_sysid = src_sys
         self.source_compid = source_compid
         self.offboard_loss = offboard_loss
+        self.trim_streams = trim_streams
+        """Also turn off ``UNREAD_STREAMS`` when asking for the streams (the link is ours alone)."""
+        self.stream_trims: list[CommandHandle] = []
+        """The requests that stopped ``UNREAD_STREAMS`` (with ``trim_streams``), latest first asked."""
+        self.unread_datagrams = 0
+        """Datagrams from the autopilot that held only messages this backend does not read."""
         self.mission_origin = GeodeticPoint(*mission_origin)
         self._clock = clock
         self._mav = M.MAVLink(None, srcSystem=src_sys, srcComponent=source_compid)
@@ -307,6 +329,7 @@ class MavlinkVehicleLink:
             return
         wanted = frames_to_decode(data)
         if wanted is None:
+            self.unread_datagrams += 1
             return
         data = wanted
         mav = self._mav
@@ -420,7 +443,7 @@ class MavlinkVehicleLink:
         return True
 
     def send_command(self, command_id: int, *params: float, after: CommandHandle | None = None,
-                     description: str | None = None) -> CommandHandle:
+                     description: str | None = None, quiet: bool = False) -> CommandHandle:
         """Queue a COMMAND_LONG to the autopilot; unused params (up to 7) go as NaN.
 
         One command per id is in flight at a time (later ones queue, as in MAVSDK); each waits
@@ -431,8 +454,10 @@ class MavlinkVehicleLink:
             command_id: MAV_CMD.
             params: param1.. in order; NaN means "unset" to PX4.
             after: send only once this handle is ACCEPTED; otherwise finish with its result.
+            quiet: log a refusal or timeout at DEBUG (a request that may not apply here).
         """
-        return self._commands.send_command(command_id, *params, after=after, description=description)
+        return self._commands.send_command(command_id, *params, after=after, description=description,
+                                           quiet=quiet)
 
     def set_param(self, name: str, value: int | float, *, after: CommandHandle | None = None) -> CommandHandle:
         """PARAM_SET; an ``int`` goes as INT32 (bytewise), a ``float`` as REAL32.
@@ -453,7 +478,8 @@ class MavlinkVehicleLink:
 
         LOCAL_POSITION_NED 30 Hz (position, velocity), ATTITUDE 20 Hz (yaw), EXTENDED_SYS_STATE
         2 Hz (landed state), GPS_GLOBAL_ORIGIN by REQUEST_MESSAGE. HOME_POSITION is requested
-        too but not part of the result (PX4 DENIES it until home is set).
+        too but not part of the result (PX4 DENIES it until home is set). With ``trim_streams``
+        the ``UNREAD_STREAMS`` are stopped too (interval -1), also outside the result.
         """
         rates_hz = ((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 30.0), (M.MAVLINK_MSG_ID_ATTITUDE, 20.0),
                     (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0))
@@ -462,6 +488,14 @@ class MavlinkVehicleLink:
                                    math.nan, math.nan, 0.0) for mid, hz in rates_hz]
         parts.append(self.request_message(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))
         self.request_message(M.MAVLINK_MSG_ID_HOME_POSITION)
+        if self.trim_streams:
+            # Queued behind the three above (one SET_MESSAGE_INTERVAL at a time), and not part of
+            # the result: an autopilot that has no such stream FAILs the request, which is fine.
+            self.stream_trims = [
+                self.send_command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1.0, math.nan, math.nan,
+                                  math.nan, math.nan, 0.0, quiet=True,
+                                  description=f"stop stream {M.mavlink_map[mid].msgname}")
+                for mid in UNREAD_STREAMS]
         return CommandHandle("stream rates and origin", parts)
 
     def request_message(self, message_id: int) -> CommandHandle:

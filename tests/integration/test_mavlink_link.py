@@ -186,6 +186,41 @@ def test_udpin_and_udpout_links_map_both_vehicles_into_one_mission_frame(mock, l
     assert len(rates.parts) == 4 and all(p.sends == 1 for p in rates.parts)
 
 
+def test_trim_streams_stops_the_telemetry_the_agent_never_reads(mock, links):
+    """With trim_streams the mock stops the streams the backend skips (about half its traffic);
+    without it they keep coming, and what the agent reads keeps its rate either way."""
+    trimmed = links(mock.udpin(0), 1, trim_streams=True)
+    plain = links(mock.udpin(1), 2)
+    for link in (trimmed, plain):
+        link.wait_connected(10.0)
+        assert finished(link, link.request_message_intervals()) is CommandResult.ACCEPTED
+    assert plain.stream_trims == []
+    wait_until(lambda: all(h.done for h in trimmed.stream_trims), 10.0, "every stream trim answered",
+               pump_all(trimmed, plain))
+    # The mock streams five of them (SYS_STATUS, GPS_RAW_INT, ATTITUDE_QUATERNION,
+    # GLOBAL_POSITION_INT, ALTITUDE) and, like PX4 for a stream it lacks, FAILs the others.
+    stopped = {h.description for h in trimmed.stream_trims if h.result is CommandResult.ACCEPTED}
+    assert {"stop stream SYS_STATUS", "stop stream GLOBAL_POSITION_INT",
+            "stop stream ATTITUDE_QUATERNION", "stop stream ALTITUDE", "stop stream GPS_RAW_INT"} <= stopped
+    for link in (trimmed, plain):
+        link.unread_datagrams = 0
+    positions = {id(link): 0 for link in (trimmed, plain)}
+    end = time.monotonic() + 2.0
+    last = {id(link): link.telemetry.position_s for link in (trimmed, plain)}
+    while time.monotonic() < end:
+        for link in (trimmed, plain):
+            link.poll(time.monotonic())
+            if link.telemetry.position_s != last[id(link)]:
+                positions[id(link)] += 1
+                last[id(link)] = link.telemetry.position_s
+        time.sleep(0.002)
+    # Left unread on the trimmed link: BATTERY_STATUS 0.5, SYSTEM_TIME 1, CURRENT_MODE 0.5 Hz.
+    assert trimmed.unread_datagrams <= 8
+    assert plain.unread_datagrams >= 80  # 50 a second of the five above, plus those three
+    for link in (trimmed, plain):
+        assert positions[id(link)] >= 45  # LOCAL_POSITION_NED at 30 Hz, polled every ~2 ms
+
+
 def test_offboard_loss_action_is_set_as_com_obl_rc_act_and_reads_back(mock, links):
     for action, code in (("hold", 5), ("land", 4), ("rtl", 3)):
         link = links(mock.udpout(0), 1, offboard_loss=action)
