@@ -291,15 +291,29 @@ TRACKING_PUSHBACK = 1.0
 not allowed (a lagging vehicle's): that surplus, times this, is commanded outward."""
 
 
+def _toward(vel: FloatArray, agents: IntArray, u_cols: FloatArray) -> FloatArray:
+    """Per row, vel[agent] . u_hat with u_hat given by columns (``u_cols``: (3, k)).
+
+    Summed as (n n + d d) + e e, the order in which numpy's einsum("ij,ij->i") adds three
+    columns on x86-64 (SSE2 lane pairs), so this gives that einsum's bits at half its cost;
+    with any other order it would differ by an ulp's rounding at most.
+    """
+    return ((vel[:, 0].take(agents) * u_cols[0] + vel[:, 2].take(agents) * u_cols[2])
+            + vel[:, 1].take(agents) * u_cols[1])
+
+
 def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams,
             offsets: Offsets | None = None) -> tuple[FloatArray, FloatArray]:
-    """Per sphere row: the unit vector toward its centre and the room the approach cap leaves."""
+    """Per sphere row: the unit vector toward its centre, by columns ((3, k): north, east and
+    down of every row), and the room the approach cap leaves."""
     u, dist = sphere_offsets(pos, spheres) if offsets is None else offsets
-    u_hat = u / np.maximum(dist, _EPS)[:, None]
-    e = position_error_toward_m(u_hat, params)
-    room = np.where(spheres.moving_rows(), 0.5 * (dist - spheres.keep_out() - 2.0 * e),
-                    dist - spheres.keep_out() - e)
-    return u_hat, room
+    u_cols = np.divide(u.T, np.maximum(dist, _EPS), out=np.empty((3, len(dist))))
+    e = position_error_toward_m(u_cols.T, params)
+    clear = dist - spheres.keep_out()
+    if spheres.moving is None:
+        return u_cols, clear - e
+    room = np.where(spheres.moving, 0.5 * (clear - 2.0 * e), clear - e)
+    return u_cols, room
 
 
 def _limit_inward(
@@ -329,12 +343,12 @@ def _limit_inward(
     allowed = np.full(k, np.inf)
     if hits is not None:
         allowed[hits.inside] = 0.0
-    u_hat, room = _room_m(pos, spheres, params, offsets)
+    u_cols, room = _room_m(pos, spheres, params, offsets)
     coming = None
     if cap and params.response_time_s > 0.0:
         if actual is not None:
             # What the vehicle's present inward speed will still cover before it responds.
-            coming = np.einsum("ij,ij->i", actual.take(spheres.agent, axis=0), u_hat)
+            coming = _toward(actual, spheres.agent, u_cols)
             room = room - params.response_time_s * np.maximum(coming, 0.0)
         allowed = np.minimum(allowed, approach_speed_cap(room, params))
     agents = spheres.agent
@@ -344,7 +358,7 @@ def _limit_inward(
         if not rows.size:
             return vel
         agents = agents[rows]
-        u_hat = u_hat.take(rows, axis=0)
+        u_cols = u_cols.take(rows, axis=1)
         allowed = allowed[rows]
         if coming is not None:
             coming = coming[rows]
@@ -352,9 +366,9 @@ def _limit_inward(
         # A vehicle already moving inward faster than allowed (it lags its setpoint) is told
         # to move out by as much: it then reaches the allowed speed instead of settling on it.
         if coming is None:
-            coming = np.einsum("ij,ij->i", actual.take(agents, axis=0), u_hat)
+            coming = _toward(actual, agents, u_cols)
         allowed = allowed - TRACKING_PUSHBACK * np.maximum(coming - allowed, 0.0)
-    inward = np.einsum("ij,ij->i", vel.take(agents, axis=0), u_hat)
+    inward = _toward(vel, agents, u_cols)
     excess = inward - allowed
     if not (excess > 0.0).any():
         return vel  # the usual case: nothing near, or moving away
@@ -377,7 +391,7 @@ def _limit_inward(
         np.minimum.at(first, agents[pick], pick)
         moved_now = (first != no_row).nonzero()[0]
         pick = first[moved_now]
-        out[moved_now] -= excess[pick, None] * u_hat[pick]
+        out[moved_now] -= (excess[pick] * u_cols.take(pick, axis=1)).T
         touched[moved_now] = True
         if moved_now.size < 0.75 * live:
             # The agents this pass left alone cannot break a bound again: drop their rows.
@@ -385,10 +399,10 @@ def _limit_inward(
             this_pass[moved_now] = True
             keep = this_pass.take(agents).nonzero()[0]
             agents = agents.take(keep)
-            u_hat = u_hat.take(keep, axis=0)
+            u_cols = u_cols.take(keep, axis=1)
             allowed = allowed.take(keep)
             live = moved_now.size
-        inward = np.einsum("ij,ij->i", out.take(agents, axis=0), u_hat)
+        inward = _toward(out, agents, u_cols)
         excess = inward - allowed
     moved = touched.nonzero()[0]
     out_m = out.take(moved, axis=0)
@@ -435,8 +449,8 @@ def _approach_scale(vel: FloatArray, pos: FloatArray, spheres: SphereSet,
     scale = np.ones(len(vel))
     if params.response_time_s <= 0.0 or not len(spheres):
         return scale
-    u_hat, room = _room_m(pos, spheres, params, offsets)
-    inward = np.einsum("ij,ij->i", vel.take(spheres.agent, axis=0), u_hat)
+    u_cols, room = _room_m(pos, spheres, params, offsets)
+    inward = _toward(vel, spheres.agent, u_cols)
     cap = approach_speed_cap(room, params)
     over = (inward > cap).nonzero()[0]
     if over.size:
@@ -467,6 +481,8 @@ def compute_command(
     params: LawParams,
     dt_s: float,
     vel_actual_ned: FloatArray | None = None,
+    *,
+    offsets: Offsets | None = None,
 ) -> Command:
     """Turn every agent's gradient flow into the velocity (and yaw rate) it should fly.
 
@@ -483,6 +499,8 @@ def compute_command(
             telemetry; the simulator: the last command). Near a sphere the guard and the
             approach cap push back against the part of it they would not allow (module
             docstring); None takes every vehicle to fly its command exactly.
+        offsets: ``obstacles.sphere_offsets(pos_ned_m, spheres)`` when the caller already has
+            it (the simulator derives it from its pair list); None computes it here.
 
     Returns:
         the ``Command`` for every agent.
@@ -501,7 +519,8 @@ def compute_command(
         f[:, 2] = 0.0
     zeros = np.zeros(n)
     # Each row's offset from its agent, shared by every per-row test below.
-    offsets = sphere_offsets(pos, spheres) if len(spheres) else None
+    if offsets is None and len(spheres):
+        offsets = sphere_offsets(pos, spheres)
 
     if not params.unicycle:
         f_hat, f_norm = _unit(f)
