@@ -37,6 +37,7 @@ from .control.obstacles import (
     empty_spheres,
     pairs_within,
     slice_at_altitude,
+    sphere_offsets,
 )
 from .control.params import agent_reach_m, law_params  # re-exported: sim.law_params is public
 from .control.tasks import EdgeTerms, formation_gradient, prepare_edges
@@ -171,17 +172,24 @@ class SwarmModel:
         """(agent, obstacle) index pairs that may matter until the next rebuild."""
         return self._obstacle_pairs
 
-    def near_pairs(self, pos: FloatArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray]:
-        """Ordered pairs (i, j), i != j, closer than ``pair_cutoff_m``, with their distances."""
+    def _near(self, pos: FloatArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray,
+                                               list[FloatArray]]:
+        """Unordered pairs (i, j) closer than ``pair_cutoff_m``: i, j, distance and the columns
+        (north, east, down) of p_i - p_j."""
         if self._pairs is None or self._tick % self.rebuild_every == 0:
             self._rebuild(pos)
         assert self._pairs is not None
         ia, ib = self._pairs
-        diff = np.take(pos, ia, axis=0) - np.take(pos, ib, axis=0)
-        dist2 = np.einsum("ij,ij->i", diff, diff)
+        diff = [pos[:, axis].take(ia) - pos[:, axis].take(ib) for axis in range(3)]
+        # |d|^2 added up as einsum("ij,ij->i") adds three columns (law._toward): the same bits.
+        dist2 = (diff[0] * diff[0] + diff[2] * diff[2]) + diff[1] * diff[1]
         self.list_min_distance_m = math.sqrt(float(dist2.min())) if dist2.size else math.inf
         keep = np.flatnonzero(dist2 < self.pair_cutoff_m * self.pair_cutoff_m)
-        ia, ib, dist = ia[keep], ib[keep], np.sqrt(dist2[keep])
+        return ia[keep], ib[keep], np.sqrt(dist2[keep]), [d.take(keep) for d in diff]
+
+    def near_pairs(self, pos: FloatArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray]:
+        """Ordered pairs (i, j), i != j, closer than ``pair_cutoff_m``, with their distances."""
+        ia, ib, dist, _ = self._near(pos)
         return np.concatenate([ia, ib]), np.concatenate([ib, ia]), np.concatenate([dist, dist])
 
     def spheres(self, pos: FloatArray, ia: npt.NDArray[np.int64], ib: npt.NDArray[np.int64], dist: FloatArray) -> SphereSet:
@@ -197,6 +205,48 @@ class SwarmModel:
             obstacles = slice_at_altitude(obstacles, pos)
         return concat_spheres(obstacles, others)
 
+    def _spheres_and_offsets(
+        self, pos: FloatArray, ia: npt.NDArray[np.int64], ib: npt.NDArray[np.int64],
+        dist: FloatArray, diff: list[FloatArray],
+    ) -> tuple[SphereSet, tuple[FloatArray, FloatArray] | None]:
+        """``spheres`` for the unordered pairs of ``_near``, with each row's offset from its
+        agent (``obstacles.sphere_offsets``) taken from the pair differences it already has:
+        the same arrays, bit for bit, without deriving them again."""
+        obstacles = self._obstacle_rows
+        if self.planar and len(obstacles):
+            obstacles = slice_at_altitude(obstacles, pos)
+        if self.agent_sphere_radius_m <= 0:
+            return obstacles, None
+        close = dist < self.agent_reach_m
+        if not close.all():
+            keep = close.nonzero()[0]
+            ia, ib, dist, diff = ia[keep], ib[keep], dist[keep], [d[keep] for d in diff]
+        ordered_a, ordered_b = np.concatenate([ia, ib]), np.concatenate([ib, ia])
+        others = agent_spheres(ordered_a, pos, ordered_b, self.agent_sphere_radius_m,
+                               keep_out_m=self.mission.avoidance.agent_radius_m,
+                               query_down_m=pos[:, 2] if self.planar else None)
+        spheres = concat_spheres(obstacles, others)
+        # Row (i, j) is centred on p_j: its offset is p_j - p_i = -(p_i - p_j) exactly, and
+        # row (j, i)'s is p_i - p_j. Planar spheres sit at the agent's own altitude: 0 down.
+        m, k0 = len(ia), len(obstacles)
+        u = np.empty((k0 + 2 * m, 3))
+        norm = np.empty(k0 + 2 * m)
+        if k0:
+            u[:k0], norm[:k0] = sphere_offsets(pos, obstacles)
+        for axis in range(3 if not self.planar else 2):
+            np.negative(diff[axis], out=u[k0:k0 + m, axis])
+            u[k0 + m:, axis] = diff[axis]
+        if self.planar:
+            u[k0:, 2] = 0.0
+            # (n n + 0) + e e is n n + e e exactly.
+            planar = np.sqrt(diff[0] * diff[0] + diff[1] * diff[1])
+            norm[k0:k0 + m] = planar
+            norm[k0 + m:] = planar
+        else:
+            norm[k0:k0 + m] = dist
+            norm[k0 + m:] = dist
+        return spheres, (u, norm)
+
     def command(
         self, pos: FloatArray, yaw: FloatArray, blend: FloatArray,
         vel_actual: FloatArray | None = None,
@@ -208,11 +258,12 @@ class SwarmModel:
         flow, v_share = formation_gradient(self.terms, pos[:, : self.dim], self.gain)
         if self.planar:
             flow = np.column_stack([flow, np.zeros(self.n)])
-        ia, ib, dist = self.near_pairs(pos)
-        spheres = self.spheres(pos, ia, ib, dist)
-        cmd = compute_command(flow, pos, yaw, blend, spheres, self.params, self.dt_s, vel_actual)
+        ia, ib, dist, diff = self._near(pos)
+        spheres, offsets = self._spheres_and_offsets(pos, ia, ib, dist, diff)
+        cmd = compute_command(flow, pos, yaw, blend, spheres, self.params, self.dt_s, vel_actual,
+                              offsets=offsets)
         self._tick += 1
-        return cmd, float(v_share.sum()), dist
+        return cmd, float(v_share.sum()), np.concatenate([dist, dist])
 
 
 def _integrate(
