@@ -391,7 +391,13 @@ def _limit_inward(
         np.minimum.at(first, agents[pick], pick)
         moved_now = (first != no_row).nonzero()[0]
         pick = first[moved_now]
-        out[moved_now] -= (excess[pick] * u_cols.take(pick, axis=1)).T
+        step = excess.take(pick)
+        if moved_now.size > 64:
+            for axis in range(3):  # (by 1-D columns: cheaper than a fancy update of many rows)
+                column = out[:, axis]
+                column[moved_now] = column.take(moved_now) - step * u_cols[axis].take(pick)
+        else:
+            out[moved_now] -= (step * u_cols.take(pick, axis=1)).T
         touched[moved_now] = True
         if moved_now.size < 0.75 * live:
             # The agents this pass left alone cannot break a bound again: drop their rows.
