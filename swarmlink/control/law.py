@@ -292,12 +292,17 @@ not allowed (a lagging vehicle's): that surplus, times this, is commanded outwar
 
 
 def _toward(vel: FloatArray, agents: IntArray, u_cols: FloatArray) -> FloatArray:
-    """Per row, vel[agent] . u_hat with u_hat given by columns (``u_cols``: (3, k)).
+    """Per row, vel[agent] . u_hat with u_hat given by columns (``u_cols``: (3, k), or (2, k)
+    when every row is level: north and east only, see ``_room_m``).
 
     Summed as (n n + d d) + e e, the order in which numpy's einsum("ij,ij->i") adds three
     columns on x86-64 (SSE2 lane pairs), so this gives that einsum's bits at half its cost;
-    with any other order it would differ by an ulp's rounding at most.
+    with any other order it would differ by an ulp's rounding at most. Level rows drop the
+    d d term, which is a zero there (finite velocities): the same number, at most the sign of
+    a zero result differs, which no comparison or division below can see.
     """
+    if len(u_cols) == 2:
+        return vel[:, 0].take(agents) * u_cols[0] + vel[:, 1].take(agents) * u_cols[1]
     return ((vel[:, 0].take(agents) * u_cols[0] + vel[:, 2].take(agents) * u_cols[2])
             + vel[:, 1].take(agents) * u_cols[1])
 
@@ -305,10 +310,17 @@ def _toward(vel: FloatArray, agents: IntArray, u_cols: FloatArray) -> FloatArray
 def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams,
             offsets: Offsets | None = None) -> tuple[FloatArray, FloatArray]:
     """Per sphere row: the unit vector toward its centre, by columns ((3, k): north, east and
-    down of every row), and the room the approach cap leaves."""
+    down of every row; (2, k) when every row is level, as in planar flight, whose spheres sit
+    at the agent's own altitude), and the room the approach cap leaves."""
     u, dist = sphere_offsets(pos, spheres) if offsets is None else offsets
     u_cols = np.divide(u.T, np.maximum(dist, _EPS), out=np.empty((3, len(dist))))
-    e = position_error_toward_m(u_cols.T, params)
+    e_h = params.position_error_m
+    if params.vertical_position_error_m in (None, e_h):
+        e: FloatArray | float = e_h  # (position_error_toward_m: the same in every direction)
+    else:
+        e = position_error_toward_m(u_cols.T, params)
+    if not u_cols[2].any():
+        u_cols = u_cols[:2]
     clear = dist - spheres.keep_out()
     if spheres.moving is None:
         return u_cols, clear - e
@@ -393,11 +405,13 @@ def _limit_inward(
         pick = first[moved_now]
         step = excess.take(pick)
         if moved_now.size > 64:
-            for axis in range(3):  # (by 1-D columns: cheaper than a fancy update of many rows)
+            # (by 1-D columns: cheaper than a fancy update of many rows; level rows leave
+            # the down column as it is, as subtracting their zero would)
+            for axis in range(len(u_cols)):
                 column = out[:, axis]
                 column[moved_now] = column.take(moved_now) - step * u_cols[axis].take(pick)
         else:
-            out[moved_now] -= (step * u_cols.take(pick, axis=1)).T
+            out[moved_now, : len(u_cols)] -= (step * u_cols.take(pick, axis=1)).T
         touched[moved_now] = True
         if moved_now.size < 0.75 * live:
             # The agents this pass left alone cannot break a bound again: drop their rows.
