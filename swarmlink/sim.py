@@ -209,9 +209,10 @@ class SwarmModel:
         self, pos: FloatArray, ia: npt.NDArray[np.int64], ib: npt.NDArray[np.int64],
         dist: FloatArray, diff: list[FloatArray],
     ) -> tuple[SphereSet, tuple[FloatArray, FloatArray] | None]:
-        """``spheres`` for the unordered pairs of ``_near``, with each row's offset from its
-        agent (``obstacles.sphere_offsets``) taken from the pair differences it already has:
-        the same arrays, bit for bit, without deriving them again."""
+        """``spheres`` for the unordered pairs of ``_near`` (the same rows in the same order:
+        the obstacles', then (i, j) for every pair, then (j, i)), with each row's offset from
+        its agent (``obstacles.sphere_offsets``) taken from the pair differences it already
+        has: the same arrays, bit for bit, built in place instead of derived and joined."""
         obstacles = self._obstacle_rows
         if self.planar and len(obstacles):
             obstacles = slice_at_altitude(obstacles, pos)
@@ -221,31 +222,42 @@ class SwarmModel:
         if not close.all():
             keep = close.nonzero()[0]
             ia, ib, dist, diff = ia[keep], ib[keep], dist[keep], [d[keep] for d in diff]
-        ordered_a, ordered_b = np.concatenate([ia, ib]), np.concatenate([ib, ia])
-        others = agent_spheres(ordered_a, pos, ordered_b, self.agent_sphere_radius_m,
-                               keep_out_m=self.mission.avoidance.agent_radius_m,
-                               query_down_m=pos[:, 2] if self.planar else None)
-        spheres = concat_spheres(obstacles, others)
-        # Row (i, j) is centred on p_j: its offset is p_j - p_i = -(p_i - p_j) exactly, and
-        # row (j, i)'s is p_i - p_j. Planar spheres sit at the agent's own altitude: 0 down.
         m, k0 = len(ia), len(obstacles)
-        u = np.empty((k0 + 2 * m, 3))
-        norm = np.empty(k0 + 2 * m)
+        if not m:
+            return obstacles, None
+        size = k0 + 2 * m
+        agent = np.empty(size, dtype=np.int64)
+        center = np.empty((size, 3))
+        radius = np.full(size, self.agent_sphere_radius_m)
+        keep_out = np.full(size, self.mission.avoidance.agent_radius_m)
+        moving = np.ones(size, dtype=bool)
+        u = np.empty((size, 3))
+        norm = np.empty(size)
         if k0:
+            agent[:k0] = obstacles.agent
+            center[:k0] = obstacles.center_ned_m
+            radius[:k0] = obstacles.radius_m
+            keep_out[:k0] = obstacles.keep_out()
+            moving[:k0] = obstacles.moving_rows()
             u[:k0], norm[:k0] = sphere_offsets(pos, obstacles)
-        for axis in range(3 if not self.planar else 2):
-            np.negative(diff[axis], out=u[k0:k0 + m, axis])
-            u[k0 + m:, axis] = diff[axis]
+        # Row (i, j) avoids a sphere on p_j (agent_spheres: planar ones at p_i's altitude);
+        # its offset p_j - p_i is -(p_i - p_j) exactly, and row (j, i)'s is p_i - p_j.
+        first, second = slice(k0, k0 + m), slice(k0 + m, size)
+        agent[first], agent[second] = ia, ib
+        np.take(pos, ib, axis=0, out=center[first])
+        np.take(pos, ia, axis=0, out=center[second])
+        for axis in range(2 if self.planar else 3):
+            np.negative(diff[axis], out=u[first, axis])
+            u[second, axis] = diff[axis]
         if self.planar:
+            center[first, 2] = pos[:, 2].take(ia)
+            center[second, 2] = pos[:, 2].take(ib)
             u[k0:, 2] = 0.0
             # (n n + 0) + e e is n n + e e exactly.
-            planar = np.sqrt(diff[0] * diff[0] + diff[1] * diff[1])
-            norm[k0:k0 + m] = planar
-            norm[k0 + m:] = planar
-        else:
-            norm[k0:k0 + m] = dist
-            norm[k0 + m:] = dist
-        return spheres, (u, norm)
+            dist = np.sqrt(diff[0] * diff[0] + diff[1] * diff[1])
+        norm[first] = dist
+        norm[second] = dist
+        return SphereSet(agent, center, radius, keep_out, moving), (u, norm)
 
     def command(
         self, pos: FloatArray, yaw: FloatArray, blend: FloatArray,
