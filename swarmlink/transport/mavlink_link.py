@@ -49,6 +49,8 @@ from typing import Any
 
 import numpy as np
 
+from pymavlink.generator.mavcrc import x25crc
+
 from swarmlink.errors import VehicleLinkError, VehicleTimeoutError
 from swarmlink.geo import GeodeticPoint, LocalFrameMap, Vec3, px4_local_to_geodetic
 from swarmlink.transport.mavlink_codec import (
@@ -126,6 +128,14 @@ log = logging.getLogger(__name__)
 
 HEARTBEAT_INTERVAL_S = 1.0
 DROP_LOG_INTERVAL_S = 5.0
+
+_V2_MAGIC = 0xFD
+_STREAM_DECODERS: dict[int, tuple[bytes, struct.Struct]] = {
+    msg.id: (bytes((msg.crc_extra,)), msg.unpacker)
+    for msg in (M.MAVLink_local_position_ned_message, M.MAVLink_attitude_message)
+}
+"""``_receive_stream``'s messages: their CRC_EXTRA and wire layout (uint32 time_boot_ms, then six
+float32: x, y, z, vx, vy, vz or roll, pitch, yaw and their rates), from pymavlink's dialect."""
 
 UNREAD_STREAMS: tuple[int, ...] = (
     M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -327,6 +337,8 @@ class MavlinkVehicleLink:
             # can neither inject telemetry nor hijack the link.
             self._drop("foreign_address", now_s)
             return
+        if self._receive_stream(data, addr, now_s):
+            return
         wanted = frames_to_decode(data)
         if wanted is None:
             self.unread_datagrams += 1
@@ -365,6 +377,48 @@ class MavlinkVehicleLink:
                 self._handle(msg, now_s)
             except (ValueError, TypeError, OverflowError, struct.error):
                 self._drop("bad_values", now_s)  # e.g. an absurd origin latitude
+
+    def _receive_stream(self, data: bytes, addr: tuple[str, int], now_s: float) -> bool:
+        """The datagrams that are most of the telemetry (LOCAL_POSITION_NED at 30 Hz, ATTITUDE at
+        20 Hz: one unsigned MAVLink 2 frame each, as PX4 sends them), checked and decoded here
+        with one struct unpack; pymavlink's parser costs ~20x more per frame in Python. False
+        for anything else, which ``_receive`` hands to pymavlink: the same checks and outcome,
+        a frame that fails its CRC is counted as ``bad_crc`` either way."""
+        n = len(data) - 12
+        if n < 1 or data[0] != _V2_MAGIC or data[1] != n or data[2]:  # one whole unsigned v2 frame
+            return False
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        spec = _STREAM_DECODERS.get(msg_id)
+        if spec is None or n > spec[1].size:
+            return False
+        crc_extra, unpacker = spec
+        crc = x25crc(data[1:10 + n])
+        crc.accumulate(crc_extra)
+        if crc.crc != data[10 + n] | (data[11 + n] << 8):
+            self._drop("bad_crc", now_s)
+            return True
+        if data[5] != self.target_sysid:
+            self._drop("foreign_sysid", now_s)
+            return True
+        if data[6] != MAV_COMP_ID_AUTOPILOT1:
+            self._drop("foreign_compid", now_s)
+            return True
+        if self._peer is None:
+            self._peer = addr
+        payload = data[10:10 + n]
+        if n < unpacker.size:  # MAVLink 2 drops a payload's trailing zeros
+            payload += bytes(unpacker.size - n)
+        _, a, b, c, d, e, f = unpacker.unpack(payload)
+        s = self._state
+        self._snapshot = None
+        s.updated_s = now_s
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            s.position_s = now_s
+            s.local_pos = np.array((a, b, c), dtype=np.float64)
+            s.vel = np.array((d, e, f), dtype=np.float64)
+        else:
+            s.yaw_rad = c
+        return True
 
     def _handle(self, msg: Any, now_s: float) -> None:
         s = self._state
