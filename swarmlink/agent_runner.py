@@ -3,7 +3,8 @@
 ``run_agent`` opens one vehicle's link (``open_vehicle_link``, the chosen backend) and bus,
 builds its ``Agent`` (with its flight log, if asked for) and flies it; ``run_agents`` flies
 several from one process, each in a thread of its own, their buses on one shared Zenoh session;
-``fly`` is one agent's loop: a tick at ``rate_hz``, a reaction on a neighbour's news.
+``fly`` is one agent's loop: a tick at ``rate_hz``, a reaction on a neighbour's news, and
+``ReactionShedding``, which stops the reactions while the machine is too busy to keep the ticks.
 
 Rules: this is the only agent module that opens transports or files, starts threads or waits
 on the clock; it decides nothing about the flight (``agent_machine.Agent`` does) and logs as
@@ -31,9 +32,69 @@ from .transport.zenoh_bus import PeerBus, SharedSession
 if TYPE_CHECKING:  # a plain bus does not load the certificate code
     from .transport.zenoh_security import BusSecurity
 
-__all__ = ["fly", "open_vehicle_link", "run_agent", "run_agents"]
+__all__ = ["ReactionShedding", "fly", "open_vehicle_link", "run_agent", "run_agents"]
 
 log = logging.getLogger(AGENT_LOGGER_NAME)
+
+SHED_AFTER_LATE_PERIODS = 0.2
+"""A tick that wakes this many periods or more after it was due (10 ms at 20 Hz: the CPU was
+busy elsewhere) starts shedding reactions."""
+SHED_RECOVER_S = 1.0
+"""Reactions come back once the ticks have woken on time for this long."""
+SHED_LOG_INTERVAL_S = 10.0
+
+
+class ReactionShedding:
+    """Sheds reactions to neighbours' news while this agent's ticks wake late.
+
+    A reaction (``Agent.react``) steps the law again between ticks, so that a neighbour's news
+    reaches the setpoint within a millisecond instead of up to a period later: with two graph
+    neighbours, about two more steps a period. When the machine has no CPU to spare (a large
+    swarm on few cores) those steps are what makes the ticks late, and a late tick is a gap in
+    the setpoint stream, which PX4 answers with its offboard-loss failsafe. So when a tick wakes
+    ``SHED_AFTER_LATE_PERIODS`` or more late, news no longer wakes the agent
+    (``PeerBus.wake_on(())``): each tick still steps on the newest states, a period's latency at
+    most. After ``SHED_RECOVER_S`` of ticks on time the reactions come back.
+    """
+
+    def __init__(self, agent: Agent, period_s: float) -> None:
+        self._agent = agent
+        self._late_s = SHED_AFTER_LATE_PERIODS * period_s
+        self._recover_ticks = max(1, round(SHED_RECOVER_S / period_s))
+        self._on_time = 0
+        self._since_s: float | None = None
+        self._logged_s = -float("inf")
+        self.shedding = False
+
+    def tick_woke(self, due_s: float, now_s: float) -> None:
+        """A tick due at ``due_s`` woke at ``now_s``: shed or restore the reactions."""
+        stats = self._agent.stats
+        if now_s - due_s >= self._late_s:
+            self._on_time = 0
+            if not self.shedding:
+                self.shedding = True
+                self._since_s = now_s
+                stats.shed_episodes += 1
+                self._agent.bus.wake_on(())
+                if now_s - self._logged_s >= SHED_LOG_INTERVAL_S:
+                    self._logged_s = now_s
+                    log.info("agent %s: a tick woke %.0f ms late (the CPU is busy): acting on "
+                             "neighbours' news at ticks only, until they wake on time for %g s",
+                             self._agent.vehicle_id, (now_s - due_s) * 1e3, SHED_RECOVER_S)
+            return
+        self._on_time += 1
+        if self.shedding and self._on_time >= self._recover_ticks:
+            self.stop(now_s)
+
+    def stop(self, now_s: float) -> None:
+        """Restore the reactions (also when the agent is done), adding up the time shed."""
+        if not self.shedding:
+            return
+        self.shedding = False
+        assert self._since_s is not None
+        self._agent.stats.shed_s += now_s - self._since_s
+        self._since_s = None
+        self._agent.bus.wake_on(self._agent.local.neighbours)
 
 
 def open_vehicle_link(mission: Mission, options: AgentOptions, clock: Clock) -> VehicleLink:
@@ -199,6 +260,7 @@ def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None])
         return True
 
     agent.bus.act_on_news(act_on_news)
+    shedding = ReactionShedding(agent, loop.period_s)
     skipped_seen = 0
     try:
         while not agent.done:
@@ -209,6 +271,7 @@ def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None])
                 with stepping:
                     agent.react(clock.monotonic_s())
                 continue
+            shedding.tick_woke(due_s, clock.monotonic_s())
             reason = stop_requested()
             if reason is not None:
                 agent.request_stop(reason)
@@ -224,4 +287,5 @@ def fly(agent: Agent, clock: Clock, *, stop_requested: Callable[[], str | None])
             skipped_seen = loop.skipped_ticks
     finally:
         agent.bus.act_on_news(None)
+        shedding.stop(clock.monotonic_s())
     agent.stats.late_ticks += loop.skipped_ticks  # ticks never run are late too

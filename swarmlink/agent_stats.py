@@ -37,6 +37,10 @@ class AgentStats:
     """The process's CPU time (``time.process_time``) when the current phase was entered."""
     ticks: int = 0
     reactions: int = 0
+    shed_episodes: int = 0
+    """How often the agent began shedding its reactions (``agent_runner.ReactionShedding``)."""
+    shed_s: float = 0.0
+    """How long it shed them in all [s]."""
     late_ticks: int = 0
     """Ticks whose work ended after the next tick was due (a missed deadline)."""
     worst_tick_ms: float = 0.0
@@ -89,6 +93,7 @@ def exit_line(agent: Agent) -> dict[str, object]:
                                  sorted(agent.stats.formation_part_cpu_s.items())},
         "worst_tick_ms": round(agent.stats.worst_tick_ms, 3),
         "reactions": agent.stats.reactions,
+        "reactions_shed": {"episodes": agent.stats.shed_episodes, "s": round(agent.stats.shed_s, 3)},
         "setpoints": agent.link.setpoints_sent,
         "cpu_s": round(time.process_time(), 3),
         "phase_cpu_s": agent.stats.phase_cpu(agent.phase.value),

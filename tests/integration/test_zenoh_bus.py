@@ -461,6 +461,43 @@ def test_wake_is_not_set_by_a_sender_outside_wake_on(net: Net):
     wait_until(lambda: send_b() and a.wake.wait(0.05), TIMEOUT_S, what="wake set by b's state")
 
 
+def test_an_agent_whose_ticks_wake_late_stops_waking_on_news_until_they_are_on_time_again(net: Net):
+    """ReactionShedding on a real bus: a late tick stops a neighbour's news from waking the agent
+    (so it no longer steps between ticks), a second of on-time ticks brings the wake back."""
+    from types import SimpleNamespace
+
+    from swarmlink.agent_runner import SHED_RECOVER_S, ReactionShedding
+    from swarmlink.agent_stats import AgentStats
+
+    a = net.hub("a")
+    a.wake_on({"b"})
+    b = net.bus("b", subscribe=False)
+    joined_and_woken(a, "b")
+    agent = SimpleNamespace(bus=a, stats=AgentStats(), local=SimpleNamespace(neighbours=("b",)),
+                            vehicle_id="a")
+    period_s = 0.05
+    shedding = ReactionShedding(agent, period_s)  # type: ignore[arg-type]
+    send_b = Sender(b)
+    shedding.tick_woke(10.0, 10.0 + 0.003)  # on time: nothing changes
+    assert not shedding.shedding
+    shedding.tick_woke(10.05, 10.05 + 0.012)  # 12 ms late at 20 Hz: shed
+    assert shedding.shedding and agent.stats.shed_episodes == 1
+    a.wake.clear()
+    first = send_b.seq + 1
+    wait_until(lambda: send_b() and "b" in a.snapshot() and a.snapshot()["b"].state.seq >= first + 5,
+               TIMEOUT_S, what="several of b's states kept while shedding")
+    assert not a.wake.is_set(), "b's news must not wake an agent that sheds its reactions"
+    due_s = 10.1
+    for _ in range(round(SHED_RECOVER_S / period_s) - 1):
+        shedding.tick_woke(due_s, due_s + 0.001)
+        due_s += period_s
+    assert shedding.shedding, "one on-time tick short of the recovery"
+    shedding.tick_woke(due_s, due_s + 0.001)
+    assert not shedding.shedding
+    assert agent.stats.shed_s == pytest.approx(due_s + 0.001 - 10.062)
+    wait_until(lambda: send_b() and a.wake.wait(0.05), TIMEOUT_S, what="b's news wakes a again")
+
+
 def test_wake_is_not_set_by_rejected_or_stale_messages_from_a_wake_on_sender(net: Net):
     a = net.hub("a")
     a.wake_on({"b"})
