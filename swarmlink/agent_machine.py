@@ -66,6 +66,8 @@ FloatArray = npt.NDArray[np.float64]
 
 #: A vehicle's ground this far [m] from the mission origin's altitude is worth a warning.
 GROUND_WARNING_M = 1.0
+NEAR_REFRESH_HZ = 4.0
+"""How often the vehicles within avoidance watch are found again (``Agent._near_others``)."""
 
 #: Phases in which an agent has reached the start and waits for, or flies with, the swarm.
 _AT_START = frozenset({Phase.BARRIER, Phase.FORMATION, Phase.CONVERGED, Phase.HOLDING})
@@ -197,7 +199,9 @@ class Agent:
         self._last_step_s: float | None = None
         self._publishes = 0
         self._near: tuple[str, ...] = self.others
-        """Others within avoidance watch (refreshed each tick; see ``_near_others``)."""
+        """Others within avoidance watch (refreshed every ``_near_refresh_s``; ``_near_others``)."""
+        self._near_refresh_s = max(1, round(mission.control.rate_hz / NEAR_REFRESH_HZ)) * self.dt_s
+        self._near_until_s = -math.inf
         self._neighbour_set = frozenset(self.local.neighbours)
         self.view = AgentView([o.center_ned_m for o in mission.obstacles],
                               [o.radius_m for o in mission.obstacles])
@@ -254,8 +258,9 @@ class Agent:
         if self.stop_requested is not None and self.phase not in (Phase.LANDING, Phase.LANDED,
                                                                    Phase.ABORTED):
             self._stop(now_s)
-        if self.agent_sphere_radius_m > 0:
+        if self.agent_sphere_radius_m > 0 and now_s >= self._near_until_s:
             self._near = self._near_others(now_s, peers)
+            self._near_until_s = now_s + self._near_refresh_s if self._tel_known else -math.inf
         if self.phase in _IN_OFFBOARD and self._left_offboard(now_s):
             return
         _PHASE_STEPS[self.phase](self, now_s, peers)
@@ -849,16 +854,18 @@ class Agent:
         return self.local.neighbours + self._near if self.agent_sphere_radius_m > 0 else self.local.neighbours
 
     def _near_others(self, now_s: float, peers: Mapping[str, ReceivedState]) -> tuple[str, ...]:
-        """The other vehicles that could come within avoidance reach before the next tick.
+        """The other vehicles that could come within avoidance reach before the next refresh.
 
-        Found once per tick over the whole swarm, so that each step (a tick's or a reaction's)
-        looks only at these. Reach plus both vehicles at full speed for as long as a state may
-        be old, plus one period.
+        Found over the whole swarm every ``_near_refresh_s`` (a few ticks: it costs O(swarm) in
+        Python, and a state of a non-neighbour is up to a second old anyway), so that each step
+        (a tick's or a reaction's) looks only at these. Reach plus both vehicles at full speed
+        for as long as a state may be old and until the next refresh.
         """
         own = self.tel.pos_ned_m
         if not self._tel_known:
             return self.others
-        watch_m = self.agent_reach_m + 2.0 * self.params.max_speed_m_s * (self.other_stale_after_s + self.dt_s)
+        watch_m = self.agent_reach_m + 2.0 * self.params.max_speed_m_s * (
+            self.other_stale_after_s + self._near_refresh_s)
         known = [peers[v] for v in self.others if v in peers]
         if not known:
             return ()
@@ -890,13 +897,19 @@ class Agent:
         return local_share(self.local, own, neighbour_pos, self.gain)
 
     def _swarm_lyapunov(self, now_s: float, peers: Mapping[str, ReceivedState]) -> float | None:
-        """V of the whole swarm: the sum of every agent's latest share; None if any is stale."""
+        """V of the whole swarm: the sum of every agent's latest share; None if any is stale
+        (``_fresh``'s test, written out: this runs over the whole swarm every tick)."""
+        if not self.bus.alive_ids().issuperset(self.others):
+            return None
         total = self.v_share
-        alive = self.bus.alive_ids()
+        neighbours = self._neighbour_set
+        stale_s, other_stale_s = self.stale_after_s, self.other_stale_after_s
         for vid in self.others:
-            if not self._fresh(vid, now_s, peers, alive):
+            received = peers.get(vid)
+            if received is None or now_s - received.received_monotonic_s > (
+                    stale_s if vid in neighbours else other_stale_s):
                 return None
-            total += peers[vid].state.v_share
+            total += received.state.v_share
         return total
 
     def _watch_others(self, peers: Mapping[str, ReceivedState]) -> None:
