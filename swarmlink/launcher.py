@@ -106,6 +106,7 @@ from .run_options import (
 )
 from .run_result import RunResult
 from .run_startup import (
+    AGENT_NICE,
     _AgentSupervisor,
     _start_mock,
     _start_px4,
@@ -198,7 +199,9 @@ def run_mission(mission: Mission, options: RunOptions, *, view: RunView | None =
                                                 view, lambda: signals.count > 0)
                 agents: dict[str, ChildProcess] = {}
                 groups = _agent_groups(mission, options)
-                supervisor = _AgentSupervisor(processes, options.agent_restarts)
+                supervisor = _AgentSupervisor(
+                    processes, options.agent_restarts,
+                    nice=AGENT_NICE if options.vehicle_kind != "external" else 0)
                 for group in groups:
                     child = supervisor.start(_agent_process_name(group),
                                              _agent_argv(mission, options, group, endpoint,

@@ -55,10 +55,14 @@ class ProcessRegistry:
         self.children: dict[str, ChildProcess] = {}
 
     def start(self, name: str, argv: Sequence[str], *, capture_stdout: bool,
-              cwd: Path | None = None, env: Mapping[str, str] | None = None) -> ChildProcess:
+              cwd: Path | None = None, env: Mapping[str, str] | None = None,
+              nice: int = 0) -> ChildProcess:
         """Start ``argv`` as child ``name`` in a new session and record its PID.
 
         ``cwd`` and ``env`` are its working folder and whole environment (default: ours).
+        ``nice`` > 0 runs it at that niceness (``nice -n``), and its session's scheduling group
+        too where Linux has them (``/proc/PID/autogroup``): each new session is a group of its
+        own, and groups share the CPU equally whatever their threads' niceness.
 
         Raises:
             OSError: the program cannot be started or the run folder is not writable.
@@ -68,6 +72,8 @@ class ProcessRegistry:
         err = open(log_path, "wb")
         out = open(out_path, "wb") if out_path is not None else None
         try:
+            if nice > 0:
+                argv = ["nice", "-n", str(nice), *argv]
             (self.run_dir / f"{name}.cmd").write_text(" ".join(argv) + "\n")
             popen = subprocess.Popen(
                 list(argv), stdin=subprocess.DEVNULL,
@@ -80,6 +86,8 @@ class ProcessRegistry:
             if out is not None:
                 out.close()
             raise
+        if nice > 0:
+            _nice_session_group(popen.pid, nice)
         child = ChildProcess(name, popen, log_path, out_path, time.monotonic() - self.t0_s,
                        [f for f in (err, out) if f is not None])
         self.children[name] = child
@@ -155,3 +163,15 @@ def log_tail(path: Path, lines: int = 6) -> str:
     except OSError:
         return ""
     return "\n".join("    " + line for line in text[-lines:])
+
+
+def _nice_session_group(pid: int, nice: int) -> None:
+    """Give the scheduling group of ``pid``'s session (Linux autogroup, made by its setsid,
+    which ``Popen`` has run by the time it returns) the niceness ``nice``. Without it a
+    child's niceness counts only against its own threads. Nothing to do where the kernel has
+    no autogroups; raising a niceness needs no privilege."""
+    try:
+        with open(f"/proc/{pid}/autogroup", "w") as group:
+            group.write(f"{nice}\n")
+    except OSError:
+        pass  # no autogroups here (or the child is already gone): the plain niceness stands

@@ -20,10 +20,7 @@ from .mission import Mission
 from .run_options import PX4_SITL_HOME, RunOptions, _loopback, mission_home, mock_bind_base
 from .security.credentials import CredentialLayout
 
-__all__ = ["AGENT_NICE", "mock_kinematics"]
-
-AGENT_NICE = 10
-"""The agents' niceness when the run hosts its vehicles (the mock or PX4 SITL, at 0)."""
+__all__ = ["mock_kinematics"]
 
 
 def _agent_process_name(group: Sequence[tuple[str, str, int]]) -> str:
@@ -50,12 +47,6 @@ def _agent_argv(mission: Mission, options: RunOptions, group: Sequence[tuple[str
         # The mock's and PX4 SITL's onboard links are the agent's alone: half their telemetry
         # is streams it never reads, which costs the mock and the agent CPU in a large swarm.
         argv += ["--trim-streams"]
-    if options.vehicle_kind != "external":
-        # The vehicles this machine simulates come first, as a real autopilot on its own board
-        # would: on a saturated machine the scheduler shares CPU by thread, and six agent
-        # processes of a dozen threads each starved the one-thread mock (every vehicle's
-        # telemetry stalled for half a second at once, 60 vehicles ten to a process).
-        argv = ["nice", "-n", str(AGENT_NICE), *argv]
     if mission.origin is None and options.vehicle_kind != "external":
         # The launcher's vehicles boot about PX4 SITL's home; the agents must share that origin.
         argv += ["--origin", ",".join(f"{x:.7f}" for x in PX4_SITL_HOME)]

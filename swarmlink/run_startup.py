@@ -44,7 +44,7 @@ from .security.credentials import (
 from .transport.mavlink_frames import HEARTBEAT_ID, frame_at
 from .transport.px4_truth import TruthRecorder
 
-__all__ = ["run_credentials"]
+__all__ = ["AGENT_NICE", "run_credentials"]
 
 
 _MOCK_READY_TIMEOUT_S: Final = 15.0
@@ -83,6 +83,14 @@ def _wait_for_heartbeats(sockets: dict[int, socket.socket], mock: ChildProcess,
         time.sleep(0.02)
 
 
+AGENT_NICE = 10
+"""The agents' niceness when the run hosts its vehicles (the mock, PX4 SITL: both at 0). The
+vehicles this machine simulates come first, as real autopilots on their own boards would: on a
+saturated machine, seven agent processes of ten vehicles each starved the one-thread mock
+(it waited for a CPU 40-78 % of the time, and every vehicle's telemetry stalled for half a
+second at once, again and again)."""
+
+
 class _AgentSupervisor:
     """Starts agent processes, and starts them again when they die (bounded).
 
@@ -92,9 +100,11 @@ class _AgentSupervisor:
     hover meanwhile, since its state went stale, and resume when it publishes again.
     """
 
-    def __init__(self, processes: ProcessRegistry, restarts: int) -> None:
+    def __init__(self, processes: ProcessRegistry, restarts: int, *, nice: int = 0) -> None:
         self.processes = processes
         self.restarts = restarts
+        self.nice = nice
+        """The agents' niceness (``ProcessRegistry.start``)."""
         self._argv: dict[str, list[str]] = {}  # process name -> argv
         self._vehicles: dict[str, tuple[str, ...]] = {}
         self._base: dict[str, str] = {}  # process name -> the first one's name
@@ -103,7 +113,7 @@ class _AgentSupervisor:
         self.landers: set[str] = set()
 
     def start(self, name: str, argv: list[str], vehicles: Sequence[str]) -> ChildProcess:
-        child = self.processes.start(name, argv, capture_stdout=True)
+        child = self.processes.start(name, argv, capture_stdout=True, nice=self.nice)
         self._argv[name], self._vehicles[name] = argv, tuple(vehicles)
         self._base.setdefault(name, name)
         return child
