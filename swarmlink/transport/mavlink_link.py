@@ -147,8 +147,9 @@ UNREAD_STREAMS: tuple[int, ...] = (
     M.MAVLINK_MSG_ID_ODOMETRY,
 )
 """PX4's ONBOARD-mode streams at 5 Hz or more that this backend never reads (docs/px4-facts.md
-§3; PX4: mavlink_main.cpp configure_streams_to_default): about 300 messages a second on PX4 SITL,
-55 on the mock, each a datagram the agent receives and drops. Stopped only with
+§3; PX4: mavlink_main.cpp configure_streams_to_default): up to about 300 messages a second at
+PX4's default rates (a stream sends only when its data changed), 50 on the mock, each a datagram
+the agent receives and drops. Stopped only with
 ``trim_streams``: PX4's rates are per link, so another program on the same link would lose them."""
 
 
