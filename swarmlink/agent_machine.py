@@ -40,6 +40,8 @@ from .mission import Mission
 from .phases import (
     CONVERGED_CANCEL_AFTER_S,
     CONVERGED_HYSTERESIS,
+    LANDING_REST_S,
+    LANDING_REST_SPEED_M_S,
     LANDING_SPOT_TIMEOUT_S,
     LANDING_SPOT_TOLERANCE_M,
     LANDING_STALL_HEIGHT_M,
@@ -189,10 +191,16 @@ class Agent:
         self._plane_set = False
         self._hold_ned_m: FloatArray | None = None
         """Where a waiting vehicle is held (``_send_hold``); None: not holding."""
-        self._landing_spot_decided = False
+        self._landing_checked = False
+        self._landing_settles = False
+        """This landing first comes to rest, and to a landing spot, in OFFBOARD
+        (``_prepare_landing``)."""
         self._landing_spot_ned_m: FloatArray | None = None
-        """Where a landing vehicle flies before AUTO.LAND (``_fly_to_landing_spot``)."""
+        """Where a landing vehicle flies before AUTO.LAND (``_prepare_landing``)."""
         self.motion = PositionMotion()
+        self._still_since_s: float | None = None
+        """Since when [s, telemetry time] the positions' motion across the ground has been under
+        LANDING_REST_SPEED_M_S; None: moving, or not known."""
         self.correct_velocity_bias = mission.control.velocity_bias_correction
         self.velocity_bias = VelocityBias()
         self.flight_log: FlightLog | None = None
@@ -364,6 +372,16 @@ class Agent:
         if self._tel_known:
             self.motion.add(t.position_s, t.pos_ned_m)
             self.velocity_bias.add(t.position_s, t.pos_ned_m, t.vel_ned_m_s)
+            moving = self.motion.velocity()
+            if moving is None or float(moving[0]) ** 2 + float(moving[1]) ** 2 >= LANDING_REST_SPEED_M_S ** 2:
+                self._still_since_s = None
+            elif self._still_since_s is None:
+                self._still_since_s = t.position_s
+
+    def _at_rest(self) -> bool:
+        """The vehicle has stood still across the ground for LANDING_REST_S (its positions'
+        motion, which agrees with the truth where PX4's velocity estimate may be 0.3 m/s off)."""
+        return self._still_since_s is not None and self.tel.position_s - self._still_since_s >= LANDING_REST_S
 
     def _telemetry_fresh(self, now_s: float) -> bool:
         return self._tel_known and now_s - self.tel.position_s < self.timeouts.telemetry_stale_s
@@ -611,61 +629,77 @@ class Agent:
         self._arm_at_stop = self._disarm_at_stop = None
         return True
 
-    def _fly_to_landing_spot(self, now_s: float, peers: Mapping[str, ReceivedState]) -> bool:
-        """True while the vehicle flies, before AUTO.LAND, to a spot no other vehicle lands on
-        (``formation_step.landing_spot``); False once it is there, or needs not move.
+    def _prepare_landing(self, now_s: float, peers: Mapping[str, ReceivedState]) -> bool:
+        """True while the vehicle still flies in OFFBOARD before AUTO.LAND: it comes to rest
+        through the law's guard, then flies to a spot no other vehicle lands on
+        (``formation_step.landing_spot``); False once it is at rest where it may go down.
 
-        Only on the way down after a formation (no failure, no stop: those land at once), in
-        OFFBOARD on fresh telemetry, with vehicle avoidance on (its radius says how far apart
-        vehicles must stay) and a single integrator (a unicycle would turn on the spot). The
-        spot is chosen once, from where every vehicle is as the landing starts, and flown to
-        through the law's guard (``_send_hold``); after LANDING_SPOT_TIMEOUT_S it lands anyway.
+        PX4's land mode keeps no distance and brakes a moving vehicle on its own trajectory
+        (LANDING_REST_SPEED_M_S), so the vehicle first brakes (it holds wherever it is, step by
+        step, until at rest), and the spot is chosen from where every vehicle stopped. At the
+        spot, at rest, it is chosen again from where the others are then (one that went first
+        may have been moving): within the tolerance of here, it lands. Only on the way down
+        after a formation (no failure, no stop: those land at once), in OFFBOARD on fresh
+        telemetry, with vehicle avoidance on (its radius says how far apart vehicles must stay)
+        and a single integrator (a unicycle would turn on the spot). LANDING_SPOT_TIMEOUT_S
+        after the landing began it lands wherever it is, and says so.
         """
         t = self.tel
-        if not self._landing_spot_decided:
-            self._landing_spot_decided = True
-            av = self.mission.avoidance
-            if (self.failure is None and self.stop_requested is None and av.agent_radius_m > 0
-                    and not self.params.unicycle and t.mode is FlightMode.OFFBOARD
-                    and self._telemetry_fresh(now_s)):
-                known = [v for v in self.others if v in peers]
-                others = np.array([peers[v].state.pos_ned_m for v in known],
-                                  dtype=np.float64).reshape(-1, 3)
-                clearance = landing_clearance_m(av.agent_radius_m, av.position_error_m,
-                                                LANDING_SPOT_TOLERANCE_M)
-                here = self._own_position(now_s)
-                spot = landing_spot(here, self.vehicle_id, others, tuple(known), clearance)
-                # A spot within the tolerance counts as reached at once (the clearance allows
-                # for it): no move, and nothing to say.
-                if spot is not None and float(np.linalg.norm(spot[:2] - here[:2])) > LANDING_SPOT_TOLERANCE_M:
-                    self._landing_spot_ned_m = spot
-                    log.info("agent %s: landing spot %s, %.2f m across the ground from here, "
-                             "keeps %.2f m from every other vehicle's", self.vehicle_id,
-                             np.round(self._landing_spot_ned_m, 2).tolist(), float(np.linalg.norm(
-                                 self._landing_spot_ned_m[:2] - t.pos_ned_m[:2])), clearance)
+        if not self._landing_checked:
+            self._landing_checked = True
+            self._landing_settles = (
+                self.failure is None and self.stop_requested is None
+                and self.mission.avoidance.agent_radius_m > 0 and not self.params.unicycle
+                and t.mode is FlightMode.OFFBOARD and self._telemetry_fresh(now_s))
+        if not self._landing_settles:
+            return False
         spot = self._landing_spot_ned_m
-        if spot is None:
-            return False
-        off = float(np.linalg.norm(self._own_position(now_s)[:2] - spot[:2]))
-        if (off <= LANDING_SPOT_TOLERANCE_M or self._elapsed(now_s) >= LANDING_SPOT_TIMEOUT_S
-                or t.mode is not FlightMode.OFFBOARD or self.stop_requested is not None):
-            if off > LANDING_SPOT_TOLERANCE_M:
-                log.warning("agent %s: landing %.2f m short of its landing spot (%s): AUTO.LAND "
-                            "keeps no distance, so it may come closer to another vehicle than "
-                            "the guard keeps", self.vehicle_id, off,
-                            "stopped" if self.stop_requested is not None
-                            else f"left OFFBOARD for {t.mode.value}" if t.mode is not FlightMode.OFFBOARD
-                            else f"not reached in {LANDING_SPOT_TIMEOUT_S:g} s")
+        here = self._own_position(now_s)
+        off = 0.0 if spot is None else float(np.linalg.norm(here[:2] - spot[:2]))
+        if off <= LANDING_SPOT_TOLERANCE_M and self._at_rest():
+            spot = self._landing_spot_ned_m = self._landing_spot_from(here, peers)
+            if spot is None:
+                self._landing_settles = False
+                return False
+        elif (self._elapsed(now_s) >= LANDING_SPOT_TIMEOUT_S or t.mode is not FlightMode.OFFBOARD
+                or self.stop_requested is not None):
+            short = off > LANDING_SPOT_TOLERANCE_M
+            why = ("stopped" if self.stop_requested is not None
+                   else f"left OFFBOARD for {t.mode.value}" if t.mode is not FlightMode.OFFBOARD
+                   else f"not {'reached' if short else 'at rest'} in {LANDING_SPOT_TIMEOUT_S:g} s")
+            log.warning("agent %s: landing %s (%s): AUTO.LAND keeps no distance, so it may come "
+                        "closer to another vehicle than the guard keeps", self.vehicle_id,
+                        f"{off:.2f} m short of its landing spot" if short
+                        else "before it came to rest", why)
             self._landing_spot_ned_m = None
+            self._landing_settles = False
             return False
+        # No spot yet: brake, holding wherever it is now (a fixed hold point would be overshot
+        # and flown back to). A spot: hold there.
         self._hold_ned_m = spot
-        return self._send_hold(now_s, peers) or True
+        self._send_hold(now_s, peers)
+        return True
+
+    def _landing_spot_from(self, here: FloatArray, peers: Mapping[str, ReceivedState]) -> FloatArray | None:
+        """A landing spot from where the others are now, or None: within the tolerance of here
+        (the clearance allows for that: no move, and nothing to say)."""
+        av = self.mission.avoidance
+        known = [v for v in self.others if v in peers]
+        others = np.array([peers[v].state.pos_ned_m for v in known], dtype=np.float64).reshape(-1, 3)
+        clearance = landing_clearance_m(av.agent_radius_m, av.position_error_m, LANDING_SPOT_TOLERANCE_M)
+        spot = landing_spot(here, self.vehicle_id, others, tuple(known), clearance)
+        if spot is None or float(np.linalg.norm(spot[:2] - here[:2])) <= LANDING_SPOT_TOLERANCE_M:
+            return None
+        log.info("agent %s: landing spot %s, %.2f m across the ground from where it is at rest, "
+                 "keeps %.2f m from every other vehicle's", self.vehicle_id,
+                 np.round(spot, 2).tolist(), float(np.linalg.norm(spot[:2] - here[:2])), clearance)
+        return spot
 
     def _step_landing(self, now_s: float, peers: Mapping[str, ReceivedState]) -> None:
         t = self.tel
         if self._undo_an_arm_in_flight() and self._elapsed(now_s) < self.timeouts.landing_s:
             return
-        if t.armed and self._fly_to_landing_spot(now_s, peers):
+        if t.armed and self._prepare_landing(now_s, peers):
             return
         if not t.armed and (t.landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED)
                             or self.forced_disarm):

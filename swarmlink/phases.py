@@ -28,6 +28,8 @@ __all__ = [
     "CONVERGED_CANCEL_AFTER_S",
     "CONVERGED_HYSTERESIS",
     "IllegalTransition",
+    "LANDING_REST_S",
+    "LANDING_REST_SPEED_M_S",
     "LANDING_STALL_HEIGHT_M",
     "LANDING_SPOT_TIMEOUT_S",
     "LANDING_SPOT_TOLERANCE_M",
@@ -110,8 +112,18 @@ LANDING_STALL_S = 15.0
 #: OFFBOARD through the law's guard, to a landing spot apart from it
 #: (``formation_step.landing_spot``): within this many metres of it counts as there ...
 LANDING_SPOT_TOLERANCE_M = 0.2
-#: ... and after this long [s] it lands wherever it is (a neighbour's guard may hold it off).
+#: ... and this long [s] after the landing began it lands wherever it is (a neighbour's guard
+#: may hold it off), at rest or not.
 LANDING_SPOT_TIMEOUT_S = 10.0
+#: Before AUTO.LAND such a vehicle (avoidance on, a single integrator, after a formation) first
+#: comes to rest in OFFBOARD through the guard: its positions' motion across the ground under
+#: this speed [m/s] for LANDING_REST_S [s]. PX4's land mode brakes a moving vehicle on its own
+#: jerk-limited trajectory and keeps no distance while it does: on PX4 SITL two vehicles that
+#: entered it 2.1 m apart at 0.4-0.5 m/s (still drawn together in the converged hold) slid to
+#: 0.58 m, within their 1 m agent_radius (docs/px4.md). Landing spots are then chosen from where
+#: the vehicles stopped, not from where they were passing.
+LANDING_REST_SPEED_M_S = 0.15
+LANDING_REST_S = 0.5
 
 
 def landing_allowance_s(height_m: float, base_s: float = 20.0) -> float:

@@ -64,7 +64,12 @@ class ScriptedVehicle:
     ``detects_landing`` (False: the land detector never fires: at the ground PX4 still says it
     is landing, armed, the stall; on the ground it stays armed); ``preflight_ok`` (False:
     UNINIT, not ready to arm); ``arm_verdict_later`` (an arm is answered, and takes effect,
-    only when the test calls ``answer_arm``).
+    only when the test calls ``answer_arm``); ``response_s`` (> 0: its velocity follows an
+    OFFBOARD setpoint as a first-order lag of that time constant); ``land_slide_s`` (> 0:
+    AUTO.LAND brakes the horizontal velocity it came in with as a first-order lag of that time
+    constant instead of at once, so a vehicle that enters it moving slides ``speed x
+    land_slide_s`` on: PX4's land mode brakes on its own jerk-limited trajectory and flies back
+    to where it began, about 1 m from 0.45 m/s on PX4 SITL).
 
     Every call is kept in ``calls`` and every setpoint in ``setpoints`` as (time, velocity).
     Positions live in the vehicle's local NED frame about its home (``home_ned_m`` of the
@@ -91,6 +96,8 @@ class ScriptedVehicle:
         self.pending_arm: tuple[CommandHandle, bool] | None = None
         self.velocity_error = np.zeros(3)
         """What its velocity estimate reads above its true velocity in OFFBOARD [m/s; NED]."""
+        self.response_s = 0.0
+        self.land_slide_s = 0.0
         self.calls: list[Call] = []
         self.setpoints: list[tuple[float, tuple[float, ...]]] = []
         self._takeoff_down_m = 0.0
@@ -159,13 +166,18 @@ class ScriptedVehicle:
                 # PX4 flies its velocity *estimate* to the setpoint: truly it moves at the
                 # setpoint less the estimate's error.
                 vel = np.array(self.setpoints[-1][1], dtype=np.float64)
+                if self.response_s > 0.0:
+                    vel = s.vel + (vel - s.vel) * min(dt / self.response_s, 1.0)
                 pos = pos + dt * (vel - self.velocity_error)
                 pos[2] = min(pos[2], 0.0)
         elif s.armed and s.mode is FlightMode.LAND:
+            if self.land_slide_s > 0.0 and s.landed is not LandedState.ON_GROUND:
+                vel[:2] = s.vel[:2] * max(1.0 - dt / self.land_slide_s, 0.0)
+                pos[:2] = pos[:2] + dt * vel[:2]
             if self.descends and pos[2] < 0.0:
                 pos[2], vel[2] = min(pos[2] + self.land_m_s * dt, 0.0), self.land_m_s
             if pos[2] >= 0.0 and self.detects_landing:
-                s.landed, s.armed, vel[2] = LandedState.ON_GROUND, False, 0.0
+                s.landed, s.armed, vel = LandedState.ON_GROUND, False, np.zeros(3)
             elif s.landed is not LandedState.ON_GROUND:
                 s.landed = LandedState.LANDING
         s.local_pos, s.vel = pos, vel

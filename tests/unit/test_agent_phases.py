@@ -25,6 +25,7 @@ from swarmlink.mission import Mission, load_mission
 from swarmlink.phases import (
     CONVERGED_CANCEL_AFTER_S,
     CONVERGED_HYSTERESIS,
+    LANDING_REST_SPEED_M_S,
     LANDING_SPOT_TIMEOUT_S,
     LANDING_SPOT_TOLERANCE_M,
     LANDING_STALL_HEIGHT_M,
@@ -844,24 +845,84 @@ def landing_with_r1_below(mission: Mission) -> tuple[Rig, np.ndarray]:
     return rig, start
 
 
-def test_a_vehicle_with_another_below_it_moves_apart_across_the_ground_before_auto_land(tmp_path):
+def landing_clearance(mission: Mission) -> float:
+    """agent_radius, each estimate off by up to position_error, each vehicle up to the spot's
+    tolerance short of its spot: AUTO.LAND then keeps the truth agent_radius apart."""
+    av = mission.avoidance
+    return av.agent_radius_m + 2.0 * (av.position_error_m + LANDING_SPOT_TOLERANCE_M)
+
+
+@pytest.mark.parametrize("r1_moves", [True, False], ids=["r1 moves its half", "r1 stays"])
+def test_a_vehicle_with_another_below_it_moves_apart_across_the_ground_before_auto_land(
+        tmp_path, r1_moves):
     # r1 hovers right under r2 (3 m lower) as r3's landing ends the formation: AUTO.LAND goes
     # straight down, so r2 first flies (OFFBOARD, through the guard) half the clearance south
-    # (the higher id), then lands there.
+    # (the higher id), and r1 (a real agent would) the other half north. At its spot r2 looks
+    # again: r1 there, it lands; r1 still right below (its guard held it, or it went down
+    # first), r2 makes up the rest itself before it lands.
     mission = variant(tmp_path, ("agent_radius: 0.0", "agent_radius: 0.5"))
-    av = mission.avoidance
-    # agent_radius, each estimate off by up to position_error, each vehicle up to the spot's
-    # tolerance short of its spot: AUTO.LAND then keeps the truth agent_radius apart.
-    clearance = av.agent_radius_m + 2.0 * (av.position_error_m + LANDING_SPOT_TOLERANCE_M)
+    clearance = landing_clearance(mission)
     rig, start = landing_with_r1_below(mission)
     rig.run_to(P.LANDING, max_s=1.0)
+    if r1_moves:
+        rig.run_for(1.0)
+        rig.peers.keep_sending("r1", rig.now, phase="landing",
+                               pos_ned_m=(start[0] + 0.5 * clearance, start[1], -2.0))
     rig.run_to(P.LANDED, max_s=40.0)
     land_s = rig.vehicle.called("land")[0].t_s
     assert land_s - rig.entered(P.LANDING) > 1.0, rig.story()  # it moved first ...
-    landed = rig.agent.tel.pos_ned_m
-    moved = landed[:2] - start[:2]
-    assert moved[0] == pytest.approx(-0.5 * clearance, abs=0.25)  # ... south, half the clearance
+    moved = rig.agent.tel.pos_ned_m[:2] - start[:2]
+    if r1_moves:  # ... south, half the clearance
+        assert moved[0] == pytest.approx(-0.5 * clearance, abs=0.25)
+    else:  # ... south, all of it less the tolerance the clearance allows for (twice)
+        assert -clearance - 0.05 <= moved[0] <= -(clearance - 2 * LANDING_SPOT_TOLERANCE_M)
     assert abs(moved[1]) < 0.1
+    assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
+
+
+def test_a_vehicle_still_moving_when_the_landing_begins_comes_to_rest_before_auto_land(tmp_path):
+    # r2 flies north, bending around r1 (3 m lower, ahead of it) at the guard's 0.45 m/s, when
+    # r3's landing ends the formation 2.7 m from r1 across the ground. PX4's land mode brakes a
+    # moving vehicle on its own trajectory and keeps no distance (here it slides on for
+    # speed x 2.5 s): on PX4 SITL two vehicles slid from 2.1 to 0.58 m apart that way. So r2
+    # brakes in OFFBOARD, through the guard, chooses its spot from where it stopped, and enters
+    # AUTO.LAND at rest.
+    mission = variant(tmp_path, ("agent_radius: 0.0", "agent_radius: 0.5"))
+    clearance = landing_clearance(mission)
+    rig = Rig(mission)
+    rig.vehicle.response_s, rig.vehicle.land_slide_s = 0.6, 2.5
+    rig.peer("r1")
+    rig.peer("r3")
+    rig.run_to(P.FORMATION)
+    # f = p1 + p3 - 2 p2 (relative positions, fig3's targets): r2 heads for (8, 0, -5).
+    r1 = np.array([6.0, 0.0, -2.0])
+    rig.peers.keep_sending("r1", rig.now, phase="formation", pos_ned_m=tuple(r1))
+    rig.peers.keep_sending("r3", rig.now, phase="formation", pos_ned_m=(10.0, 0.0, -8.0))
+
+    def across_to_r1() -> float:
+        return float(np.linalg.norm(rig.vehicle.state.local_pos[:2] - r1[:2]))
+
+    rig.run_until(lambda: across_to_r1() <= clearance + 0.3, max_s=30.0, what="near r1")
+    assert np.linalg.norm(rig.vehicle.state.vel[:2]) > 0.4
+    rig.peers.keep_sending("r3", rig.now, phase="landing", pos_ned_m=(10.0, 0.0, -8.0))
+    rig.run_to(P.LANDING, max_s=1.0)
+    closest = math.inf
+
+    def watch(now_s: float) -> None:
+        nonlocal closest
+        closest = min(closest, across_to_r1())
+
+    rig.hooks.append(watch)
+    rig.run_until(lambda: bool(rig.vehicle.called("land")), max_s=LANDING_SPOT_TIMEOUT_S + 1.0,
+                  what="told to land")
+    assert np.linalg.norm(rig.vehicle.state.vel[:2]) < LANDING_REST_SPEED_M_S, rig.story()
+    assert rig.vehicle.called("land")[0].t_s - rig.entered(P.LANDING) < LANDING_SPOT_TIMEOUT_S
+    at_land = rig.vehicle.state.local_pos[:2].copy()
+    rig.run_to(P.LANDED, max_s=40.0)
+    # Down where AUTO.LAND began (it began at rest), no nearer r1 than the clearance allows
+    # (r1 does not move its half here: r2 made it up alone).
+    assert np.linalg.norm(rig.vehicle.state.local_pos[:2] - at_land) < 0.1
+    assert across_to_r1() >= clearance - 2 * LANDING_SPOT_TOLERANCE_M, (across_to_r1(), closest)
     assert (rig.agent.failure, rig.agent.exit_code) == (None, 0)
 
 
