@@ -42,6 +42,7 @@ from .phases import (
     CONVERGED_HYSTERESIS,
     LANDING_REST_S,
     LANDING_REST_SPEED_M_S,
+    LANDING_SETTLE_S,
     LANDING_SPOT_TIMEOUT_S,
     LANDING_SPOT_TOLERANCE_M,
     LANDING_STALL_HEIGHT_M,
@@ -192,6 +193,7 @@ class Agent:
         self._hold_ned_m: FloatArray | None = None
         """Where a waiting vehicle is held (``_send_hold``); None: not holding."""
         self._landing_checked = False
+        self._landing_spot_sought = False
         self._landing_settles = False
         """This landing first comes to rest, and to a landing spot, in OFFBOARD
         (``_prepare_landing``)."""
@@ -656,7 +658,15 @@ class Agent:
         spot = self._landing_spot_ned_m
         here = self._own_position(now_s)
         off = 0.0 if spot is None else float(np.linalg.norm(here[:2] - spot[:2]))
-        if off <= LANDING_SPOT_TOLERANCE_M and self._at_rest():
+        if not self._landing_spot_sought and (self._at_rest() or self._elapsed(now_s) >= LANDING_SETTLE_S):
+            # Where it stopped (or, still wandering, after LANDING_SETTLE_S: the guard may be
+            # pushing it off a neighbour): a spot from where the others are now.
+            self._landing_spot_sought = True
+            spot = self._landing_spot_ned_m = self._landing_spot_from(here, peers)
+            if spot is None and self._at_rest():
+                self._landing_settles = False
+                return False
+        elif off <= LANDING_SPOT_TOLERANCE_M and self._at_rest():
             spot = self._landing_spot_ned_m = self._landing_spot_from(here, peers)
             if spot is None:
                 self._landing_settles = False

@@ -30,6 +30,7 @@ __all__ = [
     "IllegalTransition",
     "LANDING_REST_S",
     "LANDING_REST_SPEED_M_S",
+    "LANDING_SETTLE_S",
     "LANDING_STALL_HEIGHT_M",
     "LANDING_SPOT_TIMEOUT_S",
     "LANDING_SPOT_TOLERANCE_M",
@@ -116,14 +117,16 @@ LANDING_SPOT_TOLERANCE_M = 0.2
 #: may hold it off), at rest or not.
 LANDING_SPOT_TIMEOUT_S = 10.0
 #: Before AUTO.LAND such a vehicle (avoidance on, a single integrator, after a formation) first
-#: comes to rest in OFFBOARD through the guard: its positions' motion across the ground under
-#: this speed [m/s] for LANDING_REST_S [s]. PX4's land mode brakes a moving vehicle on its own
-#: jerk-limited trajectory and keeps no distance while it does: on PX4 SITL two vehicles that
-#: entered it 2.1 m apart at 0.4-0.5 m/s (still drawn together in the converged hold) slid to
-#: 0.58 m, within their 1 m agent_radius (docs/px4.md). Landing spots are then chosen from where
-#: the vehicles stopped, not from where they were passing.
-LANDING_REST_SPEED_M_S = 0.15
+#: brakes in OFFBOARD through the guard until at rest: its positions' motion across the ground
+#: under this speed [m/s] for LANDING_REST_S [s]. PX4's land mode brakes a moving vehicle on its
+#: own trajectory and keeps no distance while it does: on PX4 SITL two vehicles that entered it
+#: 2.1 m apart at 0.4-0.5 m/s (still drawn together in the converged hold) slid to 0.58 m,
+#: within their 1 m agent_radius (docs/px4.md). Landing spots are chosen from where the
+#: vehicles stopped, not from where they were passing ...
+LANDING_REST_SPEED_M_S = 0.25
 LANDING_REST_S = 0.5
+#: ... or, for one the guard keeps pushing about, from where it is after this long [s].
+LANDING_SETTLE_S = 3.0
 
 
 def landing_allowance_s(height_m: float, base_s: float = 20.0) -> float:
