@@ -205,6 +205,9 @@ class Agent:
         LANDING_REST_SPEED_M_S; None: moving, or not known."""
         self.correct_velocity_bias = mission.control.velocity_bias_correction
         self.velocity_bias = VelocityBias()
+        self._commanded: tuple[float, FloatArray] | None = None
+        """(when [s], what [m/s; NED]) the last velocity the vehicle was told to truly fly,
+        before the velocity-bias correction (``_last_command``)."""
         self.flight_log: FlightLog | None = None
         self._last_step_s: float | None = None
         self._publishes = 0
@@ -778,7 +781,7 @@ class Agent:
             self._hold_ned_m = own.copy()
         motion = self.motion.velocity()
         cmd = hold_step(own, self._hold_ned_m, self.tel.yaw_rad, self._spheres(now_s, own, peers),
-                        self.params, self.blend, self.dt_s, motion)
+                        self.params, self.blend, self.dt_s, motion, self._last_command(now_s))
         self.blend = cmd.blend
         # (no flight-log row: the log has one per formation step, and its gaps show the waits)
         return self._send_velocity(now_s, cmd.vel_ned_m_s[0])
@@ -787,9 +790,18 @@ class Agent:
         """A NED velocity setpoint for the vehicle to truly fly ``vel_ned_m_s``: PX4 flies its
         velocity *estimate* to the setpoint, so the estimate's bias against the positions'
         motion is added (``control.velocity_bias_correction``, control/motion.py)."""
+        self._commanded = (now_s, np.array(vel_ned_m_s, dtype=np.float64))
         if self.correct_velocity_bias:
             return self.link.send_velocity_ned(vel_ned_m_s + self.velocity_bias.bias())
         return self.link.send_velocity_ned(vel_ned_m_s)
+
+    def _last_command(self, now_s: float) -> FloatArray | None:
+        """The velocity the vehicle was last told to fly, if that was within the last two
+        periods (what it should be moving at; the law compares it with the positions' motion
+        to tell a vehicle that does not follow its setpoint); else None."""
+        if self._commanded is None or now_s - self._commanded[0] > 2.0 * self.dt_s:
+            return None
+        return self._commanded[1]
 
     def _send_body_velocity(self, forward_m_s: float, down_m_s: float, yaw_rate_rad_s: float) -> bool:
         """A unicycle setpoint, the velocity-bias correction (``_send_velocity``) turned into
@@ -862,7 +874,7 @@ class Agent:
         started_cpu_s = time.thread_time()
         step = formation_step(self.local, own, self.tel.yaw_rad, neighbour_pos,
                               self._spheres(now_s, own, peers), self.params, self.gain,
-                              self.blend, held_s, motion)
+                              self.blend, held_s, motion, self._last_command(now_s))
         sent_cpu_s = time.thread_time()
         self.stats.add_part("law", sent_cpu_s - started_cpu_s)
         cmd = step.command

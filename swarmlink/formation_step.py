@@ -92,6 +92,7 @@ def formation_step(
     blend: FloatArray,
     held_s: float,
     motion_ned_m_s: FloatArray | None = None,
+    commanded_ned_m_s: FloatArray | None = None,
 ) -> FormationStep:
     """The command for one agent from what it knows now.
 
@@ -108,12 +109,16 @@ def formation_step(
         held_s: > 0 how long the previous command was held (drives c_i, eq. 6).
         motion_ned_m_s: (3,) [m/s; NED] how the vehicle actually moves (``control/motion.py``),
             for the approach cap's push-back; None: as commanded.
+        commanded_ned_m_s: (3,) [m/s; NED] the law's last command to it (before any setpoint
+            correction), beside ``motion_ned_m_s``: a vehicle drifting inward faster than
+            that is pushed out even against its flow (``control/law.py``, push-back).
     """
     flow3, share = _gradient(star, own_pos_ned_m, neighbour_pos_ned_m, gain)
     yaw = yaw_rad if math.isfinite(yaw_rad) else 0.0
     command = compute_command(
         flow3, own_pos_ned_m[None, :], np.array([yaw]), blend, spheres, params, held_s,
-        vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :])
+        vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :],
+        vel_commanded_ned=None if commanded_ned_m_s is None else commanded_ned_m_s[None, :])
     return FormationStep(command, share)
 
 
@@ -146,6 +151,7 @@ def hold_step(
     blend: FloatArray,
     held_s: float,
     motion_ned_m_s: FloatArray | None = None,
+    commanded_ned_m_s: FloatArray | None = None,
 ) -> Command:
     """The command that holds an agent at ``hold_pos_ned_m`` (module docstring).
 
@@ -159,7 +165,8 @@ def hold_step(
     yaw = yaw_rad if math.isfinite(yaw_rad) else 0.0
     return compute_command(
         flow[None, :], own_pos_ned_m[None, :], np.array([yaw]), blend, spheres, params, held_s,
-        vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :])
+        vel_actual_ned=None if motion_ned_m_s is None else motion_ned_m_s[None, :],
+        vel_commanded_ned=None if commanded_ned_m_s is None else commanded_ned_m_s[None, :])
 
 
 def landing_clearance_m(agent_radius_m: float, position_error_m: float,

@@ -59,9 +59,14 @@ bound, so the push-back is zero up to the bound's change over one period. V' <= 
 holds: whatever the projections give is kept only if f_i^T p_i' > 0, else the agent stops;
 where the projections leave a bound broken, the velocity is scaled by a factor in [0, 1]
 that meets them all (the sign of f_i^T p_i' is kept), and the final rescale to nu_max is a
-factor in (0, 1]. So an agent whose flow points into the
-sphere it is drifting into is stopped, not pushed out: the guarantee of V is kept before the
-clearance, and the clearance then rests on the cap having slowed it in time.
+factor in (0, 1]. One exception puts the clearance before V: a vehicle that moves toward a
+sphere faster than allowed *and* faster than it was last told to (by more than
+TRACKING_TOLERANCE_M_S; the caller passes the last command) does not follow its setpoint, and
+telling it to stop does not stop it (PX4 SITL: two vehicles pressed together by consensus,
+told to stop, kept closing at 0.5 m/s for 3 s on velocity estimates off by as much). Its
+projected velocity, outward against its flow if need be, then stands. On a vehicle that flies
+its command (the simulator's, whose motion is the last command) this never happens, so
+V' <= 0 holds there as proved above.
 
 Unicycle (paper eqs. 8-11, plus the saturation the paper leaves open)::
 
@@ -112,6 +117,7 @@ __all__ = [
     "ALTITUDE_HOLD_GAIN_PER_S",
     "APPROACH_DAMPING",
     "TRACKING_PUSHBACK",
+    "TRACKING_TOLERANCE_M_S",
     "approach_reach_m",
     "approach_speed_cap",
     "largest_position_error_m",
@@ -290,6 +296,11 @@ TRACKING_PUSHBACK = 1.0
 """How hard the guard and the cap push back against an inward speed the vehicle has but was
 not allowed (a lagging vehicle's): that surplus, times this, is commanded outward."""
 
+TRACKING_TOLERANCE_M_S = 0.1
+"""[m/s] A vehicle whose motion toward a sphere exceeds what it was last commanded by more than
+this (PX4 SITL's position-motion noise is a few cm/s) is not following its setpoint: its
+push-back then stands even against its flow."""
+
 
 def _toward(vel: FloatArray, agents: IntArray, u_cols: FloatArray) -> FloatArray:
     """Per row, vel[agent] . u_hat with u_hat given by columns (``u_cols``: (3, k), or (2, k)
@@ -331,7 +342,7 @@ def _room_m(pos: FloatArray, spheres: SphereSet, params: LawParams,
 def _limit_inward(
     vel: FloatArray, flow: FloatArray, pos: FloatArray, spheres: SphereSet, hits: RimHits | None,
     params: LawParams, *, cap: bool, actual: FloatArray | None = None,
-    offsets: Offsets | None = None,
+    commanded: FloatArray | None = None, offsets: Offsets | None = None,
 ) -> FloatArray:
     """The guard (and with ``cap`` the approach cap): bound each speed toward a sphere's centre.
 
@@ -374,17 +385,30 @@ def _limit_inward(
         allowed = allowed[rows]
         if coming is not None:
             coming = coming[rows]
+    n = len(vel)
+    not_following = None
     if actual is not None:
         # A vehicle already moving inward faster than allowed (it lags its setpoint) is told
         # to move out by as much: it then reaches the allowed speed instead of settling on it.
         if coming is None:
             coming = _toward(actual, agents, u_cols)
-        allowed = allowed - TRACKING_PUSHBACK * np.maximum(coming - allowed, 0.0)
+        surplus = coming - allowed
+        allowed = allowed - TRACKING_PUSHBACK * np.maximum(surplus, 0.0)
+        if commanded is not None:
+            # One that also moves inward faster than it was told is pushed out even against
+            # its flow: told to stop, PX4 SITL kept two vehicles closing at 0.5 m/s for 3 s
+            # (their velocity estimates off by as much) from 2.9 to 1.45 m apart.
+            drift = coming - _toward(commanded, agents, u_cols)
+            drifting = (surplus > 0.0) & (drift > TRACKING_TOLERANCE_M_S)
+        else:
+            drifting = np.zeros(0, dtype=bool)
+        if drifting.any():
+            not_following = np.zeros(n, dtype=bool)
+            not_following[agents[drifting]] = True
     inward = _toward(vel, agents, u_cols)
     excess = inward - allowed
     if not (excess > 0.0).any():
         return vel  # the usual case: nothing near, or moving away
-    n = len(vel)
     out = vel.copy()
     touched = np.zeros(n, dtype=bool)
     live = n  # agents with rows still listed (an upper bound)
@@ -431,6 +455,8 @@ def _limit_inward(
     size = np.sqrt(np.einsum("ij,ij->i", out_m, out_m) * np.einsum("ij,ij->i", flow_m, flow_m))
     stop = np.zeros(n, dtype=bool)
     stop[moved[(power <= 1e-9 * size) & (size > 0.0)]] = True
+    if not_following is not None:
+        stop &= ~not_following  # (the clearance before V' <= 0 for a vehicle that drifts)
     # Still over a bound after the passes: alternating projections between two spheres that
     # both bind converge slowly (a vehicle between two neighbours: on PX4 SITL crossing-3d one
     # stopped for two minutes with room to move). Scale the velocity down until every bound
@@ -503,6 +529,7 @@ def compute_command(
     vel_actual_ned: FloatArray | None = None,
     *,
     offsets: Offsets | None = None,
+    vel_commanded_ned: FloatArray | None = None,
 ) -> Command:
     """Turn every agent's gradient flow into the velocity (and yaw rate) it should fly.
 
@@ -521,6 +548,10 @@ def compute_command(
             docstring); None takes every vehicle to fly its command exactly.
         offsets: ``obstacles.sphere_offsets(pos_ned_m, spheres)`` when the caller already has
             it (the simulator derives it from its pair list); None computes it here.
+        vel_commanded_ned: (n, 3) float64 [m/s; NED] the velocity each vehicle was last told
+            to fly, beside ``vel_actual_ned``: one moving toward a sphere faster than that and
+            than allowed is pushed out even against its flow (module docstring: push-back).
+            None: every vehicle is taken to follow its command (the guarantee of V first).
 
     Returns:
         the ``Command`` for every agent.
@@ -555,8 +586,10 @@ def compute_command(
             horizontal, vz = _vertical_and_budget(vel[:, :2], vertical, vmax)
             vel[:, :2] = horizontal  # vel is ours (made above): filled in place, not restacked
             vel[:, 2] = vz
+        commanded = (None if vel_commanded_ned is None or vel_actual_ned is None
+                     else np.asarray(vel_commanded_ned, dtype=np.float64))
         vel = _limit_inward(vel, f, pos, spheres, hits, params, cap=True, actual=vel_actual_ned,
-                            offsets=offsets)
+                            commanded=commanded, offsets=offsets)
         speed = np.sqrt(np.einsum("ij,ij->i", vel[:, :2], vel[:, :2]))
         return Command(vel, zeros, speed, new_blend, ahead)
 
