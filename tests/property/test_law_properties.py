@@ -51,15 +51,18 @@ def spheres_for(pos, centers, radii):
     gain=st.floats(0.01, 10.0),
     response_time=st.sampled_from([0.0, 0.6]),
     actual=st.one_of(st.none(), arrays(np.float64, (N, 3), elements=st.floats(-2, 2))),
+    follows=st.booleans(),
 )
 def test_speed_limit_flow_alignment_and_finiteness(task, pos, targets, centers, radii, yaw, blend,
-                                                   unicycle, planar, gain, response_time, actual):
+                                                   unicycle, planar, gain, response_time, actual,
+                                                   follows):
     if task == "bearing" and np.any(np.linalg.norm(targets[EDGES[:, 0]] - targets[EDGES[:, 1]], axis=1) == 0):
         targets = targets + np.arange(N)[:, None]
     flow, _ = formation_gradient(prepare_edges(task, targets, EDGES), pos, gain)
     params = law_params(unicycle, planar=planar, response_time_s=response_time)
+    # ``follows``: the vehicles were last told to fly what they fly (the simulator's case).
     cmd = compute_command(flow, pos, yaw, blend, spheres_for(pos, centers, radii), params, 0.05,
-                          actual)
+                          actual, vel_commanded_ned=actual if follows else None)
     speed = np.linalg.norm(cmd.vel_ned_m_s, axis=1)
     assert np.all(np.isfinite(cmd.vel_ned_m_s)) and np.all(np.isfinite(cmd.yaw_rate_rad_s))
     assert np.all(speed <= params.max_speed_m_s * (1 + 1e-9))

@@ -19,10 +19,11 @@ PAPER = LawParams(max_speed_m_s=1.0, trigger_distance_m=3.0, blend_rate_per_s=3.
 HORIZON_S = 4.0 * (0.6 + 0.05)
 
 
-def one(flow, pos, spheres, params=CAPPED, actual=None, blend=None):
+def one(flow, pos, spheres, params=CAPPED, actual=None, blend=None, commanded=None):
     return compute_command(np.array([flow], float), np.array([pos], float), np.zeros(1),
                            initial_blend(1) if blend is None else blend, spheres, params, 0.05,
-                           None if actual is None else np.array([actual], float))
+                           None if actual is None else np.array([actual], float),
+                           vel_commanded_ned=None if commanded is None else np.array([commanded], float))
 
 
 def test_speed_toward_a_sphere_is_capped_by_the_room_left():
@@ -83,6 +84,25 @@ def test_two_vehicles_share_the_room_between_them():
     assert cmd.vel_ned_m_s[0, 0] == pytest.approx(1.35 / HORIZON_S)
     assert approach_reach_m(CAPPED, moving=True) == pytest.approx(2 * HORIZON_S + 0.6)
     assert approach_speed_cap(-1.0, CAPPED) == 0.0
+
+
+def test_a_vehicle_pressed_against_a_neighbour_that_drifts_in_though_told_to_stop_is_pushed_out():
+    # Consensus presses it toward a neighbour 2 m away (keep-out 1 m, each 0.3 m off: room
+    # (2 - 1 - 0.6) / 2 = 0.2 m), and it moves in at 0.3 m/s: PX4 SITL's vehicles did so for
+    # seconds, told to stop, their velocity estimates off by as much.
+    spheres = agent_spheres(np.array([0]), np.array([[2.0, 0.0, -5.0]]), np.array([0]), 1.5,
+                            keep_out_m=1.0)
+    flow, pos, drifting = [1.0, 0.0, 0.0], [0.0, 0.0, -5.0], [0.3, 0.0, 0.0]
+    cap = (0.2 - 0.6 * 0.3) / HORIZON_S
+    told_to_stop = one(flow, pos, spheres, actual=drifting, commanded=[0.0, 0.0, 0.0])
+    # Out by the surplus, against its flow: the clearance comes before V here.
+    assert told_to_stop.vel_ned_m_s[0, 0] == pytest.approx(cap - (0.3 - cap))
+    assert told_to_stop.vel_ned_m_s[0, 0] < -0.25
+    # A vehicle that flies what it was told (the simulator's), or drifts within the tolerance,
+    # or whose last command is unknown, is stopped instead: f^T p' >= 0 as the proof needs.
+    for commanded in (drifting, [0.25, 0.0, 0.0], None):
+        cmd = one(flow, pos, spheres, actual=drifting, commanded=commanded)
+        np.testing.assert_array_equal(cmd.vel_ned_m_s[0], [0.0, 0.0, 0.0])
 
 
 def fly_lagging(params, turn_deg, seconds=30.0):
