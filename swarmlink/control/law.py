@@ -466,6 +466,19 @@ def _limit_inward(
     # does one whose floor is above its cap. (``inward`` is current: ``out`` has not changed
     # since it was taken, and every agent still over a bound has all its rows listed.)
     left = excess > 1e-9
+    if not_following is not None and left.any():
+        # A vehicle that does not follow its setpoint, left over bounds (pushed out of two
+        # spheres at once: the projections alternate), takes the velocity nearest to its own
+        # that meets them all, outward against its flow if need be, rather than stopping:
+        # stopped, it drifts on.
+        for agent in np.unique(agents[left & not_following[agents]]):
+            rows = (agents == agent).nonzero()[0]
+            dims = len(u_cols)
+            out[agent, :dims] = _nearest_within(out[agent, :dims], u_cols[:, rows].T,
+                                                allowed[rows])
+        inward = _toward(out, agents, u_cols)
+        excess = inward - allowed
+        left = excess > 1e-9
     if left.any():
         cap_rows = left & (allowed > 0.0)
         floor_rows = ~left & (allowed < 0.0) & (inward < 0.0)
@@ -486,6 +499,24 @@ def _limit_inward(
     if over.any():
         out[over] *= (params.max_speed_m_s * _CAP_SHAVE / speed[over])[:, None]
     return out
+
+
+def _nearest_within(v0: FloatArray, normals: FloatArray, bounds: FloatArray) -> FloatArray:
+    """The velocity nearest ``v0`` with ``normals @ v <= bounds`` (an active-set solve over one
+    agent's few rows); where none is found (opposite bounds that cannot both hold) ``v0``."""
+    active = np.zeros(len(bounds), dtype=bool)
+    v = v0
+    for _ in range(2 * len(bounds) + 1):
+        active |= normals @ v - bounds > 1e-12
+        a = normals[active]
+        multipliers = np.linalg.lstsq(a @ a.T, a @ v0 - bounds[active], rcond=None)[0]
+        if (multipliers < 0.0).any():
+            active[active.nonzero()[0][multipliers < 0.0]] = False
+            continue
+        v = v0 - a.T @ multipliers
+        if (normals @ v - bounds <= 1e-9).all():
+            return v
+    return v0
 
 
 def _approach_scale(vel: FloatArray, pos: FloatArray, spheres: SphereSet,

@@ -962,3 +962,31 @@ def test_a_vehicle_with_room_below_it_lands_at_once(tmp_path):
     rig.peer("r3", phase="landing")  # r1 and r3 are 4 m away across the ground
     rig.run_to(P.LANDED, max_s=40.0)
     assert rig.vehicle.called("land")[0].t_s - rig.entered(P.LANDING) <= rig.dt + EPS, rig.story()
+
+
+
+def test_a_vehicle_pressed_between_two_others_that_drifts_on_though_told_to_stop_is_told_out(
+        tmp_path):
+    # r1 2.4 m north and r3 2.4 m east of r2: fig3's flow pulls r2 to their midpoint, into the
+    # room both spheres keep (agent_radius 0.5 m plus each 0.75 m off), and the guard stops
+    # it in the notch. Then its velocity estimate goes 0.4 m/s off, so that told to stop it
+    # truly moves on toward the two (PX4 SITL's did so for seconds at 0.5 m/s). It is then
+    # told to move out of both spheres, against its flow, not to stop.
+    mission = variant(tmp_path, ("agent_radius: 0.0", "agent_radius: 0.5"))
+    rig = Rig(mission, velocity_bias_correction=True)
+    rig.vehicle.response_s = 0.6
+    r1, r3 = np.array([2.4, 0.0, -5.0]), np.array([0.0, 2.4, -5.0])
+    rig.peers.keep_sending("r1", rig.now, phase="formation", pos_ned_m=tuple(r1))
+    rig.peers.keep_sending("r3", rig.now, phase="formation", pos_ned_m=tuple(r3))
+    rig.run_to(P.FORMATION)
+    rig.run_for(10.0)
+    assert np.linalg.norm(rig.vehicle.state.vel) < 0.05  # stopped in the notch
+    assert np.linalg.norm(rig.vehicle.setpoints[-1][1]) < 0.05  # told to stay
+    rig.vehicle.velocity_error = -0.4 * np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
+    rig.run_for(0.5)
+    here = rig.vehicle.state.local_pos
+    setpoint = np.array(rig.vehicle.setpoints[-1][1])
+    for other in (r1, r3):
+        toward = (other - here) / np.linalg.norm(other - here)
+        assert float(setpoint @ toward) < -0.1, (setpoint, rig.agent.motion.velocity())
+    assert rig.agent.phase is P.FORMATION and rig.agent.failure is None

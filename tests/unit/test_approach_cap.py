@@ -105,6 +105,31 @@ def test_a_vehicle_pressed_against_a_neighbour_that_drifts_in_though_told_to_sto
         np.testing.assert_array_equal(cmd.vel_ned_m_s[0], [0.0, 0.0, 0.0])
 
 
+def test_a_drifting_vehicle_pushed_out_of_two_spheres_at_once_meets_both_bounds():
+    # Two neighbours, north and east, 2 m away each (room 0.2 m), the flow into the notch
+    # between them, the vehicle drifting into it at 0.3 m/s though told to stop. The
+    # projections alternate between the two outward bounds; it takes the nearest velocity
+    # that meets both, outward from each. Between two neighbours straight across, no velocity
+    # meets both outward bounds: it stops.
+    def drifting_between(others, drift):
+        others = np.array(others, float)
+        spheres = agent_spheres(np.zeros(len(others), int), others, np.arange(len(others)), 1.5,
+                                keep_out_m=1.0)
+        cmd = one([1.0, 1.0, 0.0], [0.0, 0.0, -5.0], spheres, actual=drift,
+                  commanded=[0.0, 0.0, 0.0])
+        return cmd.vel_ned_m_s[0], others - np.array([0.0, 0.0, -5.0])
+
+    drift = [0.3 / np.sqrt(2), 0.3 / np.sqrt(2), 0.0]
+    vel, offsets = drifting_between([[2.0, 0.0, -5.0], [0.0, 2.0, -5.0]], drift)
+    for offset in offsets:
+        u = offset / np.linalg.norm(offset)
+        coming = float(np.dot(drift, u))
+        cap = max(0.2 - 0.6 * coming, 0.0) / HORIZON_S
+        assert float(vel @ u) == pytest.approx(cap - (coming - cap), abs=1e-9)
+    vel, _ = drifting_between([[2.0, 0.0, -5.0], [-2.0, 0.0, -5.0]], [0.3, 0.0, 0.0])
+    np.testing.assert_array_equal(vel, [0.0, 0.0, 0.0])
+
+
 def fly_lagging(params, turn_deg, seconds=30.0):
     """One vehicle through an obstacle in its way: it follows each setpoint with a 0.6 s first-order
     lag and turned by ``turn_deg`` (PX4's heading error), and the law reads its true motion.
