@@ -66,7 +66,10 @@ telling it to stop does not stop it (PX4 SITL: two vehicles pressed together by 
 told to stop, kept closing at 0.5 m/s for 3 s on velocity estimates off by as much). Its
 projected velocity, outward against its flow if need be, then stands. On a vehicle that flies
 its command (the simulator's, whose motion is the last command) this never happens, so
-V' <= 0 holds there as proved above.
+V' <= 0 holds there as proved above. Such a vehicle left over several outward bounds after the
+passes (pushed out of the notch between two neighbours, where alternating projections converge
+slowly) takes the velocity nearest its own that meets them all (``_nearest_within``), and stops
+only where none does (bounds from opposite sides).
 
 Unicycle (paper eqs. 8-11, plus the saturation the paper leaves open)::
 
