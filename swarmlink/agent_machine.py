@@ -47,6 +47,7 @@ from .phases import (
     LANDING_SPOT_TOLERANCE_M,
     LANDING_STALL_HEIGHT_M,
     LANDING_STALL_S,
+    LANDING_STILL_SPEED_M_S,
     PX4_LAND_SPEED_M_S,
     TRANSITIONS,
     AgentTimeouts,
@@ -382,6 +383,16 @@ class Agent:
                 self._still_since_s = None
             elif self._still_since_s is None:
                 self._still_since_s = t.position_s
+
+    def _vertical_error_m(self) -> float:
+        """How far the mission says the height estimate may be off [m]."""
+        p = self.params
+        return p.position_error_m if p.vertical_position_error_m is None else p.vertical_position_error_m
+
+    def _not_descending(self) -> bool:
+        """The positions have moved up or down slower than LANDING_STILL_SPEED_M_S lately."""
+        moving = self.motion.velocity()
+        return moving is not None and abs(float(moving[2])) < LANDING_STILL_SPEED_M_S
 
     def _at_rest(self) -> bool:
         """The vehicle has stood still across the ground for LANDING_REST_S (its positions'
@@ -723,7 +734,10 @@ class Agent:
         if self._landing_allowance_s is None and math.isfinite(height):
             self._landing_allowance_s = landing_allowance_s(height, self.timeouts.landing_s)
         grounded = (t.mode is FlightMode.LAND and t.landed_state is not LandedState.ON_GROUND
-                    and math.isfinite(height) and height <= LANDING_STALL_HEIGHT_M)
+                    and math.isfinite(height)
+                    and (height <= LANDING_STALL_HEIGHT_M
+                         or height <= LANDING_STALL_HEIGHT_M + self._vertical_error_m()
+                         and self._not_descending()))
         self._stalled_since_s = (self._stalled_since_s if self._stalled_since_s is not None
                                  else now_s) if grounded else None
         due = self.handle is None or (self.handle.done and self._elapsed(now_s) % 1.0 < self.dt_s)
@@ -733,8 +747,9 @@ class Agent:
             # Down but still armed (it never took off, so PX4's landing disarm may not come).
             self.handle = self.link.disarm()
         elif due and self._stalled_since_s is not None and now_s - self._stalled_since_s >= LANDING_STALL_S:
-            # On the ground by its own estimate, yet PX4's land detector still says airborne:
-            # it waits for a vertical speed the estimate never shows. Force the disarm, and say so.
+            # On the ground by its own estimate (at it, or within its error of it and no longer
+            # descending), yet PX4's land detector still says airborne: it waits for a vertical
+            # speed the estimate never shows. Force the disarm, and say so.
             if not self.forced_disarm:
                 log.error("agent %s: landing stalled: %.2f m above its ground for %.0f s in "
                           "AUTO.LAND, PX4 still says in the air; forcing the disarm",

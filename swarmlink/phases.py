@@ -35,6 +35,7 @@ __all__ = [
     "LANDING_SPOT_TIMEOUT_S",
     "LANDING_SPOT_TOLERANCE_M",
     "LANDING_STALL_S",
+    "LANDING_STILL_SPEED_M_S",
     "PX4_LAND_SPEED_M_S",
     "Phase",
     "TRANSITIONS",
@@ -106,6 +107,12 @@ LANDING_STALL_HEIGHT_M = 0.3
 #: SITL the estimate reads 0.6-0.7 m *below* the ground at touchdown, so a 5 s wait forced
 #: three of four disarms that PX4 would have done itself.
 LANDING_STALL_S = 15.0
+#: [m/s] A vehicle in AUTO.LAND whose positions have moved up or down slower than this for
+#: LANDING_STALL_S is not descending (PX4 descends at PX4_LAND_SPEED_M_S or faster): within the
+#: mission's vertical position error of its ground as well (above LANDING_STALL_HEIGHT_M), it is
+#: on the ground and stalled. On PX4 SITL one sat on the ground for 40 s with its estimate 1.1 m
+#: up and still, and PX4's land detector never fired.
+LANDING_STILL_SPEED_M_S = 0.1
 
 
 #: Before AUTO.LAND a vehicle that another is above or beside (closer across the ground than

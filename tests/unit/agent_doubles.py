@@ -96,6 +96,8 @@ class ScriptedVehicle:
         self.pending_arm: tuple[CommandHandle, bool] | None = None
         self.velocity_error = np.zeros(3)
         """What its velocity estimate reads above its true velocity in OFFBOARD [m/s; NED]."""
+        self.position_error = np.zeros(3)
+        """What its position estimate reads above its true position [m; local NED]."""
         self.response_s = 0.0
         self.land_slide_s = 0.0
         self.calls: list[Call] = []
@@ -148,7 +150,8 @@ class ScriptedVehicle:
         if not self.silent:
             s.heartbeat_s = s.updated_s = now_s
             if not self.frozen:
-                s.position_s, self._sent_pos, self._sent_vel = now_s, s.local_pos, s.vel
+                s.position_s, self._sent_vel = now_s, s.vel
+                self._sent_pos = s.local_pos + self.position_error
 
     def _fly(self, now_s: float, dt: float) -> None:
         s = self.state

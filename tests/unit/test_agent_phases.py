@@ -485,6 +485,35 @@ def test_landing_stall_forces_the_disarm_and_ends_landed():
     assert (a.failure, a.exit_code) == (None, 0)
 
 
+@pytest.mark.parametrize("estimate_up_m", [1.0, 2.0])
+def test_a_vehicle_still_on_the_ground_with_its_estimate_up_is_disarmed_within_the_mission_error(
+        estimate_up_m):
+    # On PX4 SITL a vehicle sat on the ground in AUTO.LAND for 40 s, its estimate 1.1 m up and
+    # still, and PX4's land detector never fired: the agent waited, and failed "not landed"
+    # with the vehicle armed. Within fig3's vertical_position_error (1.25 m) of the ground and
+    # no longer descending it is on the ground: the agent forces the disarm. 2 m up is beyond
+    # what the mission allows the estimate: it may be flying, and is left armed (and the
+    # agent says so).
+    rig = in_barrier(Rig(timeouts=AgentTimeouts(barrier_s=60.0)))
+    rig.vehicle.detects_landing = False
+    rig.vehicle.position_error = np.array([0.0, 0.0, -estimate_up_m])
+    rig.stop()
+    touched: list[float] = []
+    rig.hooks.append(lambda now: touched.append(now) if not touched
+                     and rig.vehicle.state.local_pos[2] >= 0.0 else None)
+    rig.run_until(lambda: rig.agent.done, max_s=90.0, what="done")
+    a = rig.agent
+    if estimate_up_m <= rig.mission.avoidance.vertical_position_error_m:
+        assert rig.phases == PRE + [P.LANDING, P.LANDED], rig.story()
+        disarm = rig.vehicle.called("disarm")[0]
+        assert disarm.args == (True,)
+        assert disarm.t_s - touched[0] <= LANDING_STALL_S + 1.0
+        assert (a.failure, a.exit_code, a.forced_disarm) == (None, 0, True)
+    else:
+        assert rig.phases[-1] is P.ABORTED and not rig.vehicle.called("disarm"), rig.story()
+        assert a.failure is not None and "may still be armed" in a.failure
+
+
 # ---------------------------------------------------------------------------- 7. restarts
 
 
