@@ -102,7 +102,11 @@ AGREE_VERTICAL_M = 1.5
 """Link's position vs truth, vertically: PX4's height is baro-based and wanders more (seen
 1.1 m off at touchdown here; 2.2 m once, docs/px4-facts.md §15)."""
 AGREE_MEDIAN_M = 0.5
-"""The median of either: a frame-mapping bug (the origin, a sign) is a steady offset of metres."""
+"""The median horizontally: a frame-mapping bug (the origin, a sign) is a steady offset of
+metres."""
+AGREE_VERTICAL_MEDIAN_M = 1.0
+"""The median vertically: the baro-based height wanders for whole flights (0.70 m in the median
+once, on a two-core machine under load, its worst 1.02 m); an origin or sign bug is metres."""
 COM_OBL_RC_ACT_HOLD = 5
 
 
@@ -345,11 +349,12 @@ def test_a_flight_on_real_px4_goes_north_then_east_on_truth_and_lands_disarmed(b
              horizontal.max(), np.median(vertical), vertical.max(), np.median(vel_errors),
              vel_errors.max(), vehicle.ready_after_s)
     assert len(pilot.samples) > 100, f"only {len(pilot.samples)} link/truth samples"
-    for what, err, worst, limit in (("horizontally", horizontal, worst_h, AGREE_HORIZONTAL_M),
-                                    ("vertically", vertical, worst_v, AGREE_VERTICAL_M)):
+    for what, err, worst, limit, median in (
+            ("horizontally", horizontal, worst_h, AGREE_HORIZONTAL_M, AGREE_MEDIAN_M),
+            ("vertically", vertical, worst_v, AGREE_VERTICAL_M, AGREE_VERTICAL_MEDIAN_M)):
         s = pilot.samples[worst]
         agree = (f"the link's position (mission frame) should agree with SIH's truth {what} within "
-                 f"{limit} m, {AGREE_MEDIAN_M} m in the median; worst {err[worst]:.2f} m in phase "
+                 f"{limit} m, {median} m in the median; worst {err[worst]:.2f} m in phase "
                  f"{s.phase}: link {np.round(s.link_ned_m, 2).tolist()}, truth "
                  f"{np.round(s.truth_ned_m, 2).tolist()}; median {np.median(err):.2f} m over {len(err)} samples")
-        assert err[worst] < limit and np.median(err) < AGREE_MEDIAN_M, agree
+        assert err[worst] < limit and np.median(err) < median, agree
