@@ -60,7 +60,7 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 __all__ = [
     "DRIFT_CLIP",
@@ -181,6 +181,15 @@ def boot(seed: int, sysid: int, boot_count: int = 0, t0_s: float = 0.0) -> EkfSt
     )
 
 
+def _evolve(ekf: EkfState, **changes: object) -> EkfState:
+    """``dataclasses.replace(ekf, **changes)`` without its field-by-field __init__, which was a
+    quarter of a physics tick (every tick replaces ``vel_pos_m``); ``changes`` name fields."""
+    new = object.__new__(EkfState)
+    new.__dict__.update(ekf.__dict__)
+    new.__dict__.update(changes)
+    return new
+
+
 def reboot(ekf: EkfState, t_s: float) -> EkfState:
     """A fresh estimator after a reboot at model time ``t_s``: the next boot's offset and drift."""
     return boot(ekf.seed, ekf.sysid, ekf.boot + 1, t_s)
@@ -233,7 +242,7 @@ def advance(ekf: EkfState, t_s: float, dt_s: float, ground_drift: bool,
         x1 = _next_knot(ekf, knot, x0, tau_s)
         y1 = _next_knot(ekf, knot, y0, vtau_s, 1)
         h1 = _next_knot(ekf, knot, (h0, 0.0, 0.0), htau_s, 2)[0]
-    return replace(ekf, knot=knot, x0=x0, x1=x1, x1_for_tau_s=tau_s, y0=y0, y1=y1,
+    return _evolve(ekf, knot=knot, x0=x0, x1=x1, x1_for_tau_s=tau_s, y0=y0, y1=y1,
                    y1_for_tau_s=vtau_s, h0=h0, h1=h1, h1_for_tau_s=htau_s,
                    z_drift_m=ekf.z_drift_m + rate * dt_s, z_rate_m_s=rate)
 
@@ -244,11 +253,11 @@ def integrate_velocity_error(ekf: EkfState, vel_err_m_s: Vec3, dt_s: float,
     ``c' = G e - c / T`` solved exactly for a constant ``e`` (module docstring)."""
     tau_s, gain = params["MOCK_EKF_VPOS_T"], params["MOCK_EKF_VPOS_G"]
     if tau_s <= 0.0 or gain == 0.0 or dt_s <= 0.0:
-        return ekf if ekf.vel_pos_m == (0.0, 0.0) or tau_s > 0.0 else replace(ekf, vel_pos_m=(0.0, 0.0))
+        return ekf if ekf.vel_pos_m == (0.0, 0.0) or tau_s > 0.0 else _evolve(ekf, vel_pos_m=(0.0, 0.0))
     decay = math.exp(-dt_s / tau_s)
     pull = gain * tau_s * (1.0 - decay)
     cn, ce = ekf.vel_pos_m
-    return replace(ekf, vel_pos_m=(cn * decay + pull * vel_err_m_s[0], ce * decay + pull * vel_err_m_s[1]))
+    return _evolve(ekf, vel_pos_m=(cn * decay + pull * vel_err_m_s[0], ce * decay + pull * vel_err_m_s[1]))
 
 
 def errors(ekf: EkfState, t_s: float, params: Mapping[str, float], in_air_s: float = 0.0,

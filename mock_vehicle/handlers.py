@@ -23,6 +23,7 @@ from mock_vehicle.commands import (
     CommandArgs,
     execute_command,
 )
+from mock_vehicle.crc import crc16_mcrf4xx
 from mock_vehicle.model import Result, Severity
 from mock_vehicle.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 from mock_vehicle.offboard import SetpointRejected, decode_local_ned
@@ -104,6 +105,31 @@ def _apply_setpoint(vehicle: MockVehicle, decoded: model.OffboardSetpoint | Setp
             vehicle.say_limited(decoded.reason, Severity.CRITICAL, decoded.text, now)
         return
     vehicle.apply(decoded, now)
+
+
+_SETPOINT = M.MAVLink_set_position_target_local_ned_message
+_SETPOINT_CRC_EXTRA = bytes((_SETPOINT.crc_extra,))
+
+
+def setpoint_frame(data: bytes) -> Any | None:
+    """The SET_POSITION_TARGET_LOCAL_NED in ``data`` if the datagram is exactly one whole,
+    unsigned MAVLink 2 frame of it with a good CRC (how an agent sends its 20 Hz setpoints),
+    decoded with one struct unpack into pymavlink's own message class; else None, and
+    pymavlink's parser should read it (it also counts what is wrong with a bad frame)."""
+    n = len(data) - 12
+    unpacker = _SETPOINT.unpacker
+    if (n < 1 or n > unpacker.size or data[0] != M.PROTOCOL_MARKER_V2 or data[1] != n or data[2]
+            or data[7] != M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED or data[8] or data[9]):
+        return None
+    if crc16_mcrf4xx(_SETPOINT_CRC_EXTRA, crc16_mcrf4xx(data[1:10 + n])) != data[10 + n] | (data[11 + n] << 8):
+        return None
+    payload = data[10:10 + n]
+    if n < unpacker.size:  # MAVLink 2 drops a payload's trailing zeros
+        payload += bytes(unpacker.size - n)
+    (t, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate, type_mask, target_system,
+     target_component, frame) = unpacker.unpack(payload)
+    return _SETPOINT(t, target_system, target_component, frame, type_mask, x, y, z, vx, vy, vz,
+                     afx, afy, afz, yaw, yaw_rate)
 
 
 def _on_local_ned(vehicle: MockVehicle, link: Link, addr: Addr, msg: Any, now: float) -> None:

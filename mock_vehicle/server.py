@@ -346,6 +346,8 @@ class MockServer:
             except OSError:
                 vehicle.drop("recv_error", now)  # ICMP errors surface here on Linux
                 continue
+            if mav.signing.secret_key is None and self._receive_setpoint(link, data, addr, now):
+                continue
             try:
                 msgs = mav.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - robust parsing should not raise; never crash
@@ -384,3 +386,22 @@ class MockServer:
                         log.exception("sysid %d: error handling %s", vehicle.sysid, msg.get_type())
             if good:
                 link.note_peer(addr, now)
+
+    def _receive_setpoint(self, link: Link, data: bytes, addr: tuple[str, int], now: float) -> bool:
+        """An agent's setpoint (``handlers.setpoint_frame``: most of what a vehicle receives)
+        handled as ``_receive`` would handle it after pymavlink's parser, which costs ~10x more
+        per frame in Python. False for any other datagram, which ``_receive`` then parses."""
+        msg = handlers.setpoint_frame(data)
+        if msg is None:
+            return False
+        vehicle = link.vehicle
+        if data[5] == vehicle.sysid and data[6] == 1:
+            return True  # our own traffic looped back
+        try:
+            handlers.dispatch(vehicle, link, addr, msg, now)
+        except Exception:  # noqa: BLE001 - as in _receive: a handler bug must not stop the others
+            vehicle.drop("handler_error", now)
+            if vehicle.drops["handler_error"] <= 3:
+                log.exception("sysid %d: error handling %s", vehicle.sysid, msg.get_type())
+        link.note_peer(addr, now)
+        return True
