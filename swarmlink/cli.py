@@ -633,6 +633,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
                    f"{state} in {float(summary['time_s']):.1f} s (flown, reported positions)")
     next_step = (f"next: read the logs in {result.run_dir} (agent-ID.log, mock.log or px4-K.out); "
                  "'swarmlink sim' flies the same mission offline")
+    if not result.ok and options.px4_sitl is not None:
+        from .px4_sitl import sensors_lost_hint
+
+        hint = sensors_lost_hint(result.run_dir)
+        if hint is not None:
+            next_step = f"next: {hint}; the logs are in {result.run_dir} (px4-K.out)"
     if args.json:
         print(json.dumps(summary))
         if not result.ok:

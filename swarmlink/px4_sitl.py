@@ -56,6 +56,8 @@ __all__ = [
     "instance_running",
     "instance_argv",
     "instance_env",
+    "sensors_lost",
+    "sensors_lost_hint",
 ]
 
 DEFAULT_HOME: Final = (47.397742, 8.545594, 488.0)
@@ -199,3 +201,43 @@ def instance_env(home: GeodeticPoint, base: dict[str, str] | None = None) -> dic
         "PX4_HOME_ALT": f"{home.alt_m:.3f}",
     })
     return env
+
+
+#: What PX4's health checks print when a simulated sensor has fallen silent, e.g. "Preflight
+#: Fail: No valid data from Baro 0": SIH keeps its 250 Hz sensor loop in wall time, and on a
+#: machine whose cores are busy it misses it (PX4 then fails the preflight checks, or lands
+#: blind in flight). Seen on a two-core machine with six PX4 instances and six agents.
+SENSOR_LOST_TEXT: Final = "No valid data from "
+
+
+def sensors_lost(run_dir: Path) -> dict[str, list[str]]:
+    """Per PX4 console in ``run_dir`` (``px4-K``), the simulated sensors it said fell silent,
+    in the order first said (``SENSOR_LOST_TEXT``); consoles that said none are left out."""
+    lost: dict[str, list[str]] = {}
+    for console in sorted(run_dir.glob("px4-*.out")):
+        try:
+            text = console.read_text(errors="replace")
+        except OSError:
+            continue
+        sensors: list[str] = []
+        for line in text.splitlines():
+            at = line.find(SENSOR_LOST_TEXT)
+            if at >= 0:
+                sensor = line[at + len(SENSOR_LOST_TEXT):].strip()
+                if sensor and sensor not in sensors:
+                    sensors.append(sensor)
+        if sensors:
+            lost[console.stem] = sensors
+    return lost
+
+
+def sensors_lost_hint(run_dir: Path) -> str | None:
+    """What to tell a user whose PX4 SITL run failed, if a PX4 instance lost its simulated
+    sensors (``sensors_lost``); None if none did."""
+    lost = sensors_lost(run_dir)
+    if not lost:
+        return None
+    which = "; ".join(f"{name}: {', '.join(sensors)}" for name, sensors in lost.items())
+    return (f"PX4's simulator stopped feeding sensors ({which}): SIH keeps its sensor loop in "
+            "wall time and misses it when the machine's cores are busy. Close other work or "
+            "fly fewer vehicles, and run again")

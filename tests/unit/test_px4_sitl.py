@@ -150,3 +150,23 @@ def test_run_refuses_px4_options_that_cannot_work(tmp_path, capsys):
     assert "always sends to port 14540 + k" in run_refusal(
         [FIG3, "--px4-sitl", build, "--mavlink-port-base", "20000"], capsys)
     assert "not allowed with argument" in run_refusal([FIG3, "--px4-sitl", build, "--no-mock"], capsys)
+
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def test_a_px4_console_that_lost_its_simulated_sensors_is_named_with_them(tmp_path):
+    """Consoles of a real consensus-3d run on PX4 SITL on a loaded two-core machine: instance 3
+    lost its barometer and compass at take-off (SIH starved), instance 0 flew normally."""
+    (tmp_path / "px4-3.out").write_bytes((DATA / "px4-console-sensors-lost.out").read_bytes())
+    (tmp_path / "px4-0.out").write_bytes((DATA / "px4-console-healthy.out").read_bytes())
+    assert px4_sitl.sensors_lost(tmp_path) == {"px4-3": ["Baro 0", "Compass 0"]}
+    hint = px4_sitl.sensors_lost_hint(tmp_path)
+    assert hint is not None and "px4-3: Baro 0, Compass 0" in hint and "fewer vehicles" in hint
+
+
+def test_consoles_that_lost_nothing_give_no_hint(tmp_path):
+    (tmp_path / "px4-0.out").write_bytes((DATA / "px4-console-healthy.out").read_bytes())
+    assert px4_sitl.sensors_lost(tmp_path) == {}
+    assert px4_sitl.sensors_lost_hint(tmp_path) is None
+    assert px4_sitl.sensors_lost_hint(tmp_path / "no-such-run") is None
