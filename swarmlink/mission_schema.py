@@ -223,6 +223,16 @@ def _check_sysid(ck: Checker, m: LineDict, path: str) -> int | None:
     return value
 
 
+def _named_edge_count(kind: str, n: int) -> int:
+    """``len(_named_edges(kind, n))`` without building them (a complete graph of 1000 vehicles
+    has half a million edges)."""
+    if kind == "complete":
+        return n * (n - 1) // 2
+    if kind == "ring" and n > 2:
+        return n
+    return max(n - 1, 0)
+
+
 def _named_edges(kind: str, n: int) -> set[tuple[int, int]]:
     if kind == "complete":
         return {(i, j) for i in range(n) for j in range(i + 1, n)}

@@ -24,7 +24,7 @@ from swarmlink.mission_checks import (
     lagged_damping_ratio,
     needed_margin_m,
 )
-from swarmlink.mission_schema import _abbreviate, _named_edges
+from swarmlink.mission_schema import _abbreviate, _named_edge_count, _named_edges
 from swarmlink.mission_types import GRAPH_KINDS, Mission, SecurityConfig
 
 __all__ = ["summarize_mission"]
@@ -87,7 +87,10 @@ def summarize_mission(m: Mission) -> list[str]:
     """
     c, a, v = m.control, m.avoidance, m.convergence
     n = len(m.vehicles)
-    kind = next((k for k in GRAPH_KINDS if set(m.edges) == _named_edges(k, n)), "explicit list")
+    edges = set(m.edges)
+    kind = next((k for k in GRAPH_KINDS
+                 if len(edges) == _named_edge_count(k, n) and edges == _named_edges(k, n)),
+                "explicit list")
     pos = m.targets_ned_m()
     where = "starts" if c.task == "consensus" else "targets"
     if m.planar:

@@ -28,6 +28,7 @@ from swarmlink.mission import (
     parse_mission,
     summarize_mission,
 )
+from swarmlink.mission_schema import _named_edges
 
 SRC = "m.yaml"
 
@@ -688,6 +689,24 @@ def test_summary_of_a_large_unicycle_swarm_abbreviates_and_lists_warnings() -> N
 def test_summary_names_an_explicit_graph() -> None:
     lines = summarize_mission(parse(edit(BASE, "graph: complete", "graph: [[r1, r3], [r2, r3]]")))
     assert "graph: explicit list, 2 edges" in lines
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 7])
+@pytest.mark.parametrize("kind", ["complete", "ring", "path", "star"])
+def test_summary_names_every_named_graph_and_an_explicit_list_that_spells_one(kind, n) -> None:
+    rows = [(f"[{3.0 * k}, 0.0, -5.0]", f"[0.0, {3.0 * k}, -5.0]") for k in range(n)]
+    head = "swarmlink: 1\nname: g\ncontrol: {task: relative_position, max_speed: 1}\n"
+    named = summarize_mission(parse(head + f"graph: {kind}\n" + vehicles_block(rows)))
+    line = next(x for x in named if x.startswith("graph: "))
+    edges = {"complete": n * (n - 1) // 2, "ring": n if n > 2 else n - 1}.get(kind, n - 1)
+    # With few vehicles several names give the same edges: the summary says the first that does.
+    assert line.endswith(f", {edges} edges")
+    if n >= 4:
+        assert line == f"graph: {kind}, {edges} edges"
+    # The same edges written out are recognised as that graph.
+    listed = ", ".join(f"[r{i + 1}, r{j + 1}]" for i, j in sorted(_named_edges(kind, n)))
+    spelled = summarize_mission(parse(head + f"graph: [{listed}]\n" + vehicles_block(rows)))
+    assert next(x for x in spelled if x.startswith("graph: ")) == line
 
 
 def test_the_schema_docs_example_is_a_valid_mission() -> None:
