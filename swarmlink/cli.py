@@ -252,6 +252,9 @@ def _add_run_parser(sub: Any) -> None:
                        "default: no GCS links")
     p_run.add_argument("--mock-param", nargs="+", action=_MockParamAction, default=[],
                        metavar="NAME=VALUE", help="set a parameter on every mock vehicle")
+    p_run.add_argument("--px4-param", nargs="+", action=_MockParamAction, default=[],
+                       metavar="NAME=VALUE", help="with --px4-sitl: set a PX4 parameter on every "
+                       "instance at boot (e.g. MPC_LAND_SPEED=1.2)")
     p_run.add_argument("--truth", metavar="FILE.jsonl",
                        help="the vehicles' ground truth, from the mock or SIH (default: "
                        "truth.jsonl in the run folder)")
@@ -604,8 +607,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     options = RunOptions(
         mock=not args.no_mock, backend=args.backend,
         onboard_port_base=args.mavlink_port_base, mock_bind_port_base=args.mock_bind_port_base,
-        gcs_port=args.gcs_port, mock_params=tuple(args.mock_param), truth_path=args.truth,
-        run_dir=args.run_dir, record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
+        gcs_port=args.gcs_port, mock_params=tuple(args.mock_param),
+        px4_params=tuple(args.px4_param), truth_path=args.truth, run_dir=args.run_dir,
+        record=bool(args.trace or args.plot), agent_args=tuple(agent_args),
         vehicles_per_process=args.vehicles_per_process, px4_sitl=args.px4_sitl,
         agent_restarts=args.agent_restarts, zenoh_config=args.zenoh_config,
         kinematics=args.kinematics, seed=args.seed, credentials=args.credentials,

@@ -32,7 +32,9 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import math
 import os
+import re
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +58,8 @@ __all__ = [
     "instance_running",
     "instance_argv",
     "instance_env",
+    "params_not_found",
+    "parse_param_assignment",
     "sensors_lost",
     "sensors_lost_hint",
 ]
@@ -188,9 +192,48 @@ def instance_argv(build: Px4Build, bin_dir: Path, k: int) -> list[str]:
     return [str(bin_dir / "px4"), "-i", str(k), "-d", str(build.etc)]
 
 
-def instance_env(home: GeodeticPoint, base: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment of an instance booted at ``home`` (on the ground, SIH quadcopter)."""
+def parse_param_assignment(text: str) -> tuple[str, str]:
+    """``NAME=VALUE`` for a PX4 parameter (``run --px4-param``): a PX4 name (capitals, digits
+    and underscores, at most 16 characters) and a finite number.
+
+    Raises:
+        ValueError: what is wrong, naming ``text``.
+    """
+    name, sep, value = text.partition("=")
+    if not sep or not _PARAM_NAME.fullmatch(name):
+        raise ValueError(f"{text!r} is not NAME=VALUE with a PX4 parameter name (capitals, digits "
+                         "and _, at most 16 characters), e.g. MPC_LAND_SPEED=1.2")
+    try:
+        number = float(value)
+    except ValueError:
+        number = math.nan
+    if not math.isfinite(number):
+        raise ValueError(f"{text!r}: the value must be a finite number; got {value!r}")
+    return name, value.strip()
+
+
+_PARAM_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
+
+
+def params_not_found(console_text: str, params: tuple[str, ...]) -> list[str]:
+    """The names of ``params`` (``NAME=VALUE``) that a PX4 console says it has no parameter
+    for ("ERROR [param] Parameter NAME not found.": a misspelt name, or one this build lacks),
+    which PX4 then boots without."""
+    names = [text.partition("=")[0] for text in params]
+    return [name for name in names if f"Parameter {name} not found" in console_text]
+
+
+def instance_env(home: GeodeticPoint, base: dict[str, str] | None = None,
+                 params: tuple[str, ...] = ()) -> dict[str, str]:
+    """The environment of an instance booted at ``home`` (on the ground, SIH quadcopter), with
+    ``params`` (``NAME=VALUE``, ``parse_param_assignment``) set at boot: PX4's startup script
+    sets every ``PX4_PARAM_NAME`` of its environment (``etc/init.d-posix/rcS``)."""
     env = dict(os.environ if base is None else base)
+    for key in [k for k in env if k.startswith("PX4_PARAM_")]:
+        del env[key]  # only the run's own: not whatever this shell had exported
+    for text in params:
+        name, value = parse_param_assignment(text)
+        env[f"PX4_PARAM_{name}"] = value
     env.pop("PX4_SIM_SPEED_FACTOR", None)  # real time: the agents and the failsafes run on it
     env.update({
         "PX4_SYS_AUTOSTART": SIH_AIRFRAME,

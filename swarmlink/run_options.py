@@ -84,6 +84,8 @@ class RunOptions:
     gcs_port: int | None = None
     """The mock's GCS links send here (QGroundControl); None: ``--no-gcs``."""
     mock_params: tuple[str, ...] = ()
+    px4_params: tuple[str, ...] = ()
+    """``NAME=VALUE`` set on every PX4 SITL instance at boot (``--px4-param``)."""
     """``NAME=VALUE`` parameters set on every mock vehicle."""
     truth_path: str | None = None
     """Where the vehicles' ground truth goes (JSON lines, from the mock or SIH); None:
@@ -230,6 +232,19 @@ def check_options(mission: Mission, options: RunOptions) -> None:
             raise RunOptionsError(
                 f"PX4 SITL instance k always sends to port {px4_sitl.ONBOARD_REMOTE_PORT_BASE} + k; "
                 f"--mavlink-port-base {options.onboard_port_base} cannot apply")
+    if options.mock_params and options.vehicle_kind != "mock":
+        raise RunOptionsError("--mock-param sets parameters of the mock vehicles, and this run has "
+                              "none" + (": for PX4 SITL's use --px4-param NAME=VALUE"
+                                        if options.px4_sitl is not None else ""))
+    if options.px4_params:
+        if options.px4_sitl is None:
+            raise RunOptionsError("--px4-param sets parameters of PX4 SITL instances: use it with "
+                                  "--px4-sitl DIR (the mock's are --mock-param)")
+        for text in options.px4_params:
+            try:
+                px4_sitl.parse_param_assignment(text)
+            except ValueError as exc:
+                raise RunOptionsError(f"--px4-param: {exc}") from None
     if options.vehicle_kind == "mock" and options.mock_params:
         # The mock's own parser, so a typo costs nothing: not a router, then a mock that exits.
         from mock_vehicle.params import parse_param_assignment

@@ -219,7 +219,7 @@ def _start_px4(mission: Mission, options: RunOptions, processes: ProcessRegistry
         workdir.mkdir(exist_ok=True)
         children.append(processes.start(f"px4-{k}", px4_sitl.instance_argv(build, bin_dir, k),
                                         capture_stdout=True, cwd=workdir,
-                                        env=px4_sitl.instance_env(ground)))
+                                        env=px4_sitl.instance_env(ground, params=options.px4_params)))
     if mission.control.kinematics == "unicycle":
         # The closest real thing to a unicycle here: PX4's rover SIH is an Ackermann car (it
         # cannot turn on the spot), so the quadcopter is steered as one, by forward speed along
@@ -250,6 +250,13 @@ def _start_px4(mission: Mission, options: RunOptions, processes: ProcessRegistry
         time.sleep(0.1)
     view.event(f"PX4 SITL up: {n} vehicles ready to arm; ground truth from SIH on ports "
                f"{px4_sitl.TRUTH_PORT_BASE}..")
+    if options.px4_params:
+        unknown = sorted({name for child in children if child.out_path is not None
+                          for name in px4_sitl.params_not_found(
+                              child.out_path.read_text(errors="replace"), options.px4_params)})
+        if unknown:
+            view.event(f"warning: PX4 has no parameter {', '.join(unknown)} (--px4-param): "
+                       "it booted without; check the name against the build's parameters")
     return children
 
 

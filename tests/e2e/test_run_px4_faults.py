@@ -68,6 +68,20 @@ def test_an_instance_that_dies_at_boot_is_named_and_the_run_exits_1(tmp_path):
     assert cmd[1:3] == ["-i", "0"] and cmd[0] == str(run_dir / "px4-bin" / "px4")
 
 
+def test_px4_params_are_in_every_instances_environment_at_boot(tmp_path):
+    # PX4's rcS sets every PX4_PARAM_NAME of its environment: the stand-in shows its own.
+    build = stand_in_build(tmp_path / "b", 'env | grep "^PX4_PARAM_" | sort; exit 7\n')
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "swarmlink", "run", str(FIG3), "--px4-sitl",
+                           str(build), "--run-dir", str(run_dir), "-q", "--px4-param",
+                           "MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    for k in range(3):
+        console = (run_dir / f"px4-{k}.out").read_text()
+        assert "PX4_PARAM_COM_DISARM_LAND=0.5\nPX4_PARAM_MPC_LAND_SPEED=1.5" in console, console
+
+
 def test_instances_not_ready_in_time_are_named_and_stopped(tmp_path):
     build = stand_in_build(tmp_path / "b", "exec sleep 300\n")
     mission = load_mission(str(FIG3))

@@ -28,6 +28,9 @@ pytestmark = pytest.mark.px4
 
 REPO = Path(__file__).resolve().parents[2]
 FIG3 = REPO / "missions" / "paper-fig3.yaml"
+#: PX4 parameters these runs set at boot (``--px4-param``): a landing at 1.2 m/s instead of
+#: PX4's 0.7, disarmed 0.5 s after touchdown instead of 2 s, to keep the suite short.
+FAST_LANDING = ["--px4-param", "MPC_LAND_SPEED=1.2", "COM_DISARM_LAND=0.5"]
 
 
 def px4_build() -> str:
@@ -70,7 +73,7 @@ def test_paper_fig3_on_px4_sitl_converges_lands_and_records_the_truth(tmp_path):
     run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
     proc = subprocess.run(
         [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build, "--json",
-         "--run-dir", str(run_dir), "--truth", str(truth_path)],
+         "--run-dir", str(run_dir), "--truth", str(truth_path), *FAST_LANDING],
         capture_output=True, text=True, timeout=420, cwd=tmp_path)
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
     assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
@@ -79,6 +82,11 @@ def test_paper_fig3_on_px4_sitl_converges_lands_and_records_the_truth(tmp_path):
                                   f"PX4 said:\n{px4_said(run_dir)}")
     figures = judge_fig3_run(mission, json.loads(proc.stdout), truth_path)
     print(f"fig3 on PX4 SITL: {figures}")
+    # --px4-param reached every real instance: PX4's param command echoes each change at boot.
+    for k in range(3):
+        console = (run_dir / f"px4-{k}.out").read_text(errors="replace")
+        assert "MPC_LAND_SPEED: curr: 0.7000 -> new: 1.2000" in console, console[-2000:]
+        assert "COM_DISARM_LAND: curr: 2.0000 -> new: 0.5000" in console, console[-2000:]
 
 
 PAIR = """\
@@ -100,7 +108,8 @@ def test_the_mavsdk_backend_flies_every_phase_on_px4_sitl(tmp_path):
     run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
     proc = subprocess.run(
         [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build,
-         "--backend", "mavsdk", "--json", "--run-dir", str(run_dir), "--truth", str(truth_path)],
+         "--backend", "mavsdk", "--json", "--run-dir", str(run_dir), "--truth", str(truth_path),
+         *FAST_LANDING],
         capture_output=True, text=True, timeout=300, cwd=tmp_path)
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
     assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
@@ -140,7 +149,7 @@ def test_a_3d_mission_on_px4_sitl_survives_a_killed_agent(tmp_path):
     run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
     proc = subprocess.Popen(
         [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build, "--json",
-         "--run-dir", str(run_dir), "--truth", str(truth_path)],
+         "--run-dir", str(run_dir), "--truth", str(truth_path), *FAST_LANDING],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
         start_new_session=True)
     try:

@@ -14,6 +14,7 @@ import pytest
 
 from swarmlink import px4_sitl
 from swarmlink.cli import main
+from swarmlink.geo import GeodeticPoint
 from swarmlink.px4_sitl import Px4BuildError, find_px4_build, prepare_bin_dir
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -152,6 +153,32 @@ def test_run_refuses_px4_options_that_cannot_work(tmp_path, capsys):
     assert "not allowed with argument" in run_refusal([FIG3, "--px4-sitl", build, "--no-mock"], capsys)
 
 
+def test_run_refuses_parameters_for_vehicles_it_does_not_have_and_bad_ones(tmp_path, capsys):
+    build = str(make_build(tmp_path / "b"))
+    assert "--px4-param sets parameters of PX4 SITL instances: use it with --px4-sitl DIR" in \
+        run_refusal([FIG3, "--px4-param", "MPC_LAND_SPEED=1.2"], capsys)
+    assert "for PX4 SITL's use --px4-param NAME=VALUE" in run_refusal(
+        [FIG3, "--px4-sitl", build, "--mock-param", "MPC_LAND_SPEED=1.2"], capsys)
+    assert "--mock-param sets parameters of the mock vehicles, and this run has none" in \
+        run_refusal([FIG3, "--no-mock", "--mock-param", "MPC_LAND_SPEED=1.2"], capsys)
+    for bad, why in (("mpc_land_speed=1", "not NAME=VALUE with a PX4 parameter name"),
+                     ("MPC_LAND_SPEED", "not NAME=VALUE"),
+                     ("A_NAME_LONGER_THAN_16=1", "at most 16 characters"),
+                     ("MPC_LAND_SPEED=fast", "the value must be a finite number; got 'fast'"),
+                     ("MPC_LAND_SPEED=nan", "finite number")):
+        err = run_refusal([FIG3, "--px4-sitl", build, "--px4-param", bad], capsys)
+        assert f"--px4-param: {bad!r}" in err and why in err, err
+
+
+def test_parameters_reach_each_instance_through_px4s_environment_and_only_those():
+    env = px4_sitl.instance_env(GeodeticPoint(*px4_sitl.DEFAULT_HOME),
+                                {"PATH": "/bin", "PX4_PARAM_OLD": "3"},
+                                params=("MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"))
+    assert {k: v for k, v in env.items() if k.startswith("PX4_PARAM_")} == {
+        "PX4_PARAM_MPC_LAND_SPEED": "1.5", "PX4_PARAM_COM_DISARM_LAND": "0.5"}
+    assert env["PATH"] == "/bin"
+
+
 DATA = Path(__file__).resolve().parent / "data"
 
 
@@ -170,3 +197,11 @@ def test_consoles_that_lost_nothing_give_no_hint(tmp_path):
     assert px4_sitl.sensors_lost(tmp_path) == {}
     assert px4_sitl.sensors_lost_hint(tmp_path) is None
     assert px4_sitl.sensors_lost_hint(tmp_path / "no-such-run") is None
+
+
+def test_a_px4_param_the_build_lacks_is_named_from_its_console():
+    """The console of a real instance: this build has no IMU_GYRO_FFT_EN (PX4 said so at boot)."""
+    console = (DATA / "px4-console-healthy.out").read_text()
+    params = ("IMU_GYRO_FFT_EN=1", "MPC_LAND_SPEED=1.2")
+    assert px4_sitl.params_not_found(console, params) == ["IMU_GYRO_FFT_EN"]
+    assert px4_sitl.params_not_found(console, ("MPC_LAND_SPEED=1.2",)) == []
