@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from judging import judge_fig3_run, settling_fig3
+from swarmlink import px4_sitl
 from swarmlink.mission import load_mission
 from swarmlink.truth import read_truth
 
@@ -66,15 +67,36 @@ def live_px4(pids: dict[str, int]) -> list[str]:
     return alive
 
 
+def starved(run_dir: Path, attempt: int) -> bool:
+    """A first run that failed because SIH starved (a PX4 console says a simulated sensor fell
+    silent, px4_sitl.sensors_lost: the machine's cores were busy, not our code) is flown once
+    more; a second such failure fails the test."""
+    lost = px4_sitl.sensors_lost(run_dir)
+    if lost and attempt == 1:
+        print(f"SIH starved on this machine ({lost}); flying the run once more")
+        return True
+    return False
+
+
+def run_swarmlink(tmp_path: Path, mission_path: Path, build: str, *extra: str,
+                  timeout_s: float) -> tuple[subprocess.CompletedProcess[str], Path, Path]:
+    """``swarmlink run --px4-sitl`` to its end: (process, run folder, truth file)."""
+    for attempt in (1, 2):
+        run_dir, truth_path = tmp_path / f"run-{attempt}", tmp_path / f"truth-{attempt}.jsonl"
+        proc = subprocess.run(
+            [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build,
+             "--json", "--run-dir", str(run_dir), "--truth", str(truth_path), *FAST_LANDING,
+             *extra], capture_output=True, text=True, timeout=timeout_s, cwd=tmp_path)
+        if proc.returncode == 0 or not starved(run_dir, attempt):
+            break
+    return proc, run_dir, truth_path
+
+
 def test_paper_fig3_on_px4_sitl_converges_lands_and_records_the_truth(tmp_path):
     build = px4_build()
     mission_path = settling_fig3(tmp_path)
     mission = load_mission(str(mission_path))
-    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
-    proc = subprocess.run(
-        [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build, "--json",
-         "--run-dir", str(run_dir), "--truth", str(truth_path), *FAST_LANDING],
-        capture_output=True, text=True, timeout=420, cwd=tmp_path)
+    proc, run_dir, truth_path = run_swarmlink(tmp_path, mission_path, build, timeout_s=420)
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
     assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
     assert sorted(n for n in pids if n.startswith("px4-")) == ["px4-0", "px4-1", "px4-2"]
@@ -105,12 +127,8 @@ def test_the_mavsdk_backend_flies_every_phase_on_px4_sitl(tmp_path):
     build = px4_build()
     mission_path = tmp_path / "pair.yaml"
     mission_path.write_text(PAIR)
-    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
-    proc = subprocess.run(
-        [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build,
-         "--backend", "mavsdk", "--json", "--run-dir", str(run_dir), "--truth", str(truth_path),
-         *FAST_LANDING],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    proc, run_dir, truth_path = run_swarmlink(tmp_path, mission_path, build, "--backend", "mavsdk",
+                                              timeout_s=300)
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
     assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
     assert proc.returncode == 0, (f"exit {proc.returncode}\n{proc.stderr[-3000:]}\n"
@@ -146,27 +164,34 @@ def test_a_3d_mission_on_px4_sitl_survives_a_killed_agent(tmp_path):
     build = px4_build()
     mission_path = REPO / "missions" / "distance-3d.yaml"
     mission = load_mission(str(mission_path))
-    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build, "--json",
-         "--run-dir", str(run_dir), "--truth", str(truth_path), *FAST_LANDING],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
-        start_new_session=True)
-    try:
-        log, deadline = run_dir / "flight-d2.csv", time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if log.exists() and len(log.read_text().splitlines()) > 20:  # 1 s of formation
-                break
-            time.sleep(0.05)
-        assert log.exists(), "d2 never flew formation"
-        killed_s = float(log.read_text().splitlines()[-1].split(",")[0])
-        os.kill(json.loads((run_dir / "pids.json").read_text())["children"]["agent-d2"],
-                signal.SIGKILL)
-        out, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-            proc.communicate(timeout=60)
+    for attempt in (1, 2):
+        run_dir, truth_path = tmp_path / f"run-{attempt}", tmp_path / f"truth-{attempt}.jsonl"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "swarmlink", "run", str(mission_path), "--px4-sitl", build,
+             "--json", "--run-dir", str(run_dir), "--truth", str(truth_path), *FAST_LANDING],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+            start_new_session=True)
+        out = err = ""
+        killed_s = None
+        try:
+            log, deadline = run_dir / "flight-d2.csv", time.monotonic() + 120
+            while time.monotonic() < deadline and proc.poll() is None:
+                if log.exists() and len(log.read_text().splitlines()) > 20:  # 1 s of formation
+                    break
+                time.sleep(0.05)
+            if log.exists():
+                killed_s = float(log.read_text().splitlines()[-1].split(",")[0])
+                os.kill(json.loads((run_dir / "pids.json").read_text())["children"]["agent-d2"],
+                        signal.SIGKILL)
+            out, err = proc.communicate(timeout=300)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+                out, err = proc.communicate(timeout=60)
+        if (killed_s is not None and proc.returncode == 0) or not starved(run_dir, attempt):
+            break
+    assert killed_s is not None, (f"d2 never flew formation\n{err[-3000:]}\n"
+                                  f"PX4 said:\n{px4_said(run_dir)}")
     pids = json.loads((run_dir / "pids.json").read_text())["children"]
     assert not live_px4(pids), f"PX4 left running: {live_px4(pids)}"
     assert proc.returncode == 0, f"exit {proc.returncode}\n{err[-3000:]}\nPX4 said:\n{px4_said(run_dir)}"
