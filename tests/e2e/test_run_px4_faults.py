@@ -70,7 +70,10 @@ def test_an_instance_that_dies_at_boot_is_named_and_the_run_exits_1(tmp_path):
 
 def test_px4_params_are_in_every_instances_environment_at_boot(tmp_path):
     # PX4's rcS sets every PX4_PARAM_NAME of its environment: the stand-in shows its own.
-    build = stand_in_build(tmp_path / "b", 'env | grep "^PX4_PARAM_" | sort; exit 7\n')
+    # Each prints its own at once; instance 0 then exits (which ends the run) 2 s later, so the
+    # others are not stopped before they have printed.
+    build = stand_in_build(tmp_path / "b", 'env | grep "^PX4_PARAM_" | sort\n'
+                                           'case "$2" in 0) sleep 2; exit 7;; *) exec sleep 300;; esac\n')
     run_dir = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "swarmlink", "run", str(FIG3), "--px4-sitl",
                            str(build), "--run-dir", str(run_dir), "-q", "--px4-param",
