@@ -227,10 +227,9 @@ def instance_env(home: GeodeticPoint, base: dict[str, str] | None = None,
                  params: tuple[str, ...] = ()) -> dict[str, str]:
     """The environment of an instance booted at ``home`` (on the ground, SIH quadcopter), with
     ``params`` (``NAME=VALUE``, ``parse_param_assignment``) set at boot: PX4's startup script
-    sets every ``PX4_PARAM_NAME`` of its environment (``etc/init.d-posix/rcS``)."""
+    sets every ``PX4_PARAM_NAME`` of its environment (``etc/init.d-posix/rcS``). Ones already
+    in ``base`` are kept, as PX4's own ``make px4_sitl`` keeps them; ``params`` override them."""
     env = dict(os.environ if base is None else base)
-    for key in [k for k in env if k.startswith("PX4_PARAM_")]:
-        del env[key]  # only the run's own: not whatever this shell had exported
     for text in params:
         name, value = parse_param_assignment(text)
         env[f"PX4_PARAM_{name}"] = value

@@ -170,12 +170,16 @@ def test_run_refuses_parameters_for_vehicles_it_does_not_have_and_bad_ones(tmp_p
         assert f"--px4-param: {bad!r}" in err and why in err, err
 
 
-def test_parameters_reach_each_instance_through_px4s_environment_and_only_those():
+def test_parameters_reach_each_instance_through_px4s_environment_over_the_shells_own():
+    # A user who exported PX4_PARAM_NAME (as for PX4's own make px4_sitl) keeps it; a
+    # --px4-param of the same name wins.
     env = px4_sitl.instance_env(GeodeticPoint(*px4_sitl.DEFAULT_HOME),
-                                {"PATH": "/bin", "PX4_PARAM_OLD": "3"},
+                                {"PATH": "/bin", "PX4_PARAM_OLD": "3",
+                                 "PX4_PARAM_MPC_LAND_SPEED": "0.7"},
                                 params=("MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"))
     assert {k: v for k, v in env.items() if k.startswith("PX4_PARAM_")} == {
-        "PX4_PARAM_MPC_LAND_SPEED": "1.5", "PX4_PARAM_COM_DISARM_LAND": "0.5"}
+        "PX4_PARAM_OLD": "3", "PX4_PARAM_MPC_LAND_SPEED": "1.5",
+        "PX4_PARAM_COM_DISARM_LAND": "0.5"}
     assert env["PATH"] == "/bin"
 
 
