@@ -145,6 +145,9 @@ class Checker:
             self.fail(line, path, f"must be a list of 3 numbers {AXES}", show(value))
         if len(value) != 3:
             self.fail(line, path, f"must have 3 numbers {AXES}", str(len(value)))
+        x, y, z = value
+        if type(x) is float and type(y) is float and type(z) is float and math.isfinite(x + y + z):
+            return (x, y, z)  # (the usual case: a sum is finite only if each term is)
         x, y, z = (self.number_value(item, f"{path}[{k}]", value.item_lines[k])
                    for k, item in enumerate(value))
         return (x, y, z)

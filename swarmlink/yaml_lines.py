@@ -126,7 +126,13 @@ def _construct_int(loader: LineLoader, node: yaml.ScalarNode) -> int:
     return yaml.constructor.SafeConstructor.construct_yaml_int(loader, node)
 
 
+def _construct_str(loader: LineLoader, node: yaml.ScalarNode) -> str:
+    """PyYAML's str (``construct_yaml_str``: a scalar node's value), without its two calls."""
+    return node.value
+
+
 LineLoader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
+LineLoader.add_constructor("tag:yaml.org,2002:str", _construct_str)
 LineLoader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)
 LineLoader.add_constructor("tag:yaml.org,2002:float", _construct_float)
 LineLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
@@ -146,13 +152,13 @@ if CParser is not None:
             CParser.__init__(self, stream)
             yaml.constructor.SafeConstructor.__init__(self)
             yaml.resolver.Resolver.__init__(self)
-            self._resolved: dict[tuple[Any, str, tuple[bool, bool]], str] = {}
+            self._resolved: dict[tuple[str, Any], str] = {}
 
         def resolve(self, kind: Any, value: Any, implicit: Any) -> str:
             # A mission repeats its scalars (every down, every radius): resolve each once.
             if kind is not yaml.ScalarNode:
                 return super().resolve(kind, value, implicit)
-            key = (kind, value, tuple(implicit))
+            key = (value, implicit)  # (libyaml passes implicit as a tuple of two bools)
             tag = self._resolved.get(key)
             if tag is None:
                 tag = self._resolved[key] = super().resolve(kind, value, implicit)
@@ -166,15 +172,73 @@ _NON_PRINTABLE = yaml.reader.Reader.NON_PRINTABLE
 loader, whose message the tests pin."""
 
 
+class _NotPlain(Exception):
+    """A node ``_build_plain`` leaves to PyYAML's constructor machinery (a merge key, a key
+    that is a container)."""
+
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+def _build_plain(loader: Any, node: yaml.Node) -> Any:
+    """The value of a node of a document without aliases, built as ``_construct_mapping``,
+    ``_construct_sequence`` and ``_construct`` build it (the same containers, lines, duplicates
+    and scalars), in plain recursion: a node without aliases is reached once, so the anchors
+    and recursion bookkeeping of ``construct_object`` (a generator per container) buys nothing,
+    and on a 1000-vehicle mission it is half the construction's time."""
+    kind = type(node)
+    if kind is yaml.ScalarNode:
+        constructor = loader.yaml_constructors.get(node.tag)
+        if constructor is not None:
+            return constructor(loader, node)
+        return loader.construct_object(node, deep=True)  # (an unknown tag: PyYAML's error)
+    if kind is yaml.SequenceNode and node.tag == "tag:yaml.org,2002:seq":
+        items = LineList(node.start_mark.line + 1)
+        items.extend([_build_plain(loader, item) for item in node.value])
+        items.item_lines = [item.start_mark.line + 1 for item in node.value]
+        return items
+    if kind is yaml.MappingNode and node.tag == "tag:yaml.org,2002:map":
+        data = LineDict(node.start_mark.line + 1)
+        first_lines: dict[Any, int] = {}
+        key_lines, value_lines = data.key_lines, data.value_lines
+        for key_node, value_node in node.value:
+            if type(key_node) is not yaml.ScalarNode or key_node.tag == _MERGE_TAG:
+                raise _NotPlain
+            key = _build_plain(loader, key_node)
+            try:
+                hash(key)
+            except TypeError:
+                raise _NotPlain from None  # (PyYAML's own error, from its machinery)
+            line = key_node.start_mark.line + 1
+            if key in first_lines:
+                data.duplicates.append((key, line, first_lines[key]))
+            else:
+                first_lines[key] = line
+            data[key] = _build_plain(loader, value_node)
+            key_lines[key] = line
+            value_lines[key] = value_node.start_mark.line + 1
+        return data
+    raise _NotPlain
+
+
 def _load_fast(text: str) -> Any:
     """The document by libyaml, or None when the pure loader must read it: no libyaml, a
     character PyYAML refuses, or any YAML error (the pure loader then says what and where, in
-    the words every message test expects: libyaml's differ)."""
+    the words every message test expects: libyaml's differ). A document with no '*' has no
+    alias, and is built by ``_build_plain`` unless it has a merge key or a container as a key."""
     if CParser is None or _NON_PRINTABLE.search(text):
         return None
     loader = _CLineLoader(text)
     try:
-        return loader.get_single_data()
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        if "*" not in text:
+            try:
+                return _build_plain(loader, node)
+            except _NotPlain:
+                pass
+        return loader.construct_document(node)
     except yaml.YAMLError:
         return None
     finally:

@@ -3,11 +3,15 @@ give the same containers, lines and duplicates, and every error is PyYAML's mess
 
 from __future__ import annotations
 
+import copy
+
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from swarmlink import yaml_lines
 from swarmlink.errors import MissionError
@@ -37,6 +41,32 @@ quoted: '1e3'
 """
 
 
+PLAIN = """\
+# no alias: built without PyYAML's construct_object (PLAIN_VARIANTS: with it)
+control: {gain: 1.0, max_speed: 1e0, rate_hz: 2e1}
+vehicles:
+  - {id: a, start: [0.0, -1.5e-1, -5.0], note: !!str 3}
+  -
+    id: b
+    start:
+      - 1
+      - 2
+      - -5
+    tags: !!set {x, y}
+nested: [[1, [2, {k: v}]], {}, []]
+7: seven
+name: x
+name: y
+empty:
+quoted: '1e3'
+text: "not an alias"
+"""
+PLAIN_VARIANTS = [PLAIN, PLAIN + "merged:\n  <<: {gain: 3.0}\n  gain: 2.0\n",
+                  PLAIN.replace("not an alias", "a * that is not an alias")]
+"""PLAIN, then with what sends it to PyYAML's construct_object: a merge key (with no alias),
+a '*' (in a string)."""
+
+
 def pure(text: str) -> Any:
     loader = LineLoader(text)
     try:
@@ -57,7 +87,8 @@ def shape(value: Any) -> Any:
 
 
 @pytest.mark.skipif(yaml_lines.CParser is None, reason="PyYAML here has no libyaml")
-@pytest.mark.parametrize("text", [TRICKY, *(p.read_text() for p in sorted((REPO / "missions").glob("*.yaml")))])
+@pytest.mark.parametrize("text", [TRICKY, *PLAIN_VARIANTS,
+                                  *(p.read_text() for p in sorted((REPO / "missions").glob("*.yaml")))])
 def test_libyaml_and_pyyaml_load_the_same_document_with_the_same_lines(text):
     fast = yaml_lines._load_fast(text)
     assert fast is not None  # libyaml read it
@@ -79,6 +110,8 @@ def test_the_tricky_document_reads_as_a_user_means_it():
     ("a: 1\n  b: 2\n", r"^m\.yaml:2: yaml: mapping values are not allowed here$"),
     ("a: 1\n---\nb: 2\n", r"^m\.yaml:2: yaml: expected a single document in the stream \(line 1\), "
                            r"but found another document$"),
+    ("? [1, 2]\n: a list as a key\n", r"^m\.yaml:1: yaml: found unhashable key \(while "
+                                        r"constructing a mapping on line 1\)$"),
     ("a: \x07\n", r"^m\.yaml:1: yaml: unacceptable character #x0007: special characters are "
                   r"not allowed$"),
 ])
@@ -115,3 +148,21 @@ def test_numbers_read_exactly_as_pyyamls_own_constructors_read_them(fast, monkey
             assert math.isnan(b), value
         else:
             assert a == b and (not isinstance(a, float) or math.copysign(1, a) == math.copysign(1, b)), value
+
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                    st.floats(allow_nan=False), st.text(max_size=8))
+documents = st.recursive(
+    scalars, lambda inner: st.lists(inner, max_size=4)
+    | st.dictionaries(st.one_of(st.text(max_size=6), st.integers(-99, 99)), inner, max_size=4),
+    max_leaves=25)
+
+
+@pytest.mark.skipif(yaml_lines.CParser is None, reason="PyYAML here has no libyaml")
+@settings(max_examples=200, deadline=None)
+@given(doc=documents, flow=st.sampled_from([None, True, False]))
+def test_any_document_without_aliases_reads_as_pyyaml_reads_it(doc, flow):
+    # Block, flow and mixed styles; the copy is a second object, so it is not dumped as an alias.
+    text = yaml.safe_dump({"doc": doc, "again": copy.deepcopy(doc)}, default_flow_style=flow,
+                          allow_unicode=True)
+    assert shape(yaml_lines._load_fast(text)) == shape(pure(text)), text
