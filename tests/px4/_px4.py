@@ -48,6 +48,11 @@ ENV_VAR = "SWARMLINK_PX4_SITL"
 """Names the PX4 SITL build folder (``bin/px4``, ``etc``); unset, the tests here skip."""
 INSTANCES = (5, 6)
 """The only PX4 instance numbers these tests may use (see the module docstring)."""
+FAST_LANDING = ("MPC_LAND_SPEED=1.2", "COM_DISARM_LAND=0.5")
+"""PX4 parameters the tests set at boot (``PX4_PARAM_NAME``; ``swarmlink run --px4-param``): a
+landing at 1.2 m/s instead of PX4's 0.7, disarmed 0.5 s after touchdown instead of 2 s, to keep
+the suite short."""
+
 READY_TIMEOUT_S = 60.0
 """Boot to STANDBY takes ~5 s alone (docs/px4-facts.md §14); two cores shared with other PX4s
 take longer."""
@@ -223,7 +228,8 @@ def start_px4(build: px4_sitl.Px4Build, instance: int, home: GeodeticPoint, orig
         recorder.start()
         bin_dir = px4_sitl.prepare_bin_dir(build, run_dir / "px4-bin")  # links: the build's are flat
         child = registry.start(f"px4-{instance}", px4_sitl.instance_argv(build, bin_dir, instance),
-                               capture_stdout=True, cwd=workdir, env=px4_sitl.instance_env(home))
+                               capture_stdout=True, cwd=workdir,
+                               env=px4_sitl.instance_env(home, params=FAST_LANDING))
     except BaseException:
         recorder.close()
         raise

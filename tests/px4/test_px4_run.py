@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import _px4
 
 from judging import judge_fig3_run, settling_fig3
 from swarmlink import px4_sitl
@@ -29,9 +30,8 @@ pytestmark = pytest.mark.px4
 
 REPO = Path(__file__).resolve().parents[2]
 FIG3 = REPO / "missions" / "paper-fig3.yaml"
-#: PX4 parameters these runs set at boot (``--px4-param``): a landing at 1.2 m/s instead of
-#: PX4's 0.7, disarmed 0.5 s after touchdown instead of 2 s, to keep the suite short.
-FAST_LANDING = ["--px4-param", "MPC_LAND_SPEED=1.2", "COM_DISARM_LAND=0.5"]
+#: The tests' PX4 parameters (``_px4.FAST_LANDING``) as these runs set them at boot.
+FAST_LANDING = ["--px4-param", *_px4.FAST_LANDING]
 
 
 def px4_build() -> str:

@@ -332,7 +332,7 @@ def test_a_flight_on_real_px4_goes_north_then_east_on_truth_and_lands_disarmed(b
         pilot.wait(lambda: link.telemetry.landed_state is LandedState.ON_GROUND, 40.0, "landed_state ON_GROUND")
         pilot.enter("landed")
         pilot.wait(lambda: not link.telemetry.armed and not pilot.truth()["armed"], 10.0,
-                   "disarmed (link and truth): PX4 disarms 2 s after landing")
+                   "disarmed (link and truth): PX4 disarms 0.5 s after landing (_px4.FAST_LANDING)")
         pilot.enter("disarmed")
         down = pilot.truth()
         assert down["landed"] and abs(float(down["down"]) - ground_down_m) < 0.3, (
