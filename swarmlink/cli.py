@@ -637,6 +637,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
                    f"{state} in {float(summary['time_s']):.1f} s (flown, reported positions)")
     next_step = (f"next: read the logs in {result.run_dir} (agent-ID.log, mock.log or px4-K.out); "
                  "'swarmlink sim' flies the same mission offline")
+    if not result.ok:
+        from .run_summary import late_ticks_hint
+
+        hint = late_ticks_hint(summary.get("ticks"), len(mission.vehicles),
+                               mission.control.rate_hz, may_share_processes=(
+                                   options.vehicle_kind == "mock"
+                                   and options.vehicles_per_process == 1))
+        if hint is not None:
+            next_step = f"next: {hint}; the logs are in {result.run_dir}"
     if not result.ok and options.px4_sitl is not None:
         from .px4_sitl import sensors_lost_hint
 
@@ -686,6 +695,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     phases = summary["phases"]
     print("  phases (s from launch, last vehicle) "
           + ", ".join(f"{p} {t:.1f}" for p, t in phases.items()))
+    ticks = summary.get("ticks")
+    if ticks and ticks["ticks"]:
+        in_formation = (f"{100.0 * ticks['formation_late'] / ticks['formation_ticks']:.2f} % in "
+                        "formation flight, " if ticks["formation_ticks"] else "")
+        most = ticks["most_late"]
+        most_text = f"most on {most['vehicle']}, {most['late']} of {most['ticks']}; " if most else ""
+        print(f"  late control ticks   {100.0 * ticks['late'] / ticks['ticks']:.2f} % of "
+              f"{ticks['ticks']} ({in_formation}{most_text}the slowest that ran ended "
+              f"{ticks['worst_ms']:.0f} ms after it was due)")
     dropped = summary["dropped"]
     lost = {k: v for k, v in dropped.items() if v}
     print(f"  dropped messages     {lost if lost else 'none'}")

@@ -26,7 +26,7 @@ from .mission import Mission
 from .processes import ChildProcess
 from .run_metrics import _Metrics, _Stop
 from .run_options import RunOptions, vehicle_endpoints
-from .run_summary import MonitorView, agents_account, formation_time_s, held_time_s
+from .run_summary import MonitorView, agents_account, formation_time_s, held_time_s, tick_account
 from .sim import Trajectory
 from .transport.zenoh_bus import PeerBus
 from .truth import estimate_error, estimate_warning, read_truth, truth_breach, truth_safety
@@ -166,6 +166,7 @@ def _result(mission: Mission, metrics: _Metrics, agents: dict[str, ChildProcess]
         "min_inter_agent_distance": own.separation_m,
         "final_positions": own.final_positions,
         "monitor_gaps_s": round(monitor_gaps_s, 1),
+        "ticks": tick_account(lines),
         "no_exit_line": [vid for vid in ids if vid not in lines],
         "phases": dict(sorted(phases.items(), key=lambda kv: kv[1])),
         "dropped": dropped,

@@ -23,8 +23,9 @@ import numpy.typing as npt
 
 from .transport.zenoh_bus import PeerBus, ReceivedState
 
-__all__ = ["Account", "MonitorGaps", "MonitorView", "agents_account", "formation_time_s",
-           "held_time_s"]
+__all__ = ["Account", "FORMATION_FLIGHT", "MonitorGaps", "MonitorView", "TICKS_LATE_HINT_FRACTION",
+           "TICKS_LATE_HINT_MS", "agents_account", "formation_time_s", "held_time_s",
+           "late_ticks_hint", "tick_account"]
 
 _ENDED = ("landed", "aborted")
 _ENDED_FLIGHT = ("landing", "aborted")
@@ -150,6 +151,79 @@ def held_time_s(entered: Mapping[str, Mapping[str, float]],
     ends = [max(e["converged"], last_entered.get(vid, {}).get("converged", e["converged"]))
             for vid, e in entered.items()]
     return max(max(ends) - min(starts), 0.0)
+
+
+FORMATION_FLIGHT = ("formation", "converged", "holding")
+"""The phases of formation flight, where the law steers each setpoint (``agent_machine``)."""
+
+TICKS_LATE_HINT_FRACTION = 0.01
+"""A failed run whose agents ran more of their ticks late than this says the machine was
+short of CPU (issue 15's bar: under 1 % late in formation flight)."""
+
+TICKS_LATE_HINT_MS = 500.0
+"""... as does one whose worst tick ended this late [ms]: half of PX4's offboard-loss timeout
+(COM_OF_LOSS_T, 1 s), so a setpoint gap near the one that trips the failsafe."""
+
+
+def tick_account(lines: Mapping[str, Mapping[str, Any]]) -> dict[str, Any] | None:
+    """The agents' control ticks, from their exit lines: how many were due, how many ended
+    after the next was due or never ran, over the whole flight and in formation flight; the
+    vehicle with the largest share of its ticks late (None when none was); and the most any
+    tick that ran ended after it was due [ms]. None when no agent left a line."""
+    if not lines:
+        return None
+    ticks = late = formation_ticks = formation_late = 0
+    worst_ms, most_late, most_late_share = 0.0, None, 0.0
+    for vid, line in lines.items():
+        own_ticks, own_late = _count(line.get("ticks")), _count(line.get("late_ticks"))
+        ticks += own_ticks
+        late += own_late
+        if own_ticks and own_late / own_ticks > most_late_share:
+            most_late, most_late_share = vid, own_late / own_ticks
+        per_phase, late_per_phase = line.get("phase_ticks"), line.get("phase_late_ticks")
+        for phase in FORMATION_FLIGHT:
+            if isinstance(per_phase, Mapping):
+                formation_ticks += _count(per_phase.get(phase))
+            if isinstance(late_per_phase, Mapping):
+                formation_late += _count(late_per_phase.get(phase))
+        worst = line.get("worst_tick_ms")
+        if _finite(worst):
+            worst_ms = max(worst_ms, float(worst))  # type: ignore[arg-type]
+    most = lines[most_late] if most_late is not None else {}
+    return {"ticks": ticks, "late": late, "formation_ticks": formation_ticks,
+            "formation_late": formation_late, "worst_ms": round(worst_ms, 1),
+            "most_late": None if most_late is None else {
+                "vehicle": most_late, "ticks": _count(most.get("ticks")),
+                "late": _count(most.get("late_ticks"))}}
+
+
+def late_ticks_hint(ticks: Mapping[str, Any] | None, vehicles: int, rate_hz: float, *,
+                    may_share_processes: bool) -> str | None:
+    """What to do after a failed run whose agents fell behind their ticks (``tick_account``),
+    or None when they kept up: a setpoint stream with gaps is what PX4's offboard-loss failsafe
+    answers, and a machine short of CPU is what makes one. ``may_share_processes``: one agent
+    process per vehicle, simulated vehicles (sharing is for simulating a large swarm)."""
+    if not ticks or not ticks["ticks"]:
+        return None
+    late = ticks["late"] / ticks["ticks"]
+    in_formation = (ticks["formation_late"] / ticks["formation_ticks"]
+                    if ticks["formation_ticks"] else 0.0)
+    if max(late, in_formation) <= TICKS_LATE_HINT_FRACTION and ticks["worst_ms"] < TICKS_LATE_HINT_MS:
+        return None
+    most = ticks["most_late"]
+    most_text = (f", most on {most['vehicle']}: {most['late']} of {most['ticks']}"
+                 if most else "")
+    return (f"the agents fell behind their {rate_hz:g} Hz control ticks ({100.0 * late:.1f} % "
+            f"late, {100.0 * in_formation:.1f} % in formation flight{most_text}; the slowest "
+            f"that ran ended {ticks['worst_ms']:.0f} ms after it was due), as they do on a "
+            f"machine short of CPU (or when an agent is paused): fly fewer than {vehicles} "
+            "vehicles or close other work"
+            + (", or share agent processes (--vehicles-per-process 10)" if may_share_processes
+               else ""))
+
+
+def _count(value: object) -> int:
+    return value if isinstance(value, int) and not isinstance(value, bool) and value > 0 else 0
 
 
 def _finite(x: object) -> bool:

@@ -12,6 +12,7 @@ import math
 import os
 import signal
 import socket
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ pytestmark = pytest.mark.e2e
 SUMMARY_KEYS = {"converged", "time_s", "final_V", "final_error_m", "max_speed",
                 "min_obstacle_clearance", "min_inter_agent_distance", "final_positions", "phases",
                 "dropped", "vehicles", "truth", "ok", "monitor_gaps_s", "no_exit_line",
-                "security", "held_time_s", "converged_entries"}
+                "security", "held_time_s", "converged_entries", "ticks"}
 # Faster landing and disarm than PX4's defaults keep the test short; speeds stay within
 # max_speed + 0.5 m/s (take-off climbs at MPC_TKO_SPEED 1.5 m/s).
 FAST_LANDING = ["MPC_LAND_SPEED=1.5", "COM_DISARM_LAND=0.5"]
@@ -263,6 +264,57 @@ def kill_agent_in_formation(run_dir: Path, vid: str) -> int:
     got = wait_until(lambda: len(rows()) >= 20 and rows(), 90, f"{vid} in formation flight")
     os.kill(recorded_pids(run_dir)[f"agent-{vid}"], signal.SIGKILL)
     return float(got[-1].split(",")[0])
+
+
+def stall_agent_in_formation(run_dir: Path, vid: str, seconds: float) -> None:
+    """Stop ``vid``'s agent (SIGSTOP: a machine that gives it no CPU) for ``seconds`` once it
+    has flown 1 s of formation, then let it go on."""
+    log = run_dir / f"flight-{vid}.csv"
+
+    def rows() -> int:
+        try:
+            return len(log.read_text().splitlines()) - 1
+        except OSError:
+            return 0
+
+    wait_until(lambda: rows() >= 20, 90, f"{vid} in formation flight")
+    pid = recorded_pids(run_dir)[f"agent-{vid}"]
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(seconds)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
+def test_an_agent_stalled_past_the_offboard_loss_timeout_lands_its_vehicle_and_says_why(
+        tmp_path, launch, port_bases):
+    # Stopped for 2.5 s, the agent sends nothing while its vehicle flies on, and the mock's
+    # offboard-loss failsafe (COM_OF_LOSS_T 1 s) puts it in Hold. Awake again, the agent reads
+    # fresh telemetry, but its own stream had the gap: it lands the vehicle (it does not take
+    # the Hold for a ground station's and leave it hovering), and the run says its ticks ran late.
+    mission_path = reduced_fig3(tmp_path)
+    run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
+    proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path),
+                           "--kinematics", "ideal"), run_dir)
+    stall_agent_in_formation(run_dir, "r2", 2.5)
+    code, out, err = proc.finish(RUN_TIMEOUT_S)
+
+    assert code == 1, f"exit {code}; stderr:\n{err[-4000:]}"
+    summary = json.loads(out)
+    assert summary["ok"] is False
+    assert "agent r2 exited with 1: the vehicle left OFFBOARD for HOLD: PX4's offboard-loss " \
+           "failsafe after a gap in the setpoint stream; landing it where it is" in err, err
+    assert {vid: (v["exit_code"], v["final_phase"], v["landed_disarmed"])
+            for vid, v in summary["vehicles"].items()} == {
+        "r1": (0, "landed", True), "r2": (1, "landed", True), "r3": (0, "landed", True)}
+    assert_all_landed_and_disarmed(truth_path, 3)
+    # The ticks it never ran count as late, and the next step names the cause and the vehicle.
+    ticks = summary["ticks"]
+    assert ticks["most_late"]["vehicle"] == "r2" and ticks["most_late"]["late"] >= 40, ticks
+    assert ticks["formation_late"] >= 40 and ticks["late"] >= ticks["formation_late"], ticks
+    assert "next: the agents fell behind their 20 Hz control ticks (" in err, err
+    assert "most on r2: " in err and "as they do on a machine short of CPU" in err, err
+    assert_no_process_left(run_dir)
 
 
 def test_run_starts_a_killed_agent_again_which_takes_its_airborne_vehicle_over(

@@ -857,6 +857,24 @@ def test_a_vehicle_held_by_the_offboard_loss_failsafe_is_landed_where_it_is():
     assert rig.vehicle.called("land")
 
 
+def test_a_vehicle_held_by_the_failsafe_while_the_agent_was_stalled_is_landed_where_it_is():
+    # The agent itself stops for 2.5 s (a machine short of CPU, a paused process): no tick, no
+    # setpoint, while the vehicle flies on and PX4's offboard-loss failsafe takes it after 1 s.
+    # The telemetry is fresh when it wakes, but its own stream had the gap: it lands the
+    # vehicle, as after stale telemetry; it does not take the Hold for a ground station's.
+    rig = formation_rig()
+    rig.run_for(1.0)
+    stalled_s = rig.now
+    rig.clock.advance(2.5)
+    rig.peers.tick(rig.now)
+    rig.finish()
+    a = rig.agent
+    assert rig.phases == PRE + [P.FORMATION, P.LANDING, P.LANDED], rig.story()
+    assert a.failure is not None and "left OFFBOARD for HOLD: PX4's offboard-loss failsafe" in a.failure
+    assert a.exit_code == 1 and rig.vehicle.called("land")
+    assert rig.vehicle.setpoints_between(stalled_s + EPS, stalled_s + 2.5 - EPS) == []
+
+
 # ---------------------------------------------------------------------------- landing spots
 
 

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from swarmlink.agent_view import AgentView
-from swarmlink.run_summary import MonitorView, agents_account, formation_time_s, held_time_s
+from swarmlink.run_summary import (
+    MonitorView,
+    agents_account,
+    formation_time_s,
+    held_time_s,
+    late_ticks_hint,
+    tick_account,
+)
 
 IDS = ("a", "b", "c")
 
@@ -109,3 +116,35 @@ def test_agent_view_without_obstacles_or_others_says_none() -> None:
     assert fields["min_obstacle_clearance_m"] is None and fields["min_separation_m"] is None
     assert fields["final_pos_ned_m"] is None and fields["final_V_share"] is None
     assert fields["max_speed_m_s"] is None
+
+
+def _ticks(ticks: int, late: int, formation: tuple[int, int], worst_ms: float) -> dict:
+    return {"ticks": ticks, "late_ticks": late, "worst_tick_ms": worst_ms,
+            "phase_ticks": {"takeoff": ticks - formation[0], "formation": formation[0]},
+            "phase_late_ticks": {"takeoff": late - formation[1], "formation": formation[1]}}
+
+
+def test_the_tick_account_sums_every_agent_and_names_the_one_most_often_late() -> None:
+    lines = {"a": _ticks(1000, 2, (600, 1), 80.0), "b": _ticks(500, 50, (300, 49), 40.0),
+             "c": {**_ticks(800, 0, (500, 0), 20.0), "phase_ticks": {"converged": 10, "holding": 5},
+                   "phase_late_ticks": "bad"}}
+    account = tick_account(lines)
+    assert account == {"ticks": 2300, "late": 52, "formation_ticks": 915, "formation_late": 50,
+                       "worst_ms": 80.0, "most_late": {"vehicle": "b", "ticks": 500, "late": 50}}
+    assert tick_account({}) is None
+    assert tick_account({"a": _ticks(10, 0, (5, 0), 1.0)})["most_late"] is None
+
+
+def test_a_failed_run_whose_ticks_ran_late_says_the_machine_was_short_of_cpu() -> None:
+    kept_up = tick_account({"a": _ticks(1000, 5, (600, 3), 120.0)})
+    assert late_ticks_hint(kept_up, 3, 20.0, may_share_processes=True) is None
+    late = tick_account({"a": _ticks(1000, 5, (600, 3), 120.0), "b": _ticks(1000, 60, (600, 59), 90.0)})
+    hint = late_ticks_hint(late, 30, 20.0, may_share_processes=True)
+    assert hint is not None and hint.startswith(
+        "the agents fell behind their 20 Hz control ticks (3.2 % late, 5.2 % in formation "
+        "flight, most on b: 60 of 1000; the slowest that ran ended 120 ms after it was due)")
+    assert "fly fewer than 30 vehicles" in hint and hint.endswith("(--vehicles-per-process 10)")
+    assert "--vehicles-per-process" not in late_ticks_hint(late, 30, 20.0, may_share_processes=False)
+    # One tick near PX4's offboard-loss timeout is enough, however few were late.
+    slow = tick_account({"a": _ticks(1000, 1, (600, 1), 650.0)})
+    assert "ended 650 ms after it was due" in late_ticks_hint(slow, 3, 20.0, may_share_processes=False)
