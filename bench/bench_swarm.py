@@ -45,7 +45,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
 from ports import free_udp_port_block  # noqa: E402  (shared with the tests)
-FORMATION_PHASES = ("formation", "converged")
+
+sys.path.insert(0, str(REPO))
+from swarmlink.run_summary import FORMATION_FLIGHT, tick_account  # noqa: E402
+
+FORMATION_PHASES = FORMATION_FLIGHT  # (its missions land on convergence: no holding)
 
 
 def mission_yaml(n: int, avoidance: bool) -> str:
@@ -148,11 +152,9 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
     for f in sorted(run_dir.glob("agent*.out")):
         exits = [x for x in map(json.loads, f.read_text().strip().splitlines() or []) if isinstance(x, dict)]
         lines += [{**x, "sharing": len(exits)} for x in exits]
-    ticks = sum(int(x.get("ticks", 0)) for x in lines)
-    late = sum(int(x.get("late_ticks", 0)) for x in lines)
-    formation_ticks = sum(int(x.get("phase_ticks", {}).get(p, 0)) for x in lines for p in FORMATION_PHASES)
-    formation_late = sum(int(x.get("phase_late_ticks", {}).get(p, 0)) for x in lines
-                         for p in FORMATION_PHASES)
+    account = tick_account({str(x.get("vehicle")): x for x in lines}) or {}
+    ticks, late = account.get("ticks", 0), account.get("late", 0)
+    formation_ticks, formation_late = account.get("formation_ticks", 0), account.get("formation_late", 0)
     cpu_pct = []
     parts_pct: dict[str, list[float]] = {}
     for x in lines:
@@ -184,7 +186,7 @@ def fly(n: int, avoidance: bool, per_process: int) -> dict[str, object]:
         "late_pct": 100.0 * late / ticks if ticks else math.nan,
         "formation_late": formation_late,
         "formation_late_pct": 100.0 * formation_late / formation_ticks if formation_ticks else math.nan,
-        "worst_tick_ms": max((float(x.get("worst_tick_ms", 0.0)) for x in lines), default=math.nan),
+        "worst_tick_ms": account.get("worst_ms", math.nan),
         "agent_cpu_pct": statistics.median(cpu_pct) if cpu_pct else math.nan,
         "agent_rss_mb": statistics.median(float(x.get("max_rss_mb", 0.0)) / x["sharing"] for x in lines)
         if lines else math.nan,
