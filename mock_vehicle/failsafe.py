@@ -5,7 +5,11 @@ manual control older than COM_RC_LOSS_T in a mode that needs it) and their actio
 (``_failsafe_action``, numbered as COM_OBL_RC_ACT; NAV_RCL_ACT is mapped onto that numbering),
 with PX4's fallback to Return when the chosen mode needs manual control it does not have.
 A failsafe acts once: it sets ``failsafe``, which a mode request, takeoff, arming or disarming
-clears (``mock_vehicle.commander``).
+clears (``mock_vehicle.commander``). The offboard-loss one also ends when setpoints come back
+while the user's mode is still Offboard: in PX4 it is a mode fallback that clears with its
+condition (``failsafe.cpp`` checkModeFallback, ``framework.h`` ClearCondition::WhenConditionClears),
+so the vehicle is in Offboard again at the first fresh setpoint (seen on PX4 SITL: Hold for the
+2 s an agent was stopped, then Offboard).
 
 Rules: pure, as ``mock_vehicle.model``: no sockets, no clock, no logging; time only as the
 working state's ``time_s``, advanced by ``model.step`` in ``dt_s`` steps. Called once per
@@ -25,16 +29,24 @@ from mock_vehicle.modes import NavMode
 
 
 def _failsafes(w: Any, params: Mapping[str, float]) -> None:
-    if not w.armed or w.failsafe:
+    if not w.armed:
         return
     t = w.time_s
+    if w.failsafe:
+        if (w.offboard_lost and w.user_mode is NavMode.OFFBOARD and w.setpoint is not None
+                and t - w.setpoint_time_s <= params["COM_OF_LOSS_T"]):
+            w.failsafe = w.offboard_lost = False
+            _enter(w, NavMode.OFFBOARD, params)
+        return
     if w.mode is NavMode.OFFBOARD:
         if w.setpoint is None or t - w.setpoint_time_s > params["COM_OF_LOSS_T"]:
             _say(w, Severity.CRITICAL, "Failsafe activated")
             _failsafe_action(w, int(params["COM_OBL_RC_ACT"]), params, manual_fallback=True)
+            w.offboard_lost = w.failsafe
     elif w.mode.needs_manual_control:
         if w.manual is None or t - w.manual_time_s > params["COM_RC_LOSS_T"]:
             _say(w, Severity.CRITICAL, "Failsafe activated")
+            w.offboard_lost = False
             # NAV_RCL_ACT: 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm (PX4 numbering)
             act = {1: 5, 2: 3, 3: 4, 5: 6, 6: 7}.get(int(params["NAV_RCL_ACT"]), 3)
             _failsafe_action(w, act, params, manual_fallback=False)

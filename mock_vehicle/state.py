@@ -77,6 +77,8 @@ class VehicleState:
     mode_ever_changed: bool = False
     failsafe: bool = False
     """A failsafe overrides the user's mode (system_status CRITICAL)."""
+    offboard_lost: bool = False
+    """The failsafe is the offboard-loss one, which ends when setpoints come back (``failsafe``)."""
     terminated: bool = False
     armed_at_s: float = 0.0
     took_off: bool = False

@@ -59,7 +59,6 @@ from .transport.vehicle_link import CommandHandle, FlightMode, LandedState, Vehi
 from .transport.zenoh_bus import PeerBus, ReceivedState
 
 __all__ = ["AGENT_LOGGER_NAME", "FAILSAFE_AFTER_GAP_S", "GROUND_WARNING_M", "OFFBOARD_LEFT_S",
-           "SETPOINT_GAP_S",
            "Agent"]
 
 AGENT_LOGGER_NAME = "swarmlink.agent"
@@ -85,10 +84,6 @@ OFFBOARD_LEFT_S = 2.5
 #: A vehicle that leaves OFFBOARD within this long [s] of a gap in our setpoint stream was
 #: taken by PX4's offboard-loss failsafe (COM_OF_LOSS_T 1 s, and the 1 Hz HEARTBEAT).
 FAILSAFE_AFTER_GAP_S = 3.0
-#: Setpoints this far apart [s] leave a gap PX4's offboard-loss failsafe may act on (COM_OF_LOSS_T
-#: 1 s by default): the agent itself stopped (a machine short of CPU, a paused process) while
-#: the vehicle flew on; the telemetry it then reads is fresh, so only the stream shows the gap.
-SETPOINT_GAP_S = 0.5
 #: Modes PX4 enters on its own (a failsafe) or on a ground station's command, not a pilot's.
 _AUTO_MODES = frozenset({FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL, FlightMode.MISSION,
                          FlightMode.TAKEOFF, FlightMode.PRECLAND})
@@ -194,10 +189,7 @@ class Agent:
         self._ground_warned = False
         self._out_of_offboard_since_s: float | None = None
         self._stream_gap_s: float | None = None
-        """The last step at which no setpoint could go out (stale telemetry), or that ended a
-        gap in the stream (``SETPOINT_GAP_S``)."""
-        self._setpoint_s: float | None = None
-        """When the last setpoint went out."""
+        """The last step at which no setpoint could go out (stale telemetry)."""
         self._plane_set = False
         self._hold_ned_m: FloatArray | None = None
         """Where a waiting vehicle is held (``_send_hold``); None: not holding."""
@@ -814,7 +806,6 @@ class Agent:
         velocity *estimate* to the setpoint, so the estimate's bias against the positions'
         motion is added (``control.velocity_bias_correction``, control/motion.py)."""
         self._commanded = (now_s, np.array(vel_ned_m_s, dtype=np.float64))
-        self._note_setpoint(now_s)
         if self.correct_velocity_bias:
             return self.link.send_velocity_ned(vel_ned_m_s + self.velocity_bias.bias())
         return self.link.send_velocity_ned(vel_ned_m_s)
@@ -832,7 +823,6 @@ class Agent:
         the body frame: PX4 turns body setpoints by its heading estimate into the NED velocity
         it flies its estimate to, so the bias goes on forward, right and down. The vehicle then
         truly moves along its heading; the sideways part only cancels the estimate's error."""
-        self._note_setpoint(self.clock.monotonic_s())
         yaw = self.tel.yaw_rad
         if not self.correct_velocity_bias or not math.isfinite(yaw):
             return self.link.send_body_velocity(forward_m_s, down_m_s, yaw_rate_rad_s)
@@ -841,16 +831,6 @@ class Agent:
         return self.link.send_body_velocity(
             forward_m_s + float(b[0]) * c + float(b[1]) * s, down_m_s + float(b[2]), yaw_rate_rad_s,
             right_m_s=-float(b[0]) * s + float(b[1]) * c)
-
-    def _note_setpoint(self, now_s: float) -> None:
-        """A setpoint goes out now: one after a gap of ``SETPOINT_GAP_S`` or more ends a gap
-        in the stream, as stale telemetry starts one (``_left_offboard`` reads both)."""
-        last_s, self._setpoint_s = self._setpoint_s, now_s
-        if last_s is not None and now_s - last_s >= SETPOINT_GAP_S:
-            self._stream_gap_s = now_s
-            log.warning("agent %s: no setpoint went out for %.2f s (the agent itself was held "
-                        "up): the autopilot's offboard-loss failsafe may have acted",
-                        self.vehicle_id, now_s - last_s)
 
     def _note_telemetry(self, *, lost: bool, now_s: float) -> None:
         if lost:

@@ -286,12 +286,13 @@ def stall_agent_in_formation(run_dir: Path, vid: str, seconds: float) -> None:
         os.kill(pid, signal.SIGCONT)
 
 
-def test_an_agent_stalled_past_the_offboard_loss_timeout_lands_its_vehicle_and_says_why(
+def test_an_agent_stalled_past_the_offboard_loss_timeout_flies_on_as_on_px4(
         tmp_path, launch, port_bases):
     # Stopped for 2.5 s, the agent sends nothing while its vehicle flies on, and the mock's
-    # offboard-loss failsafe (COM_OF_LOSS_T 1 s) puts it in Hold. Awake again, the agent reads
-    # fresh telemetry, but its own stream had the gap: it lands the vehicle (it does not take
-    # the Hold for a ground station's and leave it hovering), and the run says its ticks ran late.
+    # offboard-loss failsafe (COM_OF_LOSS_T 1 s) holds it; awake, the agent streams again and
+    # the vehicle is back in OFFBOARD, as PX4 SITL did with the same stall (Hold for 2 s, then
+    # Offboard: PX4's offboard loss is a mode fallback that clears with its condition). The
+    # swarm converges and lands, and the summary counts the ticks r2 never ran.
     mission_path = reduced_fig3(tmp_path)
     run_dir, truth_path = tmp_path / "run", tmp_path / "truth.jsonl"
     proc = launch(run_args(mission_path, run_dir, port_bases(3), "--truth", str(truth_path),
@@ -299,21 +300,16 @@ def test_an_agent_stalled_past_the_offboard_loss_timeout_lands_its_vehicle_and_s
     stall_agent_in_formation(run_dir, "r2", 2.5)
     code, out, err = proc.finish(RUN_TIMEOUT_S)
 
-    assert code == 1, f"exit {code}; stderr:\n{err[-4000:]}"
+    assert code == 0, f"exit {code}; stderr:\n{err[-4000:]}"
     summary = json.loads(out)
-    assert summary["ok"] is False
-    assert "agent r2 exited with 1: the vehicle left OFFBOARD for HOLD: PX4's offboard-loss " \
-           "failsafe after a gap in the setpoint stream; landing it where it is" in err, err
-    assert {vid: (v["exit_code"], v["final_phase"], v["landed_disarmed"])
-            for vid, v in summary["vehicles"].items()} == {
-        "r1": (0, "landed", True), "r2": (1, "landed", True), "r3": (0, "landed", True)}
-    assert_all_landed_and_disarmed(truth_path, 3)
-    # The ticks it never ran count as late, and the next step names the cause and the vehicle.
+    assert summary["ok"] is True and summary["vehicles"] == {vid: LANDED for vid in ("r1", "r2", "r3")}
+    modes = [e["mode"] for e in read_truth(truth_path)[2]]
+    held = modes.index("AUTO.LOITER", modes.index("OFFBOARD"))
+    assert "OFFBOARD" in modes[held:], "r2 never went back to OFFBOARD after the failsafe's Hold"
     ticks = summary["ticks"]
     assert ticks["most_late"]["vehicle"] == "r2" and ticks["most_late"]["late"] >= 40, ticks
     assert ticks["formation_late"] >= 40 and ticks["late"] >= ticks["formation_late"], ticks
-    assert "next: the agents fell behind their 20 Hz control ticks (" in err, err
-    assert "most on r2: " in err and "as they do on a machine short of CPU" in err, err
+    assert_all_landed_and_disarmed(truth_path, 3)
     assert_no_process_left(run_dir)
 
 

@@ -375,6 +375,29 @@ def test_offboard_loss_actions(action, mode):
     assert s.mode is mode and s.failsafe and "Failsafe activated" in texts
 
 
+@pytest.mark.parametrize("action", [3, 4, 5])
+def test_offboard_loss_ends_when_the_setpoints_come_back(action):
+    # PX4: the offboard loss is a mode fallback that clears with its condition (failsafe.cpp
+    # checkModeFallback): the first fresh setpoint puts the vehicle back in Offboard, flying it.
+    p = params(COM_OBL_RC_ACT=action)
+    s, _ = run(offboard_flying(p), p, 1.2)
+    assert s.failsafe and s.mode is not NavMode.OFFBOARD and s.user_mode is NavMode.OFFBOARD
+    sp = OffboardSetpoint(vel_m_s=(0.0, 1.0, 0.0))
+    s = step(s, sp, 0.02, p)
+    assert s.mode is NavMode.OFFBOARD and not s.failsafe
+    assert s.system_status(p) is MavState.ACTIVE
+    s, _ = run(s, p, 2.0, setpoint=sp)
+    assert s.mode is NavMode.OFFBOARD and s.vel_ned_m_s[1] == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_mode_chosen_during_the_offboard_loss_stays_when_the_setpoints_come_back():
+    p = params(COM_OBL_RC_ACT=5)
+    s, _ = run(offboard_flying(p), p, 1.2)
+    s = step(s, SetMode(1, 4, 6), 0, p)  # a ground station asks for Land
+    s, _ = run(s, p, 0.5, setpoint=OffboardSetpoint(vel_m_s=(1.0, 0.0, 0.0)))
+    assert s.mode is NavMode.AUTO_LAND and s.user_mode is NavMode.AUTO_LAND
+
+
 def test_offboard_loss_disarm_and_terminate_actions():
     p = params(COM_OBL_RC_ACT=7)
     s, _ = run(offboard_flying(p), p, 1.2)

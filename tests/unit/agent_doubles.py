@@ -53,7 +53,10 @@ class ScriptedVehicle:
     a mode that needs RC and in the air; a take-off (only when armed) climbs in TAKEOFF at
     ``climb_m_s`` and, at the altitude, reports IN_AIR in HOLD; OFFBOARD is accepted only with
     a setpoint stream running (>= 2 setpoints, the newest at most 0.5 s old) and is left for
-    HOLD (the offboard-loss failsafe) when setpoints stop for ``offboard_loss_s``; LAND
+    HOLD (the offboard-loss failsafe) when setpoints stop for ``offboard_loss_s``, and entered
+    again at the first setpoint after that (PX4's offboard loss is a mode fallback that clears
+    with its condition; ``offboard_loss_latches`` keeps the Hold, as an autopilot whose estimate
+    stays invalid does) unless a mode was asked for meanwhile; LAND
     descends at ``land_m_s`` (landed state LANDING) and at the ground reports ON_GROUND and
     disarms (the land detector); a disarm is refused in the air unless forced.
 
@@ -87,6 +90,8 @@ class ScriptedVehicle:
         self.climb_m_s, self.land_m_s, self.offboard_loss_s = climb_m_s, land_m_s, offboard_loss_s
         self.silent = False
         self.frozen = False
+        self.offboard_loss_latches = False
+        self._offboard_lost = False
         self.answers_origin = True
         self.refuse: set[str] = set()
         self.descends = True
@@ -156,6 +161,12 @@ class ScriptedVehicle:
     def _fly(self, now_s: float, dt: float) -> None:
         s = self.state
         pos, vel = s.local_pos.copy(), np.zeros(3)
+        if (s.armed and self._offboard_lost and s.mode is FlightMode.HOLD
+                and not self.offboard_loss_latches and self.setpoints
+                and now_s - self.setpoints[-1][0] <= self.offboard_loss_s):
+            s.mode = FlightMode.OFFBOARD  # the setpoints are back: so is the user's Offboard
+        if s.mode is not FlightMode.HOLD:
+            self._offboard_lost = False
         if s.armed and s.mode is FlightMode.TAKEOFF:
             pos[2] = max(pos[2] - self.climb_m_s * dt, self._takeoff_down_m)
             if pos[2] <= self._takeoff_down_m:
@@ -165,6 +176,7 @@ class ScriptedVehicle:
         elif s.armed and s.mode is FlightMode.OFFBOARD:
             if not self.setpoints or now_s - self.setpoints[-1][0] > self.offboard_loss_s:
                 s.mode = FlightMode.HOLD  # the offboard-loss failsafe, COM_OBL_RC_ACT = Hold
+                self._offboard_lost = True
             elif len(self.setpoints[-1][1]) == 3:
                 # PX4 flies its velocity *estimate* to the setpoint: truly it moves at the
                 # setpoint less the estimate's error.
@@ -248,6 +260,7 @@ class ScriptedVehicle:
 
     def hold(self) -> CommandHandle:
         handle = self._answer("hold", True)
+        self._offboard_lost = self._offboard_lost and not handle.ok  # the user's mode now
         if handle.ok:
             self.state.mode = FlightMode.HOLD
         return handle

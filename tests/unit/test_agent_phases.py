@@ -841,11 +841,28 @@ def test_someone_who_takes_the_vehicle_is_never_fought(mode, who):
     assert rig.vehicle.state.armed
 
 
-def test_a_vehicle_held_by_the_offboard_loss_failsafe_is_landed_where_it_is():
+def test_a_vehicle_held_by_the_offboard_loss_failsafe_flies_on_when_the_stream_is_back():
     # Telemetry stops for 2 s, so the agent stops streaming and PX4's offboard-loss failsafe
-    # (COM_OBL_RC_ACT: Hold) takes the vehicle after 1 s. Streaming again would not bring it
-    # back: the agent lands it and fails.
+    # (COM_OBL_RC_ACT: Hold) takes the vehicle after 1 s. PX4's offboard loss is a mode
+    # fallback that clears with its condition: once the telemetry is back and the agent
+    # streams again, the vehicle is in OFFBOARD again and the formation flies on.
     rig = formation_rig()
+    rig.vehicle.frozen = True
+    rig.run_for(2.0)
+    rig.vehicle.frozen = False
+    assert rig.vehicle.state.mode is FlightMode.HOLD
+    rig.run_for(4.0)
+    assert rig.phases == PRE + [P.FORMATION], rig.story()
+    assert rig.vehicle.state.mode is FlightMode.OFFBOARD and rig.agent.failure is None
+    assert not rig.vehicle.called("land")
+
+
+def test_a_vehicle_the_failsafe_keeps_is_landed_where_it_is():
+    # As above on an autopilot that keeps its failsafe mode though the stream is back (PX4
+    # while its estimate stays invalid): the agent cannot fly it home through the swarm's
+    # Return, so it lands it and fails.
+    rig = formation_rig()
+    rig.vehicle.offboard_loss_latches = True
     rig.vehicle.frozen = True
     rig.run_for(2.0)
     rig.vehicle.frozen = False
@@ -857,21 +874,19 @@ def test_a_vehicle_held_by_the_offboard_loss_failsafe_is_landed_where_it_is():
     assert rig.vehicle.called("land")
 
 
-def test_a_vehicle_held_by_the_failsafe_while_the_agent_was_stalled_is_landed_where_it_is():
+def test_a_vehicle_held_by_the_failsafe_while_the_agent_was_stalled_flies_on():
     # The agent itself stops for 2.5 s (a machine short of CPU, a paused process): no tick, no
-    # setpoint, while the vehicle flies on and PX4's offboard-loss failsafe takes it after 1 s.
-    # The telemetry is fresh when it wakes, but its own stream had the gap: it lands the
-    # vehicle, as after stale telemetry; it does not take the Hold for a ground station's.
+    # setpoint, while the vehicle flies on and PX4's offboard-loss failsafe holds it after 1 s.
+    # Awake, the agent streams again and PX4 goes back to OFFBOARD (seen on PX4 SITL: Hold for
+    # the 2 s, then Offboard); nothing out of OFFBOARD lasted the agent's 2.5 s.
     rig = formation_rig()
     rig.run_for(1.0)
     stalled_s = rig.now
     rig.clock.advance(2.5)
     rig.peers.tick(rig.now)
-    rig.finish()
-    a = rig.agent
-    assert rig.phases == PRE + [P.FORMATION, P.LANDING, P.LANDED], rig.story()
-    assert a.failure is not None and "left OFFBOARD for HOLD: PX4's offboard-loss failsafe" in a.failure
-    assert a.exit_code == 1 and rig.vehicle.called("land")
+    rig.run_for(4.0)
+    assert rig.phases == PRE + [P.FORMATION], rig.story()
+    assert rig.vehicle.state.mode is FlightMode.OFFBOARD and rig.agent.failure is None
     assert rig.vehicle.setpoints_between(stalled_s + EPS, stalled_s + 2.5 - EPS) == []
 
 
